@@ -1,0 +1,1 @@
+"""Simulated plants and the simulated MAVLink vehicle that wraps them."""
