@@ -1,0 +1,49 @@
+"""Independent numpy checks of Lyapunov decay certificates: no solver is trusted without these."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["symmetric", "lyapunov_residual_max_eig", "certified_decay_rate", "is_positive_definite"]
+
+
+def symmetric(M: np.ndarray) -> np.ndarray:
+    """(M + Mᵀ)/2."""
+    return 0.5 * (M + M.T)
+
+
+def is_positive_definite(P: np.ndarray, min_eig: float = 0.0) -> bool:
+    """True iff P is finite, symmetric to rounding, and λ_min(P) > min_eig."""
+    if not np.all(np.isfinite(P)):
+        return False
+    if not np.allclose(P, P.T, rtol=1e-9, atol=1e-12 * max(1.0, float(np.abs(P).max()))):
+        return False
+    return bool(np.linalg.eigvalsh(symmetric(P))[0] > min_eig)
+
+
+def lyapunov_residual_max_eig(J: np.ndarray, P: np.ndarray, alpha: float) -> float:
+    """λ_max(Jᵀ P + P J + 2 α P): ≤ 0 certifies V = ẽᵀPẽ decays with V̇ ≤ −2αV.
+
+    J, P : (N, N). Returns +inf on non-finite input.
+    """
+    M = J.T @ P + P @ J + 2.0 * alpha * P
+    if not np.all(np.isfinite(M)):
+        return float("inf")
+    return float(np.linalg.eigvalsh(symmetric(M))[-1])
+
+
+def certified_decay_rate(M: np.ndarray, P: np.ndarray) -> float:
+    """The largest τ with M + τ P ⪯ 0, i.e. τ = −λ_max(L⁻¹ M L⁻ᵀ) with P = L Lᵀ.
+
+    For M = Jᵀ P + P J this is the rate τ in V̇ ≤ −τ V for V = ẽᵀ P ẽ (frozen J).
+    M, P : (N, N) symmetric, P ≻ 0. Returns −inf when the check cannot be made.
+    """
+    if not (np.all(np.isfinite(M)) and np.all(np.isfinite(P))):
+        return float("-inf")
+    try:
+        L = np.linalg.cholesky(symmetric(P))
+    except np.linalg.LinAlgError:
+        return float("-inf")
+    Li = np.linalg.solve(L, np.eye(L.shape[0]))
+    S = Li @ symmetric(M) @ Li.T
+    return float(-np.linalg.eigvalsh(symmetric(S))[-1])

@@ -1,0 +1,357 @@
+"""Sound stage 2 (DESIGN.md §4) as a Clarabel conic program built once and re-solved with data updated in place.
+
+The problem solved at every call, for a fixed Lyapunov matrix ``P`` and the
+current ``H``, ``G`` (N = 2n error-state size, m inputs)::
+
+    maximise    τ − ρ‖ΔK‖_F²
+    subject to  H + G ΔK + ΔKᵀ Gᵀ + τ P ⪯ 0        (N×N LMI)
+                |ΔK_ij| ≤ δ                          (box)
+                τ ≤ τ_max                            (safety cap)
+
+with ``P : (N, N)`` symmetric positive definite, ``H : (N, N)`` symmetric,
+``G : (N, m)``, ``ΔK : (m, N)``.  The problem is always feasible (ΔK = 0 and
+τ → −∞ satisfy the LMI because P ≻ 0) and bounded (τ ≤ τ_max), so a healthy
+solve always ends "solved".
+
+Clarabel form: minimise ½ xᵀ P_c x + qᵀ x  s.t.  A x + s = b,  s ∈ K, with
+
+* x = (vec_r(ΔK), τ), length m·N + 1, where vec_r is row-major:
+  x[i·N + j] = ΔK_ij, x[m·N] = τ;
+* P_c = 2ρ I on the ΔK block (zero on τ), q = (0, …, 0, −1);
+* K = R₊^(2mN+1) × S₊^N (Clarabel's ``PSDTriangleConeT``);
+* rows 0 … mN−1:        +ΔK_ij + s = δ     (ΔK_ij ≤ δ)
+  rows mN … 2mN−1:      −ΔK_ij + s = δ     (−ΔK_ij ≤ δ)
+  row 2mN:              +τ + s = τ_max
+  rows 2mN+1 …:         svec(G ΔK + ΔKᵀ Gᵀ + τ P) + s = svec(−H),
+  i.e. s = svec(−(H + G ΔK + ΔKᵀ Gᵀ + τ P)) ⪰ 0.
+
+svec is Clarabel's scaled triangle vector: upper triangle, column by column,
+(0,0), (0,1), (1,1), (0,2), (1,2), (2,2), …, entry (r, c) (r ≤ c) at index
+c(c+1)/2 + r, off-diagonal entries multiplied by √2 (so that ⟨svec X, svec Y⟩
+= tr XY).  This was checked against cvxpy and against λ_min of a test matrix.
+
+Only the values of A (the G-dependent entries) and of b (the svec(−H) rows)
+change between calls; the sparsity pattern of A is fixed at construction, so
+each call writes two preallocated numpy arrays through precomputed index maps
+and hands them to ``clarabel.DefaultSolver.update`` (presolve and chordal
+decomposition must be off for that).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["RawStage2Solution", "ClarabelStage2Solver"]
+
+
+# Clarabel status → our status string.  The problem can never be truly
+# infeasible or unbounded (see module docstring); those statuses mean bad data.
+_STATUS_MAP: dict[Any, str] = {
+    clarabel.SolverStatus.Solved: "solved",
+    clarabel.SolverStatus.AlmostSolved: "almost_solved",
+    clarabel.SolverStatus.PrimalInfeasible: "infeasible",
+    clarabel.SolverStatus.AlmostPrimalInfeasible: "almost_infeasible",
+    clarabel.SolverStatus.DualInfeasible: "unbounded",
+    clarabel.SolverStatus.AlmostDualInfeasible: "almost_unbounded",
+    clarabel.SolverStatus.MaxIterations: "max_iterations",
+    clarabel.SolverStatus.MaxTime: "max_time",
+    clarabel.SolverStatus.NumericalError: "numerical_error",
+    clarabel.SolverStatus.InsufficientProgress: "insufficient_progress",
+    clarabel.SolverStatus.CallbackTerminated: "callback_terminated",
+    clarabel.SolverStatus.Unsolved: "unsolved",
+}
+
+# Statuses for which the solver's x is returned (the caller still verifies it).
+_SOLUTION_STATUSES = frozenset({"solved", "almost_solved"})
+
+# Settings that would make in-place data updates impossible.
+_FORBIDDEN_SETTINGS = {"presolve_enable": False, "chordal_decomposition_enable": False,
+                       "input_sparse_dropzeros": False}
+
+_SQRT2 = math.sqrt(2.0)
+
+
+@dataclass(frozen=True, slots=True)
+class RawStage2Solution:
+    """Unverified result of one stage-2 solve.
+
+    Attributes
+    ----------
+    status : str
+        "solved", "almost_solved", "infeasible", "almost_infeasible",
+        "unbounded", "almost_unbounded", "max_iterations", "max_time",
+        "numerical_error", "insufficient_progress", "callback_terminated",
+        "unsolved", "unknown" (unmapped Clarabel status), "solver_error"
+        (Clarabel raised) or "invalid_input".
+    delta_k : (m, N) ndarray, read-only
+        Gain correction ΔK; the solver's value for "solved"/"almost_solved",
+        zeros otherwise.
+    tau : float
+        Certified-rate candidate τ; nan unless "solved"/"almost_solved".
+    solve_time_s : float
+        Wall time of the whole ``solve`` call (data fill + Clarabel), seconds.
+    iterations : int
+        Interior-point iterations (0 if Clarabel was not run).
+    """
+
+    status: str
+    delta_k: np.ndarray
+    tau: float
+    solve_time_s: float
+    iterations: int
+
+
+def _svec_index(r: int, c: int) -> int:
+    """Index of entry (r, c), r ≤ c, in Clarabel's column-wise upper-triangle svec."""
+    return c * (c + 1) // 2 + r
+
+
+class ClarabelStage2Solver:
+    """Persistent Clarabel solver for the stage-2 SDP (see module docstring).
+
+    Parameters
+    ----------
+    P : (N, N) ndarray
+        Lyapunov matrix from stage 1; symmetric positive definite, finite.
+    n_inputs : int
+        m, the number of plant inputs (rows of ΔK).
+    delta : float
+        Box bound δ > 0 on every entry of ΔK.
+    rho : float
+        Regulariser ρ ≥ 0 on ‖ΔK‖_F².
+    tau_max : float
+        Finite cap on τ (keeps the problem bounded whatever H, G are).
+    settings : dict, optional
+        Overrides of ``clarabel.DefaultSettings`` attributes (e.g.
+        ``{"tol_gap_rel": 1e-9, "max_iter": 50}``).  ``verbose`` defaults to
+        False; presolve, chordal decomposition and zero-dropping must stay off.
+    H_nominal, G_nominal : ndarray, optional
+        Representative data, (N, N) and (N, m), used only to build the
+        problem (Clarabel's equilibration scaling is computed once from it and
+        kept across updates).  Default: H = −P, G = P·I_(N×m) (the first m columns of P).
+
+    Raises
+    ------
+    ValueError
+        On a non-SPD or non-finite P, δ ≤ 0, ρ < 0, bad n_inputs, non-finite
+        τ_max, or an unknown / forbidden setting.
+    """
+
+    def __init__(
+        self,
+        P: np.ndarray,
+        n_inputs: int,
+        delta: float,
+        rho: float,
+        *,
+        tau_max: float = 1e3,
+        settings: dict[str, Any] | None = None,
+        H_nominal: np.ndarray | None = None,
+        G_nominal: np.ndarray | None = None,
+    ) -> None:
+        P = np.array(P, dtype=float, copy=True)
+        if P.ndim != 2 or P.shape[0] != P.shape[1] or P.shape[0] < 1:
+            raise ValueError(f"P must be a square (N, N) matrix, got shape {P.shape}")
+        if not np.all(np.isfinite(P)):
+            raise ValueError("P must be finite")
+        p_scale = float(np.max(np.abs(P)))
+        if np.max(np.abs(P - P.T)) > 1e-9 * max(p_scale, 1.0):
+            raise ValueError("P must be symmetric")
+        P = 0.5 * (P + P.T)
+        try:
+            np.linalg.cholesky(P)
+        except np.linalg.LinAlgError:
+            raise ValueError("P must be positive definite (Cholesky failed)") from None
+        if isinstance(n_inputs, bool) or not isinstance(n_inputs, (int, np.integer)) or n_inputs < 1:
+            raise ValueError(f"n_inputs must be an integer >= 1, got {n_inputs!r}")
+        if not (math.isfinite(delta) and delta > 0.0):
+            raise ValueError(f"delta must be finite and > 0, got {delta!r}")
+        if not (math.isfinite(rho) and rho >= 0.0):
+            raise ValueError(f"rho must be finite and >= 0, got {rho!r}")
+        if not math.isfinite(tau_max):
+            raise ValueError(f"tau_max must be finite, got {tau_max!r}")
+
+        N = P.shape[0]
+        m = int(n_inputs)
+        self._N = N
+        self._m = m
+        self._P = P
+        self._delta = float(delta)
+        self._rho = float(rho)
+        self._tau_max = float(tau_max)
+        n_dk = m * N
+        n_var = n_dk + 1
+        n_box = 2 * n_dk + 1
+        n_svec = N * (N + 1) // 2
+
+        clarabel_settings = self._make_settings(settings)
+
+        # svec gather map for H: b_psd[t] = −svec_scale[t] · H[svec_r[t], svec_c[t]].
+        svec_r = np.empty(n_svec, dtype=np.intp)
+        svec_c = np.empty(n_svec, dtype=np.intp)
+        for c in range(N):
+            for r in range(c + 1):
+                t = _svec_index(r, c)
+                svec_r[t], svec_c[t] = r, c
+        self._svec_flat = svec_r * N + svec_c
+        self._svec_scale = np.where(svec_r == svec_c, 1.0, _SQRT2)
+
+        # A in CSC, built column by column so the position of every G-dependent
+        # value in A.data is known.  Column (i, j) = ∂svec(GΔK + ΔKᵀGᵀ)/∂ΔK_ij
+        # = svec(g_i e_jᵀ + e_j g_iᵀ), g_i = G[:, i]: entry (r, j) is G[r, i]
+        # (·√2 off the diagonal) and entry (j, j) is 2 G[j, i].
+        indptr = [0]
+        indices: list[int] = []
+        data: list[float] = []
+        g_pos: list[int] = []    # position in A.data
+        g_src: list[int] = []    # flat index into G (row-major, G[r, i] → r·m + i)
+        g_coef: list[float] = []
+        for i in range(m):
+            for j in range(N):
+                k = i * N + j
+                indices += [k, n_dk + k]
+                data += [1.0, -1.0]
+                psd = sorted((_svec_index(min(r, j), max(r, j)), r) for r in range(N))
+                for t, r in psd:
+                    g_pos.append(len(data))
+                    g_src.append(r * m + i)
+                    g_coef.append(2.0 if r == j else _SQRT2)
+                    indices.append(n_box + t)
+                    data.append(0.0)
+                indptr.append(len(data))
+        # Column τ: the cap row and svec(P) (constant).
+        indices.append(2 * n_dk)
+        data.append(1.0)
+        for t in range(n_svec):
+            indices.append(n_box + t)
+            data.append(self._svec_scale[t] * P[svec_r[t], svec_c[t]])
+        indptr.append(len(data))
+
+        self._A_data = np.array(data, dtype=float)
+        self._g_pos = np.array(g_pos, dtype=np.intp)
+        self._g_src = np.array(g_src, dtype=np.intp)
+        self._g_coef = np.array(g_coef, dtype=float)
+        self._b = np.concatenate([np.full(2 * n_dk, self._delta), [self._tau_max], np.zeros(n_svec)])
+        self._psd_rows = slice(n_box, n_box + n_svec)
+
+        if (H_nominal is None) != (G_nominal is None):
+            raise ValueError("give both H_nominal and G_nominal, or neither")
+        if H_nominal is None:
+            H0 = -P
+            G0 = P @ np.eye(N, m)
+        else:
+            H0, G0, why = self._check_data(H_nominal, G_nominal)
+            if why:
+                raise ValueError(f"nominal data invalid: {why}")
+        self._fill(H0, G0)
+
+        A = sp.csc_matrix(
+            (self._A_data.copy(), np.array(indices, dtype=np.int64), np.array(indptr, dtype=np.int64)),
+            shape=(n_box + n_svec, n_var),
+        )
+        # ½ xᵀ P_c x = ρ‖ΔK‖_F²; upper triangle (diagonal) only, as Clarabel expects.
+        if self._rho > 0.0:
+            Pc = sp.csc_matrix(sp.diags(np.r_[np.full(n_dk, 2.0 * self._rho), 0.0]))
+        else:
+            Pc = sp.csc_matrix((n_var, n_var))
+        q = np.zeros(n_var)
+        q[-1] = -1.0  # maximise τ ⇔ minimise −τ
+        cones = [clarabel.NonnegativeConeT(n_box), clarabel.PSDTriangleConeT(N)]
+        self._solver = clarabel.DefaultSolver(Pc, q, A, self._b.copy(), cones, clarabel_settings)
+        if not self._solver.is_data_update_allowed():
+            raise ValueError("Clarabel does not allow data updates with these settings")
+        self._zero_dk = np.zeros((m, N))
+        self._zero_dk.flags.writeable = False
+
+    @property
+    def n_state(self) -> int:
+        """N, the error-state dimension (columns of ΔK)."""
+        return self._N
+
+    @property
+    def n_inputs(self) -> int:
+        """m, the number of inputs (rows of ΔK)."""
+        return self._m
+
+    @staticmethod
+    def _make_settings(overrides: dict[str, Any] | None) -> Any:
+        s = clarabel.DefaultSettings()
+        s.verbose = False
+        s.presolve_enable = False
+        s.chordal_decomposition_enable = False
+        s.input_sparse_dropzeros = False
+        for key, value in (overrides or {}).items():
+            if key in _FORBIDDEN_SETTINGS and bool(value) != _FORBIDDEN_SETTINGS[key]:
+                raise ValueError(f"setting {key}={value!r} would forbid in-place data updates")
+            if key.startswith("_") or not hasattr(s, key):
+                raise ValueError(f"unknown Clarabel setting {key!r}")
+            try:
+                setattr(s, key, value)
+            except (TypeError, ValueError, AttributeError) as exc:
+                raise ValueError(f"bad value for Clarabel setting {key!r}: {value!r} ({exc})") from None
+        return s
+
+    def _check_data(self, H: Any, G: Any) -> tuple[np.ndarray, np.ndarray, str]:
+        """Return (H_sym, G, "") or (_, _, reason) if the data are unusable."""
+        N, m = self._N, self._m
+        try:
+            H = np.asarray(H, dtype=float)
+            G = np.asarray(G, dtype=float)
+        except (TypeError, ValueError):
+            return np.empty(0), np.empty(0), "H and G must be real arrays"
+        if H.shape != (N, N):
+            return H, G, f"H must have shape {(N, N)}, got {H.shape}"
+        if G.shape != (N, m):
+            return H, G, f"G must have shape {(N, m)}, got {G.shape}"
+        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(G))):
+            return H, G, "H and G must be finite"
+        h_scale = float(np.max(np.abs(H)))
+        if np.max(np.abs(H - H.T)) > 1e-9 * max(h_scale, 1.0):
+            return H, G, "H must be symmetric"
+        return 0.5 * (H + H.T), G, ""
+
+    def _fill(self, H: np.ndarray, G: np.ndarray) -> None:
+        """Write the G entries of A.data and the svec(−H) rows of b in place."""
+        self._A_data[self._g_pos] = self._g_coef * G.ravel()[self._g_src]
+        self._b[self._psd_rows] = -self._svec_scale * H.ravel()[self._svec_flat]
+
+    def solve(self, H: np.ndarray, G: np.ndarray) -> RawStage2Solution:
+        """Solve stage 2 for ``H : (N, N)`` symmetric and ``G : (N, m)``.
+
+        Maximises τ − ρ‖ΔK‖_F² s.t. H + GΔK + ΔKᵀGᵀ + τP ⪯ 0, |ΔK_ij| ≤ δ,
+        τ ≤ τ_max.  Never raises: unusable data give status "invalid_input",
+        solver trouble gives the mapped Clarabel status.  The result is NOT
+        verified; check λ_max(H + GΔK + ΔKᵀGᵀ + τP) ≤ 0 before trusting τ.
+        """
+        # Wall-clock measurement of this call only; no control decision uses it.
+        t0 = time.perf_counter()
+        Hs, Gc, why = self._check_data(H, G)
+        if why:
+            return RawStage2Solution("invalid_input", self._zero_dk, math.nan,
+                                     time.perf_counter() - t0, 0)
+        self._fill(Hs, Gc)
+        try:
+            self._solver.update(A=self._A_data, b=self._b)
+            sol = self._solver.solve()
+        except Exception:  # noqa: BLE001 - the Rust extension may raise anything; never propagate
+            return RawStage2Solution("solver_error", self._zero_dk, math.nan,
+                                     time.perf_counter() - t0, 0)
+        status = _STATUS_MAP.get(sol.status, "unknown")
+        iterations = int(sol.iterations)
+        if status in _SOLUTION_STATUSES:
+            x = np.asarray(sol.x, dtype=float)
+            delta_k = x[:-1].reshape(self._m, self._N).copy()
+            tau = float(x[-1])
+            if not (np.all(np.isfinite(delta_k)) and math.isfinite(tau)):
+                return RawStage2Solution("numerical_error", self._zero_dk, math.nan,
+                                         time.perf_counter() - t0, iterations)
+            delta_k.flags.writeable = False
+            return RawStage2Solution(status, delta_k, tau, time.perf_counter() - t0, iterations)
+        return RawStage2Solution(status, self._zero_dk, math.nan, time.perf_counter() - t0, iterations)

@@ -1,0 +1,116 @@
+"""The offline closed loop: kinematic aircraft + estimator + controller at dt, no transport in between."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from fcbridge.config import Config
+from fcbridge.control.metrics import final_abs_error, itae, overshoot_and_peak_time
+from fcbridge.controller import Controller
+from fcbridge.estimate import EstimatorConfig, FlightPathEstimator, measurement_from_velocity
+from fcbridge.plant import FixedWingKinematic
+from sim.aircraft import AircraftState, AttitudeCommand
+from sim.kinematic import KinematicAircraft, KinematicAircraftConfig
+
+__all__ = ["ClosedLoopRecord", "run_closed_loop", "aircraft_from_config", "response_metrics"]
+
+
+@dataclass(frozen=True, slots=True)
+class ClosedLoopRecord:
+    """Per-tick arrays of a run (N ticks): t : (N+1,), x, e, e_dot : (N+1, n), u : (N+1, m);
+    tau, dk_norm, solve_ms, tick_ms : (N,), certified, saturated, fallback : (N,) bool."""
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    e: np.ndarray
+    e_dot: np.ndarray
+    tau: np.ndarray
+    dk_norm: np.ndarray
+    certified: np.ndarray
+    saturated: np.ndarray
+    fallback: np.ndarray
+    solve_ms: np.ndarray
+    tick_ms: np.ndarray
+    hold_ticks: int
+    wall_s: float
+
+
+def aircraft_from_config(config: Config) -> KinematicAircraft:
+    s = config.scenario
+    return KinematicAircraft(KinematicAircraftConfig(
+        airspeed_m_s=s.airspeed_m_s, course0_rad=math.radians(s.course0_deg),
+        flight_path0_rad=math.radians(s.flight_path0_deg), roll0_rad=math.radians(s.roll0_deg),
+        load_factor0=s.load_factor0, disturbance_level=s.disturbance_level, seed=s.seed))
+
+
+def _measure(state: AircraftState):
+    return measurement_from_velocity(state.time_s, state.v_north_m_s, state.v_east_m_s, state.v_down_m_s,
+                                     state.roll_rad, state.load_factor)
+
+
+def run_closed_loop(config: Config, controller: Controller, *, estimator_config: EstimatorConfig | None = None,
+                    duration_s: float | None = None) -> ClosedLoopRecord:
+    """Fly the scenario: at each t_k measure → estimate → tick → hold u_{k+1} over [t_k, t_k + dt].
+
+    The controller sees exactly what the MAVLink daemon sees: χ, γ from the NED velocity, the measured
+    φ and n_z, through the same estimator. The error-rate record ė = −f(x, u) is the disturbance-free
+    part (the white disturbance sample itself has no meaningful rate metric).
+    """
+    sc = config.scenario
+    dt = sc.dt_s
+    n_ticks = int(round((sc.duration_s if duration_s is None else duration_s) / dt))
+    aircraft = aircraft_from_config(config)
+    model = FixedWingKinematic(airspeed_m_s=sc.airspeed_m_s)
+    est = FlightPathEstimator(model, estimator_config or EstimatorConfig())
+    state = aircraft.state()
+    controller.reset(np.array([state.roll_rad, state.load_factor]))
+    est.update(_measure(state))
+    ref = controller.reference
+    ts = np.zeros(n_ticks + 1)
+    xs = np.zeros((n_ticks + 1, 2))
+    us = np.zeros((n_ticks + 1, 2))
+    tau = np.full(n_ticks, -np.inf)
+    dkn = np.zeros(n_ticks)
+    cert = np.zeros(n_ticks, dtype=bool)
+    sat = np.zeros(n_ticks, dtype=bool)
+    fb = np.zeros(n_ticks, dtype=bool)
+    solve_ms = np.zeros(n_ticks)
+    tick_ms = np.zeros(n_ticks)
+    holds = 0
+    xs[0] = [state.course_rad, state.flight_path_rad]
+    us[0] = [state.roll_rad, state.load_factor]
+    estimate = est.update(_measure(state))
+    w0 = time.perf_counter()
+    for k in range(n_ticks):
+        tk = controller.tick(estimate.state, estimate.rate, dt)
+        holds += 0 if tk.ok else 1
+        tau[k], cert[k], sat[k] = tk.tau, tk.certified, tk.saturated
+        fb[k] = tk.source not in ("solver", "off", "fixed")
+        dkn[k] = float(np.linalg.norm(tk.delta_k))
+        solve_ms[k], tick_ms[k] = 1e3 * tk.solve_time_s, 1e3 * tk.tick_time_s
+        state = aircraft.step(AttitudeCommand(float(tk.u[0]), float(tk.u[1]), sc.airspeed_m_s), dt)
+        estimate = est.update(_measure(state))
+        ts[k + 1] = state.time_s
+        xs[k + 1] = [state.course_rad, state.flight_path_rad]
+        us[k + 1] = [state.roll_rad, state.load_factor]
+    wall = time.perf_counter() - w0
+    e = ref - xs
+    e[:, 0] = np.arctan2(np.sin(e[:, 0]), np.cos(e[:, 0]))
+    e_dot = -np.array([model.f(xs[i], us[i]) for i in range(n_ticks + 1)])
+    return ClosedLoopRecord(ts, xs, us, e, e_dot, tau, dkn, cert, sat, fb, solve_ms, tick_ms, holds, wall)
+
+
+def response_metrics(rec: ClosedLoopRecord) -> dict[str, dict[str, float]]:
+    """ITAE, max overshoot (%), peak time (s) and final |e| for e_χ, e_γ, ė_χ, ė_γ."""
+    out: dict[str, dict[str, float]] = {}
+    for i, name in enumerate(("chi", "gamma")):
+        for kind, sig in (("e", rec.e[:, i]), ("e_dot", rec.e_dot[:, i])):
+            os_pct, tp = overshoot_and_peak_time(rec.t, sig)
+            out[f"{kind}_{name}"] = {"itae": itae(rec.t, sig), "overshoot_pct": os_pct, "peak_time_s": tp,
+                                     "final_abs": final_abs_error(rec.t, sig)}
+    return out
