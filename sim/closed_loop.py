@@ -22,7 +22,7 @@ __all__ = ["ClosedLoopRecord", "run_closed_loop", "aircraft_from_config", "respo
 @dataclass(frozen=True, slots=True)
 class ClosedLoopRecord:
     """Per-tick arrays of a run (N ticks): t : (N+1,), x, e, e_dot : (N+1, n), u : (N+1, m);
-    tau, dk_norm, solve_ms, tick_ms : (N,), certified, saturated, fallback : (N,) bool."""
+    tau, dk_norm, solve_ms, tick_ms : (N,), delta_k : (N, m, 2n), certified, saturated, fallback : (N,) bool."""
 
     t: np.ndarray
     x: np.ndarray
@@ -30,6 +30,7 @@ class ClosedLoopRecord:
     e: np.ndarray
     e_dot: np.ndarray
     tau: np.ndarray
+    delta_k: np.ndarray
     dk_norm: np.ndarray
     certified: np.ndarray
     saturated: np.ndarray
@@ -69,13 +70,13 @@ def run_closed_loop(config: Config, controller: Controller, *, estimator_config:
     est = FlightPathEstimator(model, estimator_config or EstimatorConfig())
     state = aircraft.state()
     controller.reset(np.array([state.roll_rad, state.load_factor]))
-    est.update(_measure(state))
     ref = controller.reference
     ts = np.zeros(n_ticks + 1)
     xs = np.zeros((n_ticks + 1, 2))
     us = np.zeros((n_ticks + 1, 2))
     tau = np.full(n_ticks, -np.inf)
     dkn = np.zeros(n_ticks)
+    dks = np.zeros((n_ticks, 2, 4))
     cert = np.zeros(n_ticks, dtype=bool)
     sat = np.zeros(n_ticks, dtype=bool)
     fb = np.zeros(n_ticks, dtype=bool)
@@ -91,6 +92,7 @@ def run_closed_loop(config: Config, controller: Controller, *, estimator_config:
         holds += 0 if tk.ok else 1
         tau[k], cert[k], sat[k] = tk.tau, tk.certified, tk.saturated
         fb[k] = tk.source not in ("solver", "off", "fixed")
+        dks[k] = tk.delta_k
         dkn[k] = float(np.linalg.norm(tk.delta_k))
         solve_ms[k], tick_ms[k] = 1e3 * tk.solve_time_s, 1e3 * tk.tick_time_s
         state = aircraft.step(AttitudeCommand(float(tk.u[0]), float(tk.u[1]), sc.airspeed_m_s), dt)
@@ -102,7 +104,7 @@ def run_closed_loop(config: Config, controller: Controller, *, estimator_config:
     e = ref - xs
     e[:, 0] = np.arctan2(np.sin(e[:, 0]), np.cos(e[:, 0]))
     e_dot = -np.array([model.f(xs[i], us[i]) for i in range(n_ticks + 1)])
-    return ClosedLoopRecord(ts, xs, us, e, e_dot, tau, dkn, cert, sat, fb, solve_ms, tick_ms, holds, wall)
+    return ClosedLoopRecord(ts, xs, us, e, e_dot, tau, dks, dkn, cert, sat, fb, solve_ms, tick_ms, holds, wall)
 
 
 def response_metrics(rec: ClosedLoopRecord) -> dict[str, dict[str, float]]:

@@ -82,9 +82,10 @@ def pid_step(
         raise ValueError(f"dt_s must be finite and > 0, got {dt_s}")
     n = K.shape[1] // 2
     # u̇ = Kp ė + Ki e  (K ẽ with ẽ = (ė, e))
-    u_dot_raw = K[:, :n] @ e_dot + K[:, n:] @ e
-    if Kd is not None and e_ddot is not None:
-        u_dot_raw = u_dot_raw + Kd @ e_ddot
+    with np.errstate(over="ignore", invalid="ignore"):  # overflow is caught just below
+        u_dot_raw = K[:, :n] @ e_dot + K[:, n:] @ e
+        if Kd is not None and e_ddot is not None:
+            u_dot_raw = u_dot_raw + Kd @ e_ddot
     if not (np.all(np.isfinite(u_dot_raw)) and np.all(np.isfinite(u))):
         raise ValueError("non-finite PID input")
     u_dot = np.clip(u_dot_raw, limits.rate_min, limits.rate_max)

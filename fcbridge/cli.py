@@ -1,0 +1,171 @@
+"""The `fcbridge` command line: design, config, run; the only place that parses argv and sets exit codes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from fcbridge.config import ConfigError, config_to_toml, load_config
+
+__all__ = ["main"]
+
+EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=None, help="scenario TOML (default: the embedded paper scenario)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key by its dotted path, e.g. --set scenario.seed=7 (repeatable)")
+
+
+def _design_json(res, gains_path: str | None) -> dict:
+    from fcbridge.control.stage1 import Stage1Result  # noqa: F401  (type only)
+
+    ev = [] if res.eigenvalues is None else [[float(z.real), float(z.imag)] for z in res.eigenvalues]
+    doc = {
+        "mode": res.mode,
+        "method": res.method,
+        "status": res.status,
+        "K": None if res.K is None else res.K.tolist(),
+        "K_columns": "(Kp | Ki)",
+        "P": None if res.P is None else res.P.tolist(),
+        "certificate_ok": bool(res.certificate_ok),
+        "certificate_max_eig": res.certificate_max_eig,
+        "eigenvalues": ev,
+        "hinf_bound": res.hinf_bound,
+        "solve_time_s": res.solve_time_s,
+        "notes": list(res.notes),
+        "gains_file": gains_path,
+    }
+    if res.mode == "sound":
+        doc["alpha"] = res.alpha
+    else:
+        doc["lambda"] = res.lam
+        doc["negative_lambda_exists"] = bool(res.lam is not None and res.lam < -1e-6)
+        doc["zero_block_reason"] = next((n for n in res.notes if "identically zero" in n), None)
+    return doc
+
+
+def _cmd_design(args: argparse.Namespace) -> int:
+    from fcbridge.gains import GainSet, _gainset, design_from_config, plant_from_config, save_gains
+
+    config = load_config(args.config, args.set)
+    method = {"sound": "sound", "hinf": "hinf", "paper": "paper", "paper-hinf": "paper_hinf"}[args.mode]
+    res = design_from_config(config, method)
+    gains_path = None
+    if res.K is not None and args.gains_out:
+        plant = plant_from_config(config)
+        try:
+            # paper modes have P = ε_P I, which certifies nothing: the file gets a Lyapunov P for K
+            gs: GainSet = _gainset(res.K, res.P if res.mode == "sound" else None, plant, f"design:{res.method}")
+            if gs.certificate_ok:
+                save_gains(args.gains_out, gs, {"design": {"mode": res.mode, "method": res.method}})
+                gains_path = str(args.gains_out)
+        except ConfigError as exc:
+            logging.getLogger(__name__).warning("gains not written: %s", exc)
+    if args.json:
+        print(json.dumps(_design_json(res, gains_path), indent=2))
+    else:
+        np.set_printoptions(precision=4, suppress=True)
+        print(f"stage 1: {res.mode} {res.method}  status: {res.status}  ({res.solve_time_s:.2f} s)")
+        if res.K is not None:
+            n = res.K.shape[1] // 2
+            print("Kp =\n", res.K[:, :n], "\nKi =\n", res.K[:, n:], sep="")
+        if res.P is not None:
+            print("P =\n", res.P, sep="")
+        if res.mode == "sound":
+            print(f"certified decay rate α = {res.alpha:.6f}")
+        else:
+            print(f"λ = {res.lam}")
+        if res.hinf_bound is not None:
+            print(f"H∞ bound = {res.hinf_bound:.6f}")
+        print(f"independent certificate check: {'OK' if res.certificate_ok else 'FAILED'} "
+              f"(max eigenvalue {res.certificate_max_eig})")
+        if res.eigenvalues is not None:
+            print("eig J_K(trim):", ", ".join(f"{z.real:.4f}{z.imag:+.4f}j" for z in res.eigenvalues))
+        for note in res.notes:
+            print(" -", note)
+        print(f"gains written to {gains_path}" if gains_path else "no gains file written")
+    if res.K is None:
+        return EXIT_FAIL
+    return EXIT_OK if (res.certificate_ok or res.mode == "paper") else EXIT_FAIL
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    config = load_config(args.config, args.set)
+    print(config_to_toml(config), end="")
+    return EXIT_OK
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from fcbridge.run import run_scenario
+
+    config = load_config(args.config, args.set)
+    return run_scenario(config, args)
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="fcbridge", description="MAVLink flight-control bridge with a certified "
+                                 "MIMO PID and online optimal gain compensation")
+    ap.add_argument("-v", "--verbose", action="store_true", help="log at DEBUG level")
+    sub = ap.add_subparsers(dest="command")
+
+    run = sub.add_parser("run", help="run a scenario: simulated vehicle + controller daemon (the default command)")
+    _add_config_args(run)
+    run.add_argument("--sim", choices=("kinematic", "jsbsim"), default="kinematic", help="plant to simulate")
+    run.add_argument("--duration", type=float, default=None, help="simulated seconds (default: scenario.duration_s;"
+                     " 0 with --realtime runs until Ctrl-C)")
+    run.add_argument("--out", default=None, help="run folder (default runs/<timestamp>/)")
+    run.add_argument("--summary-json", default=None, help="also write summary.json here")
+    run.add_argument("--realtime", action="store_true", help="wall-clock pacing instead of lockstep")
+    run.add_argument("--gcs", default="udpout:127.0.0.1:14550", help="where the vehicle pushes ground-station traffic")
+    run.add_argument("--no-plot", action="store_true", help="skip the PNG")
+
+    design = sub.add_parser("design", help="stage-1 gain design at trim, with an independent certificate check")
+    _add_config_args(design)
+    design.add_argument("--mode", choices=("sound", "hinf", "paper", "paper-hinf"), default="sound")
+    design.add_argument("--json", action="store_true", help="print one JSON object")
+    design.add_argument("--gains-out", default="gains.json", help="gains file for the daemon ('' to skip)")
+
+    cfg = sub.add_parser("config", help="configuration tools")
+    cfg_sub = cfg.add_subparsers(dest="config_command")
+    show = cfg_sub.add_parser("show", help="print the effective configuration")
+    _add_config_args(show)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    commands = {"run", "design", "config", "daemon", "sim"}
+    if not any(a in commands for a in argv[:1]) and not any(a in ("-h", "--help") for a in argv[:1]):
+        argv = ["run"] + argv  # `fcbridge --sim kinematic` is `fcbridge run --sim kinematic`
+    ap = _build_parser()
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    try:
+        if args.command == "design":
+            return _cmd_design(args)
+        if args.command == "config":
+            if args.config_command != "show":
+                ap.error("config: expected 'show'")
+            return _cmd_config(args)
+        if args.command == "run":
+            return _cmd_run(args)
+    except ConfigError as exc:
+        print(f"fcbridge: ConfigError: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return 130
+    ap.print_help()
+    return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,31 @@
+"""State estimation for the controller: the flight-path EKF (x = (χ, γ), ẋ, disturbance d).
+
+The pure filter steps are reached as ``fcbridge.estimate.flight_path.predict`` / ``.update``;
+they are not re-exported here because those generic names would clash with future estimators.
+"""
+
+from fcbridge.estimate.flight_path import (
+    EstimatorConfig,
+    FlightPathEstimate,
+    FlightPathEstimator,
+    FlightPathMeasurement,
+    FlightPathModel,
+    InnovationResult,
+    UpdateStatus,
+    measurement_from_velocity,
+    measurement_problem,
+    wrap_angle,
+)
+
+__all__ = [
+    "EstimatorConfig",
+    "FlightPathEstimate",
+    "FlightPathEstimator",
+    "FlightPathMeasurement",
+    "FlightPathModel",
+    "InnovationResult",
+    "UpdateStatus",
+    "measurement_from_velocity",
+    "measurement_problem",
+    "wrap_angle",
+]

@@ -1,0 +1,114 @@
+"""Run summaries and per-tick records on disk: summary.json fields, the CSV record and the PNG."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fcbridge.control.metrics import final_abs_error, itae, overshoot_and_peak_time
+
+__all__ = ["summarise", "write_record_csv", "write_summary", "plot_record", "print_summary"]
+
+RECORD_COLUMNS = ("t_s", "course_rad", "flight_path_rad", "roll_cmd_rad", "load_factor_cmd", "e_chi_rad",
+                  "e_gamma_rad", "tau", "dk_norm", "certified", "saturated", "fallback", "solve_ms", "tick_ms")
+
+
+def _pct(a: np.ndarray, q: float) -> float:
+    return float(np.percentile(a, q)) if a.size else 0.0
+
+
+def summarise(rec: dict[str, np.ndarray], *, plant: str, mode: str, seed: int, wall_s: float,
+              dropped_packets: int = 0, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """summary.json content from a record with the RECORD_COLUMNS arrays (one row per tick)."""
+    t = rec["t_s"] - rec["t_s"][0] if rec["t_s"].size else rec["t_s"]
+    duration = float(t[-1]) if t.size else 0.0
+    out: dict[str, Any] = {"plant": plant, "mode": mode, "seed": seed, "duration_s": duration,
+                           "ticks": int(t.size), "wall_s": wall_s,
+                           "real_time_factor": duration / wall_s if wall_s > 0 else None}
+    for key in ("itae", "overshoot_pct", "peak_time_s", "final_abs_error_rad"):
+        out[key] = {}
+    for name, col in (("chi", "e_chi_rad"), ("gamma", "e_gamma_rad")):
+        e = rec[col]
+        if e.size < 2:
+            continue
+        os_pct, tp = overshoot_and_peak_time(t, e)
+        out["itae"][name] = itae(t, e)
+        out["overshoot_pct"][name] = os_pct
+        out["peak_time_s"][name] = tp
+        out["final_abs_error_rad"][name] = final_abs_error(t, e, 2.0)
+    solve = rec["solve_ms"][rec["solve_ms"] > 0]
+    out["certified_fraction"] = float(np.mean(rec["certified"])) if rec["certified"].size else 0.0
+    out["saturated_fraction"] = float(np.mean(rec["saturated"])) if rec["saturated"].size else 0.0
+    out["fallback_ticks"] = int(np.sum(rec["fallback"]))
+    out["solve_ms"] = {"p50": _pct(solve, 50), "p99": _pct(solve, 99)}
+    out["tick_ms"] = {"p50": _pct(rec["tick_ms"], 50), "p99": _pct(rec["tick_ms"], 99)}
+    out["dropped_packets"] = int(dropped_packets)
+    if extra:
+        out.update(extra)
+    return out
+
+
+def write_record_csv(path: Path, rec: dict[str, np.ndarray]) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(RECORD_COLUMNS)
+        n = rec["t_s"].size
+        for i in range(n):
+            w.writerow([repr(float(rec[c][i])) if rec[c].dtype.kind == "f" else int(rec[c][i]) for c in RECORD_COLUMNS])
+
+
+def write_summary(path: Path, summary: dict[str, Any]) -> None:
+    path.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+
+
+def plot_record(path: Path, rec: dict[str, np.ndarray], title: str) -> None:
+    """States, targets, τ and ‖ΔK‖ against time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = rec["t_s"]
+    fig, ax = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    ax[0].plot(t, np.degrees(rec["course_rad"]), label="χ")
+    ax[0].plot(t, np.degrees(rec["flight_path_rad"]), label="γ")
+    ax[0].set_ylabel("state (deg)")
+    ax[1].plot(t, np.degrees(rec["roll_cmd_rad"]), label="φ target (deg)")
+    ax[1].plot(t, 10 * rec["load_factor_cmd"], label="n_z target ×10")
+    ax[1].set_ylabel("targets")
+    ax[2].plot(t, np.where(np.isfinite(rec["tau"]), rec["tau"], np.nan), label="certified τ")
+    ax[2].set_ylabel("τ (1/s)")
+    ax[3].plot(t, rec["dk_norm"], label="‖ΔK‖_F")
+    ax[3].set_ylabel("‖ΔK‖_F")
+    ax[3].set_xlabel("t (s)")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def print_summary(summary: dict[str, Any]) -> str:
+    """A short human table of the summary."""
+    rows = [("plant / mode", f"{summary['plant']} / {summary['mode']}"),
+            ("simulated / wall", f"{summary['duration_s']:.2f} s / {summary['wall_s']:.2f} s"
+                                 f" (×{summary['real_time_factor'] or 0:.1f})"),
+            ("ticks", str(summary["ticks"]))]
+    for key, fmt in (("itae", "{:.3f}"), ("overshoot_pct", "{:.1f} %"), ("peak_time_s", "{:.2f} s"),
+                     ("final_abs_error_rad", "{:.4f} rad")):
+        v = summary[key]
+        if v:
+            rows.append((key, "χ " + fmt.format(v["chi"]) + "   γ " + fmt.format(v["gamma"])))
+    rows.append(("certified ticks", f"{100 * summary['certified_fraction']:.1f} %"))
+    rows.append(("fallback ticks", str(summary["fallback_ticks"])))
+    rows.append(("solve p50 / p99", f"{summary['solve_ms']['p50']:.3f} / {summary['solve_ms']['p99']:.3f} ms"))
+    rows.append(("tick p50 / p99", f"{summary['tick_ms']['p50']:.3f} / {summary['tick_ms']['p99']:.3f} ms"))
+    rows.append(("dropped packets", str(summary["dropped_packets"])))
+    w = max(len(r[0]) for r in rows)
+    return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)

@@ -1,0 +1,70 @@
+"""Run the offline closed loop for a scenario and write a run folder (summary.json, record.csv, PNG)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fcbridge.config import ConfigError, load_config
+from fcbridge.controller import build_controller
+from fcbridge.gains import plant_from_config, resolve_gains
+from fcbridge.summary import plot_record, print_summary, summarise, write_record_csv, write_summary
+from sim.closed_loop import run_closed_loop
+
+__all__ = ["record_arrays", "main"]
+
+
+def record_arrays(rec) -> dict[str, np.ndarray]:
+    """The closed-loop record in the RECORD_COLUMNS layout (one row per tick, state at the tick)."""
+    n = rec.tau.size
+    return {
+        "t_s": rec.t[:n], "course_rad": rec.x[:n, 0], "flight_path_rad": rec.x[:n, 1],
+        "roll_cmd_rad": rec.u[1:n + 1, 0], "load_factor_cmd": rec.u[1:n + 1, 1],
+        "e_chi_rad": rec.e[:n, 0], "e_gamma_rad": rec.e[:n, 1], "tau": rec.tau, "dk_norm": rec.dk_norm,
+        "certified": rec.certified, "saturated": rec.saturated, "fallback": rec.fallback,
+        "solve_ms": rec.solve_ms, "tick_ms": rec.tick_ms,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--summary-json", default=None)
+    ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--no-plot", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        config = load_config(args.config, args.set)
+        plant = plant_from_config(config)
+        gains = resolve_gains(config)
+    except ConfigError as exc:
+        print(f"ConfigError: {exc}", file=sys.stderr)
+        return 2
+    controller = build_controller(config, gains, plant)
+    t0 = time.perf_counter()
+    rec = run_closed_loop(config, controller, duration_s=args.duration)
+    wall = time.perf_counter() - t0
+    arrays = record_arrays(rec)
+    summary = summarise(arrays, plant="kinematic-offline", mode=f"{config.controller.gains}+"
+                        f"{config.controller.compensation}", seed=config.scenario.seed, wall_s=wall)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_summary(out / "summary.json", summary)
+    if args.summary_json:
+        write_summary(Path(args.summary_json), summary)
+    write_record_csv(out / "record.csv", arrays)
+    if not args.no_plot:
+        plot_record(out / "run.png", arrays, f"offline closed loop, seed {config.scenario.seed}")
+    print(print_summary(summary))
+    print(f"run folder: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

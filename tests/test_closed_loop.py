@@ -1,0 +1,53 @@
+"""Tests for sim.closed_loop on the paper scenario: convergence and verified compensation."""
+
+import numpy as np
+import pytest
+
+from fcbridge.config import Config, load_config
+from fcbridge.controller import build_controller
+from fcbridge.gains import plant_from_config, resolve_gains
+from sim.closed_loop import response_metrics, run_closed_loop
+
+
+def _run(overrides=(), comp=None, gains="design"):
+    cfg = load_config(None, list(overrides))
+    plant = plant_from_config(cfg)
+    g = resolve_gains(cfg, gains)
+    return run_closed_loop(cfg, build_controller(cfg, g, plant, comp))
+
+
+def test_paper_scenario_online_is_certified_and_converges():
+    rec = _run()
+    assert rec.certified.mean() >= 0.99
+    assert rec.hold_ticks == 0
+    m = response_metrics(rec)
+    assert m["e_chi"]["final_abs"] < 0.05 and m["e_gamma"]["final_abs"] < 0.05
+
+
+def test_same_seed_is_bit_reproducible_and_other_seed_differs():
+    a, b = _run(), _run()
+    np.testing.assert_array_equal(a.x, b.x)
+    c = _run(["scenario.seed=99"])
+    assert not np.array_equal(a.x, c.x)
+
+
+@pytest.mark.parametrize("overrides", [
+    ["scenario.course0_deg=-120", "scenario.flight_path0_deg=-20", "scenario.roll0_deg=-30"],
+    ["scenario.airspeed_m_s=18", "scenario.disturbance_level=1.0"],
+    ["scenario.course_ref_deg=170", "scenario.course0_deg=-170", "scenario.flight_path_ref_deg=5"],
+])
+def test_other_scenarios_converge_with_certified_gains(overrides):
+    cfg = load_config(None, overrides + ["scenario.duration_s=30"])
+    plant = plant_from_config(cfg)
+    rec = run_closed_loop(cfg, build_controller(cfg, resolve_gains(cfg), plant))
+    m = response_metrics(rec)
+    assert m["e_chi"]["final_abs"] < 0.05 and m["e_gamma"]["final_abs"] < 0.05
+    assert rec.certified.mean() >= 0.95
+    assert np.all(np.isfinite(rec.u))
+
+
+def test_online_compensation_beats_the_papers_k():
+    online = response_metrics(_run())
+    paper = response_metrics(_run(comp="off", gains="paper"))
+    for ch in ("e_chi", "e_gamma"):
+        assert online[ch]["itae"] < paper[ch]["itae"]

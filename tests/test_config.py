@@ -1,0 +1,56 @@
+"""Tests for fcbridge.config: the embedded default, validation errors and --set overrides."""
+
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from fcbridge.config import Config, ConfigError, config_from_dict, config_to_toml, load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_paper_toml_equals_the_embedded_default():
+    assert load_config(ROOT / "config" / "paper.toml") == Config()
+
+
+def test_effective_config_round_trips_through_toml():
+    c = load_config(None, ["scenario.seed=7", "compensation.backend=cvxpy", "limits.roll_max_deg=45"])
+    assert config_from_dict(tomllib.loads(config_to_toml(c))) == c
+    assert (c.scenario.seed, c.compensation.backend, c.limits.roll_max_deg) == (7, "cvxpy", 45.0)
+
+
+@pytest.mark.parametrize("override, fragment", [
+    ("scenario.dt_s=-5", "scenario.dt_s must be"),
+    ("scenario.seed=1.5", "scenario.seed must be an integer"),
+    ("scenario.seed=true", "scenario.seed must be an integer"),
+    ("design.k_max=nan", "design.k_max must be finite"),
+    ("design.k_max=inf", "design.k_max must be finite"),
+    ("compensation.backend=gurobi", "compensation.backend must be one of"),
+    ("scenario.bogus=1", "scenario.bogus is not a known key"),
+    ("nosuch.key=1", "[nosuch] is not a known section"),
+    ("limits.load_factor_max=0.5", "limits.load_factor_max must be"),
+    ("scenario.airspeed_m_s=\"fast\"", "scenario.airspeed_m_s must be a number"),
+    ("controller.gains=file", "controller.gains_file must be"),
+    ("seed=3", "--set key must be section.key"),
+    ("scenario.seed", "--set expects KEY=VALUE"),
+])
+def test_bad_values_give_clear_errors(override, fragment):
+    with pytest.raises(ConfigError) as err:
+        load_config(None, [override])
+    assert fragment in str(err.value)
+
+
+def test_bad_files_give_clear_errors(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[scenario\nseed = 1\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(bad)
+    bad.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(ConfigError):
+        load_config(bad)
+    bad.write_text("scenario = 3\n")
+    with pytest.raises(ConfigError, match="must be a table"):
+        load_config(bad)

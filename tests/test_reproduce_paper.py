@@ -1,0 +1,21 @@
+"""Smoke test of tools/reproduce_paper.py: it runs, writes its JSON and figures, and its checks hold."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_reproduce_paper_writes_results_and_figures(tmp_path):
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "reproduce_paper.py"), "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert set(doc["variants"]) == {"paper_K", "paper_K+paper_dK_fixed", "paper_K+online_dK", "sound_K",
+                                    "sound_K+online_dK", "decoupled_PID"}
+    assert doc["variants"]["sound_K+online_dK"]["certified_fraction"] >= 0.99
+    assert all(doc["checks"]["online_dK_better_than_paper_K"].values())
+    for png in ("timeseries.png", "eigenvalues.png"):
+        assert (tmp_path / png).stat().st_size > 10_000

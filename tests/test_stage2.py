@@ -1,0 +1,118 @@
+"""Tests for fcbridge.control.stage2: verification, fallback policy and the paper EVP2 facts."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fcbridge.control import stage1
+from fcbridge.control.certificate import certified_decay_rate, symmetric
+from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
+from fcbridge.control.stage2 import (CompensationPolicy, RawStage2Solution, make_stage2_solver, paper_evp2,
+                                     verified_rate)
+from fcbridge.plant import FixedWingKinematic
+
+PLANT = FixedWingKinematic()
+L1_0, L2_0 = closed_loop_blocks(*(f(*PLANT.trim()) for f in (PLANT.A, PLANT.B)))
+SOUND = stage1.design_sound(L1_0, L2_0)
+DELTA = 2.0
+
+
+def _state_data(x, u):
+    L1, L2 = closed_loop_blocks(PLANT.A(x, u), PLANT.B(x, u))
+    return closed_loop_jacobian(L1, L2, SOUND.K), L2
+
+
+POLICY = CompensationPolicy(make_stage2_solver("clarabel", SOUND.P, 2, DELTA, 1e-3), SOUND.P, DELTA)
+
+
+@settings(max_examples=60, deadline=None)
+@given(chi=st.floats(-3, 3), gamma=st.floats(-1.2, 1.2), phi=st.floats(-1.05, 1.05), nz=st.floats(0.0, 3.0))
+def test_every_accepted_delta_k_satisfies_its_lmi(chi, gamma, phi, nz):
+    J, L2 = _state_data(np.array([chi, gamma]), np.array([phi, nz]))
+    res = POLICY.step(J, L2)
+    if res.verified:
+        P = SOUND.P
+        Jd = J + L2 @ res.delta_k
+        M = Jd.T @ P + P @ Jd + res.tau * P
+        assert np.linalg.eigvalsh(symmetric(M))[-1] <= 1e-9 * max(1.0, np.abs(M).max())
+        assert res.tau >= 1e-3
+        assert np.all(np.abs(res.delta_k) <= DELTA * (1 + 1e-9))
+    else:
+        assert res.source == "zero_uncertified" and not np.any(res.delta_k)
+
+
+def test_backends_agree_on_tau():
+    rng = np.random.default_rng(5)
+    solvers = {b: make_stage2_solver(b, SOUND.P, 2, DELTA, 1e-3) for b in ("clarabel", "cvxpy", "rebuild")}
+    for _ in range(5):
+        J, L2 = _state_data(rng.uniform([-1, -0.8], [1, 0.8]), rng.uniform([-1, 0.5], [1, 2]))
+        H = J.T @ SOUND.P + SOUND.P @ J
+        G = SOUND.P @ L2
+        taus = [solvers[b].solve(H, G).tau for b in solvers]
+        assert max(taus) - min(taus) <= 1e-5 * max(1.0, abs(taus[0]))
+
+
+class _Scripted:
+    """A stage-2 backend returning scripted answers, to exercise the policy's fallbacks."""
+
+    def __init__(self, answers):
+        self.answers = list(answers)
+
+    def solve(self, H, G):
+        return self.answers.pop(0)
+
+
+def _raw(status, dk, tau=1.0):
+    return RawStage2Solution(status=status, delta_k=dk, tau=tau, solve_time_s=1e-4, iterations=5)
+
+
+def test_unverified_solution_falls_back_to_last_verified_then_zero():
+    J, L2 = _state_data(np.array([0.3, 0.2]), np.array([0.4, 1.2]))
+    H = J.T @ SOUND.P + SOUND.P @ J
+    lying_check = verified_rate(H, SOUND.P @ L2, SOUND.P,
+                                -np.diag([1.9, 1.9]) @ np.hstack([np.eye(2), np.eye(2)]), DELTA)
+    assert lying_check < 0
+    good = POLICY.step(J, L2)
+    assert good.verified and good.source == "solver"
+    lying = -np.diag([1.9, 1.9]) @ np.hstack([np.eye(2), np.eye(2)])  # in the box, destabilising: τ claim is a lie
+    pol = CompensationPolicy(_Scripted([_raw("solved", good.delta_k), _raw("solved", lying, tau=5.0),
+                                        _raw("numerical_error", np.zeros((2, 4)), math.nan),
+                                        _raw("solved", np.full((2, 4), np.nan))]), SOUND.P, DELTA)
+    assert pol.step(J, L2).source == "solver"
+    r = pol.step(J, L2)
+    assert r.source == "last_verified" and r.verified
+    np.testing.assert_allclose(r.delta_k, good.delta_k)
+    pol.reset()
+    r = pol.step(J, L2)
+    assert r.source in ("zero", "zero_uncertified") and not np.any(r.delta_k)
+    assert r.verified == (certified_decay_rate(J.T @ SOUND.P + SOUND.P @ J, SOUND.P) >= 1e-3)
+    r = pol.step(J, L2)
+    assert np.all(np.isfinite(r.delta_k))
+
+
+def test_out_of_box_solution_is_rejected():
+    J, L2 = _state_data(np.array([0.3, 0.2]), np.array([0.4, 1.2]))
+    H, G = J.T @ SOUND.P + SOUND.P @ J, SOUND.P @ L2
+    assert verified_rate(H, G, SOUND.P, np.full((2, 4), 2.5), DELTA) == float("-inf")
+
+
+def test_non_finite_state_data_gives_typed_invalid_result():
+    J, L2 = _state_data(np.array([0.3, 0.2]), np.array([0.4, 1.2]))
+    J = J.copy()
+    J[0, 0] = np.nan
+    r = POLICY.step(J, L2)
+    assert r.status == "invalid_input" and not r.verified and not np.any(r.delta_k)
+
+
+def test_paper_evp2_lower_bound_and_unbounded_minimiser_are_reported():
+    x, u = np.array([math.pi / 3, math.pi / 4]), np.array([math.pi / 3, 1.0])
+    L1, L2 = closed_loop_blocks(PLANT.A(x, u), PLANT.B(x, u))
+    K = np.hstack([1.0159 * np.eye(2), 2.0406 * np.eye(2)])
+    res = paper_evp2(L1, L2, L1_0, L2_0, K, eps_p=1.0, eps_q=0.5)
+    assert res.lam >= res.lower_bound - 1e-6
+    assert res.lower_bound == -0.5
+    assert res.argmin_unbounded
+    assert any("unbounded" in n for n in res.notes)
