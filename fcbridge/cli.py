@@ -126,6 +126,9 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("--realtime", action="store_true", help="wall-clock pacing instead of lockstep")
     run.add_argument("--gcs", default="udpout:127.0.0.1:14550", help="where the vehicle pushes ground-station traffic")
     run.add_argument("--no-plot", action="store_true", help="skip the PNG")
+    run.add_argument("--offline", action="store_true", help="offline closed loop (no MAVLink), for comparison")
+    run.add_argument("--companion-port", type=int, default=14560,
+                     help="vehicle's companion-link port on 127.0.0.1 (0 = any free port)")
 
     design = sub.add_parser("design", help="stage-1 gain design at trim, with an independent certificate check")
     _add_config_args(design)

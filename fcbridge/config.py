@@ -159,7 +159,7 @@ class CompensationConfig:
     """Stage 2: δ box, ρ regulariser, τ_min accepted, backend (clarabel direct, cvxpy DPP, rebuild)."""
 
     delta: float = 2.0
-    rho: float = 1e-3
+    rho: float = 1e-4
     tau_min: float = 1e-3
     backend: str = "clarabel"
 

@@ -1,0 +1,383 @@
+"""The controller daemon: MAVLink component 191 that estimates (χ, γ), runs the PID with online ΔK and
+sends roll / load-factor targets to the vehicle.
+
+Loop (one thread, the HEARTBEAT is sent from it so a hung controller stops heartbeating):
+receive telemetry → when a complete set (ATTITUDE, GLOBAL_POSITION_INT, SCALED_IMU) for one
+``time_boot_ms`` has arrived, update the estimator and tick the controller → send NAMED_VALUE_FLOAT
+``NZ_TGT`` and SET_ATTITUDE_TARGET stamped with that same ``time_boot_ms`` (which is what the
+vehicle's lockstep waits for). Before the vehicle is armed in GUIDED the integrator tracks the
+measured (φ, n_z) so the hand-over is bumpless; the scenario clock starts at engagement.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from fcbridge.config import Config
+from fcbridge.controller import Controller, build_controller
+from fcbridge.estimate import EstimatorConfig, FlightPathEstimator, measurement_from_velocity
+from fcbridge.gains import GainSet, _gainset, plant_from_config, resolve_gains
+from fcbridge.link.codec import (MavCodec, attitude_from_wire, attitude_target_to_wire, global_position_from_wire,
+                                 named_value_float_to_wire, NamedValueFloat, scaled_imu_from_wire, statustext_to_wire,
+                                 WireValueError, DropReason)
+from fcbridge.link.params import ParamDef, ParamTable, ParamType
+from fcbridge.link.tlog import TlogWriter
+from fcbridge.link.transport import UdpEndpoint
+
+__all__ = ["DaemonOptions", "ControllerDaemon", "DaemonError"]
+
+_log = logging.getLogger(__name__)
+
+COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+VEHICLE_COMPONENT = 1
+GUIDED = 15
+MODE_NAMES = {0: "sound", 1: "fixed_k", 2: "paper"}
+
+
+class DaemonError(RuntimeError):
+    """The daemon could not start (no vehicle heartbeat, bad link URL)."""
+
+
+@dataclass(frozen=True, slots=True)
+class DaemonOptions:
+    """Link and run options of the daemon (the control settings come from Config)."""
+
+    connect_url: str = "udpout:127.0.0.1:14560"
+    system_id: int = 1
+    heartbeat_wait_s: float = 10.0
+    link_timeout_s: float = 1.0
+    auto_engage: bool = False
+    duration_s: float = 0.0
+    tlog_path: str | None = None
+    telemetry_report_hz: float = 5.0
+
+
+def _param_defs(config: Config, gains: GainSet) -> list[ParamDef]:
+    K = gains.K
+    lim, comp = config.limits, config.compensation
+    defs = []
+    for kind, off in (("P", 0), ("I", 2)):
+        for i in range(2):
+            for j in range(2):
+                defs.append(ParamDef(f"FCB_K{kind}{i + 1}{j + 1}", ParamType.REAL32, float(np.float32(K[i, off + j])),
+                                     -50.0, 50.0, f"K{kind.lower()}[{i},{j}] (rows φ, n_z; columns χ, γ)"))
+    defs += [
+        ParamDef("FCB_MODE", ParamType.INT32, 0, 0, 2, "0 sound (K + online ΔK), 1 fixed K, 2 paper's printed K"),
+        ParamDef("FCB_KMAX", ParamType.REAL32, config.design.k_max, 0.5, 50.0, "stage-1 gain bound"),
+        ParamDef("FCB_DELTA", ParamType.REAL32, comp.delta, 0.01, 20.0, "stage-2 box |ΔK_ij| ≤ δ"),
+        ParamDef("FCB_RHO", ParamType.REAL32, comp.rho, 0.0, 10.0, "stage-2 regulariser"),
+        ParamDef("FCB_RATE_HZ", ParamType.REAL32, 1.0 / config.scenario.dt_s, 1.0, 500.0, "nominal control rate",
+                 "Hz"),
+        ParamDef("FCB_ROLL_MAX", ParamType.REAL32, lim.roll_max_deg, 5.0, 80.0, "roll target limit", "deg"),
+        ParamDef("FCB_NZ_MIN", ParamType.REAL32, lim.load_factor_min, -2.0, 0.99, "load-factor target minimum"),
+        ParamDef("FCB_NZ_MAX", ParamType.REAL32, lim.load_factor_max, 1.01, 8.0, "load-factor target maximum"),
+    ]
+    return defs
+
+
+class ControllerDaemon:
+    """Component 191. `run()` blocks until the duration is flown, the link is lost for good, or stop()."""
+
+    def __init__(self, config: Config, options: DaemonOptions, *, clock: Callable[[], float] = time.monotonic,
+                 wall_clock: Callable[[], float] = time.time) -> None:
+        self.config, self.options = config, options
+        self._clock, self._wall = clock, wall_clock
+        self.plant = plant_from_config(config)
+        self.gains = resolve_gains(config)
+        self.controller: Controller = build_controller(config, self.gains, self.plant)
+        # gain changes are certified as a whole matrix in _apply_params (a per-value validator cannot)
+        self.params = ParamTable(_param_defs(config, self.gains))
+        self.codec = MavCodec(options.system_id, COMPONENT_ID, wall_clock=wall_clock)
+        self.link = UdpEndpoint(options.connect_url)
+        self.tlog = TlogWriter(options.tlog_path, clock=wall_clock) if options.tlog_path else None
+        self.estimator = FlightPathEstimator(self.plant, EstimatorConfig())
+        self._stop = False
+        self._pending: dict[int, dict[str, object]] = {}
+        self._armed = self._guided = False
+        self._engaged_boot_ms: int | None = None
+        self._last_rx = -math.inf
+        self._last_hb = -math.inf
+        self._last_report = -math.inf
+        self._link_up = False
+        self._last_source = "solver"
+        self._requested = ""
+        self.record: dict[str, list] = {c: [] for c in ("t_s", "course_rad", "flight_path_rad", "roll_cmd_rad",
+                                                         "load_factor_cmd", "e_chi_rad", "e_gamma_rad", "tau",
+                                                         "dk_norm", "certified", "saturated", "fallback", "solve_ms",
+                                                         "tick_ms")}
+        self.dropped = 0
+        self.targets_sent = 0
+
+    # -- parameters ------------------------------------------------------------------------------
+    def _gain_matrix(self, values) -> np.ndarray:
+        return np.array([[values[f"FCB_KP{i}{j}"] for j in (1, 2)] + [values[f"FCB_KI{i}{j}"] for j in (1, 2)]
+                         for i in (1, 2)], dtype=float)
+
+    def _apply_params(self, changed_names: set[str]) -> None:
+        v = self.params.values()
+        if changed_names & {n for n in v if n.startswith("FCB_K") and n != "FCB_KMAX"}:
+            K = self._gain_matrix(v)
+            try:
+                gs = _gainset(K, None, self.plant, "ground station")
+            except Exception as exc:  # noqa: BLE001 - any failure means: keep the certified gains
+                gs = None
+                _log.warning("gain change rejected: %s", exc)
+            if gs is None or not gs.certificate_ok:
+                self._status(4, "FCB: gain change rejected: K not certified stable; keeping previous K")
+                for i in (1, 2):
+                    for j in (1, 2):
+                        self.params.set(f"FCB_KP{i}{j}".encode(), float(self.gains.K[i - 1, j - 1]))
+                        self.params.set(f"FCB_KI{i}{j}".encode(), float(self.gains.K[i - 1, 2 + j - 1]))
+                return
+            self.gains = gs
+            self.controller.set_gains(gs)
+            self._rebuild_controller()
+            self._status(6, f"FCB: new gains applied, certified alpha {gs.alpha:.3f}")
+        if changed_names & {"FCB_MODE", "FCB_DELTA", "FCB_RHO", "FCB_ROLL_MAX", "FCB_NZ_MIN", "FCB_NZ_MAX",
+                             "FCB_KMAX"}:
+            self._rebuild_controller(redesign="FCB_KMAX" in changed_names)
+
+    def _rebuild_controller(self, redesign: bool = False) -> None:
+        v = self.params.values()
+        cfg = self.config
+        cfg = cfg.replace(
+            limits=type(cfg.limits)(roll_max_deg=v["FCB_ROLL_MAX"], load_factor_min=v["FCB_NZ_MIN"],
+                                    load_factor_max=v["FCB_NZ_MAX"],
+                                    roll_rate_max_deg_s=cfg.limits.roll_rate_max_deg_s,
+                                    load_factor_rate_max_per_s=cfg.limits.load_factor_rate_max_per_s),
+            compensation=type(cfg.compensation)(delta=v["FCB_DELTA"], rho=v["FCB_RHO"],
+                                                tau_min=cfg.compensation.tau_min, backend=cfg.compensation.backend),
+            design=type(cfg.design)(**{**{f: getattr(cfg.design, f) for f in cfg.design.__slots__},
+                                       "k_max": v["FCB_KMAX"]}),
+        )
+        mode = MODE_NAMES.get(int(v["FCB_MODE"]), "sound")
+        try:
+            if redesign:
+                self.gains = resolve_gains(cfg, "design")
+            gains = resolve_gains(cfg, "paper") if mode == "paper" else self.gains
+            u = self.controller.command
+            self.controller = build_controller(cfg, gains, self.plant, "online" if mode == "sound" else "off")
+            if u is not None:
+                self.controller.reset(u)
+            self.config = cfg
+            self._status(6, f"FCB: controller mode {mode}, kmax {cfg.design.k_max:g}, delta {cfg.compensation.delta:g}")
+        except Exception as exc:  # noqa: BLE001 - keep flying the last certified controller
+            self._status(4, f"FCB: parameter change not applied: {exc}"[:50])
+
+    # -- I/O helpers -----------------------------------------------------------------------------
+    def _send(self, msg) -> None:
+        frame = self.codec.encode(msg)
+        self.link.send(frame)
+        if self.tlog:
+            self.tlog.write(frame)
+
+    def _status(self, severity: int, text: str) -> None:
+        _log.info("%s", text)
+        self._send(statustext_to_wire(severity, text[:50]))
+
+    def _heartbeat(self, now: float) -> None:
+        if now - self._last_hb >= 1.0:
+            self._last_hb = now
+            self._send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                         mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                         mavlink.MAV_STATE_ACTIVE, 3))
+
+    def stop(self) -> None:
+        self._stop = True
+
+    # -- message handling -----------------------------------------------------------------------
+    def _handle(self, msg, now: float) -> None:
+        name = msg.get_type()
+        src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if src_sys != self.options.system_id:
+            return
+        self._last_rx = now
+        if not self._link_up:
+            self._link_up = True
+            self._status(6, "FCB: link to vehicle up")
+        if name == "HEARTBEAT" and src_comp == VEHICLE_COMPONENT:
+            self._armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            self._guided = int(msg.custom_mode) == GUIDED
+        elif name == "COMMAND_ACK" and src_comp == VEHICLE_COMPONENT and msg.result == mavlink.MAV_RESULT_ACCEPTED:
+            # the ack precedes the vehicle's next telemetry on this link, so engagement is seen at a
+            # deterministic point of a lockstep run (a 1 Hz HEARTBEAT would not be)
+            if msg.command == mavlink.MAV_CMD_DO_SET_MODE and self._requested == "mode":
+                self._guided = True
+            elif msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and self._requested == "arm":
+                self._armed = True
+        elif name in ("ATTITUDE", "GLOBAL_POSITION_INT", "SCALED_IMU") and src_comp == VEHICLE_COMPONENT:
+            try:
+                decoded = {"ATTITUDE": attitude_from_wire, "GLOBAL_POSITION_INT": global_position_from_wire,
+                           "SCALED_IMU": scaled_imu_from_wire}[name](msg)
+            except (WireValueError, ValueError):
+                self.codec.count_drop(DropReason.INVALID_VALUE)
+                self.dropped += 1
+                return
+            slot = self._pending.setdefault(int(decoded.time_boot_ms), {})
+            slot[name] = decoded
+            if len(slot) == 3:
+                self._pending = {k: s for k, s in self._pending.items() if k > decoded.time_boot_ms}
+                self._tick(int(decoded.time_boot_ms), slot)
+            elif len(self._pending) > 16:
+                self._pending = dict(sorted(self._pending.items())[-8:])
+        elif name in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            if getattr(msg, "target_component", COMPONENT_ID) not in (COMPONENT_ID, 0):
+                return
+            if name == "PARAM_REQUEST_LIST":
+                res = self.params.request_list()
+            elif name == "PARAM_REQUEST_READ":
+                res = self.params.request_read(msg.param_id, int(msg.param_index))
+            else:
+                res = self.params.set(msg.param_id, float(msg.param_value))
+            for m in res.messages:
+                self._send(m)
+            for rj in res.rejected:
+                self._status(4, f"FCB: {rj.name} rejected: {rj.reason}")
+            if res.changed:
+                self._apply_params({c.name for c in res.changed})
+        elif name == "COMMAND_LONG" and msg.target_component == COMPONENT_ID:
+            self._send(mavlink.MAVLink_command_ack_message(msg.command, mavlink.MAV_RESULT_UNSUPPORTED, 0, 0,
+                                                           src_sys, src_comp))
+
+    def _tick(self, boot_ms: int, slot: dict) -> None:
+        if self._done():
+            return  # the scenario is flown: record exactly duration / dt ticks
+        att, pos, imu = slot["ATTITUDE"], slot["GLOBAL_POSITION_INT"], slot["SCALED_IMU"]
+        engaged = self._armed and self._guided
+        # time relative to the hand-over: dt = (t_k − t_{k−1}) must round identically in every run
+        t0_ms = self._engaged_boot_ms if (engaged and self._engaged_boot_ms is not None) else boot_ms
+        meas = measurement_from_velocity((boot_ms - t0_ms) / 1000.0, pos.v_north_m_s, pos.v_east_m_s,
+                                         pos.v_down_m_s, att.roll_rad, imu.load_factor)
+        est = self.estimator.update(meas) if self._engaged_boot_ms is not None and engaged else None
+        u_meas = np.array([att.roll_rad, imu.load_factor])
+        if not engaged:
+            # bumpless: track the measured input until the vehicle hands over
+            self.controller.reset(u_meas)
+            self._engaged_boot_ms = None
+            u, gamma = self.controller.command, pos.flight_path_rad
+            self._send_target(boot_ms, u, att, gamma)
+            return
+        if self._engaged_boot_ms is None:
+            # restart the estimator at the hand-over: its pre-arm history depends on wall-clock
+            # timing, and a lockstep run must be reproducible from its seed
+            try:
+                est = self.estimator.reset(meas)
+            except ValueError:
+                return
+            self._engaged_boot_ms = boot_ms
+            self.controller.reset(u_meas)
+            self._status(6, "FCB: engaged, controller running")
+        if est is None or not est.valid:
+            return  # stale estimate: send nothing, the vehicle's target timeout takes over
+        tk = self.controller.tick(est.state, est.rate, self.config.scenario.dt_s)
+        if tk.source != self._last_source and tk.source not in ("solver", "off", "fixed"):
+            self._status(4, f"FCB: fallback engaged ({tk.source}, {tk.status})"[:50])
+        self._last_source = tk.source
+        self._send_target(boot_ms, tk.u, att, pos.flight_path_rad)
+        r = self.record
+        t = (boot_ms - self._engaged_boot_ms) / 1000.0
+        for key, val in (("t_s", t), ("course_rad", est.state[0]), ("flight_path_rad", est.state[1]),
+                         ("roll_cmd_rad", tk.u[0]), ("load_factor_cmd", tk.u[1]),
+                         ("e_chi_rad", float(np.arctan2(np.sin(self.controller.reference[0] - pos.course_rad),
+                                                        np.cos(self.controller.reference[0] - pos.course_rad)))),
+                         ("e_gamma_rad", self.controller.reference[1] - pos.flight_path_rad), ("tau", tk.tau),
+                         ("dk_norm", float(np.linalg.norm(tk.delta_k))), ("certified", tk.certified),
+                         ("saturated", tk.saturated), ("fallback", tk.source not in ("solver", "off", "fixed")),
+                         ("solve_ms", 1e3 * tk.solve_time_s), ("tick_ms", 1e3 * tk.tick_time_s)):
+            r[key].append(val)
+        now = self._clock()
+        if now - self._last_report >= 1.0 / self.options.telemetry_report_hz:
+            self._last_report = now
+            for nm, val in (("TAU", tk.tau), ("DK_NORM", float(np.linalg.norm(tk.delta_k))),
+                            ("SOLVE_MS", 1e3 * tk.solve_time_s), ("KP11", float(self.controller.gains.K[0, 0]))):
+                if math.isfinite(val):
+                    self._send(named_value_float_to_wire(NamedValueFloat(boot_ms, nm, float(val))))
+
+    def _send_target(self, boot_ms: int, u: np.ndarray, att, gamma: float) -> None:
+        if not np.all(np.isfinite(u)):
+            return  # never put a non-finite target on the wire
+        try:
+            msg = attitude_target_to_wire(time_boot_ms=boot_ms, roll_rad=float(u[0]), pitch_rad=float(gamma),
+                                          yaw_rad=float(att.yaw_rad), load_factor=float(u[1]),
+                                          flight_path_rad=float(gamma), airspeed_m_s=self.plant.airspeed_m_s)
+        except ValueError:
+            return
+        self._send(named_value_float_to_wire(NamedValueFloat(boot_ms, "NZ_TGT", float(u[1]))))
+        self._send(msg)
+        self.targets_sent += 1
+
+    def _engage(self, now: float) -> None:
+        if not self.options.auto_engage or (self._armed and self._guided) or not self._link_up:
+            return
+        if now - getattr(self, "_last_engage", -math.inf) < 0.5:
+            return
+        self._last_engage = now
+        if not self._guided:
+            self._requested = "mode"
+            self._send(mavlink.MAVLink_command_long_message(self.options.system_id, VEHICLE_COMPONENT,
+                                                            mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                                            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED,
+                                                            0, 0, 0, 0, 0))
+        elif not self._armed:
+            self._requested = "arm"
+            self._send(mavlink.MAVLink_command_long_message(self.options.system_id, VEHICLE_COMPONENT,
+                                                            mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0,
+                                                            0, 0, 0))
+
+    # -- main loop -------------------------------------------------------------------------------
+    def run(self) -> int:
+        """Returns 0 on a completed run or stop(), 3 when no vehicle was heard."""
+        start = self._clock()
+        try:
+            while not self._stop:
+                now = self._clock()
+                self._heartbeat(now)
+                dg = self.link.recv(timeout_s=0.05)
+                while dg is not None:
+                    for msg in self.codec.decode(dg.data):
+                        if self.tlog:
+                            self.tlog.write(bytes(msg.get_msgbuf()))
+                        self._handle(msg, self._clock())
+                    dg = self.link.recv(timeout_s=0.0)
+                now = self._clock()
+                if not self._link_up and now - start > self.options.heartbeat_wait_s:
+                    _log.error("no MAVLink traffic from vehicle %s within %.1f s", self.options.connect_url,
+                               self.options.heartbeat_wait_s)
+                    return 3
+                if self._link_up and now - self._last_rx > self.options.link_timeout_s:
+                    self._link_up = False
+                    self._armed = self._guided = False
+                    _log.warning("link to vehicle lost (%.1f s without a message)", self.options.link_timeout_s)
+                    if self._engaged_boot_ms is not None and self.options.duration_s > 0:
+                        return 0 if self._done() else 4
+                self._engage(now)
+                if self._done():
+                    return 0
+            return 0
+        finally:
+            self.close()
+
+    def _done(self) -> bool:
+        d = self.options.duration_s
+        return d > 0 and len(self.record["t_s"]) >= int(round(d / self.config.scenario.dt_s))
+
+    def close(self) -> None:
+        try:
+            self._send(statustext_to_wire(4, "FCB: controller stopping"))
+        except OSError:
+            pass
+        if self.tlog:
+            self.tlog.close()
+        self.link.close()
+
+    def record_arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.array(v, dtype=float if k not in ("certified", "saturated", "fallback") else bool)
+                for k, v in self.record.items()}

@@ -1,0 +1,278 @@
+"""A pure MAVLink parameter table: definitions, current values, and the parameter-protocol handlers."""
+
+from __future__ import annotations
+
+import enum
+import math
+import re
+import struct
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Callable, Iterable, Mapping, Sequence
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+__all__ = [
+    "ParamType",
+    "ParamDef",
+    "Validator",
+    "ParamChange",
+    "ParamRejection",
+    "ParamResult",
+    "ParamTable",
+    "PARAM_NAME_MAX_LEN",
+]
+
+PARAM_NAME_MAX_LEN = 16
+_NAME_RE = re.compile(r"^[A-Za-z0-9_]{1,16}$")
+_INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
+_F32 = struct.Struct("<f")
+
+
+class ParamType(enum.IntEnum):
+    """The MAV_PARAM_TYPE values this table supports."""
+
+    INT32 = mavlink.MAV_PARAM_TYPE_INT32
+    REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+
+
+def _to_f32(x: float) -> float:
+    return float(_F32.unpack(_F32.pack(x))[0])
+
+
+@dataclass(frozen=True, slots=True)
+class ParamDef:
+    """One parameter: name (≤ 16 of [A-Za-z0-9_]), type, default, inclusive bounds, description."""
+
+    name: str
+    param_type: ParamType
+    default: float
+    min_value: float
+    max_value: float
+    description: str
+    units: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not _NAME_RE.match(self.name):
+            raise ValueError(f"parameter name must be 1..16 of [A-Za-z0-9_], got {self.name!r}")
+        if not isinstance(self.param_type, ParamType):
+            object.__setattr__(self, "param_type", ParamType(self.param_type))
+        for field in ("default", "min_value", "max_value"):
+            v = getattr(self, field)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ValueError(f"parameter {self.name}: {field} must be finite, got {v!r}")
+            if self.param_type is ParamType.INT32 and (v != int(v) or not _INT32_MIN <= v <= _INT32_MAX):
+                raise ValueError(f"parameter {self.name}: INT32 {field} must be an int32, got {v!r}")
+        if not self.min_value <= self.default <= self.max_value:
+            raise ValueError(
+                f"parameter {self.name}: need min <= default <= max, got {self.min_value}, {self.default}, {self.max_value}"
+            )
+
+    def coerce(self, value: float) -> tuple[float, bool]:
+        """The value this parameter would store for a finite request, and whether it was clamped."""
+        clamped = min(self.max_value, max(self.min_value, value))
+        if self.param_type is ParamType.INT32:
+            stored = float(int(round(clamped)))
+        else:
+            stored = _to_f32(clamped)
+        return stored, clamped != value
+
+
+# validator(candidate value, current values of every parameter) -> None if acceptable, else a reason
+Validator = Callable[[float, Mapping[str, float]], "str | None"]
+
+
+@dataclass(frozen=True, slots=True)
+class ParamChange:
+    """A parameter whose stored value changed (``clamped``: the request was outside [min, max])."""
+
+    name: str
+    old_value: float
+    new_value: float
+    clamped: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class ParamRejection:
+    """A refused request: unknown name, non-finite value, or a validator's reason."""
+
+    name: str
+    requested: float
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class ParamResult:
+    """What a handler produced: PARAM_VALUE messages to send, changes to apply, refusals to report."""
+
+    messages: tuple[mavlink.MAVLink_param_value_message, ...] = ()
+    changed: tuple[ParamChange, ...] = ()
+    rejected: tuple[ParamRejection, ...] = ()
+
+
+def _param_id_text(param_id: object) -> str | None:
+    if isinstance(param_id, (bytes, bytearray)):
+        try:
+            return bytes(param_id).rstrip(b"\x00").decode("ascii")
+        except UnicodeDecodeError:
+            return None
+    if isinstance(param_id, str):
+        return param_id.rstrip("\x00")
+    return None
+
+
+class ParamTable:
+    """Definitions in a fixed order (that order is ``param_index``) and their current values.
+
+    The table never touches a socket. Each handler returns the PARAM_VALUE messages to send and
+    the parameters that changed (so the owner can apply them). PARAM_SET is validated: non-finite
+    values and values an owner's validator calls unsafe are refused (the reply carries the current
+    value), others are clamped to [min, max], and the reply carries the value actually stored.
+    INT32 values travel as floats by C cast, as ArduPilot does (PARAM_ENCODE_C_CAST).
+    """
+
+    def __init__(
+        self,
+        definitions: Sequence[ParamDef],
+        *,
+        validators: Mapping[str, Validator] | None = None,
+        values: Mapping[str, float] | None = None,
+    ) -> None:
+        defs = tuple(definitions)
+        if not defs:
+            raise ValueError("a parameter table needs at least one definition")
+        if len(defs) > 65535:
+            raise ValueError("a parameter table holds at most 65535 parameters")
+        self._defs = defs
+        self._index = {d.name: i for i, d in enumerate(defs)}
+        if len(self._index) != len(defs):
+            raise ValueError("parameter names must be unique")
+        self._validators = dict(validators or {})
+        unknown = set(self._validators) - set(self._index)
+        if unknown:
+            raise ValueError(f"validators for unknown parameters: {sorted(unknown)}")
+        self._values = {d.name: d.coerce(d.default)[0] for d in defs}
+        for name, v in (values or {}).items():
+            d = self.definition(name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and d.min_value <= v <= d.max_value):
+                raise ValueError(f"parameter {name}: initial value must be finite in [{d.min_value}, {d.max_value}], got {v!r}")
+            self._values[name] = d.coerce(float(v))[0]
+        for name, check in self._validators.items():
+            reason = check(self._values[name], self.values())
+            if reason is not None:
+                raise ValueError(f"parameter {name}: initial value {self._values[name]} refused: {reason}")
+
+    # -- queries
+
+    @property
+    def definitions(self) -> tuple[ParamDef, ...]:
+        return self._defs
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(d.name for d in self._defs)
+
+    def __len__(self) -> int:
+        return len(self._defs)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._index
+
+    def definition(self, name: str) -> ParamDef:
+        try:
+            return self._defs[self._index[name]]
+        except KeyError:
+            raise KeyError(f"unknown parameter {name!r}") from None
+
+    def index(self, name: str) -> int:
+        return self._index[name]
+
+    def value(self, name: str) -> float:
+        return self._values[name]
+
+    def values(self) -> Mapping[str, float]:
+        """A read-only snapshot of every current value."""
+        return MappingProxyType(dict(self._values))
+
+    def param_value_message(self, name: str) -> mavlink.MAVLink_param_value_message:
+        i = self._index[name]
+        d = self._defs[i]
+        return mavlink.MAVLink_param_value_message(
+            d.name.encode("ascii"), float(self._values[name]), int(d.param_type), len(self._defs), i
+        )
+
+    # -- protocol handlers
+
+    def request_list(self) -> ParamResult:
+        """PARAM_REQUEST_LIST: every PARAM_VALUE, param_index 0..count−1, param_count = count."""
+        return ParamResult(messages=tuple(self.param_value_message(d.name) for d in self._defs))
+
+    def request_read(self, param_id: object, param_index: int) -> ParamResult:
+        """PARAM_REQUEST_READ: by index, or by name when param_index is −1; unknown → no reply."""
+        if param_index >= 0:
+            if param_index >= len(self._defs):
+                return ParamResult()
+            return ParamResult(messages=(self.param_value_message(self._defs[param_index].name),))
+        name = _param_id_text(param_id)
+        if name is None or name not in self._index:
+            return ParamResult()
+        return ParamResult(messages=(self.param_value_message(name),))
+
+    def set(self, param_id: object, value: float) -> ParamResult:
+        """PARAM_SET (also for local changes by the owner): validate, clamp, store, reply.
+
+        Unknown name: no change, no reply. Non-finite or refused by the validator: no change, the
+        reply carries the current value. Otherwise the reply carries the value actually stored.
+        """
+        name = _param_id_text(param_id)
+        try:
+            requested = float(value)
+        except (TypeError, ValueError):
+            requested = math.nan
+        if name is None or name not in self._index:
+            return ParamResult(rejected=(ParamRejection(str(name), requested, "unknown parameter"),))
+        d = self._defs[self._index[name]]
+        if not math.isfinite(requested):
+            return ParamResult(
+                messages=(self.param_value_message(name),),
+                rejected=(ParamRejection(name, requested, "non-finite value"),),
+            )
+        stored, clamped = d.coerce(requested)
+        check = self._validators.get(name)
+        if check is not None:
+            reason = check(stored, self.values())
+            if reason is not None:
+                return ParamResult(
+                    messages=(self.param_value_message(name),),
+                    rejected=(ParamRejection(name, requested, reason),),
+                )
+        old = self._values[name]
+        self._values[name] = stored
+        changed = (ParamChange(name, old, stored, clamped),) if stored != old else ()
+        return ParamResult(messages=(self.param_value_message(name),), changed=changed)
+
+    def handle(self, msg: mavlink.MAVLink_message) -> ParamResult | None:
+        """Dispatch a PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET; None for other messages.
+
+        Addressing (target_system / target_component) is the owner's business, not checked here.
+        """
+        kind = msg.get_type()
+        if kind == "PARAM_REQUEST_LIST":
+            return self.request_list()
+        if kind == "PARAM_REQUEST_READ":
+            return self.request_read(msg.param_id, int(msg.param_index))
+        if kind == "PARAM_SET":
+            return self.set(msg.param_id, msg.param_value)
+        return None
+
+    def apply_many(self, values: Iterable[tuple[str, float]]) -> ParamResult:
+        """Several local sets in order; the results concatenated."""
+        msgs: list[mavlink.MAVLink_param_value_message] = []
+        changed: list[ParamChange] = []
+        rejected: list[ParamRejection] = []
+        for name, v in values:
+            r = self.set(name, v)
+            msgs.extend(r.messages)
+            changed.extend(r.changed)
+            rejected.extend(r.rejected)
+        return ParamResult(tuple(msgs), tuple(changed), tuple(rejected))

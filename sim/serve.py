@@ -1,0 +1,56 @@
+"""The simulated vehicle as a process for `fcbridge run` / `fcbridge sim`: the scenario's aircraft behind
+sim.vehicle, announcing its bound ports on stdout as one `READY {json}` line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict
+
+from fcbridge.config import ConfigError, load_config
+from sim.closed_loop import aircraft_from_config
+from sim.vehicle import VehicleConfig, run_vehicle
+
+__all__ = ["main"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--plant", choices=("kinematic",), default="kinematic")
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--listen", default="udpin:127.0.0.1:14560")
+    ap.add_argument("--gcs", default="udpout:127.0.0.1:14550", help="ground-station URL or 'none'")
+    ap.add_argument("--realtime", action="store_true")
+    ap.add_argument("--duration", type=float, default=0.0)
+    ap.add_argument("--tlog", default=None)
+    ap.add_argument("--report-json", default=None)
+    args = ap.parse_args(argv)
+    try:
+        config = load_config(args.config, args.set)
+    except ConfigError as exc:
+        print(f"ConfigError: {exc}", file=sys.stderr)
+        return 2
+    vc = VehicleConfig(companion_url=args.listen, gcs_url=None if args.gcs == "none" else args.gcs,
+                       lockstep=not args.realtime, control_rate_hz=1.0 / config.scenario.dt_s,
+                       physics_rate_hz=1.0 / config.scenario.dt_s, duration_s=args.duration,
+                       roll_limit_deg=config.limits.roll_max_deg, load_factor_min=config.limits.load_factor_min,
+                       load_factor_max=config.limits.load_factor_max, tlog_path=args.tlog)
+
+    def ready(ports) -> None:
+        print("READY " + json.dumps(dict(ports)), flush=True)
+
+    report = run_vehicle(vc, aircraft_from_config(config), on_ready=ready)
+    if args.report_json:
+        doc = {"reason": report.reason, "sim_time_s": report.sim_time_s, "wall_time_s": report.wall_time_s,
+               "counters": {k: v for k, v in asdict(report.counters).items()},
+               "codec_dropped": {k: int(sum(c.dropped.values())) for k, c in report.codec.items()},
+               "tlog_frames": report.tlog_frames}
+        with open(args.report_json, "w", encoding="utf-8") as fh:
+            json.dump(doc, fh, indent=2, default=str)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,151 @@
+"""Tests for fcbridge.link.params: the parameter table and the parameter protocol handlers."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from fcbridge.link.codec import MavCodec
+from fcbridge.link.params import ParamDef, ParamTable, ParamType
+
+R, I = ParamType.REAL32, ParamType.INT32
+
+
+def pid(m) -> str:
+    v = m.param_id
+    return v.decode() if isinstance(v, bytes) else v
+
+
+def table(**kw) -> ParamTable:
+    defs = [
+        ParamDef("ROLL_LIMIT_DEG", R, 60.0, 5.0, 85.0, "roll limit", "deg"),
+        ParamDef("NZ_LIM_MIN", R, 0.0, -2.0, 1.0, "min n_z", "g"),
+        ParamDef("NZ_LIM_MAX", R, 3.0, 1.0, 9.0, "max n_z", "g"),
+        ParamDef("SR1_EXTRA1", I, 100, 0, 1000, "rate", "Hz"),
+    ]
+    return ParamTable(defs, **kw)
+
+
+def test_request_list_returns_every_param_with_count_and_index():
+    t = table()
+    r = t.request_list()
+    assert [m.param_index for m in r.messages] == [0, 1, 2, 3]
+    assert {m.param_count for m in r.messages} == {4}
+    assert [pid(m) for m in r.messages] == ["ROLL_LIMIT_DEG", "NZ_LIM_MIN", "NZ_LIM_MAX", "SR1_EXTRA1"]
+    assert r.messages[3].param_type == I and r.messages[0].param_type == R
+    assert r.changed == () and r.rejected == ()
+
+
+def test_request_read_by_index_and_by_name():
+    t = table()
+    assert pid(t.request_read(b"", 2).messages[0]) == "NZ_LIM_MAX"
+    m = t.request_read("ROLL_LIMIT_DEG", -1).messages[0]
+    assert m.param_index == 0 and m.param_value == 60.0
+    assert t.request_read(b"NOPE", -1).messages == ()
+    assert t.request_read(b"", 99).messages == ()
+
+
+def test_set_clamps_and_replies_the_stored_value():
+    t = table()
+    r = t.set("ROLL_LIMIT_DEG", 120.0)
+    assert r.messages[0].param_value == 85.0 and t.value("ROLL_LIMIT_DEG") == 85.0
+    assert r.changed[0].new_value == 85.0 and r.changed[0].clamped and r.changed[0].old_value == 60.0
+
+
+def test_set_real32_stores_the_float32_value():
+    t = table()
+    r = t.set("NZ_LIM_MAX", 2.1)
+    assert r.messages[0].param_value == t.value("NZ_LIM_MAX") != 2.1
+    assert t.value("NZ_LIM_MAX") == pytest.approx(2.1, abs=1e-6)
+
+
+def test_set_int32_rounds():
+    t = table()
+    t.set("SR1_EXTRA1", 49.6)
+    assert t.value("SR1_EXTRA1") == 50.0
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_set_non_finite_is_rejected_and_reply_carries_current_value(bad):
+    t = table()
+    r = t.set("NZ_LIM_MAX", bad)
+    assert r.changed == () and r.rejected[0].reason == "non-finite value"
+    assert r.messages[0].param_value == 3.0 and t.value("NZ_LIM_MAX") == 3.0
+
+
+def test_set_unknown_name_changes_nothing_and_replies_nothing():
+    t = table()
+    before = dict(t.values())
+    r = t.set("DOES_NOT_EXIST", 1.0)
+    assert r.messages == () and r.changed == () and r.rejected[0].reason == "unknown parameter"
+    assert dict(t.values()) == before
+    assert t.set(b"\xff\xfe", 1.0).messages == ()
+
+
+def test_validator_refuses_unsafe_in_range_value():
+    t = table(validators={"NZ_LIM_MIN": lambda v, cur: None if v < cur["NZ_LIM_MAX"] else "must be < NZ_LIM_MAX"})
+    t.set("NZ_LIM_MAX", 1.0)
+    r = t.set("NZ_LIM_MIN", 1.0)
+    assert r.rejected[0].reason == "must be < NZ_LIM_MAX" and t.value("NZ_LIM_MIN") == 0.0
+    assert r.messages[0].param_value == 0.0
+
+
+def test_unchanged_value_reports_no_change_but_still_replies():
+    t = table()
+    r = t.set("ROLL_LIMIT_DEG", 60.0)
+    assert r.changed == () and len(r.messages) == 1
+
+
+def test_handle_dispatches_wire_messages():
+    gcs = MavCodec(255, 190)
+    t = table()
+    rx = MavCodec(1, 1)
+    [m] = rx.decode(gcs.encode(gcs.mav.param_set_encode(1, 1, b"ROLL_LIMIT_DEG", 45.0, R)))
+    r = t.handle(m)
+    assert r is not None and t.value("ROLL_LIMIT_DEG") == 45.0
+    [m] = rx.decode(gcs.encode(gcs.mav.param_request_list_encode(1, 1)))
+    assert len(t.handle(m).messages) == 4
+    [m] = rx.decode(gcs.encode(gcs.mav.param_request_read_encode(1, 1, b"NZ_LIM_MIN", -1)))
+    assert pid(t.handle(m).messages[0]) == "NZ_LIM_MIN"
+    [m] = rx.decode(gcs.encode(gcs.mav.heartbeat_encode(6, 8, 0, 0, 4)))
+    assert t.handle(m) is None
+
+
+def test_param_value_messages_encode():
+    codec = MavCodec(1, 1)
+    for m in table().request_list().messages:
+        assert len(codec.encode(m)) > 12
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(name="THIS_NAME_IS_TOO_LONG"),
+        dict(name="bad name"),
+        dict(default=100.0),
+        dict(min_value=math.nan),
+        dict(param_type=I, default=1.5),
+    ],
+)
+def test_bad_definitions_are_refused(kwargs):
+    base = dict(name="OK", param_type=R, default=1.0, min_value=0.0, max_value=2.0, description="")
+    base.update(kwargs)
+    with pytest.raises(ValueError):
+        ParamDef(**base)
+
+
+def test_duplicate_names_and_bad_initial_values_are_refused():
+    d = ParamDef("A", R, 1.0, 0.0, 2.0, "")
+    with pytest.raises(ValueError):
+        ParamTable([d, d])
+    with pytest.raises(ValueError):
+        ParamTable([d], values={"A": 5.0})
+    with pytest.raises(ValueError):
+        ParamTable([d], validators={"B": lambda v, cur: None})
+    assert ParamTable([d], values={"A": 1.5}).value("A") == 1.5
+
+
+def test_sixteen_character_name_is_allowed():
+    t = ParamTable([ParamDef("ABCDEFGHIJKLMNOP", R, 1.0, 0.0, 2.0, "")])
+    assert t.request_read("ABCDEFGHIJKLMNOP", -1).messages[0].param_index == 0
