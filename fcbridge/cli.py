@@ -110,6 +110,61 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return run_scenario(config, args)
 
 
+def _cmd_daemon(args: argparse.Namespace) -> int:
+    import signal
+
+    from fcbridge.daemon import ControllerDaemon, DaemonOptions
+
+    holder: list = []
+    stop_early: list[bool] = []
+
+    def on_signal(*_: object) -> None:
+        # a signal during start-up (imports, stage-1 design) must still end the process cleanly
+        stop_early.append(True)
+        if holder:
+            holder[0].stop()
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, on_signal)
+    config = load_config(args.config, args.set)
+    try:
+        opts = DaemonOptions(connect_url=args.connect, auto_engage=args.engage, duration_s=args.duration,
+                             tlog_path=args.tlog, heartbeat_wait_s=args.heartbeat_wait)
+        daemon = ControllerDaemon(config, opts)
+    except (OSError, ValueError) as exc:
+        print(f"fcbridge daemon: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    holder.append(daemon)
+    if stop_early:
+        daemon.close()
+        return EXIT_OK
+    rc = daemon.run()
+    if rc == 3:
+        print(f"fcbridge daemon: no MAVLink traffic from the vehicle at {args.connect} within "
+              f"{args.heartbeat_wait:g} s (is it running, and is the URL right?)", file=sys.stderr)
+    return EXIT_OK if rc == 0 else EXIT_FAIL
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    import subprocess
+
+    # the simulator lives in its own package and process: fcbridge never imports sim
+    cmd = [sys.executable, "-m", "sim.serve", "--plant", args.plant, "--listen", args.listen, "--gcs", args.gcs,
+           "--duration", str(args.duration)]
+    if args.config:
+        cmd += ["--config", args.config]
+    for s in args.set:
+        cmd += ["--set", s]
+    if args.realtime:
+        cmd.append("--realtime")
+    if args.tlog:
+        cmd += ["--tlog", args.tlog]
+    try:
+        return subprocess.call(cmd)
+    except KeyboardInterrupt:
+        return 130
+
+
 def _build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="fcbridge", description="MAVLink flight-control bridge with a certified "
                                  "MIMO PID and online optimal gain compensation")
@@ -130,6 +185,23 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("--companion-port", type=int, default=14560,
                      help="vehicle's companion-link port on 127.0.0.1 (0 = any free port)")
 
+    dmn = sub.add_parser("daemon", help="run only the controller daemon against a vehicle (real or simulated)")
+    _add_config_args(dmn)
+    dmn.add_argument("--connect", default="udpout:127.0.0.1:14560", help="vehicle companion link URL")
+    dmn.add_argument("--engage", action="store_true", help="set GUIDED and arm the vehicle once the link is up")
+    dmn.add_argument("--duration", type=float, default=0.0, help="stop after this many engaged seconds (0 = never)")
+    dmn.add_argument("--tlog", default=None, help="write a tlog of the daemon's link here")
+    dmn.add_argument("--heartbeat-wait", type=float, default=10.0, help="seconds to wait for the vehicle")
+
+    sm = sub.add_parser("sim", help="run only the simulated vehicle")
+    _add_config_args(sm)
+    sm.add_argument("--plant", choices=("kinematic",), default="kinematic")
+    sm.add_argument("--listen", default="udpin:127.0.0.1:14560", help="companion link URL")
+    sm.add_argument("--gcs", default="udpout:127.0.0.1:14550", help="ground-station link URL or 'none'")
+    sm.add_argument("--realtime", action="store_true", help="wall clock (default: lockstep on the daemon's targets)")
+    sm.add_argument("--duration", type=float, default=0.0, help="simulated seconds, 0 = until stopped")
+    sm.add_argument("--tlog", default=None)
+
     design = sub.add_parser("design", help="stage-1 gain design at trim, with an independent certificate check")
     _add_config_args(design)
     design.add_argument("--mode", choices=("sound", "hinf", "paper", "paper-hinf"), default="sound")
@@ -146,8 +218,11 @@ def _build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     commands = {"run", "design", "config", "daemon", "sim"}
-    if not any(a in commands for a in argv[:1]) and not any(a in ("-h", "--help") for a in argv[:1]):
-        argv = ["run"] + argv  # `fcbridge --sim kinematic` is `fcbridge run --sim kinematic`
+    first = next((a for a in argv if not a.startswith("-")), None)
+    if first not in commands and not any(a in ("-h", "--help") for a in argv[:1]):
+        # `fcbridge --sim kinematic` is `fcbridge run --sim kinematic`; global flags stay in front
+        lead = [a for a in argv if a in ("-v", "--verbose")]
+        argv = lead + ["run"] + [a for a in argv if a not in ("-v", "--verbose")]
     ap = _build_parser()
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
@@ -161,6 +236,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_config(args)
         if args.command == "run":
             return _cmd_run(args)
+        if args.command == "daemon":
+            return _cmd_daemon(args)
+        if args.command == "sim":
+            return _cmd_sim(args)
     except ConfigError as exc:
         print(f"fcbridge: ConfigError: {exc}", file=sys.stderr)
         return EXIT_USAGE

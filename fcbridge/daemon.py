@@ -109,6 +109,7 @@ class ControllerDaemon:
         self._link_up = False
         self._last_source = "solver"
         self._requested = ""
+        self._last_tick_ms: int | None = None
         self.record: dict[str, list] = {c: [] for c in ("t_s", "course_rad", "flight_path_rad", "roll_cmd_rad",
                                                          "load_factor_cmd", "e_chi_rad", "e_gamma_rad", "tau",
                                                          "dk_norm", "certified", "saturated", "fallback", "solve_ms",
@@ -198,6 +199,11 @@ class ControllerDaemon:
         name = msg.get_type()
         src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
         if src_sys != self.options.system_id:
+            # a ground station (its own system id) reaches us through the vehicle's routing: only
+            # requests addressed to this system are served
+            if name in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "COMMAND_LONG") and \
+                    getattr(msg, "target_system", -1) in (self.options.system_id, 0):
+                self._handle_request(msg, name, src_sys, src_comp)
             return
         self._last_rx = now
         if not self._link_up:
@@ -228,24 +234,30 @@ class ControllerDaemon:
                 self._tick(int(decoded.time_boot_ms), slot)
             elif len(self._pending) > 16:
                 self._pending = dict(sorted(self._pending.items())[-8:])
-        elif name in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
-            if getattr(msg, "target_component", COMPONENT_ID) not in (COMPONENT_ID, 0):
-                return
-            if name == "PARAM_REQUEST_LIST":
-                res = self.params.request_list()
-            elif name == "PARAM_REQUEST_READ":
-                res = self.params.request_read(msg.param_id, int(msg.param_index))
-            else:
-                res = self.params.set(msg.param_id, float(msg.param_value))
-            for m in res.messages:
-                self._send(m)
-            for rj in res.rejected:
-                self._status(4, f"FCB: {rj.name} rejected: {rj.reason}")
-            if res.changed:
-                self._apply_params({c.name for c in res.changed})
-        elif name == "COMMAND_LONG" and msg.target_component == COMPONENT_ID:
-            self._send(mavlink.MAVLink_command_ack_message(msg.command, mavlink.MAV_RESULT_UNSUPPORTED, 0, 0,
-                                                           src_sys, src_comp))
+        elif name in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "COMMAND_LONG"):
+            self._handle_request(msg, name, src_sys, src_comp)
+
+    def _handle_request(self, msg, name: str, src_sys: int, src_comp: int) -> None:
+        """Parameter protocol and commands addressed to component 191 (or broadcast, for params)."""
+        if name == "COMMAND_LONG":
+            if msg.target_component == COMPONENT_ID:
+                self._send(mavlink.MAVLink_command_ack_message(msg.command, mavlink.MAV_RESULT_UNSUPPORTED, 0, 0,
+                                                               src_sys, src_comp))
+            return
+        if getattr(msg, "target_component", COMPONENT_ID) not in (COMPONENT_ID, 0):
+            return
+        if name == "PARAM_REQUEST_LIST":
+            res = self.params.request_list()
+        elif name == "PARAM_REQUEST_READ":
+            res = self.params.request_read(msg.param_id, int(msg.param_index))
+        else:
+            res = self.params.set(msg.param_id, float(msg.param_value))
+        for m in res.messages:
+            self._send(m)
+        for rj in res.rejected:
+            self._status(4, f"FCB: {rj.name} rejected: {rj.reason}")
+        if res.changed:
+            self._apply_params({c.name for c in res.changed})
 
     def _tick(self, boot_ms: int, slot: dict) -> None:
         if self._done():
@@ -277,7 +289,11 @@ class ControllerDaemon:
             self._status(6, "FCB: engaged, controller running")
         if est is None or not est.valid:
             return  # stale estimate: send nothing, the vehicle's target timeout takes over
-        tk = self.controller.tick(est.state, est.rate, self.config.scenario.dt_s)
+        dt = self.config.scenario.dt_s
+        if self._last_tick_ms is not None and 0.5 * dt <= (boot_ms - self._last_tick_ms) / 1000.0 <= 2.0 * dt:
+            dt = (boot_ms - self._last_tick_ms) / 1000.0  # real time: the period actually elapsed
+        self._last_tick_ms = boot_ms
+        tk = self.controller.tick(est.state, est.rate, dt)
         if tk.source != self._last_source and tk.source not in ("solver", "off", "fixed"):
             self._status(4, f"FCB: fallback engaged ({tk.source}, {tk.status})"[:50])
         self._last_source = tk.source
@@ -370,6 +386,9 @@ class ControllerDaemon:
         return d > 0 and len(self.record["t_s"]) >= int(round(d / self.config.scenario.dt_s))
 
     def close(self) -> None:
+        dropped = dict(self.codec.counters().dropped)
+        _log.info("daemon stopping: %d targets sent, dropped input %s", self.targets_sent,
+                  {k: v for k, v in dropped.items() if v})
         try:
             self._send(statustext_to_wire(4, "FCB: controller stopping"))
         except OSError:

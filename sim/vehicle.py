@@ -212,6 +212,8 @@ class VehicleConfig:
         GLOBAL_POSITION_INT and SCALED_IMU at the control rate, the rest as the GCS defaults.
     initial_mode: the ArduPlane mode at boot (MANUAL).
     statustext_interval_s: 1.0, minimum spacing of repeated warnings of one kind.
+    gcs_named_value_max_hz: 10, per-name cap on the daemon's NAMED_VALUE_FLOAT forwarded to the
+        GCS (0 = no cap); HEARTBEAT, PARAM_VALUE, STATUSTEXT, COMMAND_ACK are never capped.
     tlog_path: write a tlog of everything sent and received; None = no log.
     noise: NoiseConfig, seeded telemetry noise (off by default).
     signing: optional MAVLink 2 signing on both links.
@@ -239,6 +241,7 @@ class VehicleConfig:
     companion_rates: StreamRates | None = None
     initial_mode: PlaneMode = PlaneMode.MANUAL
     statustext_interval_s: float = 1.0
+    gcs_named_value_max_hz: float = 10.0
     tlog_path: str | None = None
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     signing: SigningConfig | None = None
@@ -264,6 +267,7 @@ class VehicleConfig:
         ratio = self.physics_rate_hz / self.control_rate_hz
         _need(abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1, "physics_rate_hz", "an integer multiple of control_rate_hz", self.physics_rate_hz)
         _need(_finite(self.duration_s) and self.duration_s >= 0.0, "duration_s", "finite and >= 0", self.duration_s)
+        _need(_finite(self.gcs_named_value_max_hz) and self.gcs_named_value_max_hz >= 0.0, "gcs_named_value_max_hz", "finite and >= 0", self.gcs_named_value_max_hz)
         _need(_finite(self.target_timeout_s) and 0.05 <= self.target_timeout_s <= 10.0, "target_timeout_s", "in [0.05, 10]", self.target_timeout_s)
         _need(_finite(self.companion_timeout_s) and 0.1 <= self.companion_timeout_s <= 60.0, "companion_timeout_s", "in [0.1, 60]", self.companion_timeout_s)
         _need(_finite(self.lockstep_timeout_s) and self.lockstep_timeout_s <= 60.0, "lockstep_timeout_s", "<= 60", self.lockstep_timeout_s)
@@ -341,6 +345,7 @@ class VehicleCounters:
     commands_unsupported: int = 0
     forwarded_to_companion: int = 0
     forwarded_to_gcs: int = 0
+    forward_rate_limited: int = 0
     target_timeouts: int = 0
     companion_link_losses: int = 0
     physics_steps: int = 0
@@ -502,6 +507,7 @@ class VehicleCore:
         self._companion_rx_wall: float | None = None
         self._companion_lost = False
         self._last_text: dict[str, float] = {}
+        self._nvf_forwarded: dict[tuple[int, str], float] = {}
         self._lockstep_active = False
         self._lockstep_suspended = False  # timed out while engaged: real time until re-engaged
         self._awaiting_ms: int | None = None
@@ -698,14 +704,19 @@ class VehicleCore:
     def _system_time_msg(self, ms: int) -> MAVLinkMessage:
         return _MSG.MAVLink_system_time_message(int(self._unix() * 1e6), ms & 0xFFFFFFFF)
 
-    def _attitude_target_msg(self, ms: int) -> MAVLinkMessage:
+    def _attitude_target_msg(self) -> MAVLinkMessage | None:
+        """The echo of the held target: only once a target was accepted in this GUIDED engagement.
+
+        It carries the command actually applied (clipped, or the per-axis fallback) and the
+        time_boot_ms of the last accepted target.
+        """
+        if not self.engaged or self._tgt_time_ms is None:
+            return None
         cmd = self._command(self._boot_s)
         _, pitch, yaw = self._tgt_attitude
-        t = self._tgt_time_ms if (self.engaged and self._tgt_time_ms is not None) else ms
         return attitude_target_report_to_wire(
-            time_boot_ms=t, roll_rad=cmd.roll_rad, pitch_rad=pitch if self._tgt_time_ms is not None else self._sample.pitch_rad,
-            yaw_rad=yaw if self._tgt_time_ms is not None else self._sample.yaw_rad, load_factor=cmd.load_factor,
-            flight_path_rad=self._reported_gamma, airspeed_m_s=self._cruise_m_s,
+            time_boot_ms=self._tgt_time_ms, roll_rad=cmd.roll_rad, pitch_rad=pitch, yaw_rad=yaw,
+            load_factor=cmd.load_factor, flight_path_rad=self._reported_gamma, airspeed_m_s=self._cruise_m_s,
         )
 
     def _home_msg(self) -> MAVLinkMessage:
@@ -742,7 +753,7 @@ class VehicleCore:
         if msg_id == _ID_VFR_HUD:
             return self._hud_msg()
         if msg_id == _ID_ATTITUDE_TARGET:
-            return self._attitude_target_msg(ms)
+            return self._attitude_target_msg()
         if msg_id == _ID_HOME_POSITION:
             return self._home_msg()
         if msg_id == _ID_AUTOPILOT_VERSION:
@@ -935,6 +946,23 @@ class VehicleCore:
         self._out.append(Outgoing(link, bytes(msg.get_msgbuf())))
         self._n["forwarded_to_companion" if link is Link.COMPANION else "forwarded_to_gcs"] += 1
 
+    def _forward_allowed(self, msg: MAVLinkMessage) -> bool:
+        """NAMED_VALUE_FLOAT reaches the GCS at most gcs_named_value_max_hz per (component, name).
+
+        The daemon may publish values at the control rate (NZ_TGT with every target); a ground
+        station link should not carry the control stream.
+        """
+        max_hz = self._cfg.gcs_named_value_max_hz
+        if msg.get_type() != "NAMED_VALUE_FLOAT" or max_hz <= 0.0:
+            return True
+        key = (msg.get_srcComponent(), str(msg.name))
+        last = self._nvf_forwarded.get(key)
+        if last is not None and self._wall_s - last < 1.0 / max_hz - 1e-9:
+            self._n["forward_rate_limited"] += 1
+            return False
+        self._nvf_forwarded[key] = self._wall_s
+        return True
+
     def _route(self, link: Link, msg: MAVLinkMessage) -> None:
         cfg = self._cfg
         target = message_target(msg)
@@ -946,8 +974,9 @@ class VehicleCore:
                 self._forward(Link.COMPANION, msg)
                 forwarded = True
         elif msg.get_type() in _FORWARD_TO_GCS:
-            self._forward(Link.GCS, msg)
             forwarded = True
+            if self._forward_allowed(msg):
+                self._forward(Link.GCS, msg)
         for_me = target is None or (target.system_id in (0, cfg.system_id) and target.component_id in (0, cfg.component_id))
         if not for_me:
             if not forwarded:

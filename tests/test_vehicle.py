@@ -128,6 +128,40 @@ def test_core_target_accepted_clipped_and_exact_nz_preferred():
     assert h.core.current_command().load_factor == pytest.approx(1.4, abs=1e-5)
 
 
+def test_core_attitude_target_echo_only_for_accepted_targets():
+    h = Harness(gcs_rates=StreamRates(extra3_hz=10))
+
+    def echoes() -> list[Any]:
+        out = []
+        for _ in range(200):
+            out += [m for _, m in h.service() if m.get_type() == "ATTITUDE_TARGET"]
+            h.wall_s += 0.001
+        return out
+
+    assert echoes() == []
+    h.engage()
+    assert echoes() == []  # engaged, but nothing accepted yet
+    h.boot_s = 0.2
+    h.send(Link.COMPANION, h.target(200, 0.3, 1.1))
+    got = echoes()
+    assert got and {m.time_boot_ms for m in got} == {200}
+    assert math.atan2(2 * got[0].q[0] * got[0].q[1], 1 - 2 * got[0].q[1] ** 2) == pytest.approx(0.3, abs=1e-6)
+    h.command(Link.GCS, 176, 1, 5)  # FBWA: no held target any more
+    assert echoes() == []
+
+
+def test_core_named_values_to_gcs_are_rate_limited_per_name():
+    h = Harness(gcs_named_value_max_hz=10.0)
+    fwd = 0
+    for i in range(100):  # 100 Hz for 1 s
+        h.wall_s += 0.01
+        out = h.send(Link.COMPANION, named_value_float_to_wire(NamedValueFloat(i * 10, "NZ_TGT", 1.0)))
+        fwd += types(out, Link.GCS).count("NAMED_VALUE_FLOAT")
+        out = h.send(Link.COMPANION, h.daemon.mav.statustext_encode(6, b"tick"))
+        assert types(out, Link.GCS) == ["STATUSTEXT"]  # never capped
+    assert 9 <= fwd <= 11 and h.core.counters().forward_rate_limited == 100 - fwd
+
+
 def test_core_per_axis_timeout_falls_back_to_wings_level_with_statustext():
     h = Harness(target_timeout_s=0.5)
     h.engage()
@@ -768,3 +802,39 @@ def test_mavproxy_session_arms_sets_guided_and_reads_params(procs, tmp_path):
     rep = v.report()
     assert rep["counters"]["commands"] >= 2
     assert rep["final_state"]["time_s"] > 0.0  # armed: the aircraft flew in real time
+
+
+@pytest.mark.loopback
+@pytest.mark.timeout(20)
+def test_run_vehicle_in_a_thread_stops_on_event_and_flushes_tlog(tmp_path):
+    from sim.vehicle import run_vehicle
+
+    tlog = tmp_path / "thread.tlog"
+    stop = threading.Event()
+    ready: dict[str, str] = {}
+    result: list[Any] = []
+    cfg = VehicleConfig(companion_url="udpin:127.0.0.1:0", gcs_url=None, tlog_path=str(tlog))
+    th = threading.Thread(
+        target=lambda: result.append(run_vehicle(cfg, KinematicAircraft(KinematicAircraftConfig()), stop=stop, on_ready=ready.update))
+    )
+    th.start()
+    deadline = time.monotonic() + 5
+    while not ready and time.monotonic() < deadline:
+        time.sleep(0.01)
+    port = int(ready["companion"].rsplit(":", 1)[1])
+    daemon = MavCodec(1, 191)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.sendto(daemon.encode(daemon.mav.heartbeat_encode(18, 8, 0, 0, 4)), ("127.0.0.1", port))
+        s.settimeout(2.0)
+        s.recvfrom(4096)  # the vehicle answers the peer it learnt
+    finally:
+        s.close()
+    time.sleep(0.3)
+    stop.set()
+    th.join(timeout=5)
+    assert not th.is_alive()
+    rep = result[0]
+    assert rep.reason == "stopped" and rep.tlog_frames > 0
+    kinds = [m.get_type() for _, f in read_tlog(tlog.read_bytes()) for m in MavCodec(255, 190).decode(f)]
+    assert kinds.count("HEARTBEAT") >= 2 and len(kinds) == rep.tlog_frames

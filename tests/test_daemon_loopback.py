@@ -1,0 +1,177 @@
+"""Loopback tests of the controller daemon process: MAVProxy on component 191, signals, hostile input."""
+
+import ast
+import math
+import re
+import os
+import socket
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fcbridge.link.codec import MavCodec
+from fcbridge.link.tlog import read_tlog
+from tests.test_vehicle import MAVPROXY, Proc, _free_udp_port, gcs_client, mavutil, procs, wait_msg  # noqa: F401
+
+pytestmark = pytest.mark.loopback
+
+
+class Serve(Proc):
+    """The scenario vehicle process (sim.serve) with its READY line parsed."""
+
+    def __init__(self, *args: str) -> None:
+        super().__init__([sys.executable, "-m", "sim.serve", *args], env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        import json
+
+        self.ports = json.loads(self.wait_line("READY ", 20.0)[len("READY "):])
+        self.companion_port = int(self.ports["companion"].rsplit(":", 1)[1])
+
+
+def _daemon(port: int, *extra: str) -> Proc:
+    return Proc([sys.executable, "-m", "fcbridge.cli", "daemon", "--connect", f"udpout:127.0.0.1:{port}", *extra],
+                env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+
+def _nvf(tlog: Path, name: str) -> list[float]:
+    rx = MavCodec(255, 190)
+    out = []
+    for _, frame in read_tlog(tlog.read_bytes()):
+        for m in rx.decode(frame):
+            if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == name:
+                out.append(m.value)
+    return out
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.skipif(not MAVPROXY.exists(), reason="mavproxy.py is not installed in this venv")
+def test_mavproxy_reads_and_sets_controller_parameters_on_component_191(procs, tmp_path):
+    gport = _free_udp_port()
+    v = Serve("--realtime", "--listen", "udpin:127.0.0.1:0", "--gcs", f"udpout:127.0.0.1:{gport}")
+    procs.append(v)
+    tlog = tmp_path / "daemon.tlog"
+    d = _daemon(v.companion_port, "--tlog", str(tlog))
+    procs.append(d)
+    env = dict(os.environ, HOME=str(tmp_path), PYTHONUNBUFFERED="1")
+    env.pop("MAVLINK20", None)
+    mp = Proc([sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{gport}", "--no-state",
+               "--cmd=set param_ftp False"], env=env, stdin=True)
+    procs.append(mp)
+    mp.wait_text(r"Detected vehicle 1:1", 30.0)
+    mark = len(mp.text)
+    mp.write("mode GUIDED")
+    mp.wait_text(r"GUIDED", 10.0, start=mark)
+    mark = len(mp.text)
+    mp.write("arm throttle")
+    mp.wait_text(r"(?i)armed|ARM_DISARM: ACCEPTED|Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", 10.0, start=mark)
+    mp.wait_text(r"Detected vehicle 1:191", 20.0)
+    mp.write("set target_component 191")
+    mp.wait_text(r"change target_component 191", 10.0, start=mark)
+    mark = len(mp.text)
+    mp.write("param fetch")
+    mp.wait_text(r"Received 16 parameters", 20.0, start=mark)
+    mp.wait_text(r"FCB: engaged", 20.0)  # the daemon flies (and reports) its gains once engaged
+    mark = len(mp.text)
+    mp.write("param show FCB_KP11")
+    m = mp.wait_text(r"FCB_KP11\s+([-0-9.]+)", 10.0, start=mark)
+    old = float(m.group(1))
+    assert old == pytest.approx(3.774, abs=0.01)
+    mark = len(mp.text)
+    mp.write("param set FCB_KP11 3.0")
+    mp.wait_text(r"new gains applied", 10.0, start=mark)
+    mark = len(mp.text)
+    mp.write("param show FCB_KP11")
+    mp.wait_text(r"FCB_KP11\s+3(\.0+)?\b", 10.0, start=mark)
+    time.sleep(1.5)  # the daemon publishes the gain it flies at 5 Hz
+    mp.write("set requireexit True")
+    mp.write("exit")
+    mp.p.stdin.close()
+    mp.p.wait(timeout=20)
+    d.stop(10.0)
+    kp = _nvf(tlog, "KP11")
+    assert kp and kp[0] == pytest.approx(old, abs=1e-3), d.text[-3000:]
+    assert kp[-1] == pytest.approx(3.0, abs=1e-6), "the daemon did not fly the gain the ground station set"
+
+
+@pytest.mark.timeout(60)
+def test_stopping_the_daemon_is_noticed_by_the_vehicle_and_reported_to_the_gcs(mavutil, procs, tmp_path):
+    gcs, gport = gcs_client(mavutil)
+    v = Serve("--realtime", "--listen", "udpin:127.0.0.1:0", "--gcs", f"udpout:127.0.0.1:{gport}")
+    procs.append(v)
+    tlog = tmp_path / "daemon.tlog"
+    d = _daemon(v.companion_port, "--engage", "--tlog", str(tlog))
+    procs.append(d)
+    wait_msg(gcs, "STATUSTEXT", timeout=20.0, src_comp=191, cond=lambda m: "engaged" in m.text)
+    wait_msg(gcs, "ATTITUDE", timeout=3.0, cond=lambda m: abs(m.roll - math.pi / 3) > 0.05)  # it flies
+    d.stop(5.0)
+    assert d.p.returncode == 0, d.text
+    t_stop = time.monotonic()
+    st = wait_msg(gcs, "STATUSTEXT", timeout=5.0, src_comp=None,
+                  cond=lambda m: "lost" in m.text.lower() or "timeout" in m.text.lower())
+    assert time.monotonic() - t_stop < 2.0, st.text
+    # wings level: the vehicle's roll heads to zero once targets stop
+    time.sleep(1.0)
+    att = wait_msg(gcs, "ATTITUDE", timeout=3.0)
+    assert abs(att.roll) < math.radians(5)
+    assert tlog.stat().st_size > 0  # flushed on SIGTERM
+    assert any(True for _ in read_tlog(tlog.read_bytes()))
+
+
+@pytest.mark.timeout(60)
+def test_garbage_to_the_daemon_is_dropped_and_no_non_finite_target_is_sent(procs, tmp_path):
+    # a fake vehicle: the test owns the daemon's peer socket and feeds it hostile input
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.2)
+    port = sock.getsockname()[1]
+    d = _daemon(port, "--heartbeat-wait", "20")
+    procs.append(d)
+    sock.settimeout(20.0)
+    _, peer = sock.recvfrom(4096)  # the daemon speaks first
+    sock.settimeout(0.2)
+    veh = MavCodec(1, 1)
+    rx = MavCodec(255, 190)
+    mav = veh.mav
+    rng = np.random.default_rng(7)
+
+    def send(msg):
+        sock.sendto(veh.encode(msg), peer)
+
+    send(mav.heartbeat_encode(1, 3, 129 | 64 | 8, 15, 4))  # fixed wing, ArduPilot, armed, GUIDED
+    for _ in range(30):
+        sock.sendto(rng.integers(0, 256, size=int(rng.integers(1, 400)), dtype=np.uint8).tobytes(), peer)
+    frame = veh.encode(mav.attitude_encode(0, 0.1, 0, 0, 0, 0, 0))
+    sock.sendto(frame[:-4], peer)  # truncated
+    targets = []
+    for k in range(60):
+        t = 1000 + 10 * k
+        bad = k % 5 == 3
+        nan = float("nan") if bad else 0.0
+        send(mav.attitude_encode(t, 0.2 + nan, 0.1, 0.3, 0, 0, 0))
+        # every 7th set: an absurd but encodable climb rate (327 m/s down) — must not produce NaN
+        send(mav.global_position_int_encode(t, 0, 0, 100000, 100000, 2400, 600, -300 if k % 7 else 32767, 0))
+        send(mav.scaled_imu_encode(t, 0, 0, -1000, 0, 0, 0, 0, 0, 0))
+        send(mav.named_value_float_encode(t, b"JUNK", float("inf")))
+        send(mav.attitude_encode(t, float("inf"), 0, 0, 0, 0, 0) if k % 11 == 5 else
+             mav.system_time_encode(0, t))
+        deadline = time.monotonic() + 0.05
+        while time.monotonic() < deadline:
+            try:
+                data, _ = sock.recvfrom(4096)
+            except socket.timeout:
+                break
+            for m in rx.decode(data):
+                if m.get_type() == "SET_ATTITUDE_TARGET":
+                    targets.append(m)
+    assert d.p.poll() is None, "the daemon died on hostile input"
+    assert targets, "no targets at all"
+    for m in targets:
+        assert all(math.isfinite(c) for c in m.q) and math.isfinite(m.body_pitch_rate) and math.isfinite(m.thrust)
+    d.stop(5.0)
+    counts = re.search(r"dropped input (\{.*\})", d.text)
+    assert counts, d.text
+    dropped = ast.literal_eval(counts.group(1))
+    assert dropped.get("bad_prefix", 0) + dropped.get("bad_crc", 0) + dropped.get("truncated", 0) > 0
+    assert dropped.get("non_finite", 0) > 0
