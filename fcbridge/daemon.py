@@ -53,7 +53,7 @@ class DaemonOptions:
     connect_url: str = "udpout:127.0.0.1:14560"
     system_id: int = 1
     heartbeat_wait_s: float = 10.0
-    link_timeout_s: float = 1.0
+    link_timeout_s: float = 0.5
     auto_engage: bool = False
     duration_s: float = 0.0
     tlog_path: str | None = None
@@ -110,6 +110,7 @@ class ControllerDaemon:
         self._last_source = "solver"
         self._requested = ""
         self._last_tick_ms: int | None = None
+        self.engaged_wall_s: float | None = None
         self.record: dict[str, list] = {c: [] for c in ("t_s", "course_rad", "flight_path_rad", "roll_cmd_rad",
                                                          "load_factor_cmd", "e_chi_rad", "e_gamma_rad", "tau",
                                                          "dk_norm", "certified", "saturated", "fallback", "solve_ms",
@@ -285,6 +286,7 @@ class ControllerDaemon:
             except ValueError:
                 return
             self._engaged_boot_ms = boot_ms
+            self.engaged_wall_s = time.perf_counter()
             self.controller.reset(u_meas)
             self._status(6, "FCB: engaged, controller running")
         if est is None or not est.valid:

@@ -97,7 +97,8 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
         finally:
             for s, h in prev.items():
                 signal.signal(s, h)
-        wall = time.perf_counter() - t0
+        # the scenario's wall time runs from the hand-over (start-up and connection are not flight)
+        wall = time.perf_counter() - (daemon.engaged_wall_s or t0)
     finally:
         if vehicle.poll() is None:
             vehicle.send_signal(signal.SIGINT)

@@ -202,7 +202,7 @@ class VehicleConfig:
     lockstep_timeout_s: 1.0 s of wall time without the awaited target = link loss.
     idle_telemetry_hz: 10; cap on companion telemetry while lockstep is not stepping.
     target_timeout_s: 0.5 s per-axis target timeout, then wings level (param GUID_TIMEOUT).
-    companion_timeout_s: 1.0 s of silence from the companion = link lost (param CMP_TIMEOUT).
+    companion_timeout_s: 0.8 s of silence from the companion = link lost (param CMP_TIMEOUT); under 1 s.
     roll_limit_deg: 60, |φ| clip for targets (param ROLL_LIMIT_DEG).
     load_factor_min / load_factor_max: 0 / 3 g clip for targets (params NZ_LIM_MIN / NZ_LIM_MAX).
     cruise_airspeed_m_s: airspeed held with throttle; None = the aircraft's initial airspeed.
@@ -229,7 +229,7 @@ class VehicleConfig:
     lockstep_timeout_s: float = 1.0
     idle_telemetry_hz: float = 10.0
     target_timeout_s: float = 0.5
-    companion_timeout_s: float = 1.0
+    companion_timeout_s: float = 0.8
     roll_limit_deg: float = 60.0
     load_factor_min: float = 0.0
     load_factor_max: float = 3.0
@@ -915,6 +915,11 @@ class VehicleCore:
         self._lockstep_ready = False
         self._n["lockstep_steps"] += 1
 
+    def shutdown(self, reason: str) -> list[Outgoing]:
+        """Last words on both links: the ground station and the daemon learn the vehicle is going away."""
+        self._statustext(_MSG.MAV_SEVERITY_WARNING, f"Vehicle stopping: {reason}"[:50])
+        return self._take()
+
     def lockstep_timeout(self, *, boot_s: float, wall_s: float) -> list[Outgoing]:
         """The awaited target never came: wings level, say so, and leave lockstep."""
         self._set_clock(boot_s, wall_s)
@@ -1211,6 +1216,10 @@ def run_vehicle(
         final_reason = _drive(core, config, endpoints, stop_event, clock, t0)
         if final_reason != "stopped":
             reason[0] = final_reason
+        for o in core.shutdown(reason[0]):
+            ep = endpoints.get(o.link)
+            if ep is not None:
+                ep.send(o.frame)
         wall_time = clock() - t0
         state = core.aircraft_state
         return VehicleReport(

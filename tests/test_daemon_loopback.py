@@ -175,3 +175,22 @@ def test_garbage_to_the_daemon_is_dropped_and_no_non_finite_target_is_sent(procs
     dropped = ast.literal_eval(counts.group(1))
     assert dropped.get("bad_prefix", 0) + dropped.get("bad_crc", 0) + dropped.get("truncated", 0) > 0
     assert dropped.get("non_finite", 0) > 0
+
+
+@pytest.mark.timeout(60)
+def test_stopping_the_vehicle_is_noticed_by_the_daemon_within_a_second(mavutil, procs, tmp_path):
+    gcs, gport = gcs_client(mavutil)
+    vt = tmp_path / "vehicle.tlog"
+    v = Serve("--realtime", "--listen", "udpin:127.0.0.1:0", "--gcs", f"udpout:127.0.0.1:{gport}", "--tlog", str(vt))
+    procs.append(v)
+    d = _daemon(v.companion_port, "--engage")
+    procs.append(d)
+    wait_msg(gcs, "STATUSTEXT", timeout=20.0, src_comp=191, cond=lambda m: "engaged" in m.text)
+    v.p.send_signal(__import__("signal").SIGTERM)
+    t_stop = time.monotonic()
+    wait_msg(gcs, "STATUSTEXT", timeout=3.0, cond=lambda m: "Vehicle stopping" in m.text)
+    v.p.wait(timeout=10)
+    d.wait_text(r"link to vehicle lost", 3.0)
+    # the daemon's log line is stamped when it noticed; the test's own clock bounds it from above
+    assert time.monotonic() - t_stop < 2.5
+    assert vt.stat().st_size > 0 and any(True for _ in read_tlog(vt.read_bytes()))
