@@ -194,3 +194,27 @@ def test_stopping_the_vehicle_is_noticed_by_the_daemon_within_a_second(mavutil, 
     # the daemon's log line is stamped when it noticed; the test's own clock bounds it from above
     assert time.monotonic() - t_stop < 2.5
     assert vt.stat().st_size > 0 and any(True for _ in read_tlog(vt.read_bytes()))
+
+
+@pytest.mark.timeout(60)
+def test_garbage_on_the_ground_station_port_is_dropped_and_counted(mavutil, procs):
+    gcs, gport = gcs_client(mavutil)
+    v = Serve("--realtime", "--listen", "udpin:127.0.0.1:0", "--gcs", f"udpout:127.0.0.1:{gport}")
+    procs.append(v)
+    wait_msg(gcs, "HEARTBEAT", timeout=10.0)
+    vehicle_addr = next(iter(gcs.clients))  # the vehicle's GCS-side socket
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rng = np.random.default_rng(3)
+    try:
+        for _ in range(50):
+            raw.sendto(rng.integers(0, 256, size=int(rng.integers(1, 280)), dtype=np.uint8).tobytes(), vehicle_addr)
+    finally:
+        raw.close()
+    gcs.mav.param_set_send(1, 1, b"ROLL_LIMIT_DEG", float("nan"), 9)
+    gcs.mav.set_attitude_target_send(0, 1, 1, 5, [float("inf"), 0, 0, 0], 0, 0, 0, 0.5)
+    status = wait_msg(gcs, "SYS_STATUS", timeout=5.0, cond=lambda m: m.errors_count2 > 0)
+    assert status.errors_count2 > 0
+    assert v.p.poll() is None
+    gcs.mav.param_request_read_send(1, 1, b"ROLL_LIMIT_DEG", -1)
+    pv = wait_msg(gcs, "PARAM_VALUE", timeout=5.0, cond=lambda m: m.param_id == "ROLL_LIMIT_DEG")
+    assert math.isfinite(pv.param_value) and pv.param_value == pytest.approx(60.0)
