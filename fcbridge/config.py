@@ -8,6 +8,7 @@ naming its dotted path, and `--set section.key=value` overrides go through the s
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import tomllib
 import typing
@@ -156,12 +157,17 @@ class DesignConfig:
 
 @dataclass(frozen=True, slots=True)
 class CompensationConfig:
-    """Stage 2: δ box, ρ regulariser, τ_min accepted, backend (clarabel direct, cvxpy DPP, rebuild)."""
+    """Stage 2: δ box, ρ regulariser, τ_min accepted, backend (clarabel direct, cvxpy DPP, rebuild),
+    the real-time solve budget, and fault injection for testing (fault_rate = 0: off)."""
 
     delta: float = 2.0
     rho: float = 1e-4
     tau_min: float = 1e-3
     backend: str = "clarabel"
+    solve_budget_ms: float = 5.0
+    fault_rate: float = 0.0
+    fault_kinds: tuple[str, ...] = ("exception", "timeout", "infeasible", "nan", "wrong")
+    fault_seed: int = 0
 
     def __post_init__(self) -> None:
         p = "compensation"
@@ -170,6 +176,14 @@ class CompensationConfig:
         _need(_finite(self.tau_min) and 0 < self.tau_min <= 10, f"{p}.tau_min", "in (0, 10]", self.tau_min)
         _need(self.backend in ("clarabel", "cvxpy", "rebuild"), f"{p}.backend", "one of clarabel, cvxpy, rebuild",
               self.backend)
+        _need(_finite(self.solve_budget_ms) and 0.05 <= self.solve_budget_ms <= 1000, f"{p}.solve_budget_ms",
+              "in [0.05, 1000] ms", self.solve_budget_ms)
+        _need(_finite(self.fault_rate) and 0 <= self.fault_rate <= 1, f"{p}.fault_rate", "in [0, 1]", self.fault_rate)
+        kinds = ("exception", "timeout", "infeasible", "nan", "wrong")
+        _need(len(self.fault_kinds) > 0 and all(k in kinds for k in self.fault_kinds), f"{p}.fault_kinds",
+              f"a non-empty list of {', '.join(kinds)}", self.fault_kinds)
+        _need(isinstance(self.fault_seed, int) and self.fault_seed >= 0, f"{p}.fault_seed", "an integer ≥ 0",
+              self.fault_seed)
 
 
 @dataclass(frozen=True, slots=True)
@@ -266,6 +280,11 @@ def _coerce(tp: Any, value: Any, path: str) -> Any:
     raise ConfigError(f"{path}: unsupported type {tp}")  # a bug in the config schema, not in the file
 
 
+def _suggest(key: str, names: typing.Sequence[str]) -> str:
+    close = difflib.get_close_matches(key, names, n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
 def _section(cls: type, data: Any, path: str) -> Any:
     if not isinstance(data, dict):
         raise ConfigError(f"{path} must be a table, got {data!r}")
@@ -273,7 +292,7 @@ def _section(cls: type, data: Any, path: str) -> Any:
     names = [f.name for f in dataclasses.fields(cls)]
     for key in data:
         if key not in names:
-            raise ConfigError(f"{path}.{key} is not a known key (known: {', '.join(names)})")
+            raise ConfigError(f"{path}.{key} is not a known key{_suggest(key, names)} (known: {', '.join(names)})")
     kwargs = {k: _coerce(hints[k], v, f"{path}.{k}") for k, v in data.items()}
     try:
         return cls(**kwargs)
@@ -291,7 +310,7 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     names = [f.name for f in dataclasses.fields(Config)]
     for key in data:
         if key not in names:
-            raise ConfigError(f"[{key}] is not a known section (known: {', '.join(names)})")
+            raise ConfigError(f"[{key}] is not a known section{_suggest(key, names)} (known: {', '.join(names)})")
     return Config(**{k: _section(hints[k], v, k) for k, v in data.items()})
 
 
@@ -336,7 +355,11 @@ def load_config(path: str | Path | None = None, overrides: typing.Iterable[str] 
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"config file {p} is not valid TOML: {exc}") from exc
-    return config_from_dict(apply_overrides(data, overrides))
+    try:
+        return config_from_dict(apply_overrides(data, overrides))
+    except ConfigError as exc:
+        # name where the bad value came from: the file, or the command line
+        raise ConfigError(f"{p}: {exc}" if path is not None else str(exc)) from None
 
 
 def _toml_value(v: Any) -> str:

@@ -10,6 +10,7 @@ import numpy as np
 
 from fcbridge.config import Config
 from fcbridge.control.certificate import certified_decay_rate, symmetric
+from fcbridge.control.faults import FaultInjectingSolver
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
 from fcbridge.control.pid import CommandLimits, pid_step
 from fcbridge.control.stage2 import CompensationPolicy, make_stage2_solver
@@ -86,8 +87,9 @@ class Controller:
         if self._policy is not None:
             self._policy.reset()
 
-    def replace_policy(self, policy: CompensationPolicy | None, compensation: str) -> None:
-        self._policy, self.compensation = policy, compensation
+    @property
+    def policy(self) -> CompensationPolicy | None:
+        return self._policy
 
     @property
     def command(self) -> np.ndarray | None:
@@ -153,15 +155,24 @@ class Controller:
                            step.saturated, status, source, solve_time, time.perf_counter() - t0)
 
 
-def build_controller(config: Config, gains: GainSet, plant: PlantModel, compensation: str | None = None) -> Controller:
-    """A Controller wired from the config: limits, reference, stage-2 backend, compensation mode."""
+def build_controller(config: Config, gains: GainSet, plant: PlantModel, compensation: str | None = None, *,
+                     enforce_budget: bool = False) -> Controller:
+    """A Controller wired from the config: limits, reference, stage-2 backend, compensation mode.
+
+    enforce_budget: reject stage-2 answers slower than compensation.solve_budget_ms (real time only:
+    a wall-clock decision would make a lockstep run depend on machine load).
+    """
     comp = compensation or config.controller.compensation
     c = config.compensation
     limits = limits_from_config(config)
     ref = config.scenario.reference
     if comp == "online":
         solver = make_stage2_solver(c.backend, gains.P, plant.n_inputs, c.delta, c.rho)
-        policy = CompensationPolicy(solver, gains.P, c.delta, c.tau_min)
+        if c.fault_rate > 0:
+            solver = FaultInjectingSolver(solver, c.fault_rate, c.fault_kinds, np.random.default_rng(c.fault_seed),
+                                          delta=c.delta, timeout_s=2e-3 * c.solve_budget_ms)
+        policy = CompensationPolicy(solver, gains.P, c.delta, c.tau_min,
+                                    budget_s=1e-3 * c.solve_budget_ms if enforce_budget else None)
         return Controller(plant, gains, limits, ref, compensation="online", policy=policy, tau_min=c.tau_min)
     if comp == "paper_fixed":
         return Controller(plant, gains, limits, ref, compensation="fixed", fixed_delta_k=paper_delta_k(config.paper),

@@ -58,6 +58,7 @@ class DaemonOptions:
     duration_s: float = 0.0
     tlog_path: str | None = None
     telemetry_report_hz: float = 5.0
+    enforce_solve_budget: bool = True
 
 
 def _param_defs(config: Config, gains: GainSet) -> list[ParamDef]:
@@ -92,7 +93,12 @@ class ControllerDaemon:
         self._clock, self._wall = clock, wall_clock
         self.plant = plant_from_config(config)
         self.gains = resolve_gains(config)
-        self.controller: Controller = build_controller(config, self.gains, self.plant)
+        self.controller: Controller = build_controller(config, self.gains, self.plant,
+                                                       enforce_budget=options.enforce_solve_budget)
+        self._fault_base = {"solver_fallbacks": 0, "solver_exceptions": 0, "deadline_overruns": 0,
+                            "verification_rejects": 0}
+        self.link_losses = 0
+        self.hold_ticks = 0
         # gain changes are certified as a whole matrix in _apply_params (a per-value validator cannot)
         self.params = ParamTable(_param_defs(config, self.gains))
         self.codec = MavCodec(options.system_id, COMPONENT_ID, wall_clock=wall_clock)
@@ -166,13 +172,41 @@ class ControllerDaemon:
                 self.gains = resolve_gains(cfg, "design")
             gains = resolve_gains(cfg, "paper") if mode == "paper" else self.gains
             u = self.controller.command
-            self.controller = build_controller(cfg, gains, self.plant, "online" if mode == "sound" else "off")
+            self._fault_base = self._solver_faults()
+            self.controller = build_controller(cfg, gains, self.plant, "online" if mode == "sound" else "off",
+                                               enforce_budget=self.options.enforce_solve_budget)
             if u is not None:
                 self.controller.reset(u)
             self.config = cfg
             self._status(6, f"FCB: controller mode {mode}, kmax {cfg.design.k_max:g}, delta {cfg.compensation.delta:g}")
         except Exception as exc:  # noqa: BLE001 - keep flying the last certified controller
             self._status(4, f"FCB: parameter change not applied: {exc}"[:50])
+
+    def _solver_faults(self) -> dict[str, int]:
+        pol = self.controller.policy
+        base = dict(self._fault_base)
+        if pol is not None:
+            base["solver_fallbacks"] += pol.fallbacks
+            base["solver_exceptions"] += pol.exceptions
+            base["deadline_overruns"] += pol.overruns
+            base["verification_rejects"] += pol.rejected
+        return base
+
+    def faults(self) -> dict[str, int]:
+        """The fault counters of summary.json."""
+        dropped = dict(self.codec.counters().dropped)
+        tc = self.link.counters()
+        out = {
+            "rejected_unsigned": int(dropped.get("bad_signature", 0)),
+            "malformed": int(sum(v for k, v in dropped.items() if k not in ("bad_signature", "invalid_value",
+                                                                            "non_finite"))),
+            "dropped": int(dropped.get("invalid_value", 0) + dropped.get("non_finite", 0)
+                           + getattr(tc, "oversized_dropped", 0)),
+            "link_losses": self.link_losses,
+            "hold_ticks": self.hold_ticks,
+        }
+        out.update(self._solver_faults())
+        return out
 
     # -- I/O helpers -----------------------------------------------------------------------------
     def _send(self, msg) -> None:
@@ -194,6 +228,10 @@ class ControllerDaemon:
 
     def stop(self) -> None:
         self._stop = True
+
+    @property
+    def stop_requested(self) -> bool:
+        return self._stop
 
     # -- message handling -----------------------------------------------------------------------
     def _handle(self, msg, now: float) -> None:
@@ -296,6 +334,8 @@ class ControllerDaemon:
             dt = (boot_ms - self._last_tick_ms) / 1000.0  # real time: the period actually elapsed
         self._last_tick_ms = boot_ms
         tk = self.controller.tick(est.state, est.rate, dt)
+        if not tk.ok:
+            self.hold_ticks += 1
         if tk.source != self._last_source and tk.source not in ("solver", "off", "fixed"):
             self._status(4, f"FCB: fallback engaged ({tk.source}, {tk.status})"[:50])
         self._last_source = tk.source
@@ -372,6 +412,7 @@ class ControllerDaemon:
                     return 3
                 if self._link_up and now - self._last_rx > self.options.link_timeout_s:
                     self._link_up = False
+                    self.link_losses += 1
                     self._armed = self._guided = False
                     _log.warning("link to vehicle lost (%.1f s without a message)", self.options.link_timeout_s)
                     if self._engaged_boot_ms is not None and self.options.duration_s > 0:

@@ -58,6 +58,14 @@ def _read_ready(proc: subprocess.Popen, timeout_s: float) -> dict | None:
     return box[0] if box else None
 
 
+def vrep_peek(out: Path) -> dict:
+    """The vehicle's end-of-run report, or {} if it did not write one."""
+    try:
+        return json.loads((out / "vehicle_report.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
 def run_scenario(config: Config, args: argparse.Namespace) -> int:
     """Run the scenario end to end and write the run folder; returns the exit code."""
     out = Path(args.out) if args.out else default_run_dir()
@@ -88,7 +96,8 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
         companion = next((v for k, v in ports.items() if "companion" in k), None) or f"udpin:127.0.0.1:{port}"
         cport = int(str(companion).rsplit(":", 1)[1])
         opts = DaemonOptions(connect_url=f"udpout:127.0.0.1:{cport}", auto_engage=True,
-                             duration_s=duration, tlog_path=str(out / "daemon.tlog"))
+                             duration_s=duration, tlog_path=str(out / "daemon.tlog"),
+                             enforce_solve_budget=args.realtime)
         daemon = ControllerDaemon(config, opts)
         prev = {s: signal.signal(s, lambda *_: daemon.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
         t0 = time.perf_counter()
@@ -107,15 +116,15 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
             except subprocess.TimeoutExpired:
                 vehicle.kill()
     rec = daemon.record_arrays()
-    vrep = {}
-    try:
-        vrep = json.loads((out / "vehicle_report.json").read_text())
-    except (OSError, ValueError):
-        pass
+    faults = daemon.faults()
+    faults["vehicle_malformed"] = int(sum(vrep_peek(out).get("codec_dropped", {}).values()))
+    stopped_early = bool(daemon.stop_requested) or (duration > 0 and rec["t_s"].size < round(duration / config.scenario.dt_s))
+    vrep = vrep_peek(out)
     dropped = int(sum(daemon.codec.counters().dropped.values())) + int(sum(vrep.get("codec_dropped", {}).values()))
     summary = summarise(rec, plant=args.sim, mode=f"{config.controller.gains}+{config.controller.compensation}",
                         seed=config.scenario.seed, wall_s=wall, dropped_packets=dropped,
-                        extra={"lockstep": not args.realtime, "daemon_exit": rc})
+                        extra={"lockstep": not args.realtime, "daemon_exit": rc, "faults": faults,
+                               "stopped_early": stopped_early})
     write_summary(out / "summary.json", summary)
     if args.summary_json:
         write_summary(Path(args.summary_json), summary)

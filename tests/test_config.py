@@ -54,3 +54,11 @@ def test_bad_files_give_clear_errors(tmp_path):
     bad.write_text("scenario = 3\n")
     with pytest.raises(ConfigError, match="must be a table"):
         load_config(bad)
+    bad.write_text("[scenario]\nsed = 3\n")
+    with pytest.raises(ConfigError) as err:
+        load_config(bad)
+    assert str(bad) in str(err.value) and "did you mean 'seed'" in str(err.value)
+    bad.write_text("[limits]\nroll_max_deg = 120\n")
+    with pytest.raises(ConfigError) as err:
+        load_config(bad)
+    assert str(bad) in str(err.value) and "limits.roll_max_deg" in str(err.value) and "120" in str(err.value)

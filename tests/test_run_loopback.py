@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sim.run_offline import main as offline_main
@@ -62,3 +63,22 @@ def test_mavlogdump_reads_both_tlogs(two_runs):
                             str(folder / name)], capture_output=True, text=True, timeout=120)
         assert r.returncode == 0, r.stderr
         assert r.stdout.count(want) > 1000 and r.stdout.count("ATTITUDE {") > 1000
+
+
+def test_injected_solver_faults_fly_on_verified_gains_and_are_counted(tmp_path):
+    from fcbridge.link.codec import MavCodec
+    from fcbridge.link.tlog import read_tlog
+
+    s = _run(tmp_path, "--set", "compensation.fault_rate=0.2")
+    f = s["faults"]
+    assert f["solver_fallbacks"] > 0 and f["solver_exceptions"] > 0 and f["verification_rejects"] > 0
+    assert s["fallback_ticks"] == f["solver_fallbacks"]
+    assert s["final_abs_error_rad"]["chi"] < 0.05 and s["final_abs_error_rad"]["gamma"] < 0.05
+    rx = MavCodec(255, 190)
+    n = 0
+    for _, frame in read_tlog((tmp_path / "daemon.tlog").read_bytes()):
+        for m in rx.decode(frame):
+            if m.get_type() == "SET_ATTITUDE_TARGET":
+                n += 1
+                assert all(np.isfinite(m.q)) and np.isfinite(m.body_pitch_rate)
+    assert n >= 2000

@@ -116,3 +116,20 @@ def test_paper_evp2_lower_bound_and_unbounded_minimiser_are_reported():
     assert res.lower_bound == -0.5
     assert res.argmin_unbounded
     assert any("unbounded" in n for n in res.notes)
+
+
+def test_solver_exception_and_overrun_fall_back_and_are_counted():
+    from fcbridge.control.faults import FaultInjectingSolver
+
+    J, L2 = _state_data(np.array([0.3, 0.2]), np.array([0.4, 1.2]))
+    inner = make_stage2_solver("clarabel", SOUND.P, 2, DELTA, 1e-3)
+    rng = np.random.default_rng(0)
+    for kind, counter in (("exception", "exceptions"), ("wrong", "rejected"), ("nan", "rejected")):
+        pol = CompensationPolicy(FaultInjectingSolver(inner, 1.0, (kind,), rng, delta=DELTA), SOUND.P, DELTA)
+        r = pol.step(J, L2)
+        assert r.source != "solver" and np.all(np.isfinite(r.delta_k))
+        assert getattr(pol, counter) == 1 and pol.fallbacks == 1
+    pol = CompensationPolicy(FaultInjectingSolver(inner, 1.0, ("timeout",), rng, delta=DELTA, timeout_s=0.01),
+                             SOUND.P, DELTA, budget_s=0.002)
+    r = pol.step(J, L2)
+    assert pol.overruns == 1 and r.source != "solver"

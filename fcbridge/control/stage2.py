@@ -182,11 +182,20 @@ class Stage2Result:
 class CompensationPolicy:
     """Runs the stage-2 solver every tick, verifies the answer, and falls back safely."""
 
-    def __init__(self, solver: Stage2Solver, P: np.ndarray, delta: float, tau_min: float = 1e-3) -> None:
+    def __init__(self, solver: Stage2Solver, P: np.ndarray, delta: float, tau_min: float = 1e-3, *,
+                 budget_s: float | None = None) -> None:
         if not (np.isfinite(tau_min) and tau_min > 0):
             raise ValueError(f"tau_min must be finite and > 0, got {tau_min}")
+        if budget_s is not None and not (np.isfinite(budget_s) and budget_s > 0):
+            raise ValueError(f"budget_s must be finite and > 0, got {budget_s}")
         self._solver, self._P, self._delta, self._tau_min = solver, P, delta, tau_min
+        self._budget_s = budget_s
         self._last: np.ndarray | None = None
+        # fault counters: a solver exception, an answer over the time budget, one failing verification
+        self.exceptions = 0
+        self.overruns = 0
+        self.rejected = 0
+        self.fallbacks = 0
 
     def reset(self) -> None:
         self._last = None
@@ -204,12 +213,23 @@ class CompensationPolicy:
         P = self._P
         H = symmetric(J.T @ P + P @ J)
         G = P @ L2
-        raw = self._solver.solve(H, G)
+        t0 = time.perf_counter()
+        try:
+            raw = self._solver.solve(H, G)
+        except Exception as exc:  # noqa: BLE001 - a solver must never take the tick down with it
+            self.exceptions += 1
+            raw = RawStage2Solution(f"exception: {type(exc).__name__}", zero, math.nan, time.perf_counter() - t0, 0)
+        if self._budget_s is not None and raw.solve_time_s > self._budget_s:
+            # too late to use in real time: the tick flies the last verified gains instead
+            self.overruns += 1
+            raw = RawStage2Solution("overrun", zero, math.nan, raw.solve_time_s, raw.iterations)
         if raw.status in ("solved", "almost_solved"):
             tau = verified_rate(H, G, P, raw.delta_k, self._delta)
             if tau >= self._tau_min:
                 self._last = np.array(raw.delta_k, copy=True)
                 return Stage2Result(raw.status, "solver", self._last.copy(), tau, raw.tau, True, raw.solve_time_s)
+            self.rejected += 1
+        self.fallbacks += 1
         if self._last is not None:
             tau = verified_rate(H, G, P, self._last, self._delta)
             if tau >= self._tau_min:
