@@ -88,7 +88,7 @@ class ControllerDaemon:
     """Component 191. `run()` blocks until the duration is flown, the link is lost for good, or stop()."""
 
     def __init__(self, config: Config, options: DaemonOptions, *, clock: Callable[[], float] = time.monotonic,
-                 wall_clock: Callable[[], float] = time.time) -> None:
+                 wall_clock: Callable[[], float] = time.time, link: UdpEndpoint | None = None) -> None:
         self.config, self.options = config, options
         self._clock, self._wall = clock, wall_clock
         self.plant = plant_from_config(config)
@@ -102,7 +102,8 @@ class ControllerDaemon:
         # gain changes are certified as a whole matrix in _apply_params (a per-value validator cannot)
         self.params = ParamTable(_param_defs(config, self.gains))
         self.codec = MavCodec(options.system_id, COMPONENT_ID, wall_clock=wall_clock)
-        self.link = UdpEndpoint(options.connect_url)
+        # the transport is injectable (tests and fuzzing drive the daemon without sockets)
+        self.link = link if link is not None else UdpEndpoint(options.connect_url)
         self.tlog = TlogWriter(options.tlog_path, clock=wall_clock) if options.tlog_path else None
         self.estimator = FlightPathEstimator(self.plant, EstimatorConfig())
         self._stop = False
@@ -390,6 +391,18 @@ class ControllerDaemon:
                                                             mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0,
                                                             0, 0, 0))
 
+    def process_datagram(self, data: bytes) -> None:
+        """Decode one datagram and act on every valid message in it; bad input is dropped and counted."""
+        for msg in self.codec.decode(data):
+            if self.tlog:
+                self.tlog.write(bytes(msg.get_msgbuf()))
+            try:
+                self._handle(msg, self._clock())
+            except (ValueError, TypeError, AttributeError, OverflowError) as exc:
+                # a field the codec let through but the handler cannot use: drop it, keep flying
+                self.codec.count_drop(DropReason.INVALID_VALUE)
+                _log.debug("dropped %s: %s", msg.get_type(), exc)
+
     # -- main loop -------------------------------------------------------------------------------
     def run(self) -> int:
         """Returns 0 on a completed run or stop(), 3 when no vehicle was heard."""
@@ -399,12 +412,11 @@ class ControllerDaemon:
                 now = self._clock()
                 self._heartbeat(now)
                 dg = self.link.recv(timeout_s=0.05)
-                while dg is not None:
-                    for msg in self.codec.decode(dg.data):
-                        if self.tlog:
-                            self.tlog.write(bytes(msg.get_msgbuf()))
-                        self._handle(msg, self._clock())
-                    dg = self.link.recv(timeout_s=0.0)
+                budget = 512  # a flood must not starve the heartbeat and the link checks
+                while dg is not None and budget > 0:
+                    self.process_datagram(dg.data)
+                    budget -= 1
+                    dg = self.link.recv(timeout_s=0.0) if budget else None
                 now = self._clock()
                 if not self._link_up and now - start > self.options.heartbeat_wait_s:
                     _log.error("no MAVLink traffic from vehicle %s within %.1f s", self.options.connect_url,

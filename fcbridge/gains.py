@@ -47,7 +47,8 @@ def _gainset(K: np.ndarray, P: np.ndarray | None, plant: PlantModel, source: str
     L1, L2 = closed_loop_blocks(plant.A(x0, u0), plant.B(x0, u0))
     J = closed_loop_jacobian(L1, L2, K)
     if P is None:
-        if np.max(np.linalg.eigvals(J).real) >= 0:
+        # a margin: near the imaginary axis the Lyapunov solve is ill-posed and certifies nothing
+        if np.max(np.linalg.eigvals(J).real) >= -1e-6:
             raise ConfigError(f"gains from {source} do not stabilise the plant at trim: no Lyapunov matrix exists")
         P = lyapunov_P(J)
     # rate of V = ẽᵀPẽ: JᵀP + PJ + τP ⪯ 0 with τ = 2α

@@ -1,0 +1,101 @@
+"""Seeded generators of hostile MAVLink input for fuzzing the daemon's and the vehicle's input paths."""
+
+from __future__ import annotations
+
+import math
+from typing import Iterator
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from fcbridge.link.codec import MavCodec
+
+__all__ = ["hostile_datagrams", "NASTY_FLOATS"]
+
+# float32 fields on the wire: the extremes that still encode
+NASTY_FLOATS = (math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e-45, 0.0, -0.0, 1e6, -1e6)
+
+
+def _nasty(rng: np.random.Generator, typical: float) -> float:
+    if rng.random() < 0.5:
+        return float(NASTY_FLOATS[int(rng.integers(len(NASTY_FLOATS)))])
+    return float(np.clip(rng.normal(typical, 10 * abs(typical) + 1), -3.4e38, 3.4e38))
+
+
+def _valid_frames(rng: np.random.Generator, codec: MavCodec, t_ms: int) -> list[bytes]:
+    """Frames of the messages both sides parse, with fields that are often absurd."""
+    m = codec.mav
+    i32 = lambda: int(rng.integers(-2**31, 2**31))  # noqa: E731
+    i16 = lambda: int(rng.integers(-2**15, 2**15))  # noqa: E731
+    msgs = [
+        m.heartbeat_encode(int(rng.integers(0, 40)), int(rng.integers(0, 20)), int(rng.integers(0, 256)),
+                           int(rng.integers(0, 2**32)), int(rng.integers(0, 9))),
+        m.attitude_encode(t_ms, _nasty(rng, 0.3), _nasty(rng, 0.1), _nasty(rng, 1.0), _nasty(rng, 0.1),
+                          _nasty(rng, 0.1), _nasty(rng, 0.1)),
+        m.global_position_int_encode(t_ms, i32(), i32(), i32(), i32(), i16(), i16(), i16(),
+                                     int(rng.integers(0, 65536))),
+        m.scaled_imu_encode(t_ms, i16(), i16(), i16(), i16(), i16(), i16(), i16(), i16(), i16()),
+        m.set_attitude_target_encode(t_ms, int(rng.integers(0, 256)), int(rng.integers(0, 256)),
+                                     int(rng.integers(0, 256)), [_nasty(rng, 0.5) for _ in range(4)],
+                                     _nasty(rng, 0.1), _nasty(rng, 0.1), _nasty(rng, 0.1), _nasty(rng, 0.5)),
+        m.param_set_encode(int(rng.integers(0, 256)), int(rng.integers(0, 256)),
+                           bytes(rng.integers(32, 127, size=int(rng.integers(1, 17)), dtype=np.uint8)),
+                           _nasty(rng, 1.0), int(rng.integers(0, 12))),
+        m.param_set_encode(1, 191, b"FCB_KP11", _nasty(rng, 3.0), 9),
+        m.param_request_read_encode(1, int(rng.integers(0, 256)), b"FCB_KI22", int(rng.integers(-5, 40))),
+        m.param_request_list_encode(1, 191),
+        m.command_long_encode(1, int(rng.integers(0, 256)), int(rng.integers(0, 65536)), 0,
+                              *[_nasty(rng, 1.0) for _ in range(7)]),
+        m.named_value_float_encode(t_ms, b"NZ_TGT", _nasty(rng, 1.0)),
+        m.command_long_encode(1, 1, 511, 0, 30, _nasty(rng, 1e4), 0, 0, 0, 0, 0),  # SET_MESSAGE_INTERVAL
+        m.request_data_stream_encode(1, 1, int(rng.integers(0, 256)), int(rng.integers(0, 65536)),
+                                     int(rng.integers(0, 2))),
+        m.set_mode_encode(1, int(rng.integers(0, 256)), int(rng.integers(0, 2**32))),
+        m.mission_request_list_encode(1, 1, 0),
+        m.statustext_encode(int(rng.integers(0, 8)), bytes(rng.integers(0, 256, size=50, dtype=np.uint8))),
+    ]
+    out = []
+    for msg in msgs:
+        src = (int(rng.integers(0, 256)), int(rng.integers(0, 256))) if rng.random() < 0.2 else (1, 1)
+        codec.mav.srcSystem, codec.mav.srcComponent = src
+        out.append(codec.encode(msg))
+    codec.mav.srcSystem, codec.mav.srcComponent = 1, 1
+    return out
+
+
+def hostile_datagrams(seed: int, count: int) -> Iterator[bytes]:
+    """`count` datagrams: random bytes, truncated / concatenated / bit-flipped frames, frames with
+    NaN, ±inf and out-of-range fields, wrong ids, unknown message ids and replayed sequence numbers."""
+    rng = np.random.default_rng(seed)
+    codec = MavCodec(1, 1)
+    replay: list[bytes] = []
+    t_ms = 1000
+    for _ in range(count):
+        t_ms += 10
+        kind = int(rng.integers(8))
+        if kind == 0:
+            yield rng.integers(0, 256, size=int(rng.integers(0, 600)), dtype=np.uint8).tobytes()
+            continue
+        frames = _valid_frames(rng, codec, t_ms)
+        pick = frames[int(rng.integers(len(frames)))]
+        if kind == 1:
+            yield pick[: int(rng.integers(0, len(pick)))]
+        elif kind == 2:
+            yield b"".join(frames[int(i)] for i in rng.integers(0, len(frames), size=int(rng.integers(2, 8))))
+        elif kind == 3:
+            b = bytearray(pick)
+            for _ in range(int(rng.integers(1, 4))):
+                b[int(rng.integers(len(b)))] ^= 1 << int(rng.integers(8))
+            yield bytes(b)
+        elif kind == 4:
+            b = bytearray(pick)
+            # an unknown message id (MAVLink 2 id field, bytes 7..9) with the CRC left as is
+            b[7:10] = int(rng.integers(60000, 2**24)).to_bytes(3, "little")
+            yield bytes(b)
+        elif kind == 5 and replay:
+            yield replay[int(rng.integers(len(replay)))]  # replayed sequence number and content
+        else:
+            replay.append(pick)
+            if len(replay) > 64:
+                replay.pop(0)
+            yield pick
