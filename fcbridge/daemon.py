@@ -109,7 +109,10 @@ class ControllerDaemon:
         self._stop = False
         self._pending: dict[int, dict[str, object]] = {}
         self._armed = self._guided = False
-        self._engaged_boot_ms: int | None = None
+        self._engaged_boot_ms: int | None = None  # start of the scenario clock (first engagement)
+        self._active = False  # engaged now (False again after a link loss until re-engaged)
+        self._last_set_ms: int | None = None
+        self.stale_sets = 0
         self._last_rx = -math.inf
         self._last_hb = -math.inf
         self._last_report = -math.inf
@@ -267,11 +270,18 @@ class ControllerDaemon:
                 self.codec.count_drop(DropReason.INVALID_VALUE)
                 self.dropped += 1
                 return
-            slot = self._pending.setdefault(int(decoded.time_boot_ms), {})
+            t_ms = int(decoded.time_boot_ms)
+            if self._last_set_ms is not None and self._last_set_ms - 60_000 < t_ms <= self._last_set_ms:
+                # a duplicate or a late, reordered copy of a set already acted on: never tick twice
+                # (a jump back of more than a minute is a vehicle reboot and starts afresh)
+                self.stale_sets += 1
+                return
+            slot = self._pending.setdefault(t_ms, {})
             slot[name] = decoded
             if len(slot) == 3:
-                self._pending = {k: s for k, s in self._pending.items() if k > decoded.time_boot_ms}
-                self._tick(int(decoded.time_boot_ms), slot)
+                self._pending = {k: s for k, s in self._pending.items() if k > t_ms}
+                self._last_set_ms = t_ms
+                self._tick(t_ms, slot)
             elif len(self._pending) > 16:
                 self._pending = dict(sorted(self._pending.items())[-8:])
         elif name in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "COMMAND_LONG"):
@@ -305,29 +315,38 @@ class ControllerDaemon:
         att, pos, imu = slot["ATTITUDE"], slot["GLOBAL_POSITION_INT"], slot["SCALED_IMU"]
         engaged = self._armed and self._guided
         # time relative to the hand-over: dt = (t_k − t_{k−1}) must round identically in every run
-        t0_ms = self._engaged_boot_ms if (engaged and self._engaged_boot_ms is not None) else boot_ms
+        t0_ms = self._engaged_boot_ms if self._engaged_boot_ms is not None else boot_ms
+        if boot_ms < t0_ms:  # the vehicle rebooted: its clock starts again
+            self._engaged_boot_ms, t0_ms = None, boot_ms
         meas = measurement_from_velocity((boot_ms - t0_ms) / 1000.0, pos.v_north_m_s, pos.v_east_m_s,
                                          pos.v_down_m_s, att.roll_rad, imu.load_factor)
-        est = self.estimator.update(meas) if self._engaged_boot_ms is not None and engaged else None
+        est = self.estimator.update(meas) if self._active and engaged else None
         u_meas = np.array([att.roll_rad, imu.load_factor])
         if not engaged:
-            # bumpless: track the measured input until the vehicle hands over
+            # bumpless: track the measured input until the vehicle hands over (again); no integrator
+            # runs meanwhile, so nothing winds up during a link loss
+            if self._active:
+                self._status(4, "FCB: vehicle not in GUIDED/armed: controller holding")
+            self._active = False
             self.controller.reset(u_meas)
-            self._engaged_boot_ms = None
             u, gamma = self.controller.command, pos.flight_path_rad
             self._send_target(boot_ms, u, att, gamma)
             return
-        if self._engaged_boot_ms is None:
+        if not self._active:
             # restart the estimator at the hand-over: its pre-arm history depends on wall-clock
             # timing, and a lockstep run must be reproducible from its seed
             try:
                 est = self.estimator.reset(meas)
             except ValueError:
                 return
-            self._engaged_boot_ms = boot_ms
-            self.engaged_wall_s = time.perf_counter()
+            first = self._engaged_boot_ms is None
+            if first:
+                self._engaged_boot_ms = boot_ms
+                self.engaged_wall_s = time.perf_counter()
+            self._active = True
+            self._last_tick_ms = None
             self.controller.reset(u_meas)
-            self._status(6, "FCB: engaged, controller running")
+            self._status(6, "FCB: engaged, controller running" if first else "FCB: re-engaged, resuming bumpless")
         if est is None or not est.valid:
             return  # stale estimate: send nothing, the vehicle's target timeout takes over
         dt = self.config.scenario.dt_s
