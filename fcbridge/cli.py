@@ -165,6 +165,25 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         return 130
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    import subprocess
+
+    # the sweep engine lives in sim/ and runs in its own process: fcbridge never imports sim
+    cmd = [sys.executable, "-m", "sim.sweep", "--config", args.config, "--executor", args.executor]
+    if args.scheduler:
+        cmd += ["--scheduler", args.scheduler]
+    if args.workers is not None:
+        cmd += ["--workers", str(args.workers)]
+    if args.out:
+        cmd += ["--out", args.out]
+    if args.no_progress:
+        cmd.append("--no-progress")
+    try:
+        return subprocess.call(cmd)
+    except KeyboardInterrupt:
+        return 130
+
+
 def _build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="fcbridge", description="MAVLink flight-control bridge with a certified "
                                  "MIMO PID and online optimal gain compensation")
@@ -212,12 +231,21 @@ def _build_parser() -> argparse.ArgumentParser:
     cfg_sub = cfg.add_subparsers(dest="config_command")
     show = cfg_sub.add_parser("show", help="print the effective configuration")
     _add_config_args(show)
+
+    swp = sub.add_parser("sweep", help="Monte Carlo sweep of controllers over many cases (local or Dask)")
+    swp.add_argument("--config", default="config/sweep.toml", help="sweep file (default config/sweep.toml)")
+    swp.add_argument("--executor", choices=("local", "dask"), default="local",
+                     help="local process pool, or dask.distributed (a LocalCluster unless --scheduler)")
+    swp.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
+    swp.add_argument("--workers", type=int, default=None, help="worker processes (default: the CPU count)")
+    swp.add_argument("--out", default=None, help="output folder; rerun with the same one to resume")
+    swp.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    commands = {"run", "design", "config", "daemon", "sim"}
+    commands = {"run", "design", "config", "daemon", "sim", "sweep"}
     first = next((a for a in argv if not a.startswith("-")), None)
     if first not in commands and not any(a in ("-h", "--help") for a in argv[:1]):
         # `fcbridge --sim kinematic` is `fcbridge run --sim kinematic`; global flags stay in front
@@ -240,6 +268,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_daemon(args)
         if args.command == "sim":
             return _cmd_sim(args)
+        if args.command == "sweep":
+            return _cmd_sweep(args)
     except ConfigError as exc:
         print(f"fcbridge: ConfigError: {exc}", file=sys.stderr)
         return EXIT_USAGE
