@@ -103,7 +103,9 @@ class ControllerDaemon:
         self.params = ParamTable(_param_defs(config, self.gains))
         self.codec = MavCodec(options.system_id, COMPONENT_ID, wall_clock=wall_clock)
         # the transport is injectable (tests and fuzzing drive the daemon without sockets)
-        self.link = link if link is not None else UdpEndpoint(options.connect_url)
+        self.link = link if link is not None else UdpEndpoint(options.connect_url, peer_only=True)
+        if link is None:
+            _log.info("daemon link %s from local %s:%d", options.connect_url, *self.link.local_address)
         self.tlog = TlogWriter(options.tlog_path, clock=wall_clock) if options.tlog_path else None
         self.estimator = FlightPathEstimator(self.plant, EstimatorConfig())
         self._stop = False
@@ -113,6 +115,7 @@ class ControllerDaemon:
         self._active = False  # engaged now (False again after a link loss until re-engaged)
         self._last_set_ms: int | None = None
         self.stale_sets = 0
+        self._last_text: dict[str, float] = {}
         self._last_rx = -math.inf
         self._last_hb = -math.inf
         self._last_report = -math.inf
@@ -137,17 +140,27 @@ class ControllerDaemon:
         v = self.params.values()
         if changed_names & {n for n in v if n.startswith("FCB_K") and n != "FCB_KMAX"}:
             K = self._gain_matrix(v)
-            try:
-                gs = _gainset(K, None, self.plant, "ground station")
-            except Exception as exc:  # noqa: BLE001 - any failure means: keep the certified gains
-                gs = None
-                _log.warning("gain change rejected: %s", exc)
-            if gs is None or not gs.certificate_ok:
-                self._status(4, "FCB: gain change rejected: K not certified stable; keeping previous K")
+            k_norm = float(np.linalg.norm(K, 2))
+            reason = None
+            if k_norm > v["FCB_KMAX"] * (1 + 1e-6):
+                # outside the envelope stage 1 designs in: ‖K‖₂ ≤ k_max bounds |u̇| for the expected errors
+                reason = f"|K|={k_norm:.2f} > FCB_KMAX {v['FCB_KMAX']:g}"
+            else:
+                try:
+                    gs = _gainset(K, None, self.plant, "ground station")
+                    if not gs.certificate_ok:
+                        reason = "K not certified stable at trim"
+                except Exception as exc:  # noqa: BLE001 - any failure means: keep the certified gains
+                    reason = f"K not certified ({type(exc).__name__})"
+            if reason is not None:
+                self._status(4, f"FCB: gain rejected: {reason}", key="gain_rejected")
+                names = sorted(n for n in changed_names if n.startswith(("FCB_KP", "FCB_KI")))
                 for i in (1, 2):
                     for j in (1, 2):
                         self.params.set(f"FCB_KP{i}{j}".encode(), float(self.gains.K[i - 1, j - 1]))
                         self.params.set(f"FCB_KI{i}{j}".encode(), float(self.gains.K[i - 1, 2 + j - 1]))
+                for n in names:  # tell the ground station what is actually stored
+                    self._send(self.params.param_value_message(n))
                 return
             self.gains = gs
             self.controller.set_gains(gs)
@@ -205,7 +218,7 @@ class ControllerDaemon:
             "malformed": int(sum(v for k, v in dropped.items() if k not in ("bad_signature", "invalid_value",
                                                                             "non_finite"))),
             "dropped": int(dropped.get("invalid_value", 0) + dropped.get("non_finite", 0)
-                           + getattr(tc, "oversized_dropped", 0)),
+                           + getattr(tc, "oversized_dropped", 0) + getattr(tc, "foreign_dropped", 0)),
             "link_losses": self.link_losses,
             "hold_ticks": self.hold_ticks,
         }
@@ -219,7 +232,14 @@ class ControllerDaemon:
         if self.tlog:
             self.tlog.write(frame)
 
-    def _status(self, severity: int, text: str) -> None:
+    def _status(self, severity: int, text: str, key: str | None = None) -> None:
+        """STATUSTEXT (≤ 50 chars); with a key, at most one per second of that kind (a flood of bad
+        requests must not become a flood of messages)."""
+        if key is not None:
+            now = self._clock()
+            if now - self._last_text.get(key, -math.inf) < 1.0:
+                return
+            self._last_text[key] = now
         _log.info("%s", text)
         self._send(statustext_to_wire(severity, text[:50]))
 
@@ -305,7 +325,7 @@ class ControllerDaemon:
         for m in res.messages:
             self._send(m)
         for rj in res.rejected:
-            self._status(4, f"FCB: {rj.name} rejected: {rj.reason}")
+            self._status(4, f"FCB: {rj.name} rejected: {rj.reason}", key="param_rejected")
         if res.changed:
             self._apply_params({c.name for c in res.changed})
 
@@ -357,7 +377,7 @@ class ControllerDaemon:
         if not tk.ok:
             self.hold_ticks += 1
         if tk.source != self._last_source and tk.source not in ("solver", "off", "fixed"):
-            self._status(4, f"FCB: fallback engaged ({tk.source}, {tk.status})"[:50])
+            self._status(4, f"FCB: fallback engaged ({tk.source}, {tk.status})"[:50], key="fallback")
         self._last_source = tk.source
         self._send_target(boot_ms, tk.u, att, pos.flight_path_rad)
         r = self.record
@@ -456,8 +476,16 @@ class ControllerDaemon:
             self.close()
 
     def _done(self) -> bool:
+        """The scenario is flown: duration / dt ticks recorded, or (real time, where a tick can be lost
+        to a dropped datagram) the vehicle's clock has covered the duration since engagement."""
         d = self.options.duration_s
-        return d > 0 and len(self.record["t_s"]) >= int(round(d / self.config.scenario.dt_s))
+        if d <= 0:
+            return False
+        n = int(round(d / self.config.scenario.dt_s))
+        if len(self.record["t_s"]) >= n:
+            return True
+        e, last = self._engaged_boot_ms, self._last_set_ms
+        return e is not None and last is not None and last - e >= round(1000 * d)
 
     def close(self) -> None:
         dropped = dict(self.codec.counters().dropped)

@@ -120,11 +120,17 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
     faults["vehicle_malformed"] = int(sum(vrep_peek(out).get("codec_dropped", {}).values()))
     stopped_early = bool(daemon.stop_requested) or (duration > 0 and rec["t_s"].size < round(duration / config.scenario.dt_s))
     vrep = vrep_peek(out)
-    dropped = int(sum(daemon.codec.counters().dropped.values())) + int(sum(vrep.get("codec_dropped", {}).values()))
+    # everything dropped at either end: malformed frames and datagrams from foreign addresses
+    dropped = (int(sum(daemon.codec.counters().dropped.values())) + int(daemon.faults()["dropped"])
+               + int(sum(vrep.get("codec_dropped", {}).values())) + int(sum(vrep.get("foreign_dropped", {}).values())))
     summary = summarise(rec, plant=args.sim, mode=f"{config.controller.gains}+{config.controller.compensation}",
                         seed=config.scenario.seed, wall_s=wall, dropped_packets=dropped,
                         extra={"lockstep": not args.realtime, "daemon_exit": rc, "faults": faults,
-                               "stopped_early": stopped_early})
+                               "stopped_early": stopped_early,
+                               "expected_ticks": int(round(duration / config.scenario.dt_s)) if duration > 0 else None,
+                               "vehicle": {k: vrep.get("counters", {}).get(k) for k in
+                                           ("targets_accepted", "target_timeouts", "companion_link_losses",
+                                            "lockstep_timeouts", "wrong_target")}})
     write_summary(out / "summary.json", summary)
     if args.summary_json:
         write_summary(Path(args.summary_json), summary)

@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
         doc = {"reason": report.reason, "sim_time_s": report.sim_time_s, "wall_time_s": report.wall_time_s,
                "counters": {k: v for k, v in asdict(report.counters).items()},
                "codec_dropped": {k: int(sum(c.dropped.values())) for k, c in report.codec.items()},
+               "foreign_dropped": {k: int(getattr(c, "foreign_dropped", 0)) for k, c in report.transport.items()},
                "tlog_frames": report.tlog_frames}
         with open(args.report_json, "w", encoding="utf-8") as fh:
             json.dump(doc, fh, indent=2, default=str)

@@ -1202,9 +1202,11 @@ def run_vehicle(
     tlog = TlogWriter(config.tlog_path, clock=wall_clock_unix) if config.tlog_path else None
     endpoints: dict[Link, UdpEndpoint] = {}
     try:
-        endpoints[Link.COMPANION] = UdpEndpoint(config.companion_url, max_datagram_bytes=config.max_datagram_bytes, clock=clock)
+        endpoints[Link.COMPANION] = UdpEndpoint(config.companion_url, max_datagram_bytes=config.max_datagram_bytes, clock=clock,
+                                                peer_only=True)
         if config.gcs_url is not None:
-            endpoints[Link.GCS] = UdpEndpoint(config.gcs_url, max_datagram_bytes=config.max_datagram_bytes, clock=clock)
+            endpoints[Link.GCS] = UdpEndpoint(config.gcs_url, max_datagram_bytes=config.max_datagram_bytes, clock=clock,
+                                          peer_only=True)
         ports = {}
         for link, ep in endpoints.items():
             host, port = ep.local_address

@@ -653,6 +653,9 @@ def test_process_drops_and_counts_garbage_without_crashing(mavutil, procs):
         raw.sendto(b"x" * 5000, ("127.0.0.1", v.companion_port))  # oversized
     finally:
         raw.close()
+    # the raw socket is not the companion peer: its datagrams are dropped unparsed (counted below);
+    # garbage from the peer's own socket goes through the MAVLink parser
+    comp.write(b"\x00garbage" * 3)
     good = comp.mav.set_attitude_target_encode(0, 1, 1, 5, [1, 0, 0, 0], 0, 0, 0, 0.5).pack(comp.mav)
     comp.write(good[:-5])  # truncated
     bad_crc = bytearray(good)
@@ -673,6 +676,7 @@ def test_process_drops_and_counts_garbage_without_crashing(mavutil, procs):
     assert dropped["bad_prefix"] >= 1
     assert rep["counters"]["wrong_target"] == 2
     assert rep["transport"]["companion"]["oversized_dropped"] == 1
+    assert rep["transport"]["companion"]["foreign_dropped"] >= 41
 
 
 @pytest.mark.loopback

@@ -79,6 +79,7 @@ class TransportCounters:
     send_failures: int
     sends_without_peer: int
     peer_changes: int
+    foreign_dropped: int = 0
 
 
 class UdpEndpoint:
@@ -100,6 +101,7 @@ class UdpEndpoint:
         max_datagram_bytes: int = DEFAULT_MAX_DATAGRAM_BYTES,
         peer_stale_s: float = 2.0,
         clock: Callable[[], float] = time.monotonic,
+        peer_only: bool = False,
     ) -> None:
         self._url = url if isinstance(url, UdpUrl) else parse_udp_url(url)
         if not 1 <= max_datagram_bytes <= 65507:
@@ -112,6 +114,10 @@ class UdpEndpoint:
         self._peer: tuple[str, int] | None = None
         self._peer_heard_s = -float("inf")
         self._rx = self._tx = self._oversized = self._send_fail = self._no_peer = self._peer_changes = 0
+        # peer_only: datagrams from anyone but the peer are dropped (counted) before any decoding, so a
+        # flood from a foreign address costs a recvfrom, not a MAVLink parse
+        self._peer_only = peer_only
+        self._foreign = 0
         self._sock: socket.socket | None = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.setblocking(False)
@@ -161,7 +167,8 @@ class UdpEndpoint:
         return self._sock
 
     def counters(self) -> TransportCounters:
-        return TransportCounters(self._rx, self._tx, self._oversized, self._send_fail, self._no_peer, self._peer_changes)
+        return TransportCounters(self._rx, self._tx, self._oversized, self._send_fail, self._no_peer, self._peer_changes,
+                                 self._foreign)
 
     def send(self, data: bytes) -> bool:
         """Send one datagram to the peer; False (counted) if there is no peer yet or the send failed."""
@@ -208,10 +215,15 @@ class UdpEndpoint:
             if len(data) > self._max:
                 self._oversized += 1
                 continue
-            self._rx += 1
             source = (str(addr[0]), int(addr[1]))
             if self._url.mode == "udpin":
                 self._learn(source)
+            if self._peer_only and self._peer is not None and source != self._peer:
+                self._foreign += 1
+                if self._clock() >= deadline:
+                    return None
+                continue
+            self._rx += 1
             return Datagram(bytes(data), source)
 
     def recv_all(self, max_count: int = 256) -> list[Datagram]:

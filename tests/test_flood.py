@@ -1,0 +1,89 @@
+"""Floods: ~10k datagrams/s into every port of a real-time run for 5 s; control keeps its rate."""
+
+import json
+import re
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from fcbridge.link.codec import MavCodec
+from tests.test_vehicle import _free_udp_port
+
+pytestmark = [pytest.mark.loopback, pytest.mark.timeout(120)]
+
+
+def _flood(addr, stop: threading.Event, rate_hz: float, seed: int, counter: list[int]) -> None:
+    rng = np.random.default_rng(seed)
+    codec = MavCodec(77, 42)  # a foreign system: valid frames nobody should act on
+    frames = [codec.encode(codec.mav.heartbeat_encode(6, 8, 0, 0, 4)),
+              codec.encode(codec.mav.set_attitude_target_encode(0, 1, 1, 5, [1, 0, 0, 0], 0, 9.0, 0, 0.5)),
+              codec.encode(codec.mav.param_set_encode(1, 191, b"FCB_KP11", 40.0, 9))]
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    burst = max(1, int(rate_hz / 100))
+    next_t = time.monotonic()
+    while not stop.is_set():
+        for _ in range(burst):
+            pick = int(rng.integers(4))
+            data = rng.integers(0, 256, size=int(rng.integers(8, 200)), dtype=np.uint8).tobytes() if pick == 3 \
+                else frames[pick]
+            try:
+                s.sendto(data, addr)
+                counter[0] += 1
+            except OSError:
+                pass
+        next_t += 0.01
+        time.sleep(max(0.0, next_t - time.monotonic()))
+    s.close()
+
+
+def test_flooding_every_port_keeps_the_control_rate_and_counts_drops(tmp_path):
+    cport, gport = _free_udp_port(), _free_udp_port()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", gport))
+    gcs.settimeout(0.5)
+    p = subprocess.Popen([sys.executable, "-m", "fcbridge.cli", "--sim", "kinematic", "--realtime", "--duration", "9",
+                          "--out", str(tmp_path), "--companion-port", str(cport), "--gcs", f"udpout:127.0.0.1:{gport}",
+                          "--no-plot"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    daemon_port = None
+    deadline = time.monotonic() + 30
+    lines = []
+    while daemon_port is None and time.monotonic() < deadline:
+        line = p.stderr.readline()
+        lines.append(line)
+        m = re.search(r"from local 127\.0\.0\.1:(\d+)", line)
+        if m:
+            daemon_port = int(m.group(1))
+        if "engaged" in line:
+            break
+    assert daemon_port, "".join(lines)
+    # the vehicle's GCS-side socket: learnt from its first datagram, as a GCS would
+    _, vehicle_gcs_addr = gcs.recvfrom(4096)
+    threading.Thread(target=lambda: [p.stderr.readline() for _ in iter(int, 1)], daemon=True).start()
+    time.sleep(2.0)  # engaged and flying
+    stop = threading.Event()
+    counts = [[0], [0], [0]]
+    threads = [threading.Thread(target=_flood, args=(a, stop, 10_000, i, counts[i]), daemon=True)
+               for i, a in enumerate((("127.0.0.1", cport), vehicle_gcs_addr, ("127.0.0.1", daemon_port)))]
+    for t in threads:
+        t.start()
+    time.sleep(5.0)
+    stop.set()
+    for t in threads:
+        t.join(5)
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 0, out
+    s = json.loads((tmp_path / "summary.json").read_text())
+    sent = [c[0] for c in counts]
+    assert min(sent) > 20_000, sent  # ≥ 4k/s actually sent into each port
+    # control kept its rate through the flood: ≥ 90 % of the nominal ticks
+    assert s["ticks"] >= 0.9 * s["expected_ticks"], (s["ticks"], s["expected_ticks"])
+    assert s["dropped_packets"] > 1000  # the garbage was counted, not acted on
+    assert s["faults"]["dropped"] > 10_000  # the daemon's share: foreign datagrams dropped unparsed
+    assert s["final_abs_error_rad"]["chi"] < 0.05 and s["final_abs_error_rad"]["gamma"] < 0.05
+    assert s["certified_fraction"] >= 0.99
+    gcs.close()
