@@ -105,7 +105,11 @@ def _cmd_config(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from fcbridge.run import run_scenario
+    from fcbridge.scenarios import JSBSIM_SCENARIO
 
+    if args.sim == "jsbsim" and args.config is None:
+        # the paper's γ0 = 45° is beyond a real airframe: the JSBSim default is its own scenario
+        args.set = list(JSBSIM_SCENARIO) + list(args.set)
     config = load_config(args.config, args.set)
     return run_scenario(config, args)
 
@@ -214,7 +218,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
     sm = sub.add_parser("sim", help="run only the simulated vehicle")
     _add_config_args(sm)
-    sm.add_argument("--plant", choices=("kinematic",), default="kinematic")
+    sm.add_argument("--plant", choices=("kinematic", "jsbsim"), default="kinematic")
     sm.add_argument("--listen", default="udpin:127.0.0.1:14560", help="companion link URL")
     sm.add_argument("--gcs", default="udpout:127.0.0.1:14550", help="ground-station link URL or 'none'")
     sm.add_argument("--realtime", action="store_true", help="wall clock (default: lockstep on the daemon's targets)")

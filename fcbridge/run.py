@@ -33,6 +33,9 @@ def _config_args(args: argparse.Namespace) -> list[str]:
 
 
 def _run_offline(args: argparse.Namespace, out: Path) -> int:
+    if args.sim != "kinematic":
+        print("fcbridge: --offline runs the kinematic plant only", file=sys.stderr)
+        return 2
     cmd = [sys.executable, "-m", "sim.run_offline", "--out", str(out), *_config_args(args)]
     if args.summary_json:
         cmd += ["--summary-json", args.summary_json]
@@ -72,15 +75,13 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if getattr(args, "offline", False):
         return _run_offline(args, out)
-    if args.sim != "kinematic":
-        print(f"fcbridge: --sim {args.sim} is not available yet", file=sys.stderr)
-        return 2
     duration = config.scenario.duration_s if args.duration is None else args.duration
     if duration <= 0 and not args.realtime:
         print("fcbridge: --duration 0 (run forever) needs --realtime", file=sys.stderr)
         return 2
     port = getattr(args, "companion_port", 14560)
-    vcmd = [sys.executable, "-m", "sim.serve", "--listen", f"udpin:127.0.0.1:{port}", "--gcs", args.gcs,
+    vcmd = [sys.executable, "-m", "sim.serve", "--plant", args.sim, "--listen", f"udpin:127.0.0.1:{port}",
+            "--gcs", args.gcs,
             "--tlog", str(out / "vehicle.tlog"), "--report-json", str(out / "vehicle_report.json"),
             *_config_args(args)]
     if args.realtime:

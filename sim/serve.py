@@ -17,7 +17,7 @@ __all__ = ["main"]
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--plant", choices=("kinematic",), default="kinematic")
+    ap.add_argument("--plant", choices=("kinematic", "jsbsim"), default="kinematic")
     ap.add_argument("--config", default=None)
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--listen", default="udpin:127.0.0.1:14560")
@@ -41,7 +41,17 @@ def main(argv: list[str] | None = None) -> int:
     def ready(ports) -> None:
         print("READY " + json.dumps(dict(ports)), flush=True)
 
-    report = run_vehicle(vc, aircraft_from_config(config), on_ready=ready)
+    if args.plant == "jsbsim":
+        from sim.jsbsim_plant import jsbsim_aircraft_from_config  # the only module that imports jsbsim
+
+        try:
+            aircraft = jsbsim_aircraft_from_config(config)
+        except (ValueError, RuntimeError) as exc:
+            print(f"JSBSim plant: {exc}", file=sys.stderr)
+            return 2
+    else:
+        aircraft = aircraft_from_config(config)
+    report = run_vehicle(vc, aircraft, on_ready=ready)
     if args.report_json:
         doc = {"reason": report.reason, "sim_time_s": report.sim_time_s, "wall_time_s": report.wall_time_s,
                "counters": {k: v for k, v in asdict(report.counters).items()},

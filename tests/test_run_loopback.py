@@ -82,3 +82,14 @@ def test_injected_solver_faults_fly_on_verified_gains_and_are_counted(tmp_path):
                 n += 1
                 assert all(np.isfinite(m.q)) and np.isfinite(m.body_pitch_rate)
     assert n >= 2000
+
+
+@pytest.mark.jsbsim
+def test_jsbsim_scenario_converges_over_mavlink_with_the_same_run_folder(tmp_path, two_runs):
+    s = _run(tmp_path, "--sim", "jsbsim")
+    (_, kin), _ = two_runs
+    assert s["plant"] == "jsbsim" and set(kin) == set(s)
+    assert s["final_abs_error_rad"]["chi"] < np.radians(2) and s["final_abs_error_rad"]["gamma"] < np.radians(1)
+    assert s["certified_fraction"] >= 0.99 and s["ticks"] == 2000
+    for name in ("daemon.tlog", "vehicle.tlog", "record.csv", "summary.json"):
+        assert (tmp_path / name).stat().st_size > 0
