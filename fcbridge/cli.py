@@ -132,8 +132,12 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
         signal.signal(s, on_signal)
     config = load_config(args.config, args.set)
     try:
+        from fcbridge.link.codec import SigningConfig
+
+        signing = (SigningConfig.from_passphrase_file(args.signing_passphrase_file)
+                   if args.signing_passphrase_file else None)
         opts = DaemonOptions(connect_url=args.connect, auto_engage=args.engage, duration_s=args.duration,
-                             tlog_path=args.tlog, heartbeat_wait_s=args.heartbeat_wait)
+                             tlog_path=args.tlog, heartbeat_wait_s=args.heartbeat_wait, signing=signing)
         daemon = ControllerDaemon(config, opts)
     except (OSError, ValueError) as exc:
         print(f"fcbridge daemon: {exc}", file=sys.stderr)
@@ -163,6 +167,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         cmd.append("--realtime")
     if args.tlog:
         cmd += ["--tlog", args.tlog]
+    if args.signing_passphrase_file:
+        cmd += ["--signing-passphrase-file", args.signing_passphrase_file]
     try:
         return subprocess.call(cmd)
     except KeyboardInterrupt:
@@ -204,6 +210,8 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("--realtime", action="store_true", help="wall-clock pacing instead of lockstep")
     run.add_argument("--gcs", default="udpout:127.0.0.1:14550", help="where the vehicle pushes ground-station traffic")
     run.add_argument("--no-plot", action="store_true", help="skip the PNG")
+    run.add_argument("--signing-passphrase-file", default=None, metavar="PATH",
+                     help="MAVLink 2 signing with key sha256(passphrase), as MAVProxy's 'signing key'")
     run.add_argument("--offline", action="store_true", help="offline closed loop (no MAVLink), for comparison")
     run.add_argument("--companion-port", type=int, default=14560,
                      help="vehicle's companion-link port on 127.0.0.1 (0 = any free port)")
@@ -214,6 +222,8 @@ def _build_parser() -> argparse.ArgumentParser:
     dmn.add_argument("--engage", action="store_true", help="set GUIDED and arm the vehicle once the link is up")
     dmn.add_argument("--duration", type=float, default=0.0, help="stop after this many engaged seconds (0 = never)")
     dmn.add_argument("--tlog", default=None, help="write a tlog of the daemon's link here")
+    dmn.add_argument("--signing-passphrase-file", default=None, metavar="PATH",
+                     help="MAVLink 2 signing with key sha256(passphrase), as MAVProxy's 'signing key'")
     dmn.add_argument("--heartbeat-wait", type=float, default=10.0, help="seconds to wait for the vehicle")
 
     sm = sub.add_parser("sim", help="run only the simulated vehicle")
@@ -224,6 +234,8 @@ def _build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--realtime", action="store_true", help="wall clock (default: lockstep on the daemon's targets)")
     sm.add_argument("--duration", type=float, default=0.0, help="simulated seconds, 0 = until stopped")
     sm.add_argument("--tlog", default=None)
+    sm.add_argument("--signing-passphrase-file", default=None, metavar="PATH",
+                     help="MAVLink 2 signing with key sha256(passphrase), as MAVProxy's 'signing key'")
 
     design = sub.add_parser("design", help="stage-1 gain design at trim, with an independent certificate check")
     _add_config_args(design)

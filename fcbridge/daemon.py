@@ -25,7 +25,7 @@ from fcbridge.config import Config
 from fcbridge.controller import Controller, build_controller
 from fcbridge.estimate import EstimatorConfig, FlightPathEstimator, measurement_from_velocity
 from fcbridge.gains import GainSet, _gainset, plant_from_config, resolve_gains
-from fcbridge.link.codec import (MavCodec, attitude_from_wire, attitude_target_to_wire, global_position_from_wire,
+from fcbridge.link.codec import (MavCodec, SigningConfig, attitude_from_wire, attitude_target_to_wire, global_position_from_wire,
                                  named_value_float_to_wire, NamedValueFloat, scaled_imu_from_wire, statustext_to_wire,
                                  WireValueError, DropReason)
 from fcbridge.link.params import ParamDef, ParamTable, ParamType
@@ -59,6 +59,7 @@ class DaemonOptions:
     tlog_path: str | None = None
     telemetry_report_hz: float = 5.0
     enforce_solve_budget: bool = True
+    signing: SigningConfig | None = None
 
 
 def _param_defs(config: Config, gains: GainSet) -> list[ParamDef]:
@@ -101,7 +102,7 @@ class ControllerDaemon:
         self.hold_ticks = 0
         # gain changes are certified as a whole matrix in _apply_params (a per-value validator cannot)
         self.params = ParamTable(_param_defs(config, self.gains))
-        self.codec = MavCodec(options.system_id, COMPONENT_ID, wall_clock=wall_clock)
+        self.codec = MavCodec(options.system_id, COMPONENT_ID, signing=options.signing, wall_clock=wall_clock)
         # the transport is injectable (tests and fuzzing drive the daemon without sockets)
         self.link = link if link is not None else UdpEndpoint(options.connect_url, peer_only=True)
         if link is None:

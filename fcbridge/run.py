@@ -70,15 +70,31 @@ def vrep_peek(out: Path) -> dict:
 
 
 def run_scenario(config: Config, args: argparse.Namespace) -> int:
-    """Run the scenario end to end and write the run folder; returns the exit code."""
+    """Run the scenario end to end and write the run folder; returns the exit code.
+
+    SIGINT/SIGTERM at any point stop the run cleanly: the daemon and the vehicle flush their tlogs,
+    record.csv and summary.json (with stopped_early) are written, and no child process is left.
+    """
     out = Path(args.out) if args.out else default_run_dir()
-    out.mkdir(parents=True, exist_ok=True)
-    if getattr(args, "offline", False):
-        return _run_offline(args, out)
     duration = config.scenario.duration_s if args.duration is None else args.duration
-    if duration <= 0 and not args.realtime:
+    if not (duration >= 0 and duration < float("inf")):
+        print(f"fcbridge: --duration must be a finite number ≥ 0, got {args.duration}", file=sys.stderr)
+        return 2
+    if duration <= 0 and not args.realtime and not getattr(args, "offline", False):
         print("fcbridge: --duration 0 (run forever) needs --realtime", file=sys.stderr)
         return 2
+    signing = None
+    if args.signing_passphrase_file:
+        from fcbridge.link.codec import SigningConfig
+
+        try:
+            signing = SigningConfig.from_passphrase_file(args.signing_passphrase_file)
+        except ValueError as exc:
+            print(f"fcbridge: {exc}", file=sys.stderr)
+            return 2
+    if getattr(args, "offline", False):
+        out.mkdir(parents=True, exist_ok=True)
+        return _run_offline(args, out)
     port = getattr(args, "companion_port", 14560)
     vcmd = [sys.executable, "-m", "sim.serve", "--plant", args.sim, "--listen", f"udpin:127.0.0.1:{port}",
             "--gcs", args.gcs,
@@ -86,9 +102,25 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
             *_config_args(args)]
     if args.realtime:
         vcmd.append("--realtime")
+    if signing is not None:
+        vcmd += ["--signing-passphrase-file", args.signing_passphrase_file]
     # the vehicle flies one period longer than the daemon records, so the last target is consumed
     vcmd += ["--duration", str(duration + 2 * config.scenario.dt_s if duration > 0 else 0.0)]
-    vehicle = subprocess.Popen(vcmd, stdout=subprocess.PIPE, text=True)
+    out.mkdir(parents=True, exist_ok=True)
+
+    stop_requested: list[bool] = []
+    holder: list[ControllerDaemon] = []
+
+    def on_signal(*_: object) -> None:
+        stop_requested.append(True)
+        if holder:
+            holder[0].stop()
+
+    prev = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    daemon: ControllerDaemon | None = None
+    rc, wall = 1, 0.0
+    # the vehicle child ignores the terminal's SIGINT: we stop it ourselves, after our own logs
+    vehicle = subprocess.Popen(vcmd, stdout=subprocess.PIPE, text=True, start_new_session=True)
     try:
         ports = _read_ready(vehicle, 20.0)
         if ports is None:
@@ -98,15 +130,17 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
         cport = int(str(companion).rsplit(":", 1)[1])
         opts = DaemonOptions(connect_url=f"udpout:127.0.0.1:{cport}", auto_engage=True,
                              duration_s=duration, tlog_path=str(out / "daemon.tlog"),
-                             enforce_solve_budget=args.realtime)
+                             enforce_solve_budget=args.realtime, signing=signing,
+                             link_timeout_s=0.5 if args.realtime else 3.0)
         daemon = ControllerDaemon(config, opts)
-        prev = {s: signal.signal(s, lambda *_: daemon.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
+        holder.append(daemon)
         t0 = time.perf_counter()
-        try:
+        if stop_requested:
+            daemon.stop()
+            daemon.close()
+            rc = 0
+        else:
             rc = daemon.run()
-        finally:
-            for s, h in prev.items():
-                signal.signal(s, h)
         # the scenario's wall time runs from the hand-over (start-up and connection are not flight)
         wall = time.perf_counter() - (daemon.engaged_wall_s or t0)
     finally:
@@ -116,29 +150,43 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
                 vehicle.wait(10)
             except subprocess.TimeoutExpired:
                 vehicle.kill()
+                vehicle.wait(5)
+        if vehicle.stdout is not None:
+            vehicle.stdout.close()
+        for s, h in prev.items():
+            signal.signal(s, h)
+    return _finish(config, args, out, daemon, rc, wall, duration, bool(stop_requested))
+
+
+def _finish(config: Config, args: argparse.Namespace, out: Path, daemon: ControllerDaemon, rc: int, wall: float,
+            duration: float, stopped: bool) -> int:
+    """Write summary.json, record.csv and the PNG of a finished (or stopped) run."""
     rec = daemon.record_arrays()
-    faults = daemon.faults()
-    faults["vehicle_malformed"] = int(sum(vrep_peek(out).get("codec_dropped", {}).values()))
-    stopped_early = bool(daemon.stop_requested) or (duration > 0 and rec["t_s"].size < round(duration / config.scenario.dt_s))
     vrep = vrep_peek(out)
+    faults = daemon.faults()
+    faults["vehicle_malformed"] = int(sum(vrep.get("codec_dropped", {}).values()))
+    faults["rejected_unsigned"] += int(sum(vrep.get("rejected_unsigned", {}).values()))
+    n_expected = int(round(duration / config.scenario.dt_s)) if duration > 0 else None
+    stopped_early = stopped or bool(daemon.stop_requested and n_expected and rec["t_s"].size < n_expected) \
+        or (n_expected is not None and rec["t_s"].size < n_expected and rc != 0)
     # everything dropped at either end: malformed frames and datagrams from foreign addresses
-    dropped = (int(sum(daemon.codec.counters().dropped.values())) + int(daemon.faults()["dropped"])
+    dropped = (int(sum(daemon.codec.counters().dropped.values())) + int(faults["dropped"])
                + int(sum(vrep.get("codec_dropped", {}).values())) + int(sum(vrep.get("foreign_dropped", {}).values())))
     summary = summarise(rec, plant=args.sim, mode=f"{config.controller.gains}+{config.controller.compensation}",
                         seed=config.scenario.seed, wall_s=wall, dropped_packets=dropped,
                         extra={"lockstep": not args.realtime, "daemon_exit": rc, "faults": faults,
-                               "stopped_early": stopped_early,
-                               "expected_ticks": int(round(duration / config.scenario.dt_s)) if duration > 0 else None,
+                               "stopped_early": bool(stopped_early), "expected_ticks": n_expected,
                                "vehicle": {k: vrep.get("counters", {}).get(k) for k in
                                            ("targets_accepted", "target_timeouts", "companion_link_losses",
                                             "lockstep_timeouts", "wrong_target")}})
     write_summary(out / "summary.json", summary)
     if args.summary_json:
         write_summary(Path(args.summary_json), summary)
-    if rec["t_s"].size:
-        write_record_csv(out / "record.csv", rec)
-        if not args.no_plot:
-            plot_record(out / "run.png", rec, f"{args.sim} over MAVLink, seed {config.scenario.seed}")
+    write_record_csv(out / "record.csv", rec)
+    if rec["t_s"].size and not args.no_plot:
+        plot_record(out / "run.png", rec, f"{args.sim} over MAVLink, seed {config.scenario.seed}")
     print(print_summary(summary))
     print(f"run folder: {out}")
+    if stopped:
+        return 0
     return 0 if rc == 0 else 1

@@ -9,6 +9,7 @@ import sys
 from dataclasses import asdict
 
 from fcbridge.config import ConfigError, load_config
+from fcbridge.link.codec import SigningConfig
 from sim.closed_loop import aircraft_from_config
 from sim.vehicle import VehicleConfig, run_vehicle
 
@@ -26,13 +27,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=0.0)
     ap.add_argument("--tlog", default=None)
     ap.add_argument("--report-json", default=None)
+    ap.add_argument("--signing-passphrase-file", default=None, help="MAVLink 2 signing key = sha256(passphrase)")
     args = ap.parse_args(argv)
     try:
         config = load_config(args.config, args.set)
     except ConfigError as exc:
         print(f"ConfigError: {exc}", file=sys.stderr)
         return 2
-    vc = VehicleConfig(companion_url=args.listen, gcs_url=None if args.gcs == "none" else args.gcs,
+    signing = None
+    if args.signing_passphrase_file:
+        try:
+            signing = SigningConfig.from_passphrase_file(args.signing_passphrase_file)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    # lockstep waits for the daemon by design: a busy machine is not a lost link, so the wall-clock
+    # timeouts there are generous (real time keeps the tight defaults)
+    lockstep_slack = {} if args.realtime else {"lockstep_timeout_s": 3.0, "companion_timeout_s": 3.0}
+    vc = VehicleConfig(signing=signing, **lockstep_slack,
+                       companion_url=args.listen, gcs_url=None if args.gcs == "none" else args.gcs,
                        lockstep=not args.realtime, control_rate_hz=1.0 / config.scenario.dt_s,
                        physics_rate_hz=1.0 / config.scenario.dt_s, duration_s=args.duration,
                        roll_limit_deg=config.limits.roll_max_deg, load_factor_min=config.limits.load_factor_min,
@@ -57,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
                "counters": {k: v for k, v in asdict(report.counters).items()},
                "codec_dropped": {k: int(sum(c.dropped.values())) for k, c in report.codec.items()},
                "foreign_dropped": {k: int(getattr(c, "foreign_dropped", 0)) for k, c in report.transport.items()},
-               "tlog_frames": report.tlog_frames}
+               "tlog_frames": report.tlog_frames,
+               "rejected_unsigned": {k: int(c.dropped.get("bad_signature", 0)) for k, c in report.codec.items()}}
         with open(args.report_json, "w", encoding="utf-8") as fh:
             json.dump(doc, fh, indent=2, default=str)
     return 0

@@ -20,8 +20,9 @@ def _run(out: Path, *extra: str) -> dict:
     r = subprocess.run([sys.executable, "-m", "fcbridge.cli", "--sim", "kinematic", "--out", str(out),
                         "--companion-port", "0", "--gcs", "none", "--no-plot", *extra],
                        capture_output=True, text=True, timeout=200)
-    assert r.returncode == 0, r.stdout + r.stderr
-    return json.loads((out / "summary.json").read_text())
+    summary = out / "summary.json"
+    assert r.returncode == 0, r.stdout + r.stderr + (summary.read_text() if summary.exists() else "")
+    return json.loads(summary.read_text())
 
 
 @pytest.fixture(scope="module")

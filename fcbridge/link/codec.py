@@ -183,6 +183,21 @@ class SigningConfig:
         """MAVProxy's key for a passphrase: sha256(passphrase)."""
         return SigningConfig(hashlib.sha256(passphrase.encode("utf-8")).digest(), link_id)
 
+    @staticmethod
+    def from_passphrase_file(path: str, link_id: int = 0) -> "SigningConfig":
+        """The key for the passphrase stored in a file (one line; surrounding whitespace ignored).
+
+        Raises ValueError with the reason (missing, unreadable, empty) so the CLI can exit cleanly.
+        """
+        try:
+            with open(path, encoding="utf-8") as fh:
+                text = fh.read().strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValueError(f"cannot read signing passphrase file {path}: {exc}") from exc
+        if not text:
+            raise ValueError(f"signing passphrase file {path} is empty")
+        return SigningConfig.from_passphrase(text, link_id)
+
 
 # Fields where MAVLink gives NaN a meaning ("no change", "use default"): passed through the codec, to
 # be validated by their consumer (command handlers, the parameter table). Every other float field of
