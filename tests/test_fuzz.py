@@ -11,29 +11,9 @@ from hypothesis import strategies as st
 from fcbridge.config import Config
 from fcbridge.daemon import ControllerDaemon, DaemonOptions
 from fcbridge.link.codec import MavCodec
-from fcbridge.link.fuzz import hostile_datagrams
+from fcbridge.link.fuzz import CaptureLink, hostile_datagrams
 from sim.closed_loop import aircraft_from_config
 from sim.vehicle import Link, VehicleConfig, VehicleCore
-
-
-class CaptureLink:
-    """A transport that records what the daemon sends (no sockets)."""
-
-    def __init__(self):
-        self.sent: list[bytes] = []
-
-    def send(self, data: bytes) -> bool:
-        self.sent.append(bytes(data))
-        return True
-
-    def recv(self, timeout_s: float = 0.0):
-        return None
-
-    def counters(self):
-        return None
-
-    def close(self) -> None:
-        pass
 
 
 def _assert_finite_targets(frames: list[bytes]) -> int:

@@ -20,27 +20,9 @@ import traceback
 from fcbridge.config import Config
 from fcbridge.daemon import ControllerDaemon, DaemonOptions
 from fcbridge.link.codec import MavCodec
-from fcbridge.link.fuzz import hostile_datagrams
+from fcbridge.link.fuzz import CaptureLink, hostile_datagrams
 from sim.closed_loop import aircraft_from_config
 from sim.vehicle import Link, VehicleConfig, VehicleCore
-
-
-class _Capture:
-    def __init__(self) -> None:
-        self.sent: list[bytes] = []
-
-    def send(self, data: bytes) -> bool:
-        self.sent.append(bytes(data))
-        return True
-
-    def recv(self, timeout_s: float = 0.0):
-        return None
-
-    def counters(self):
-        return None
-
-    def close(self) -> None:
-        pass
 
 
 def _non_finite(frames: list[bytes], rx: MavCodec) -> int:
@@ -68,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     crashes = 0
     t0 = time.perf_counter()
 
-    cap = _Capture()
+    cap = CaptureLink()
     daemon = ControllerDaemon(Config(), DaemonOptions(), link=cap)
     good = MavCodec(1, 1)
     non_finite = 0

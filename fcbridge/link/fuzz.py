@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.link.codec import MavCodec
 
-__all__ = ["hostile_datagrams", "NASTY_FLOATS"]
+__all__ = ["hostile_datagrams", "NASTY_FLOATS", "CaptureLink"]
 
 # float32 fields on the wire: the extremes that still encode
 NASTY_FLOATS = (math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e-45, 0.0, -0.0, 1e6, -1e6)
@@ -99,3 +99,23 @@ def hostile_datagrams(seed: int, count: int) -> Iterator[bytes]:
             if len(replay) > 64:
                 replay.pop(0)
             yield pick
+
+
+class CaptureLink:
+    """A transport that records what the daemon sends, for driving it without sockets."""
+
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+
+    def send(self, data: bytes) -> bool:
+        self.sent.append(bytes(data))
+        return True
+
+    def recv(self, timeout_s: float = 0.0) -> None:
+        return None
+
+    def counters(self) -> None:
+        return None
+
+    def close(self) -> None:
+        pass
