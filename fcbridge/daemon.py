@@ -228,10 +228,15 @@ class ControllerDaemon:
 
     # -- I/O helpers -----------------------------------------------------------------------------
     def _send(self, msg) -> None:
-        frame = self.codec.encode(msg)
-        self.link.send(frame)
+        self._send_many([msg])
+
+    def _send_many(self, msgs) -> None:
+        """Encode messages and send them as one datagram (MAVLink frames may share a datagram)."""
+        frames = [self.codec.encode(m) for m in msgs]
+        self.link.send(b"".join(frames))
         if self.tlog:
-            self.tlog.write(frame)
+            for frame in frames:
+                self.tlog.write(frame)
 
     def _status(self, severity: int, text: str, key: str | None = None) -> None:
         """STATUSTEXT (≤ 50 chars); with a key, at most one per second of that kind (a flood of bad
@@ -409,8 +414,8 @@ class ControllerDaemon:
                                           flight_path_rad=float(gamma), airspeed_m_s=self.plant.airspeed_m_s)
         except ValueError:
             return
-        self._send(named_value_float_to_wire(NamedValueFloat(boot_ms, "NZ_TGT", float(u[1]))))
-        self._send(msg)
+        # one datagram with both frames: half the syscalls (and wake-ups) per tick of the exchange
+        self._send_many([named_value_float_to_wire(NamedValueFloat(boot_ms, "NZ_TGT", float(u[1]))), msg])
         self.targets_sent += 1
 
     def _engage(self, now: float) -> None:

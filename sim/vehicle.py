@@ -1263,10 +1263,24 @@ def _drive(
     links = {id(e): link for link, e in endpoints.items()}
 
     def send(out: Sequence[Outgoing]) -> None:
+        # consecutive frames for one link share a datagram (≤ 1400 bytes, safe on any network): the
+        # lockstep telemetry set is one send and one wake-up of the daemon instead of three
+        pending: dict[Link, list[bytes]] = {}
+        size: dict[Link, int] = {}
+
+        def flush(link: Link) -> None:
+            ep = endpoints.get(link)
+            if ep is not None and pending.get(link):
+                ep.send(b"".join(pending[link]))
+            pending[link], size[link] = [], 0
+
         for o in out:
-            ep = endpoints.get(o.link)
-            if ep is not None:
-                ep.send(o.frame)
+            if size.get(o.link, 0) + len(o.frame) > 1400:
+                flush(o.link)
+            pending.setdefault(o.link, []).append(o.frame)
+            size[o.link] = size.get(o.link, 0) + len(o.frame)
+        for link in list(pending):
+            flush(link)
 
     boot_ref, wall_ref = 0.0, t0
     boot_s = 0.0
