@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fcbridge.config import Config
-from fcbridge.control.certificate import certified_decay_rate, symmetric
+from fcbridge.control.certificate import certified_decay_rate_factored, inverse_cholesky_factor
 from fcbridge.control.faults import FaultInjectingSolver
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
 from fcbridge.control.pid import CommandLimits, pid_step
@@ -84,6 +84,7 @@ class Controller:
     def set_gains(self, gains: GainSet) -> None:
         """Swap K and P (used when a ground station changes a gain); stage 2 restarts from ΔK = 0."""
         self.gains = gains
+        self._P_factor = inverse_cholesky_factor(gains.P)
         if self._policy is not None:
             self._policy.reset()
 
@@ -144,7 +145,8 @@ class Controller:
         else:
             dK = self._fixed if self.compensation == "fixed" else np.zeros((m, 2 * n))
             Jd = J + L2 @ dK
-            tau = certified_decay_rate(symmetric(Jd.T @ P + P @ Jd), P)
+            tau = (certified_decay_rate_factored(Jd.T @ P + P @ Jd, self._P_factor) if self._P_factor is not None
+                   else float("-inf"))
             certified = tau >= self._tau_min
             status, source = "fixed", self.compensation
         step = pid_step(u, e, e_dot, K + dK, self.limits, dt_s)

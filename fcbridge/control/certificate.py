@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["symmetric", "lyapunov_residual_max_eig", "certified_decay_rate", "is_positive_definite"]
+__all__ = ["symmetric", "lyapunov_residual_max_eig", "certified_decay_rate", "is_positive_definite",
+           "inverse_cholesky_factor", "certified_decay_rate_factored"]
 
 
 def symmetric(M: np.ndarray) -> np.ndarray:
@@ -38,12 +39,24 @@ def certified_decay_rate(M: np.ndarray, P: np.ndarray) -> float:
     For M = Jᵀ P + P J this is the rate τ in V̇ ≤ −τ V for V = ẽᵀ P ẽ (frozen J).
     M, P : (N, N) symmetric, P ≻ 0. Returns −inf when the check cannot be made.
     """
-    if not (np.all(np.isfinite(M)) and np.all(np.isfinite(P))):
+    if not np.all(np.isfinite(P)):
         return float("-inf")
+    Li = inverse_cholesky_factor(P)
+    return float("-inf") if Li is None else certified_decay_rate_factored(M, Li)
+
+
+def inverse_cholesky_factor(P: np.ndarray) -> np.ndarray | None:
+    """L⁻¹ with P = L Lᵀ (P ≻ 0), or None if P is not positive definite. Computed once per P."""
     try:
         L = np.linalg.cholesky(symmetric(P))
     except np.linalg.LinAlgError:
+        return None
+    return np.linalg.solve(L, np.eye(L.shape[0]))
+
+
+def certified_decay_rate_factored(M: np.ndarray, Li: np.ndarray) -> float:
+    """certified_decay_rate with the factor of P precomputed: τ = −λ_max(L⁻¹ M L⁻ᵀ)."""
+    if not np.all(np.isfinite(M)):
         return float("-inf")
-    Li = np.linalg.solve(L, np.eye(L.shape[0]))
-    S = Li @ symmetric(M) @ Li.T
-    return float(-np.linalg.eigvalsh(symmetric(S))[-1])
+    S = Li @ M @ Li.T
+    return float(-np.linalg.eigvalsh(0.5 * (S + S.T))[-1])

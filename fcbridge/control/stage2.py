@@ -29,7 +29,8 @@ from typing import Protocol
 import cvxpy as cp
 import numpy as np
 
-from fcbridge.control.certificate import certified_decay_rate, symmetric
+from fcbridge.control.certificate import (certified_decay_rate, certified_decay_rate_factored,
+                                          inverse_cholesky_factor, symmetric)
 from fcbridge.control.stage2_clarabel import ClarabelStage2Solver, RawStage2Solution
 
 __all__ = [
@@ -133,26 +134,35 @@ class RebuiltStage2Solver:
 
 
 def make_stage2_solver(backend: str, P: np.ndarray, n_inputs: int, delta: float, rho: float) -> Stage2Solver:
-    """The stage-2 backend named in the config: "clarabel" (direct, default), "cvxpy" (DPP) or "rebuild"."""
+    """The stage-2 backend named in the config: "clarabel" (direct, default), "fast" (compiled, falls back
+    to Clarabel when unavailable), "cvxpy" (DPP) or "rebuild"."""
     if backend == "clarabel":
         return ClarabelStage2Solver(P, n_inputs, delta, rho)
+    if backend == "fast":
+        from fcbridge.control.stage2_fast import make_fast_stage2_solver
+
+        return make_fast_stage2_solver(P, n_inputs, delta, rho)
     if backend == "cvxpy":
         return CvxpyStage2Solver(P, n_inputs, delta, rho)
     if backend == "rebuild":
         return RebuiltStage2Solver(P, n_inputs, delta, rho)
-    raise ValueError(f"unknown stage-2 backend {backend!r}; expected clarabel, cvxpy or rebuild")
+    raise ValueError(f"unknown stage-2 backend {backend!r}; expected clarabel, fast, cvxpy or rebuild")
 
 
-def verified_rate(H: np.ndarray, G: np.ndarray, P: np.ndarray, delta_k: np.ndarray, delta: float) -> float:
+def verified_rate(H: np.ndarray, G: np.ndarray, P: np.ndarray, delta_k: np.ndarray, delta: float,
+                  P_factor: np.ndarray | None = None) -> float:
     """Independent numpy certificate of a candidate ΔK: τ_cert with H + GΔK + ΔKᵀGᵀ + τ_cert P ⪯ 0.
 
     Returns −inf if ΔK is non-finite, has the wrong shape, or leaves the box |ΔK_ij| ≤ δ.
+    P_factor: L⁻¹ of P = LLᵀ if already known (P is fixed for a policy's life).
     """
     if delta_k.shape != (G.shape[1], H.shape[0]) or not np.all(np.isfinite(delta_k)):
         return float("-inf")
     if np.any(np.abs(delta_k) > delta * (1.0 + 1e-9) + 1e-12):
         return float("-inf")
     GdK = G @ delta_k
+    if P_factor is not None:
+        return certified_decay_rate_factored(H + GdK + GdK.T, P_factor)
     return certified_decay_rate(H + GdK + GdK.T, P)
 
 
@@ -189,6 +199,9 @@ class CompensationPolicy:
         if budget_s is not None and not (np.isfinite(budget_s) and budget_s > 0):
             raise ValueError(f"budget_s must be finite and > 0, got {budget_s}")
         self._solver, self._P, self._delta, self._tau_min = solver, P, delta, tau_min
+        self._Li = inverse_cholesky_factor(P)
+        if self._Li is None:
+            raise ValueError("P must be symmetric positive definite")
         self._budget_s = budget_s
         self._last: np.ndarray | None = None
         # fault counters: a solver exception, an answer over the time budget, one failing verification
@@ -224,18 +237,18 @@ class CompensationPolicy:
             self.overruns += 1
             raw = RawStage2Solution("overrun", zero, math.nan, raw.solve_time_s, raw.iterations)
         if raw.status in ("solved", "almost_solved"):
-            tau = verified_rate(H, G, P, raw.delta_k, self._delta)
+            tau = verified_rate(H, G, P, raw.delta_k, self._delta, self._Li)
             if tau >= self._tau_min:
                 self._last = np.array(raw.delta_k, copy=True)
                 return Stage2Result(raw.status, "solver", self._last.copy(), tau, raw.tau, True, raw.solve_time_s)
             self.rejected += 1
         self.fallbacks += 1
         if self._last is not None:
-            tau = verified_rate(H, G, P, self._last, self._delta)
+            tau = verified_rate(H, G, P, self._last, self._delta, self._Li)
             if tau >= self._tau_min:
                 return Stage2Result(raw.status, "last_verified", self._last.copy(), tau, raw.tau, True,
                                     raw.solve_time_s)
-        tau0 = certified_decay_rate(H, P)
+        tau0 = certified_decay_rate_factored(H, self._Li)
         if tau0 >= self._tau_min:
             return Stage2Result(raw.status, "zero", zero, tau0, raw.tau, True, raw.solve_time_s)
         return Stage2Result(raw.status, "zero_uncertified", zero, tau0, raw.tau, False, raw.solve_time_s)
