@@ -15,6 +15,12 @@ from fcbridge.config import ConfigError, config_to_toml, load_config
 
 __all__ = ["main"]
 
+
+def threading_is_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
 
@@ -259,7 +265,24 @@ def _build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _terminate_as_interrupt(*_: object) -> None:
+    # until a command installs its own handlers, SIGTERM ends the process like Ctrl-C does: through
+    # the same clean-up paths, never by the default kill
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    import signal
+
+    if threading_is_main():
+        signal.signal(signal.SIGTERM, _terminate_as_interrupt)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        return 130
+
+
+def _main(argv: Sequence[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     commands = {"run", "design", "config", "daemon", "sim", "sweep"}
     first = next((a for a in argv if not a.startswith("-")), None)

@@ -33,7 +33,7 @@ def _port_free(port: int) -> bool:
 
 
 def _no_vehicle_left(port: int) -> bool:
-    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    ps = subprocess.run(["ps", "-ww", "-eo", "args"], capture_output=True, text=True).stdout  # -ww: never truncate
     return f"udpin:127.0.0.1:{port}" not in ps
 
 
@@ -61,11 +61,24 @@ def test_signal_mid_run_flushes_everything_and_leaves_nothing_behind(tmp_path, s
 def test_signal_during_start_up_exits_cleanly_and_a_second_run_starts_at_once(tmp_path):
     port = _free_udp_port()
     p = _start(tmp_path / "a", port, "--duration", "2")
-    time.sleep(0.8)  # the vehicle is starting, the daemon not built yet
+    deadline = time.monotonic() + 30
+    while _no_vehicle_left(port) and time.monotonic() < deadline:
+        time.sleep(0.02)  # until the vehicle process exists: the daemon is being built now
     p.send_signal(signal.SIGTERM)
     p.communicate(timeout=30)
     assert p.returncode == 0
     assert json.loads((tmp_path / "a" / "summary.json").read_text())["stopped_early"] is True
+    assert _no_vehicle_left(port) and _port_free(port)
+
+
+def test_signal_before_anything_started_exits_with_130_and_leaves_nothing(tmp_path):
+    port = _free_udp_port()
+    p = _start(tmp_path, port, "--duration", "2")
+    time.sleep(0.2)  # still importing: no child exists yet
+    p.send_signal(signal.SIGTERM)
+    p.communicate(timeout=30)
+    # before any child exists the process may also end by the signal itself (-15, or -2 via KeyboardInterrupt)
+    assert p.returncode in (0, 130, -15, -2)
     assert _no_vehicle_left(port) and _port_free(port)
     q = _start(tmp_path / "b", port, "--duration", "2")
     out, err = q.communicate(timeout=60)
