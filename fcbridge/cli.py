@@ -294,6 +294,8 @@ def _main(argv: Sequence[str] | None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    # the pure math warns (e.g. the compiled solver falling back to Clarabel); the log shows it
+    logging.captureWarnings(True)
     try:
         if args.command == "design":
             return _cmd_design(args)

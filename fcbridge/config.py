@@ -157,13 +157,14 @@ class DesignConfig:
 
 @dataclass(frozen=True, slots=True)
 class CompensationConfig:
-    """Stage 2: δ box, ρ regulariser, τ_min accepted, backend (clarabel direct, cvxpy DPP, rebuild),
+    """Stage 2: δ box, ρ regulariser, τ_min accepted, backend (fast = compiled interior point, falling
+    back to Clarabel if not built; clarabel direct; cvxpy DPP; rebuild),
     the real-time solve budget, and fault injection for testing (fault_rate = 0: off)."""
 
     delta: float = 2.0
     rho: float = 1e-4
     tau_min: float = 1e-3
-    backend: str = "clarabel"
+    backend: str = "fast"
     solve_budget_ms: float = 5.0
     fault_rate: float = 0.0
     fault_kinds: tuple[str, ...] = ("exception", "timeout", "infeasible", "nan", "wrong")
@@ -174,8 +175,8 @@ class CompensationConfig:
         _need(_finite(self.delta) and 0 < self.delta <= 1e3, f"{p}.delta", "in (0, 1000]", self.delta)
         _need(_finite(self.rho) and 0 <= self.rho <= 1e3, f"{p}.rho", "in [0, 1000]", self.rho)
         _need(_finite(self.tau_min) and 0 < self.tau_min <= 10, f"{p}.tau_min", "in (0, 10]", self.tau_min)
-        _need(self.backend in ("clarabel", "cvxpy", "rebuild"), f"{p}.backend", "one of clarabel, cvxpy, rebuild",
-              self.backend)
+        _need(self.backend in ("clarabel", "fast", "cvxpy", "rebuild"), f"{p}.backend",
+              "one of clarabel, fast, cvxpy, rebuild", self.backend)
         _need(_finite(self.solve_budget_ms) and 0.05 <= self.solve_budget_ms <= 1000, f"{p}.solve_budget_ms",
               "in [0.05, 1000] ms", self.solve_budget_ms)
         _need(_finite(self.fault_rate) and 0 <= self.fault_rate <= 1, f"{p}.fault_rate", "in [0, 1]", self.fault_rate)

@@ -1,0 +1,35 @@
+"""Smoke test of tools/bench.py: the quick run finishes and its JSON has every key (no timing assertions)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+STAGE2_METHODS = ("rebuild", "dpp", "clarabel_direct", "default", "fast")
+
+
+@pytest.mark.loopback
+@pytest.mark.timeout(300)
+def test_quick_bench_emits_json_with_every_key(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "bench.py"), "--quick",
+                           "--json", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=280)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "stage-2 solve + verify" in proc.stdout  # the readable table
+    doc = json.loads(out.read_text(encoding="utf-8"))
+    for method in STAGE2_METHODS:
+        for key in ("p50_ms", "p99_ms", "max_ms"):
+            assert isinstance(doc["stage2"][method][key], float)
+    assert set(doc["ratios"]) >= {"rebuild_over_default", "clarabel_direct_over_default"}
+    assert isinstance(doc["tau_agreement"], float)
+    assert set(doc["tick"]) >= {"p50_ms", "p99_ms"}
+    assert isinstance(doc["stage1_s"], float)
+    assert set(doc["lockstep"]) >= {"kinematic_rtf", "jsbsim_rtf"}  # a value, or null with a note
+    assert isinstance(doc["lockstep"]["kinematic_rtf"], float)
+    for rate in ("100", "200"):
+        assert set(doc["realtime"][rate]) >= {"achieved_hz", "miss_fraction", "latency_p50_ms", "latency_p99_ms"}

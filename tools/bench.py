@@ -1,0 +1,556 @@
+"""Benchmark of issue 5: stage-2 backends, the whole control tick, stage 1, lockstep and real-time runs.
+
+    python tools/bench.py [--quick | --long] [--json PATH]
+
+Everything is measured in one process run, methods interleaved state by state, so that the
+ratios are comparable on a noisy machine (this one varies about 2× between passes). Methods:
+
+* stage2.<method>: ``CompensationPolicy.step`` per call, i.e. H = JᵀP + PJ and G = PL2, the
+  backend's solve, and the independent numpy verification (``verified_rate``), over states
+  (x, u) of a simulated closed-loop trajectory of the scenario (sim.closed_loop). rebuild = a
+  fresh cvxpy problem per call, dpp = cvxpy with Parameters, clarabel_direct = Clarabel with
+  in-place data updates, fast = the compiled interior-point method, default = the backend the
+  config names (what the daemon runs).
+* tick: estimator update + Controller.tick (stage 2 + PID) + encoding of the SET_ATTITUDE_TARGET
+  and NZ_TGT frames with fcbridge.link.codec, replaying the same trajectory's measurements.
+* stage1_s: the sound stage-1 design (bisection) of the config.
+* lockstep: ``fcbridge --sim kinematic|jsbsim`` as a subprocess, real_time_factor from summary.json.
+* realtime.<rate>: the vehicle (``python -m sim.serve --realtime``) and the daemon
+  (``fcbridge daemon --engage``) as subprocesses with a UDP relay between them in this process.
+  Latency = target received from the daemon − last message of its telemetry set (ATTITUDE,
+  GLOBAL_POSITION_INT, SCALED_IMU with that time_boot_ms) forwarded to the daemon, both stamped
+  at the relay's sockets; a deadline miss is an engaged telemetry set whose target did not come
+  back within one control period (or never). realtime_fast: the same with compensation.backend=fast.
+* memory (--long only): the daemon's resident set (/proc/PID/status) over a 10-minute real-time run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import selectors
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from fcbridge.config import Config, load_config  # noqa: E402
+from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian  # noqa: E402
+from fcbridge.control.stage2 import (CompensationPolicy, CvxpyStage2Solver, RebuiltStage2Solver,  # noqa: E402
+                                     make_stage2_solver)
+from fcbridge.control.stage2_clarabel import ClarabelStage2Solver  # noqa: E402
+from fcbridge.control.stage2_fast import FastStage2Solver, make_fast_stage2_solver  # noqa: E402
+from fcbridge.controller import build_controller  # noqa: E402
+from fcbridge.estimate import EstimatorConfig, FlightPathEstimator, measurement_from_velocity  # noqa: E402
+from fcbridge.gains import design_from_config, plant_from_config, resolve_gains  # noqa: E402
+from fcbridge.link.codec import (MavCodec, NamedValueFloat, attitude_target_to_wire,  # noqa: E402
+                                 named_value_float_to_wire)
+from sim.closed_loop import run_closed_loop  # noqa: E402
+
+METHODS = ("rebuild", "dpp", "clarabel_direct", "fast", "default")
+
+
+def _pcts(ms: np.ndarray) -> dict[str, float]:
+    return {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
+            "max_ms": float(np.max(ms))}
+
+
+# ------------------------------------------------------------------------------------------ stage 1/2
+
+def bench_stage1(config: Config) -> float:
+    t0 = time.perf_counter()
+    res = design_from_config(config, "sound")
+    dt = time.perf_counter() - t0
+    if res.K is None or not res.certificate_ok:
+        raise RuntimeError(f"stage-1 design failed: {res.status}")
+    return dt
+
+
+def trajectory_states(config: Config, count: int) -> tuple[np.ndarray, np.ndarray, Any]:
+    """(x_k, u_k) at `count` ticks spread evenly over one closed-loop run of the scenario."""
+    gains = resolve_gains(config)
+    plant = plant_from_config(config)
+    rec = run_closed_loop(config, build_controller(config, gains, plant))
+    idx = np.linspace(0, rec.x.shape[0] - 2, count).round().astype(int)
+    return rec.x[idx], rec.u[idx], rec
+
+
+def _solvers(config: Config, P: np.ndarray, m: int) -> tuple[dict[str, Any], list[str]]:
+    c = config.compensation
+    notes = []
+    fast = make_fast_stage2_solver(P, m, c.delta, c.rho)
+    if not isinstance(fast, FastStage2Solver):
+        notes.append("fast: compiled solver unavailable, the 'fast' line is Clarabel direct")
+    solvers = {"rebuild": RebuiltStage2Solver(P, m, c.delta, c.rho), "dpp": CvxpyStage2Solver(P, m, c.delta, c.rho),
+               "clarabel_direct": ClarabelStage2Solver(P, m, c.delta, c.rho), "fast": fast,
+               "default": make_stage2_solver(c.backend, P, m, c.delta, c.rho)}
+    return solvers, notes
+
+
+def bench_stage2(config: Config, xs: np.ndarray, us: np.ndarray) -> dict[str, Any]:
+    gains = resolve_gains(config)
+    plant = plant_from_config(config)
+    c = config.compensation
+    solvers, notes = _solvers(config, gains.P, plant.n_inputs)
+    policies = {k: CompensationPolicy(s, gains.P, c.delta, c.tau_min) for k, s in solvers.items()}
+    data = []
+    for x, u in zip(xs, us):
+        L1, L2 = closed_loop_blocks(plant.A(x, u), plant.B(x, u))
+        data.append((closed_loop_jacobian(L1, L2, gains.K), L2))
+    for J, L2 in data[:5]:  # warm-up: cvxpy's caches, first-call allocations
+        for pol in policies.values():
+            pol.step(J, L2)
+    for pol in policies.values():
+        pol.reset()
+    times = {k: np.zeros(len(data)) for k in METHODS}
+    taus = {k: np.zeros(len(data)) for k in METHODS}
+    verified = {k: 0 for k in METHODS}
+    from_solver = {k: 0 for k in METHODS}
+    clock = time.perf_counter
+    for i, (J, L2) in enumerate(data):
+        # interleaved, in an order rotated per state: every method sees the same machine state
+        # and none always runs right after the cache-thrashing cvxpy calls
+        for k in METHODS[i % len(METHODS):] + METHODS[:i % len(METHODS)]:
+            pol = policies[k]
+            t0 = clock()
+            res = pol.step(J, L2)
+            times[k][i] = 1e3 * (clock() - t0)
+            taus[k][i] = res.tau_solver
+            verified[k] += bool(res.verified)
+            from_solver[k] += res.source == "solver"
+    out: dict[str, Any] = {k: _pcts(times[k]) for k in METHODS}
+    for k in METHODS:
+        out[k]["verified_fraction"] = verified[k] / len(data)
+        out[k]["solver_fraction"] = from_solver[k] / len(data)
+    ref = taus["clarabel_direct"]
+    by = {k: float(np.nanmax(np.abs(taus[k] - ref))) for k in METHODS if k != "clarabel_direct"}
+    fast = solvers["fast"]
+    return {"stage2": out, "tau_agreement": max(by.values()), "tau_agreement_vs_clarabel_direct": by,
+            "states": len(data), "backend_default": c.backend,
+            "fast_native_failures": int(getattr(fast, "native_failures", 0)), "notes": notes}
+
+
+# ------------------------------------------------------------------------------------------ tick
+
+def bench_tick(config: Config, rec: Any, backend: str) -> dict[str, float]:
+    """Replay the trajectory's measurements through estimator → controller → codec, per tick."""
+    cfg = config.replace(compensation=dataclasses.replace(config.compensation, backend=backend))
+    gains = resolve_gains(cfg)
+    plant = plant_from_config(cfg)
+    ctrl = build_controller(cfg, gains, plant)
+    est = FlightPathEstimator(plant, EstimatorConfig())
+    codec = MavCodec(1, 191)
+    V = cfg.scenario.airspeed_m_s
+    dt = cfg.scenario.dt_s
+    n = rec.x.shape[0] - 1
+
+    def meas(k: int):
+        chi, gam = rec.x[k]
+        return measurement_from_velocity(k * dt, V * math.cos(gam) * math.cos(chi), V * math.cos(gam) * math.sin(chi),
+                                         -V * math.sin(gam), float(rec.u[k, 0]), float(rec.u[k, 1]))
+
+    est.reset(meas(0))
+    ctrl.reset(rec.u[0])
+    out = np.zeros(n)
+    clock = time.perf_counter
+    for k in range(1, n + 1):
+        m = meas(k)
+        t0 = clock()
+        e = est.update(m)
+        tk = ctrl.tick(e.state, e.rate, dt)
+        boot_ms = int(round(1000 * k * dt))
+        frames = codec.encode(named_value_float_to_wire(NamedValueFloat(boot_ms, "NZ_TGT", float(tk.u[1]))))
+        frames += codec.encode(attitude_target_to_wire(time_boot_ms=boot_ms, roll_rad=float(tk.u[0]),
+                                                       pitch_rad=float(e.state[1]), yaw_rad=0.0,
+                                                       load_factor=float(tk.u[1]), flight_path_rad=float(e.state[1]),
+                                                       airspeed_m_s=V))
+        out[k - 1] = 1e3 * (clock() - t0)
+    return {"p50_ms": float(np.percentile(out, 50)), "p99_ms": float(np.percentile(out, 99)),
+            "max_ms": float(np.max(out)), "ticks": int(n)}
+
+
+# ------------------------------------------------------------------------------------------ subprocesses
+
+def _py() -> list[str]:
+    return [sys.executable]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def bench_lockstep(plant: str, duration_s: float | None, cfg_args: list[str], timeout_s: float
+                   ) -> tuple[float | None, str]:
+    """real_time_factor of `fcbridge --sim PLANT` over UDP in lockstep, or (None, why)."""
+    with tempfile.TemporaryDirectory(prefix=f"bench-{plant}-") as d:
+        cmd = _py() + ["-m", "fcbridge.cli", "--sim", plant, "--out", d, "--companion-port", "0", "--gcs", "none",
+                       "--no-plot"]
+        if duration_s is not None:
+            cmd += ["--duration", str(duration_s)]
+        cmd += cfg_args
+        try:
+            proc = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            return None, f"fcbridge --sim {plant} did not finish within {timeout_s:g} s"
+        summary = Path(d) / "summary.json"
+        if proc.returncode != 0 or not summary.is_file():
+            tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
+            return None, f"fcbridge --sim {plant} failed (exit {proc.returncode}): {tail[0][:200]}"
+        rtf = json.loads(summary.read_text()).get("real_time_factor")
+        return (float(rtf) if rtf is not None else None), ""
+
+
+_MAGIC_V2, _MAGIC_V1 = 0xFD, 0xFE
+_TELEMETRY = {30, 33, 26}  # ATTITUDE, GLOBAL_POSITION_INT, SCALED_IMU: all start with uint32 time_boot_ms
+_TARGET = 82               # SET_ATTITUDE_TARGET: time_boot_ms at payload offset 0
+_HEARTBEAT = 0
+
+
+def _frames(data: bytes):
+    """(sysid, compid, msgid, payload) of each MAVLink frame in a datagram (no CRC check: a relay)."""
+    i = 0
+    while i < len(data):
+        if data[i] == _MAGIC_V2 and i + 10 <= len(data):
+            ln, incompat = data[i + 1], data[i + 2]
+            sysid, compid = data[i + 5], data[i + 6]
+            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+            payload = data[i + 10:i + 10 + ln]
+            yield sysid, compid, msgid, payload
+            i += 12 + ln + (13 if incompat & 1 else 0)
+        elif data[i] == _MAGIC_V1 and i + 6 <= len(data):
+            ln = data[i + 1]
+            yield data[i + 3], data[i + 4], data[i + 5], data[i + 6:i + 6 + ln]
+            i += 8 + ln
+        else:
+            i += 1
+
+
+def _u32(payload: bytes) -> int:
+    return struct.unpack_from("<I", payload.ljust(4, b"\0"))[0]
+
+
+class Relay:
+    """UDP relay daemon ⇄ vehicle that stamps telemetry sets and targets at its sockets."""
+
+    def __init__(self, vehicle_port: int) -> None:
+        self.daemon_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.daemon_side.bind(("127.0.0.1", 0))
+        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.vehicle_side.bind(("127.0.0.1", 0))
+        self.vehicle = ("127.0.0.1", vehicle_port)
+        self.port = self.daemon_side.getsockname()[1]
+        self._daemon_addr: tuple[str, int] | None = None
+        self._stop = threading.Event()
+        self.sets: dict[int, dict[int, float]] = {}   # time_boot_ms → msgid → forward time
+        self.targets: dict[int, float] = {}           # time_boot_ms → first receive time
+        self.engaged_at: float | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop forwarding (idempotent); analyse() only after this, the thread writes the tables."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        self._thread.join(5)
+        self.daemon_side.close()
+        self.vehicle_side.close()
+
+    def _run(self) -> None:
+        sel = selectors.DefaultSelector()
+        sel.register(self.daemon_side, selectors.EVENT_READ, "d")
+        sel.register(self.vehicle_side, selectors.EVENT_READ, "v")
+        clock = time.perf_counter
+        while not self._stop.is_set():
+            for key, _ in sel.select(0.05):
+                sock = key.fileobj
+                try:
+                    data, addr = sock.recvfrom(65535)  # type: ignore[union-attr]
+                except OSError:
+                    continue
+                now = clock()
+                if key.data == "d":
+                    self._daemon_addr = addr
+                    self.vehicle_side.sendto(data, self.vehicle)
+                    for _s, _c, msgid, payload in _frames(data):
+                        if msgid == _TARGET:
+                            self.targets.setdefault(_u32(payload), now)
+                elif self._daemon_addr is not None:
+                    self.daemon_side.sendto(data, self._daemon_addr)
+                    sent = clock()
+                    for sysid, compid, msgid, payload in _frames(data):
+                        if msgid in _TELEMETRY:
+                            self.sets.setdefault(_u32(payload), {}).setdefault(msgid, sent)
+                        elif msgid == _HEARTBEAT and compid == 1 and len(payload) >= 7 and self.engaged_at is None:
+                            if _u32(payload) == 15 and payload[6] & 0x80:  # GUIDED and armed
+                                self.engaged_at = now
+        sel.close()
+
+    def analyse(self, period_s: float, skip_s: float = 1.0) -> dict[str, Any]:
+        """Rate, misses and latency over the engaged part of the run (first skip_s after engagement dropped)."""
+        if self.engaged_at is None:
+            return {"achieved_hz": None, "miss_fraction": None, "latency_p50_ms": None, "latency_p99_ms": None,
+                    "note": "the vehicle never reported GUIDED + armed"}
+        t_from = self.engaged_at + skip_s
+        # the daemon stops after its engaged duration while the vehicle streams on: the window
+        # ends with the last target received
+        t_to = max(self.targets.values()) if self.targets else -math.inf
+        complete = {ms: max(v.values()) for ms, v in self.sets.items() if len(v) == 3}
+        window = sorted(ms for ms, t in complete.items() if t_from <= t <= t_to)
+        if not window:
+            return {"achieved_hz": None, "miss_fraction": None, "latency_p50_ms": None, "latency_p99_ms": None,
+                    "note": "no engaged telemetry sets"}
+        lat, missed = [], 0
+        for ms in window:
+            t_tgt = self.targets.get(ms)
+            if t_tgt is None or t_tgt - complete[ms] > period_s:
+                missed += 1
+            if t_tgt is not None:
+                lat.append(1e3 * (t_tgt - complete[ms]))
+        t0, t1 = complete[window[0]], complete[window[-1]]
+        got = [ms for ms in window if ms in self.targets]
+        hz = (len(got) - 1) / (self.targets[got[-1]] - self.targets[got[0]]) if len(got) > 1 and t1 > t0 else None
+        lat_a = np.array(lat) if lat else np.array([math.nan])
+        return {"achieved_hz": hz, "miss_fraction": missed / len(window),
+                "latency_p50_ms": float(np.percentile(lat_a, 50)), "latency_p99_ms": float(np.percentile(lat_a, 99)),
+                "latency_max_ms": float(np.max(lat_a)), "sets": len(window),
+                "telemetry_hz": (len(window) - 1) / (t1 - t0) if t1 > t0 else None}
+
+
+def _read_ready(proc: subprocess.Popen, timeout_s: float) -> dict | None:
+    box: list[dict] = []
+
+    def reader() -> None:
+        for line in proc.stdout:  # type: ignore[union-attr]
+            if line.startswith("READY "):
+                box.append(json.loads(line[6:]))
+                break
+        for _ in proc.stdout:  # type: ignore[union-attr]
+            pass  # keep draining so the vehicle never blocks on a full pipe
+
+    threading.Thread(target=reader, daemon=True).start()
+    t_end = time.monotonic() + timeout_s
+    while not box and time.monotonic() < t_end and proc.poll() is None:
+        time.sleep(0.02)
+    return box[0] if box else None
+
+
+def _rss_kb(pid: int, field: str = "VmRSS") -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+def bench_realtime(rate_hz: int, duration_s: float, cfg_args: list[str],
+                   on_sample: Callable[[float, int], None] | None = None) -> dict[str, Any]:
+    """Vehicle and daemon in real time at rate_hz through the relay; see the module docstring."""
+    dt = 1.0 / rate_hz
+    setargs = list(cfg_args) + ["--set", f"scenario.dt_s={dt:g}"]
+    vehicle = subprocess.Popen(_py() + ["-m", "sim.serve", "--realtime", "--listen", "udpin:127.0.0.1:0", "--gcs",
+                                        "none", "--duration", str(duration_s + 30.0), *setargs],
+                               cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    relay = daemon = None
+    try:
+        ports = _read_ready(vehicle, 30.0)
+        if ports is None:
+            return {"achieved_hz": None, "miss_fraction": None, "latency_p50_ms": None, "latency_p99_ms": None,
+                    "note": "the vehicle did not start"}
+        companion = next(v for k, v in ports.items() if "companion" in k)
+        relay = Relay(int(str(companion).rsplit(":", 1)[1]))
+        relay.start()
+        daemon = subprocess.Popen(_py() + ["-m", "fcbridge.cli", "daemon", "--connect",
+                                           f"udpout:127.0.0.1:{relay.port}", "--engage", "--duration",
+                                           str(duration_s), "--heartbeat-wait", "20", *setargs],
+                                  cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        peak = 0
+        t_start = time.monotonic()
+        while daemon.poll() is None and time.monotonic() - t_start < duration_s + 60.0:
+            time.sleep(0.5)
+            rss = _rss_kb(daemon.pid)
+            if rss is not None:
+                peak = max(peak, rss)
+                if on_sample is not None:
+                    on_sample(time.monotonic() - t_start, rss)
+        hwm = _rss_kb(daemon.pid, "VmHWM") if daemon.poll() is None else None
+        _stop(daemon)
+        relay.stop()
+        res = relay.analyse(dt)
+        res["daemon_peak_rss_mb"] = (max(peak, hwm or 0) / 1024.0) if peak else None
+        res["daemon_exit"] = daemon.returncode
+        return res
+    finally:
+        if daemon is not None:
+            _stop(daemon)
+        _stop(vehicle)
+        if relay is not None:
+            relay.stop()
+
+
+def bench_memory(duration_s: float, cfg_args: list[str]) -> dict[str, Any]:
+    samples: list[tuple[float, int]] = []
+    rt = bench_realtime(100, duration_s, cfg_args, on_sample=lambda t, kb: samples.append((t, kb)))
+    if not samples:
+        return {"note": "no RSS samples", "realtime": rt}
+    t = np.array([s[0] for s in samples])
+    kb = np.array([s[1] for s in samples], dtype=float)
+    after = kb[t >= 60.0] if np.any(t >= 60.0) else kb
+    base = float(after[0])
+    every = max(1, int(round(10.0 / 0.5)))  # one sample in 20 (≈ 10 s) for the record
+    series = [[round(float(a), 1), round(float(b) / 1024, 2)] for a, b in zip(t[::every], kb[::every])]
+    return {"duration_s": duration_s, "peak_rss_mb": float(kb.max()) / 1024, "peak_at_s": float(t[int(kb.argmax())]),
+            "rss_at_60s_mb": base / 1024, "final_rss_mb": float(kb[-1]) / 1024,
+            "growth_after_first_minute_pct": 100.0 * (after.max() - base) / base, "rss_series_s_mb": series,
+            "realtime": rt}
+
+
+# ------------------------------------------------------------------------------------------ report
+
+def _fmt(v: Any, unit: str = "") -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        return f"{v:.3f}{unit}" if abs(v) < 1000 else f"{v:.0f}{unit}"
+    return f"{v}{unit}"
+
+
+def table(doc: dict[str, Any]) -> str:
+    lines = [f"fcbridge benchmark ({doc['mode']}, {doc['stage2_states']} stage-2 states from a "
+             f"{doc['trajectory_s']:g} s trajectory, default backend '{doc['backend_default']}')", ""]
+    lines.append(f"{'stage-2 solve + verify':<24}{'p50 ms':>10}{'p99 ms':>10}{'max ms':>10}{'verified':>10}")
+    for k in METHODS:
+        r = doc["stage2"][k]
+        lines.append(f"{k:<24}{r['p50_ms']:>10.3f}{r['p99_ms']:>10.3f}{r['max_ms']:>10.3f}"
+                     f"{100 * r['verified_fraction']:>9.1f}%")
+    ra = doc["ratios"]
+    lines.append("")
+    lines.append("ratios (p50): " + ", ".join(f"{k} {v:.1f}×" for k, v in ra.items() if v is not None))
+    lines.append(f"τ agreement (max |Δτ| vs clarabel_direct): {doc['tau_agreement']:.2e}")
+    t, tf = doc["tick"], doc.get("tick_fast")
+    lines.append(f"whole tick (estimator + stage 2 + PID + encode), default: p50 {t['p50_ms']:.3f} ms, "
+                 f"p99 {t['p99_ms']:.3f} ms" + (f"; fast: p50 {tf['p50_ms']:.3f} ms, p99 {tf['p99_ms']:.3f} ms"
+                                                 if tf else ""))
+    lines.append(f"stage 1 (sound design): {doc['stage1_s']:.3f} s")
+    ls = doc["lockstep"]
+    lines.append("lockstep real-time factor: " + ", ".join(f"{k} {_fmt(v, '×')}" for k, v in ls.items()
+                                                          if k.endswith("rtf")))
+    for note in doc.get("notes", []):
+        lines.append(f"  note: {note}")
+    lines.append("")
+    lines.append(f"{'real time':<13}{'rate Hz':>7}{'miss %':>10}{'lat p50 ms':>12}{'lat p99 ms':>12}{'RSS MB':>9}")
+    for label, runs in (("", doc["realtime"]), (" fast", doc.get("realtime_fast") or {})):
+        for hz, r in runs.items():
+            miss = None if r.get("miss_fraction") is None else 100 * r["miss_fraction"]
+            lines.append(f"{hz + ' Hz' + label:<13}{_fmt(r.get('achieved_hz')):>7}{_fmt(miss):>10}"
+                         f"{_fmt(r.get('latency_p50_ms')):>12}{_fmt(r.get('latency_p99_ms')):>12}"
+                         f"{_fmt(r.get('daemon_peak_rss_mb')):>9}")
+    if doc.get("memory"):
+        m = doc["memory"]
+        lines.append(f"memory over {m.get('duration_s', 0):g} s: peak {_fmt(m.get('peak_rss_mb'))} MB, growth after "
+                     f"the first minute {_fmt(m.get('growth_after_first_minute_pct'))} %")
+    lines.append(f"(wall time of the benchmark: {doc['bench_wall_s']:.1f} s)")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="fewer states, short runs (under 2 minutes)")
+    g.add_argument("--long", action="store_true", help="also a 10-minute real-time run for the daemon's memory")
+    ap.add_argument("--json", default=None, metavar="PATH", help="write one JSON object here")
+    ap.add_argument("--config", default=None, help="scenario TOML (default: the embedded paper scenario)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override (repeatable)")
+    ap.add_argument("--states", type=int, default=None, help="stage-2 states (default 600, quick 500)")
+    args = ap.parse_args(argv)
+    w0 = time.perf_counter()
+    config = load_config(args.config, args.set)
+    # the subprocesses get the same configuration
+    cfg_args = (["--config", args.config] if args.config else []) + [a for s in args.set for a in ("--set", s)]
+    n_states = args.states or (500 if args.quick else 600)
+    rt_s = 5.0 if args.quick else 20.0
+    lock_s = 5.0 if args.quick else None
+    notes: list[str] = []
+
+    stage1_s = bench_stage1(config)
+    xs, us, rec = trajectory_states(config, n_states)
+    s2 = bench_stage2(config, xs, us)
+    notes += s2.pop("notes")
+    p50 = {k: s2["stage2"][k]["p50_ms"] for k in METHODS}
+    ratios = {"rebuild_over_default": p50["rebuild"] / p50["default"],
+              "clarabel_direct_over_default": p50["clarabel_direct"] / p50["default"],
+              "rebuild_over_fast": p50["rebuild"] / p50["fast"],
+              "clarabel_direct_over_fast": p50["clarabel_direct"] / p50["fast"],
+              "dpp_over_default": p50["dpp"] / p50["default"]}
+    tick = bench_tick(config, rec, config.compensation.backend)
+    tick_fast = bench_tick(config, rec, "fast")
+
+    lockstep: dict[str, Any] = {}
+    lockstep["kinematic_rtf"], why = bench_lockstep("kinematic", lock_s, cfg_args, 300)
+    if why:
+        notes.append(why)
+    lockstep["kinematic_fast_rtf"], why = bench_lockstep("kinematic", lock_s,
+                                                         cfg_args + ["--set", "compensation.backend=fast"], 300)
+    if why:
+        notes.append(why)
+    lockstep["jsbsim_rtf"], why = bench_lockstep("jsbsim", lock_s, cfg_args, 300)
+    if why:
+        notes.append(f"jsbsim: {why}")
+
+    realtime = {str(hz): bench_realtime(hz, rt_s, cfg_args) for hz in (100, 200)}
+    # the same runs with the compiled backend, for the choice of the default
+    fast_args = cfg_args + ["--set", "compensation.backend=fast"]
+    realtime_fast = {str(hz): bench_realtime(hz, rt_s, fast_args) for hz in (100, 200)}
+    memory = bench_memory(600.0, cfg_args) if args.long else None
+
+    doc: dict[str, Any] = {
+        "mode": "quick" if args.quick else ("long" if args.long else "full"),
+        "stage2": s2["stage2"], "ratios": ratios, "tau_agreement": s2["tau_agreement"],
+        "tau_agreement_vs_clarabel_direct": s2["tau_agreement_vs_clarabel_direct"],
+        "stage2_states": s2["states"], "backend_default": s2["backend_default"],
+        "fast_native_failures": s2["fast_native_failures"], "trajectory_s": float(rec.t[-1]),
+        "tick": tick, "tick_fast": tick_fast, "stage1_s": stage1_s, "lockstep": lockstep,
+        "realtime": realtime, "realtime_fast": realtime_fast, "memory": memory, "realtime_duration_s": rt_s, "notes": notes,
+        "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0], "numpy": np.__version__},
+    }
+    doc["bench_wall_s"] = time.perf_counter() - w0
+    print(table(doc))
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=2, default=float) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
