@@ -31,6 +31,7 @@ from fcbridge.link.codec import (MavCodec, SigningConfig, attitude_from_wire, at
 from fcbridge.link.params import ParamDef, ParamTable, ParamType
 from fcbridge.link.tlog import TlogWriter
 from fcbridge.link.transport import UdpEndpoint
+from fcbridge.summary import TickRecorder
 
 __all__ = ["DaemonOptions", "ControllerDaemon", "DaemonError"]
 
@@ -60,6 +61,7 @@ class DaemonOptions:
     telemetry_report_hz: float = 5.0
     enforce_solve_budget: bool = True
     signing: SigningConfig | None = None
+    record_path: str | None = None
 
 
 def _param_defs(config: Config, gains: GainSet) -> list[ParamDef]:
@@ -125,10 +127,7 @@ class ControllerDaemon:
         self._requested = ""
         self._last_tick_ms: int | None = None
         self.engaged_wall_s: float | None = None
-        self.record: dict[str, list] = {c: [] for c in ("t_s", "course_rad", "flight_path_rad", "roll_cmd_rad",
-                                                         "load_factor_cmd", "e_chi_rad", "e_gamma_rad", "tau",
-                                                         "dk_norm", "certified", "saturated", "fallback", "solve_ms",
-                                                         "tick_ms")}
+        self.record = TickRecorder(options.record_path)
         self.dropped = 0
         self.targets_sent = 0
 
@@ -386,17 +385,14 @@ class ControllerDaemon:
             self._status(4, f"FCB: fallback engaged ({tk.source}, {tk.status})"[:50], key="fallback")
         self._last_source = tk.source
         self._send_target(boot_ms, tk.u, att, pos.flight_path_rad)
-        r = self.record
         t = (boot_ms - self._engaged_boot_ms) / 1000.0
-        for key, val in (("t_s", t), ("course_rad", est.state[0]), ("flight_path_rad", est.state[1]),
-                         ("roll_cmd_rad", tk.u[0]), ("load_factor_cmd", tk.u[1]),
-                         ("e_chi_rad", float(np.arctan2(np.sin(self.controller.reference[0] - pos.course_rad),
-                                                        np.cos(self.controller.reference[0] - pos.course_rad)))),
-                         ("e_gamma_rad", self.controller.reference[1] - pos.flight_path_rad), ("tau", tk.tau),
-                         ("dk_norm", float(np.linalg.norm(tk.delta_k))), ("certified", tk.certified),
-                         ("saturated", tk.saturated), ("fallback", tk.source not in ("solver", "off", "fixed")),
-                         ("solve_ms", 1e3 * tk.solve_time_s), ("tick_ms", 1e3 * tk.tick_time_s)):
-            r[key].append(val)
+        e_chi = float(np.arctan2(np.sin(self.controller.reference[0] - pos.course_rad),
+                                 np.cos(self.controller.reference[0] - pos.course_rad)))
+        dk_norm = float(np.linalg.norm(tk.delta_k))
+        self.record.append((t, est.state[0], est.state[1], tk.u[0], tk.u[1], e_chi,
+                            self.controller.reference[1] - pos.flight_path_rad, tk.tau, dk_norm, tk.certified,
+                            tk.saturated, tk.source not in ("solver", "off", "fixed"), 1e3 * tk.solve_time_s,
+                            1e3 * tk.tick_time_s))
         now = self._clock()
         if now - self._last_report >= 1.0 / self.options.telemetry_report_hz:
             self._last_report = now
@@ -488,7 +484,7 @@ class ControllerDaemon:
         if d <= 0:
             return False
         n = int(round(d / self.config.scenario.dt_s))
-        if len(self.record["t_s"]) >= n:
+        if self.record.count >= n:
             return True
         e, last = self._engaged_boot_ms, self._last_set_ms
         return e is not None and last is not None and last - e >= round(1000 * d)
@@ -503,8 +499,8 @@ class ControllerDaemon:
             pass
         if self.tlog:
             self.tlog.close()
+        self.record.close()
         self.link.close()
 
     def record_arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.array(v, dtype=float if k not in ("certified", "saturated", "fallback") else bool)
-                for k, v in self.record.items()}
+        return self.record.arrays()

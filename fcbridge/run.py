@@ -131,7 +131,7 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
         opts = DaemonOptions(connect_url=f"udpout:127.0.0.1:{cport}", auto_engage=True,
                              duration_s=duration, tlog_path=str(out / "daemon.tlog"),
                              enforce_solve_budget=args.realtime, signing=signing,
-                             link_timeout_s=0.5 if args.realtime else 3.0)
+                             link_timeout_s=0.5 if args.realtime else 3.0, record_path=str(out / "record.csv"))
         daemon = ControllerDaemon(config, opts)
         holder.append(daemon)
         t0 = time.perf_counter()
@@ -182,7 +182,8 @@ def _finish(config: Config, args: argparse.Namespace, out: Path, daemon: Control
     write_summary(out / "summary.json", summary)
     if args.summary_json:
         write_summary(Path(args.summary_json), summary)
-    write_record_csv(out / "record.csv", rec)
+    if daemon.record.path is None:
+        write_record_csv(out / "record.csv", rec)
     if rec["t_s"].size and not args.no_plot:
         plot_record(out / "run.png", rec, f"{args.sim} over MAVLink, seed {config.scenario.seed}")
     print(print_summary(summary))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import csv
 import json
 from pathlib import Path
@@ -11,10 +12,73 @@ import numpy as np
 
 from fcbridge.control.metrics import final_abs_error, itae, overshoot_and_peak_time
 
-__all__ = ["summarise", "write_record_csv", "write_summary", "plot_record", "print_summary"]
+__all__ = ["summarise", "write_record_csv", "write_summary", "plot_record", "print_summary", "TickRecorder",
+           "RECORD_COLUMNS", "read_record_csv"]
 
 RECORD_COLUMNS = ("t_s", "course_rad", "flight_path_rad", "roll_cmd_rad", "load_factor_cmd", "e_chi_rad",
                   "e_gamma_rad", "tau", "dk_norm", "certified", "saturated", "fallback", "solve_ms", "tick_ms")
+
+
+_BOOL_COLUMNS = ("certified", "saturated", "fallback")
+
+
+class TickRecorder:
+    """The per-tick record (RECORD_COLUMNS), streamed to a CSV file so memory stays flat however long
+    the run; without a file only the last `keep_last` ticks are kept."""
+
+    def __init__(self, path: Path | None = None, keep_last: int = 6000, flush_every: int = 500) -> None:
+        self.path = Path(path) if path is not None else None
+        self.count = 0
+        self._flush_every = flush_every
+        self._pending: list[tuple] = []
+        self._recent: collections.deque[tuple] = collections.deque(maxlen=keep_last)
+        self._fh = None
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = open(self.path, "w", newline="", encoding="utf-8")  # noqa: SIM115 - closed in close()
+            self._writer = csv.writer(self._fh)
+            self._writer.writerow(RECORD_COLUMNS)
+
+    def append(self, row: tuple) -> None:
+        """One tick, values in RECORD_COLUMNS order."""
+        self.count += 1
+        if self._fh is None:
+            self._recent.append(row)
+            return
+        self._pending.append(row)
+        if len(self._pending) >= self._flush_every:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._fh is not None and self._pending:
+            self._writer.writerows([[int(v) if isinstance(v, (bool, np.bool_)) else repr(float(v)) for v in r]
+                                    for r in self._pending])
+            self._fh.flush()
+            self._pending.clear()
+
+    def close(self) -> None:
+        self.flush()
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The record as arrays: read back from the file, or the kept tail."""
+        if self.path is not None:
+            self.flush()
+            return read_record_csv(self.path)
+        rows = list(self._recent)
+        cols = list(zip(*rows)) if rows else [()] * len(RECORD_COLUMNS)
+        return {c: np.array(v, dtype=bool if c in _BOOL_COLUMNS else float) for c, v in zip(RECORD_COLUMNS, cols)}
+
+
+def read_record_csv(path: Path) -> dict[str, np.ndarray]:
+    """A record.csv back as arrays (empty arrays for a record with no rows)."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = list(csv.reader(fh))[1:]
+    cols = list(zip(*rows)) if rows else [()] * len(RECORD_COLUMNS)
+    return {c: (np.array([int(x) for x in v], dtype=bool) if c in _BOOL_COLUMNS else np.array(v, dtype=float))
+            for c, v in zip(RECORD_COLUMNS, cols)}
 
 
 def _pct(a: np.ndarray, q: float) -> float:
