@@ -63,7 +63,8 @@ def test_flooding_every_port_keeps_the_control_rate_and_counts_drops(tmp_path):
     assert daemon_port, "".join(lines)
     # the vehicle's GCS-side socket: learnt from its first datagram, as a GCS would
     _, vehicle_gcs_addr = gcs.recvfrom(4096)
-    threading.Thread(target=lambda: [p.stderr.readline() for _ in iter(int, 1)], daemon=True).start()
+    drain = threading.Thread(target=lambda: [None for _ in p.stderr], daemon=True)  # keep stderr flowing
+    drain.start()
     time.sleep(2.0)  # engaged and flying
     stop = threading.Event()
     counts = [[0], [0], [0]]
@@ -75,7 +76,9 @@ def test_flooding_every_port_keeps_the_control_rate_and_counts_drops(tmp_path):
     stop.set()
     for t in threads:
         t.join(5)
-    out, _ = p.communicate(timeout=60)
+    out = p.stdout.read()
+    p.wait(timeout=60)
+    drain.join(10)
     assert p.returncode == 0, out
     s = json.loads((tmp_path / "summary.json").read_text())
     sent = [c[0] for c in counts]
