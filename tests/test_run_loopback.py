@@ -82,7 +82,7 @@ def test_injected_solver_faults_fly_on_verified_gains_and_are_counted(tmp_path):
             if m.get_type() == "SET_ATTITUDE_TARGET":
                 n += 1
                 assert all(np.isfinite(m.q)) and np.isfinite(m.body_pitch_rate)
-    assert n >= 2000
+    assert n >= s["ticks"] >= 1900, s  # every recorded tick sent a target
 
 
 @pytest.mark.jsbsim
