@@ -102,6 +102,7 @@ class ControllerDaemon:
                             "verification_rejects": 0}
         self.link_losses = 0
         self.hold_ticks = 0
+        self.invalid_estimates = 0
         # gain changes are certified as a whole matrix in _apply_params (a per-value validator cannot)
         self.params = ParamTable(_param_defs(config, self.gains))
         self.codec = MavCodec(options.system_id, COMPONENT_ID, signing=options.signing, wall_clock=wall_clock)
@@ -221,6 +222,8 @@ class ControllerDaemon:
                            + getattr(tc, "oversized_dropped", 0) + getattr(tc, "foreign_dropped", 0)),
             "link_losses": self.link_losses,
             "hold_ticks": self.hold_ticks,
+            "invalid_estimates": self.invalid_estimates,
+            "stale_sets": self.stale_sets,
         }
         out.update(self._solver_faults())
         return out
@@ -373,6 +376,8 @@ class ControllerDaemon:
             self.controller.reset(u_meas)
             self._status(6, "FCB: engaged, controller running" if first else "FCB: re-engaged, resuming bumpless")
         if est is None or not est.valid:
+            self.invalid_estimates += 1
+            self._status(4, "FCB: no valid estimate: no target sent", key="estimate")
             return  # stale estimate: send nothing, the vehicle's target timeout takes over
         dt = self.config.scenario.dt_s
         if self._last_tick_ms is not None and 0.5 * dt <= (boot_ms - self._last_tick_ms) / 1000.0 <= 2.0 * dt:

@@ -1300,7 +1300,9 @@ def _drive(
         engaged = core.engaged
         if config.lockstep and engaged and not was_engaged:
             lockstep_on, suspended = True, False
-            boot_ms = int(round(boot_s * 1000.0))
+            # strictly after every time_boot_ms already sent: a set stamped like the last idle one
+            # would be taken for a duplicate by the daemon, and lockstep would wait for nothing
+            boot_ms = int(math.floor(boot_s * 1000.0)) + period_ms
             core.set_lockstep_active(True)
             _log.info("lockstep engaged at t=%d ms", boot_ms)
         if lockstep_on and not engaged:
