@@ -116,8 +116,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.sim == "jsbsim" and args.config is None:
         # the paper's γ0 = 45° is beyond a real airframe: the JSBSim default is its own scenario
         args.set = list(JSBSIM_SCENARIO) + list(args.set)
+    from fcbridge.run import RunError
+
     config = load_config(args.config, args.set)
-    return run_scenario(config, args)
+    try:
+        return run_scenario(config, args, print)
+    except RunError as exc:
+        print(f"fcbridge: {exc}", file=sys.stderr)
+        return exc.code
 
 
 def _cmd_daemon(args: argparse.Namespace) -> int:

@@ -11,12 +11,21 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 from fcbridge.config import Config
 from fcbridge.daemon import ControllerDaemon, DaemonOptions
 from fcbridge.summary import plot_record, print_summary, summarise, write_record_csv, write_summary
 
-__all__ = ["run_scenario", "default_run_dir"]
+__all__ = ["run_scenario", "default_run_dir", "RunError"]
+
+
+class RunError(RuntimeError):
+    """A run could not start (bad option, vehicle did not come up); `code` is the exit status."""
+
+    def __init__(self, message: str, code: int = 2) -> None:
+        super().__init__(message)
+        self.code = code
 
 _log = logging.getLogger(__name__)
 
@@ -34,8 +43,7 @@ def _config_args(args: argparse.Namespace) -> list[str]:
 
 def _run_offline(args: argparse.Namespace, out: Path) -> int:
     if args.sim != "kinematic":
-        print("fcbridge: --offline runs the kinematic plant only", file=sys.stderr)
-        return 2
+        raise RunError("--offline runs the kinematic plant only")
     cmd = [sys.executable, "-m", "sim.run_offline", "--out", str(out), *_config_args(args)]
     if args.summary_json:
         cmd += ["--summary-json", args.summary_json]
@@ -69,8 +77,10 @@ def vrep_peek(out: Path) -> dict:
         return {}
 
 
-def run_scenario(config: Config, args: argparse.Namespace) -> int:
-    """Run the scenario end to end and write the run folder; returns the exit code.
+def run_scenario(config: Config, args: argparse.Namespace, report: Callable[[str], None]) -> int:
+    """Run the scenario end to end and write the run folder; returns the exit code, raises RunError.
+
+    report receives the human summary (the CLI prints it; this module never prints).
 
     SIGINT/SIGTERM at any point stop the run cleanly: the daemon and the vehicle flush their tlogs,
     record.csv and summary.json (with stopped_early) are written, and no child process is left.
@@ -78,11 +88,9 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_run_dir()
     duration = config.scenario.duration_s if args.duration is None else args.duration
     if not (duration >= 0 and duration < float("inf")):
-        print(f"fcbridge: --duration must be a finite number ≥ 0, got {args.duration}", file=sys.stderr)
-        return 2
+        raise RunError(f"--duration must be a finite number ≥ 0, got {args.duration}")
     if duration <= 0 and not args.realtime and not getattr(args, "offline", False):
-        print("fcbridge: --duration 0 (run forever) needs --realtime", file=sys.stderr)
-        return 2
+        raise RunError("--duration 0 (run forever) needs --realtime")
     signing = None
     if args.signing_passphrase_file:
         from fcbridge.link.codec import SigningConfig
@@ -90,8 +98,7 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
         try:
             signing = SigningConfig.from_passphrase_file(args.signing_passphrase_file)
         except ValueError as exc:
-            print(f"fcbridge: {exc}", file=sys.stderr)
-            return 2
+            raise RunError(str(exc)) from exc
     if getattr(args, "offline", False):
         out.mkdir(parents=True, exist_ok=True)
         return _run_offline(args, out)
@@ -124,8 +131,7 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
     try:
         ports = _read_ready(vehicle, 20.0)
         if ports is None:
-            print("fcbridge: the simulated vehicle did not start (no READY within 20 s)", file=sys.stderr)
-            return 1
+            raise RunError("the simulated vehicle did not start (no READY within 20 s)", code=1)
         companion = next((v for k, v in ports.items() if "companion" in k), None) or f"udpin:127.0.0.1:{port}"
         cport = int(str(companion).rsplit(":", 1)[1])
         opts = DaemonOptions(connect_url=f"udpout:127.0.0.1:{cport}", auto_engage=True,
@@ -155,11 +161,11 @@ def run_scenario(config: Config, args: argparse.Namespace) -> int:
             vehicle.stdout.close()
         for s, h in prev.items():
             signal.signal(s, h)
-    return _finish(config, args, out, daemon, rc, wall, duration, bool(stop_requested))
+    return _finish(config, args, out, daemon, rc, wall, duration, bool(stop_requested), report)
 
 
 def _finish(config: Config, args: argparse.Namespace, out: Path, daemon: ControllerDaemon, rc: int, wall: float,
-            duration: float, stopped: bool) -> int:
+            duration: float, stopped: bool, report: Callable[[str], None]) -> int:
     """Write summary.json, record.csv and the PNG of a finished (or stopped) run."""
     rec = daemon.record_arrays()
     vrep = vrep_peek(out)
@@ -186,8 +192,7 @@ def _finish(config: Config, args: argparse.Namespace, out: Path, daemon: Control
         write_record_csv(out / "record.csv", rec)
     if rec["t_s"].size and not args.no_plot:
         plot_record(out / "run.png", rec, f"{args.sim} over MAVLink, seed {config.scenario.seed}")
-    print(print_summary(summary))
-    print(f"run folder: {out}")
+    report(print_summary(summary) + f"\nrun folder: {out}")
     if stopped:
         return 0
     return 0 if rc == 0 else 1
