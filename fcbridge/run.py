@@ -17,7 +17,7 @@ from fcbridge.config import Config
 from fcbridge.daemon import ControllerDaemon, DaemonOptions
 from fcbridge.summary import plot_record, print_summary, summarise, write_record_csv, write_summary
 
-__all__ = ["run_scenario", "default_run_dir", "RunError"]
+__all__ = ["run_scenario", "default_run_dir", "RunError", "read_ready"]
 
 
 class RunError(RuntimeError):
@@ -54,18 +54,23 @@ def _run_offline(args: argparse.Namespace, out: Path) -> int:
     return subprocess.call(cmd)
 
 
-def _read_ready(proc: subprocess.Popen, timeout_s: float) -> dict | None:
+def read_ready(proc: subprocess.Popen, timeout_s: float) -> dict | None:
+    """The bound ports a vehicle process announces in its `READY {json}` line, or None if it does not
+    within timeout_s (or exits). Its stdout keeps being drained so the child never blocks on a full pipe."""
     box: list[dict] = []
 
     def reader() -> None:
-        for line in proc.stdout:  # type: ignore[union-attr]
-            if line.startswith("READY "):
-                box.append(json.loads(line[6:]))
-                return
+        try:
+            for line in proc.stdout:  # type: ignore[union-attr]
+                if line.startswith("READY ") and not box:
+                    box.append(json.loads(line[6:]))
+        except (ValueError, OSError):
+            return  # a malformed READY line, or the pipe closed at shutdown
 
-    th = threading.Thread(target=reader, daemon=True)
-    th.start()
-    th.join(timeout_s)
+    threading.Thread(target=reader, daemon=True).start()
+    t_end = time.monotonic() + timeout_s
+    while not box and time.monotonic() < t_end and proc.poll() is None:
+        time.sleep(0.02)
     return box[0] if box else None
 
 
@@ -129,7 +134,7 @@ def run_scenario(config: Config, args: argparse.Namespace, report: Callable[[str
     # the vehicle child ignores the terminal's SIGINT: we stop it ourselves, after our own logs
     vehicle = subprocess.Popen(vcmd, stdout=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        ports = _read_ready(vehicle, 20.0)
+        ports = read_ready(vehicle, 20.0)
         if ports is None:
             raise RunError("the simulated vehicle did not start (no READY within 20 s)", code=1)
         companion = next((v for k, v in ports.items() if "companion" in k), None) or f"udpin:127.0.0.1:{port}"

@@ -58,6 +58,7 @@ from fcbridge.control.stage2_fast import FastStage2Solver, make_fast_stage2_solv
 from fcbridge.controller import build_controller  # noqa: E402
 from fcbridge.estimate import EstimatorConfig, FlightPathEstimator, measurement_from_velocity  # noqa: E402
 from fcbridge.gains import design_from_config, plant_from_config, resolve_gains  # noqa: E402
+from fcbridge.run import read_ready  # noqa: E402
 from fcbridge.link.codec import (MavCodec, NamedValueFloat, attitude_target_to_wire,  # noqa: E402
                                  named_value_float_to_wire)
 from sim.closed_loop import run_closed_loop  # noqa: E402
@@ -337,24 +338,6 @@ class Relay:
                 "telemetry_hz": (len(window) - 1) / (t1 - t0) if t1 > t0 else None}
 
 
-def _read_ready(proc: subprocess.Popen, timeout_s: float) -> dict | None:
-    box: list[dict] = []
-
-    def reader() -> None:
-        for line in proc.stdout:  # type: ignore[union-attr]
-            if line.startswith("READY "):
-                box.append(json.loads(line[6:]))
-                break
-        for _ in proc.stdout:  # type: ignore[union-attr]
-            pass  # keep draining so the vehicle never blocks on a full pipe
-
-    threading.Thread(target=reader, daemon=True).start()
-    t_end = time.monotonic() + timeout_s
-    while not box and time.monotonic() < t_end and proc.poll() is None:
-        time.sleep(0.02)
-    return box[0] if box else None
-
-
 def _rss_kb(pid: int, field: str = "VmRSS") -> int | None:
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -385,7 +368,7 @@ def bench_realtime(rate_hz: int, duration_s: float, cfg_args: list[str],
                                cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     relay = daemon = None
     try:
-        ports = _read_ready(vehicle, 30.0)
+        ports = read_ready(vehicle, 30.0)
         if ports is None:
             return {"achieved_hz": None, "miss_fraction": None, "latency_p50_ms": None, "latency_p99_ms": None,
                     "note": "the vehicle did not start"}
