@@ -178,8 +178,9 @@ def _finish(config: Config, args: argparse.Namespace, out: Path, daemon: Control
     faults["vehicle_malformed"] = int(sum(vrep.get("codec_dropped", {}).values()))
     faults["rejected_unsigned"] += int(sum(vrep.get("rejected_unsigned", {}).values()))
     n_expected = int(round(duration / config.scenario.dt_s)) if duration > 0 else None
-    stopped_early = stopped or bool(daemon.stop_requested and n_expected and rec["t_s"].size < n_expected) \
-        or (n_expected is not None and rec["t_s"].size < n_expected and rc != 0)
+    short = n_expected is not None and rec["t_s"].size < n_expected
+    # early: stopped by a signal, or cut short by a stop request or a failure
+    stopped_early = stopped or (short and (daemon.stop_requested or rc != 0))
     # everything dropped at either end: malformed frames and datagrams from foreign addresses
     dropped = (int(sum(daemon.codec.counters().dropped.values())) + int(faults["dropped"])
                + int(sum(vrep.get("codec_dropped", {}).values())) + int(sum(vrep.get("foreign_dropped", {}).values())))
