@@ -1,4 +1,4 @@
-"""The report of a sweep: summary.md (per-variant table, worst cases, failures, timing), boxplots.png and cdfs.png."""
+"""The report of a sweep: summary.md (per-variant table, paired statistics, worst cases, failures, timing), boxplots.png, cdfs.png and paired.png."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from sim.sweep.spec import SweepSpec
+from sim.sweep.stats import PairedComparison, PairedStat, paired_against
 from sim.sweep.table import _cell
 
 __all__ = ["SweepOutcome", "write_report"]
@@ -174,6 +175,157 @@ def _variant_table(groups: dict[str, list[dict[str, str]]]) -> list[str]:
     return md
 
 
+REFERENCE = "sound_K"
+_DEG = 180.0 / math.pi
+# metric column → (label, display scale, unit of a difference); the order is that of the tables and the plot
+_PAIRED_LABELS = {
+    "e_chi_itae": ("ITAE e_χ", 1.0, ""),
+    "e_gamma_itae": ("ITAE e_γ", 1.0, ""),
+    "e_chi_overshoot_pct": ("overshoot e_χ", 1.0, " pp"),
+    "e_gamma_overshoot_pct": ("overshoot e_γ", 1.0, " pp"),
+    "e_chi_final_abs_rad": ("final \\|e_χ\\|", _DEG, "°"),
+    "e_gamma_final_abs_rad": ("final \\|e_γ\\|", _DEG, "°"),
+}
+
+
+def _same_k_and_p(spec: SweepSpec, reference: str) -> list[str]:
+    """The variants flown with the reference's K (hence its stage-1 P): their certified shares are comparable."""
+    ref = next((v for v in spec.variants if v.name == reference), None)
+    if ref is None:
+        return []
+    return [v.name for v in spec.variants if v.name != reference and v.gains == ref.gains]
+
+
+def _paired_rows(stats: list[PairedStat]) -> list[str]:
+    md = [
+        "| variant | metric | n | median diff [95 % CI] | win rate (W/T/L) | sign-test p | dropped (error / missing) |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for st in stats:
+        label, scale, unit = _PAIRED_LABELS.get(st.metric, (st.metric, 1.0, ""))
+        s = st.summary
+        md.append(
+            f"| {st.variant} | {label} | {s.n} | {_g(s.median * scale)}{unit} "
+            f"[{_g(s.ci_low * scale)}, {_g(s.ci_high * scale)}] | "
+            f"{_g(s.win_rate, '.2f')} ({s.wins}/{s.ties}/{s.losses}) | {_g(s.sign_p, '.2g')} | "
+            f"{st.dropped_error} / {st.dropped_missing} |"
+        )
+    return md
+
+
+def _paired_section(comp: PairedComparison, certified: PairedComparison | None) -> list[str]:
+    """The "Paired against sound_K" section of summary.md: one table per part (and one over all parts)."""
+    ref = comp.reference
+    md = ["", f"## Paired against {ref}", ""]
+    if not comp.reference_present:
+        md.append(
+            f"The reference variant {ref} is not in this sweep (or flew no case), so there is no paired "
+            f"comparison; add {ref} to `sweep.variants` to get one."
+        )
+        return md
+    if not comp.variants:
+        md.append(f"{ref} is the only variant in this sweep: there is nothing to pair it with.")
+        return md
+    md += [
+        f"Every variant against {ref} on the same cases (same inputs and disturbance seed), case by case: "
+        f"d = metric(variant) − metric({ref}); lower is better for every metric here, so d < 0 is a win. "
+        f"*median diff*: the median of d, with its 95 % percentile-bootstrap interval ({comp.n_resamples} "
+        "resamples of the cases, seeded from the sweep seed, so the same table gives the same interval"
+        + ("; the pooled table resamples within each part" if comp.parts else "")
+        + "). *win rate*: (wins + ties/2) / n, a tie (d = 0 exactly, as when neither overshoots) counting as half "
+        "a win; the wins / ties / losses follow. *sign-test p*: exact two-sided binomial sign test with the ties "
+        "dropped, not adjusted for the number of comparisons in the table. A case with an error or without a "
+        "finite value on either side is left out of that pair and counted under *dropped*. Overshoot differences "
+        "are in percentage points, final-error differences in degrees.",
+        "",
+    ]
+    by_part: dict[str | None, list[PairedStat]] = {}
+    for st in comp.stats:
+        by_part.setdefault(st.part, []).append(st)
+    for part in [*comp.parts, None]:
+        if comp.parts:
+            md += [f"### Part `{part}`" if part is not None else "### All parts pooled", ""]
+        md += [*_paired_rows(by_part.get(part, [])), ""]
+    md.append(
+        '**Certified %** is left out of these tables and of any ranking: each variant\'s "certified %" is '
+        "checked against its own Lyapunov matrix P, so the shares of variants with different K and P measure "
+        f"different things. They are compared only between variants with the same K and P ({ref} against "
+        f"{ref}+online_dK or {ref}+mean_dK)"
+        + (":" if certified is not None and certified.stats else "; this sweep has no such pair.")
+    )
+    if certified is not None and certified.stats:
+        md += [
+            "",
+            f"| variant (same K and P as {ref}) | part | n | certified % diff, median [95 % CI] | "
+            "higher / tied / lower | sign-test p |",
+            "|---|---|---:|---:|---:|---:|",
+        ]
+        for st in certified.stats:
+            s = st.summary
+            md.append(
+                f"| {st.variant} | {'all' if st.part is None else st.part} | {s.n} | "
+                f"{_g(100 * s.median)} pp [{_g(100 * s.ci_low)}, {_g(100 * s.ci_high)}] | "
+                f"{s.losses}/{s.ties}/{s.wins} | {_g(s.sign_p, '.2g')} |"
+            )
+    return md
+
+
+def _paired_plot(out: Path, comp: PairedComparison) -> None:
+    """paired.png: per metric, each variant's median difference against the reference with its 95 % interval."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: list[str | None] = [*comp.parts, None]
+    cell = {(st.part, st.variant, st.metric): st for st in comp.stats}
+    fig, axes = plt.subplots(2, 3, figsize=(16, 2.2 + 0.45 * len(comp.variants) * len(groups)), squeeze=False)
+    # columns: ITAE, overshoot, final error; rows: χ, γ
+    for k, metric in enumerate(comp.metrics[:6]):
+        ax = axes[k % 2, k // 2]
+        label, scale, unit = _PAIRED_LABELS.get(metric, (metric, 1.0, ""))
+        span = 0.6
+        for j, part in enumerate(groups):
+            off = 0.0 if len(groups) == 1 else span * (j / (len(groups) - 1) - 0.5)
+            ys, med, lo, hi = [], [], [], []
+            for i, v in enumerate(comp.variants):
+                st = cell.get((part, v, metric))
+                if st is None or st.summary.n == 0:
+                    continue
+                s = st.summary
+                ys.append(len(comp.variants) - 1 - i + off)
+                med.append(s.median * scale)
+                lo.append(s.ci_low * scale)
+                hi.append(s.ci_high * scale)
+            if ys:
+                m = np.array(med)
+                ax.errorbar(
+                    m,
+                    ys,
+                    xerr=np.vstack([m - np.array(lo), np.array(hi) - m]),
+                    fmt="o" if part is None else "s",
+                    ms=5 if part is None else 3.5,
+                    color="black" if part is None else f"C{j}",
+                    capsize=3,
+                    lw=1.2,
+                    label="all parts" if part is None else f"part {part}",
+                )
+        ax.axvline(0.0, color="0.4", lw=1, ls="--")
+        ax.set_yticks(range(len(comp.variants)), list(reversed(comp.variants)), fontsize=8)
+        ax.set_ylim(-0.8, len(comp.variants) - 0.2)
+        ax.set_xlabel(f"{label.replace(chr(92), '')} − {comp.reference}{unit}")
+        ax.grid(True, axis="x", alpha=0.3)
+    if comp.parts:
+        axes[0, 0].legend(fontsize=7, loc="best")
+    fig.suptitle(
+        f"Paired against {comp.reference}: median difference per case with its 95 % bootstrap interval "
+        "(left of the dashed line: better than the reference)"
+    )
+    fig.tight_layout()
+    fig.savefig(out / "paired.png", dpi=100)
+    plt.close(fig)
+
+
 def _worst_cases(spec: SweepSpec, groups: dict[str, list[dict[str, str]]]) -> list[str]:
     """The worst run per variant, with its swept inputs."""
     deg = 180.0 / math.pi
@@ -218,12 +370,33 @@ def write_report(
     executor: str = "local",
     workers: int = 0,
     scheduler: str | None = None,
+    n_resamples: int = 2000,
 ) -> None:
-    """boxplots.png and cdfs.png (per-variant ITAE, overshoot, peak time, final error) and summary.md."""
+    """boxplots.png and cdfs.png (per-variant ITAE, overshoot, peak time, final error), paired.png (each variant
+    against sound_K, when it flew) and summary.md. n_resamples : bootstrap resamples per paired interval."""
     groups = _by_variant(spec, rows)
     _plots(out, groups)
+    names = [v.name for v in spec.variants]
+    comp = paired_against(rows, REFERENCE, variants=names, n_resamples=n_resamples, seed=spec.seed)
+    same = _same_k_and_p(spec, REFERENCE)
+    certified = (
+        paired_against(
+            rows,
+            REFERENCE,
+            metrics=("certified_fraction",),
+            variants=[REFERENCE, *same],
+            n_resamples=n_resamples,
+            seed=spec.seed,
+        )
+        if same and comp.reference_present
+        else None
+    )
+    plotted = comp.reference_present and bool(comp.variants)
+    if plotted:
+        _paired_plot(out, comp)
     md = ["# Sweep summary", "", *_describe(spec), ""]
     md += _variant_table(groups)
+    md += _paired_section(comp, certified)
     md += _worst_cases(spec, groups)
     failed = [r for r in rows if r["error"]]
     md += ["", "## Failures", ""]
@@ -242,8 +415,9 @@ def write_report(
         "",
         "## Files and timing",
         "",
-        "`results.csv` (one row per run), `boxplots.png`, `cdfs.png`. "
-        f"This invocation ran {outcome.ran} runs in {outcome.wall_s:.1f} s on the {executor} executor "
+        "`results.csv` (one row per run), `boxplots.png`, `cdfs.png`"
+        + (", `paired.png`. " if plotted else ". ")
+        + f"This invocation ran {outcome.ran} runs in {outcome.wall_s:.1f} s on the {executor} executor "
         f"({where}); {outcome.resumed} were already in results.csv.",
         "",
     ]
