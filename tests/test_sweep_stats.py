@@ -159,8 +159,9 @@ def test_absent_reference_gives_no_stats():
     assert not comp.reference_present and comp.stats == ()
 
 
-def _report(tmp_path, text, value, outs=("out",)):
-    """write_report of synthetic rows (value(variant, case, metric)) into each of outs; the first summary.md."""
+def _report(tmp_path, text, value, outs=("out",), part=None):
+    """write_report of synthetic rows (value(variant, case, metric)) into each of outs; the first summary.md.
+    part(case) → the case's `part` cell, as a multi-part sweep's table has it."""
     path = tmp_path / "sweep.toml"
     path.write_text(text, encoding="utf-8")
     spec = sweep.load_sweep(path)
@@ -172,6 +173,8 @@ def _report(tmp_path, text, value, outs=("out",)):
         for m in sweep.METRIC_COLUMNS:
             r[m] = repr(value(run.variant.name, run.case_index, m))
         r["converged"] = "true"
+        if part is not None:
+            r["part"] = part(run.case_index)
         rows.append(r)
     for name in outs:
         out = tmp_path / name
@@ -213,3 +216,17 @@ def test_report_says_so_when_the_reference_did_not_fly(tmp_path):
     out, md = _report(tmp_path, text, _synthetic)
     assert "The reference variant sound_K is not in this sweep" in md
     assert not (out / "paired.png").exists() and "`paired.png`" not in md
+
+
+def test_report_of_a_sweep_with_parts_has_a_table_per_part_and_one_pooled(tmp_path):
+    out, md = _report(tmp_path, SWEEP, _synthetic, part=lambda c: "kinematic" if c < 8 else "jsbsim_turbulent")
+    section = md[md.index("## Paired against sound_K") : md.index("## Worst cases")]
+    heads = [line for line in section.splitlines() if line.startswith("### ")]
+    assert heads == ["### Part `kinematic`", "### Part `jsbsim_turbulent`", "### All parts pooled"]
+    assert "the pooled table resamples within each part" in section
+    tables = section.split("### ")[1:]
+    assert "| sound_K+online_dK | ITAE e_χ | 8 | -0.5 [-0.5, -0.5] |" in tables[0]
+    assert "| sound_K+online_dK | ITAE e_χ | 4 | -0.5 [-0.5, -0.5] |" in tables[1]
+    assert "| sound_K+online_dK | ITAE e_χ | 12 | -0.5 [-0.5, -0.5] |" in tables[2]
+    assert "| sound_K+online_dK | jsbsim_turbulent | 4 | 12.5 pp [12.5, 12.5] |" in section
+    assert (out / "paired.png").stat().st_size > 5000

@@ -79,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         file=sys.stderr,
     )
     print(
-        f"wrote {out / 'results.csv'}, {out / 'summary.md'}, {out / 'boxplots.png'}, {out / 'cdfs.png'}",
+        f"wrote {out / 'results.csv'}, {out / 'summary.md'}, {out / 'boxplots.png'}, {out / 'cdfs.png'}"
+        + (f", {out / 'paired.png'}" if (out / "paired.png").exists() else ""),
         file=sys.stderr,
     )
     return 0

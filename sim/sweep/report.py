@@ -297,6 +297,13 @@ def _paired_plot(out: Path, comp: PairedComparison) -> None:
                 med.append(s.median * scale)
                 lo.append(s.ci_low * scale)
                 hi.append(s.ci_high * scale)
+            if ys and part is None:
+                # the pooled medians in figures too: a far-off variant squashes the others onto the zero line
+                for (
+                    x,
+                    y,
+                ) in zip(med, ys):
+                    ax.annotate(_g(x), (x, y), xytext=(0, 4), textcoords="offset points", ha="center", fontsize=7)
             if ys:
                 m = np.array(med)
                 ax.errorbar(
@@ -313,7 +320,7 @@ def _paired_plot(out: Path, comp: PairedComparison) -> None:
         ax.axvline(0.0, color="0.4", lw=1, ls="--")
         ax.set_yticks(range(len(comp.variants)), list(reversed(comp.variants)), fontsize=8)
         ax.set_ylim(-0.8, len(comp.variants) - 0.2)
-        ax.set_xlabel(f"{label.replace(chr(92), '')} − {comp.reference}{unit}")
+        ax.set_xlabel(f"{label.replace(chr(92), '')} − {comp.reference}" + (f" ({unit.strip()})" if unit else ""))
         ax.grid(True, axis="x", alpha=0.3)
     if comp.parts:
         axes[0, 0].legend(fontsize=7, loc="best")
