@@ -188,6 +188,35 @@ def _cell_rng(seed: int, part: str | None, variant: str, metric: str) -> np.rand
     return np.random.default_rng(np.random.SeedSequence([seed, int.from_bytes(tag[:16], "little")]))
 
 
+def _pair(
+    table: Mapping[tuple[str, str, int], Mapping[str, str]],
+    part: str,
+    cases: Sequence[int],
+    variant: str,
+    reference: str,
+    metric: str,
+) -> tuple[np.ndarray, int, int]:
+    """d : (n,) over the cases of `part` both sides flew without error and with finite values, in case order;
+    the number of cases dropped for an error on either side, and for a missing row or value on either side."""
+    diffs: list[float] = []
+    errored = missing = 0
+    for c in cases:
+        a, b = table.get((part, variant, c)), table.get((part, reference, c))
+        if a is None and b is None:
+            continue  # neither side flew this case (another variant's row): nothing to pair or drop
+        if a is None or b is None:
+            missing += 1
+        elif a.get("error") or b.get("error"):
+            errored += 1
+        else:
+            x, y = _value(a, metric), _value(b, metric)
+            if x is None or y is None:
+                missing += 1
+            else:
+                diffs.append(x - y)
+    return np.array(diffs, dtype=float), errored, missing
+
+
 def paired_against(
     rows: Sequence[Mapping[str, str]],
     reference: str = "sound_K",
@@ -205,59 +234,35 @@ def paired_against(
     cases i of p where both rows exist, neither has an error and both values are finite:
     d_i = m(v)_i − m(reference)_i, summarised by summarise_differences. The other cases are dropped and counted.
     With more than one part, a pooled cell (part None) follows the per-part cells; its bootstrap resamples
-    within each part. Cells come in the order variant, metric, part. Same rows and seed → the same numbers.
+    within each part. variants : the variants and their order (default: as they first appear in rows).
+    Cells come in the order variant, metric, part. Same rows and seed → the same numbers, whatever the row order.
     """
     if n_resamples < 1:
         raise ValueError(f"n_resamples must be ≥ 1, got {n_resamples}")
     table: dict[tuple[str, str, int], Mapping[str, str]] = {}
-    parts: dict[str, None] = {}
-    seen: dict[str, None] = {}
     for r in rows:
         key = (r.get("part", "") or "", r["variant"], int(r["case_index"]))
         if key in table:
             raise ValueError(f"two rows for part {key[0]!r}, variant {key[1]!r}, case {key[2]}")
         table[key] = r
-        parts[key[0]] = None
-        seen[key[1]] = None
-    names = tuple(seen if variants is None else variants)
-    others = tuple(v for v in names if v != reference)
-    present = reference in seen
-    part_list = tuple(parts)
-    shown_parts = part_list if len(part_list) > 1 else ()
-    if not present:
+    parts = tuple(dict.fromkeys(p for p, _, _ in table))
+    seen = tuple(dict.fromkeys(v for _, v, _ in table))
+    others = tuple(v for v in (seen if variants is None else variants) if v != reference)
+    shown_parts = parts if len(parts) > 1 else ()
+    if reference not in seen:
         return PairedComparison(reference, False, others, shown_parts, tuple(metrics), n_resamples, ())
-    cases = {p: sorted({c for (q, _, c) in table if q == p}) for p in part_list}
+    cases = {p: sorted({c for q, _, c in table if q == p}) for p in parts}
     stats: list[PairedStat] = []
     for v in others:
         for m in metrics:
-            pooled_d: list[np.ndarray] = []
-            pooled_s: list[np.ndarray] = []
-            err_all = miss_all = 0
-            for pi, p in enumerate(part_list):
-                diffs: list[float] = []
-                err = miss = 0
-                for c in cases[p]:
-                    a, b = table.get((p, v, c)), table.get((p, reference, c))
-                    if a is None and b is None:
-                        continue  # neither side flew this case (another variant's row): nothing to pair or drop
-                    if a is None or b is None:
-                        miss += 1
-                    elif a.get("error") or b.get("error"):
-                        err += 1
-                    else:
-                        x, y = _value(a, m), _value(b, m)
-                        if x is None or y is None:
-                            miss += 1
-                        else:
-                            diffs.append(x - y)
-                d = np.array(diffs, dtype=float)
-                pooled_d.append(d)
-                pooled_s.append(np.full(d.size, pi))
-                err_all, miss_all = err_all + err, miss_all + miss
-                if shown_parts:
+            pairs = [_pair(table, p, cases[p], v, reference, m) for p in parts]
+            if shown_parts:
+                for p, (d, err, miss) in zip(parts, pairs):
                     s = summarise_differences(d, _cell_rng(seed, p, v, m), n_resamples, level)
                     stats.append(PairedStat(p, v, reference, m, s, err, miss))
-            d_all, s_all = np.concatenate(pooled_d), np.concatenate(pooled_s)
-            s = summarise_differences(d_all, _cell_rng(seed, None, v, m), n_resamples, level, s_all)
-            stats.append(PairedStat(None, v, reference, m, s, err_all, miss_all))
+            d_all = np.concatenate([d for d, _, _ in pairs])
+            strata = np.concatenate([np.full(d.size, i) for i, (d, _, _) in enumerate(pairs)])
+            s = summarise_differences(d_all, _cell_rng(seed, None, v, m), n_resamples, level, strata)
+            err, miss = sum(e for _, e, _ in pairs), sum(x for _, _, x in pairs)
+            stats.append(PairedStat(None, v, reference, m, s, err, miss))
     return PairedComparison(reference, True, others, shown_parts, tuple(metrics), n_resamples, tuple(stats))
