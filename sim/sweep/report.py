@@ -1,4 +1,4 @@
-"""The report of a sweep: summary.md (per-variant table, paired statistics, worst cases, failures, timing), boxplots.png, cdfs.png and paired.png."""
+"""The report of a sweep: summary.md (per-variant table, paired statistics, worst cases, failures, timing) and its plots."""
 
 from __future__ import annotations
 
@@ -35,6 +35,19 @@ _PLOTTED = (
     ("final_abs", "final |e| (deg)", "final_abs_rad", 180.0 / math.pi),
 )
 _CHANNELS = (("e_chi", "e_χ"), ("e_gamma", "e_γ"))
+
+# the paired section: every variant against this one
+REFERENCE = "sound_K"
+_DEG = 180.0 / math.pi
+# metric column → (label, display scale, unit of a difference); the order is that of the tables and the plot
+_PAIRED_LABELS = {
+    "e_chi_itae": ("ITAE e_χ", 1.0, ""),
+    "e_gamma_itae": ("ITAE e_γ", 1.0, ""),
+    "e_chi_overshoot_pct": ("overshoot e_χ", 1.0, " pp"),
+    "e_gamma_overshoot_pct": ("overshoot e_γ", 1.0, " pp"),
+    "e_chi_final_abs_rad": ("final \\|e_χ\\|", _DEG, "°"),
+    "e_gamma_final_abs_rad": ("final \\|e_γ\\|", _DEG, "°"),
+}
 
 
 def _floats(rows: list[dict[str, str]], col: str, scale: float = 1.0) -> np.ndarray:
@@ -175,19 +188,6 @@ def _variant_table(groups: dict[str, list[dict[str, str]]]) -> list[str]:
     return md
 
 
-REFERENCE = "sound_K"
-_DEG = 180.0 / math.pi
-# metric column → (label, display scale, unit of a difference); the order is that of the tables and the plot
-_PAIRED_LABELS = {
-    "e_chi_itae": ("ITAE e_χ", 1.0, ""),
-    "e_gamma_itae": ("ITAE e_γ", 1.0, ""),
-    "e_chi_overshoot_pct": ("overshoot e_χ", 1.0, " pp"),
-    "e_gamma_overshoot_pct": ("overshoot e_γ", 1.0, " pp"),
-    "e_chi_final_abs_rad": ("final \\|e_χ\\|", _DEG, "°"),
-    "e_gamma_final_abs_rad": ("final \\|e_γ\\|", _DEG, "°"),
-}
-
-
 def _same_k_and_p(spec: SweepSpec, reference: str) -> list[str]:
     """The variants flown with the reference's K (hence its stage-1 P): their certified shares are comparable."""
     ref = next((v for v in spec.variants if v.name == reference), None)
@@ -249,8 +249,8 @@ def _paired_section(comp: PairedComparison, certified: PairedComparison | None) 
     md.append(
         '**Certified %** is left out of these tables and of any ranking: each variant\'s "certified %" is '
         "checked against its own Lyapunov matrix P, so the shares of variants with different K and P measure "
-        f"different things. They are compared only between variants with the same K and P ({ref} against "
-        f"{ref}+online_dK or {ref}+mean_dK)"
+        f"different things. They are compared only between variants with the same K and P, the ones flown with "
+        f"{ref}'s gains ({ref} against {ref}+online_dK or {ref}+mean_dK)"
         + (":" if certified is not None and certified.stats else "; this sweep has no such pair.")
     )
     if certified is not None and certified.stats:
@@ -299,10 +299,7 @@ def _paired_plot(out: Path, comp: PairedComparison) -> None:
                 hi.append(s.ci_high * scale)
             if ys and part is None:
                 # the pooled medians in figures too: a far-off variant squashes the others onto the zero line
-                for (
-                    x,
-                    y,
-                ) in zip(med, ys):
+                for x, y in zip(med, ys):
                     ax.annotate(_g(x), (x, y), xytext=(0, 4), textcoords="offset points", ha="center", fontsize=7)
             if ys:
                 m = np.array(med)
