@@ -41,6 +41,7 @@ __all__ = [
     "ControllerConfig",
     "DesignConfig",
     "LimitsConfig",
+    "LqrConfig",
     "PaperGainsConfig",
     "ScenarioConfig",
     "apply_overrides",
@@ -165,7 +166,7 @@ class CompensationConfig:
 
 @dataclass(frozen=True, slots=True)
 class ControllerConfig:
-    """Which K the controller flies and which ΔK: gains ∈ {design, paper, decoupled, file},
+    """Which K the controller flies and which ΔK: gains ∈ {design, paper, decoupled, lqr, file},
     compensation ∈ {online, off, paper_fixed}; gains_file for gains = "file"."""
 
     gains: str = "design"
@@ -173,7 +174,7 @@ class ControllerConfig:
     gains_file: str = ""
 
     def __post_init__(self) -> None:
-        need_choice("controller.gains", self.gains, ("design", "paper", "decoupled", "file"))
+        need_choice("controller.gains", self.gains, ("design", "paper", "decoupled", "lqr", "file"))
         need_choice("controller.compensation", self.compensation, ("online", "off", "paper_fixed"))
         need(
             self.gains != "file" or bool(self.gains_file),
@@ -210,6 +211,31 @@ class BaselineConfig:
 
     def __post_init__(self) -> None:
         _check_bounds(self, "baseline")
+
+
+@dataclass(frozen=True, slots=True)
+class LqrConfig:
+    """The LQR-designed PI baseline (gains = "lqr", fcbridge.control.lqr), weighted by Bryson's rule.
+
+    Q = diag(1/ė_max², 1/e_max²) on ẽ = (ė, e) (both channels, rad), R = diag(1/u̇_max²) on the command rate with
+    u̇_max the [limits] rate limits; R is then scaled up just enough for ‖K‖₂ ≤ design.k_max.
+    error_max_deg: e_max, the error the loop should answer with the full command rate (at the paper's limits
+    30° makes the k_max budget bind, so lqr and the sound design spend the same ‖K‖₂);
+    error_rate_max_deg_s: ė_max, 0 = per channel the largest |χ̇|, |γ̇| the command value limits reach from trim.
+    """
+
+    error_max_deg: float = 30.0
+    error_rate_max_deg_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_bounds(self, "lqr")
+        # a rate a hair above 0 would weigh ė by ~1e12 and make the Riccati solve ill-conditioned
+        need(
+            self.error_rate_max_deg_s == 0 or self.error_rate_max_deg_s >= 0.1,
+            "lqr.error_rate_max_deg_s",
+            "0 (from the value limits) or ≥ 0.1 deg/s",
+            self.error_rate_max_deg_s,
+        )
 
 
 def _is_finite(value: object) -> bool:
@@ -346,6 +372,7 @@ class Config:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     paper: PaperGainsConfig = field(default_factory=PaperGainsConfig)
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
+    lqr: LqrConfig = field(default_factory=LqrConfig)
     certificate: CertificateConfig = field(default_factory=CertificateConfig)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
 

@@ -14,7 +14,7 @@ import numpy as np
 import scipy.linalg
 
 from fcbridge.config import BaselineConfig, Config, ConfigError, PaperGainsConfig
-from fcbridge.control import region_design, stage1
+from fcbridge.control import lqr, region_design, stage1
 from fcbridge.control.certificate import (
     certified_decay_rate,
     is_positive_definite,
@@ -38,6 +38,7 @@ __all__ = [
     "lyapunov_P",
     "paper_gains",
     "decoupled_gains",
+    "lqr_design",
     "save_gains",
     "load_gains",
     "plant_from_config",
@@ -111,6 +112,35 @@ def decoupled_gains(baseline: BaselineConfig, plant: PlantModel) -> np.ndarray:
     return join_gains(np.diag(kp), np.diag(ki))
 
 
+def _reachable_rates(config: Config, plant: PlantModel) -> np.ndarray:
+    """ė_max : (n,), per channel the largest |ẋ_i| = |f_i(x_trim, u)| with one command at a value limit and the
+    others at trim (the paper's plant: g tan φ_max / V for χ, g max(n_z,max − 1, 1 − n_z,min) / V for γ)."""
+    lim = config.limits
+    roll = math.radians(lim.roll_max_deg)
+    x0, u0 = plant.trim()
+    ends = ((-roll, roll), (lim.load_factor_min, lim.load_factor_max))
+    rates = [np.abs(plant.f(x0, np.where(np.arange(u0.size) == j, v, u0))) for j, vs in enumerate(ends) for v in vs]
+    return np.max(rates, axis=0)
+
+
+def lqr_design(config: Config, plant: PlantModel) -> lqr.LqrResult:
+    """The LQR PI at the plant's trim (fcbridge.control.lqr) with Bryson weights from [lqr] and [limits]:
+    Q = diag(1/ė_max², 1/e_max²) on ẽ = (ė, e), R₀ = diag(1/u̇_max²) on u̇ = (φ̇, ṅ_z), ‖K‖₂ ≤ design.k_max."""
+    c, lim = config.lqr, config.limits
+    n = plant.n_states
+    e_rate = (
+        np.full(n, math.radians(c.error_rate_max_deg_s)) if c.error_rate_max_deg_s else _reachable_rates(config, plant)
+    )
+    Q = lqr.bryson_weights(np.concatenate([e_rate, np.full(n, math.radians(c.error_max_deg))]))
+    R0 = lqr.bryson_weights(np.array([math.radians(lim.roll_rate_max_deg_s), lim.load_factor_rate_max_per_s]))
+    x0, u0 = plant.trim()
+    L1, L2 = closed_loop_blocks(plant.A(x0, u0), plant.B(x0, u0))
+    try:
+        return lqr.lqr_pi(L1, L2, Q, R0, config.design.k_max)
+    except ValueError as exc:
+        raise ConfigError(f"lqr design failed: {exc}") from exc
+
+
 def design_from_config(config: Config, method: str | None = None) -> stage1.Stage1Result:
     """Run the stage-1 design named by config.design.method (or `method`) at the plant's trim."""
     plant = plant_from_config(config)
@@ -133,7 +163,7 @@ def design_from_config(config: Config, method: str | None = None) -> stage1.Stag
 
 
 def resolve_gains(config: Config, which: str | None = None) -> GainSet:
-    """The K (and its P) the controller flies: 'design', 'paper', 'decoupled' or 'file', with the
+    """The K (and its P) the controller flies: 'design', 'paper', 'decoupled', 'lqr' or 'file', with the
     saturation-aware region designed for that K (a file's own region is re-checked and kept)."""
     gs = _resolve_gains(config, which)
     if gs.region is not None:
@@ -166,9 +196,12 @@ def _resolve_gains(config: Config, which: str | None = None) -> GainSet:
         return _gainset(paper_gains(config.paper), None, plant, "paper")
     if which == "decoupled":
         return _gainset(decoupled_gains(config.baseline, plant), None, plant, "decoupled")
+    if which == "lqr":
+        # the Riccati S is the Lyapunov matrix of the LQR cost, not a decay certificate; judge K like decoupled
+        return _gainset(lqr_design(config, plant).K, None, plant, "lqr")
     if which == "file":
         return load_gains(config.controller.gains_file, plant)
-    raise ConfigError(f"controller.gains must be design, paper, decoupled or file, got {which!r}")
+    raise ConfigError(f"controller.gains must be design, paper, decoupled, lqr or file, got {which!r}")
 
 
 def save_gains(path: str | Path, gains: GainSet, extra: dict | None = None) -> None:

@@ -234,6 +234,9 @@ CONFIG_BOUNDS: Mapping[str, Bound] = MappingProxyType(
         # at the default airspeed its K stays inside the FCB_K* range
         "baseline.zeta": Bound(0.05, 5.0),
         "baseline.omega_n": Bound(0.01, 4.0, unit="rad/s"),
+        # the LQR baseline's Bryson maxima (fcbridge.control.lqr); course errors wrap at 180°
+        "lqr.error_max_deg": Bound(0.5, 180.0, unit="deg", doc="Bryson e_max: Q_e = 1/e_max²"),
+        "lqr.error_rate_max_deg_s": Bound(0.0, 1000.0, unit="deg/s", doc="Bryson ė_max, 0 = from the value limits"),
         # the daemon on a real autopilot (fcbridge.daemon): ≥ 20 Hz asked for gives two samples within the
         # shortest stale_after_s, and the warning threshold never exceeds the rate asked for
         "autopilot.telemetry_rate_hz": Bound(20.0, 200.0, unit="Hz", doc="rate asked for per telemetry message"),
