@@ -156,3 +156,34 @@ def test_a_bad_lqr_value_is_a_config_error_naming_the_key(override, key, capsys)
         load_config(None, [override])
     assert main(["config", "show", "--set", override]) == 2
     assert key in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        [],
+        ["lqr.error_max_deg=0.5"],
+        ["lqr.error_max_deg=180"],
+        ["lqr.error_rate_max_deg_s=0.1"],
+        ["lqr.error_rate_max_deg_s=1000"],
+        ["design.k_max=0.5"],
+    ],
+)
+def test_the_daemon_flies_lqr_gains_at_the_ends_of_the_lqr_bounds(overrides):
+    from support.fakes import CaptureLink
+
+    from fcbridge.daemon import ControllerDaemon, DaemonOptions
+
+    cfg = load_config(None, ["controller.gains=lqr", *overrides])
+    daemon = ControllerDaemon(cfg, DaemonOptions(enforce_solve_budget=False), link=CaptureLink())
+    try:
+        K = daemon.controller.gains.K
+        assert daemon.controller.gains.source == "lqr" and np.linalg.norm(K, 2) <= cfg.design.k_max
+        # the parameter table carries this K (float32 on the wire)
+        assert np.float32(daemon.params.value("FCB_KP11")) == np.float32(K[0, 0])
+        x0, u0 = daemon.plant.trim()
+        daemon.controller.reset(u0)
+        tick = daemon.controller.tick(x0 + 0.1, np.zeros(2), cfg.scenario.dt_s)
+        assert tick.ok and np.all(np.isfinite(tick.u))
+    finally:
+        daemon.close()
