@@ -163,3 +163,18 @@ def test_the_daemon_command_exits_2_naming_the_key_before_it_connects():
         timeout=60,
     )
     assert r.returncode == 2 and "controller.gains" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("kind", ["lqr", "decoupled"])
+def test_a_new_gain_bound_redesigns_the_configured_kind_and_never_switches_to_the_sound_design(kind):
+    d = _daemon(f'controller.gains="{kind}"', 'controller.compensation="off"')
+    before = d.controller.gains
+    assert before.source == kind
+    _param_set(d, "FCB_KMAX", 2.0)
+    assert d.config.design.k_max == pytest.approx(2.0)
+    after = d.controller.gains
+    assert after.source == kind
+    if kind == "lqr":  # the LQR design spends the k_max budget: a smaller bound gives a smaller K
+        assert np.linalg.norm(after.K, 2) <= 2.0 + 1e-9 < np.linalg.norm(before.K, 2)
+    else:  # the decoupled PID does not depend on k_max
+        np.testing.assert_array_equal(after.K, before.K)

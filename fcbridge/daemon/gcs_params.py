@@ -213,8 +213,9 @@ class GcsParams:
                 ),
                 design=dataclasses.replace(cfg.design, k_max=pick("FCB_KMAX", cfg.design.k_max)),
             )
-            if redesign:
-                self.gains = resolve_gains(cfg, "design")
+            # k_max bounds the sound and the LQR designs: redesign the configured kind, never switch kinds
+            if redesign and cfg.controller.gains in ("design", "lqr"):
+                self.gains = resolve_gains(cfg, cfg.controller.gains)
             gains = resolve_gains(cfg, "paper") if mode == "paper" else self.gains
             u = self.controller.command
             self._fault_base = self._solver_faults()
