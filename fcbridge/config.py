@@ -32,6 +32,7 @@ from fcbridge.validation import (
 )
 
 __all__ = [
+    "AtmosphereConfig",
     "AutopilotConfig",
     "BaselineConfig",
     "CompensationConfig",
@@ -108,6 +109,39 @@ class ScenarioConfig:
     @property
     def reference(self) -> np.ndarray:
         return np.radians([self.course_ref_deg, self.flight_path_ref_deg])
+
+
+@dataclass(frozen=True, slots=True)
+class AtmosphereConfig:
+    """JSBSim's atmosphere: its own turbulence and a steady wind (the kinematic plant ignores this section).
+
+    turbulence: none | milspec | tustin, JSBSim's two Dryden (MIL-F-8785C) models, seeded from scenario.seed;
+    severity: light | moderate | severe (MIL-F-8785C's levels; the JSBSim plant maps them to its severity
+    index and to W20, the wind at 20 ft that sets the intensity below 1000 ft); windspeed_20ft_m_s > 0
+    overrides that W20 (0: the level's). wind_north_m_s, wind_east_m_s: where the air moves to (NED),
+    at most 10 m/s together. With wind the controller's χ and γ are ground-track angles (from the NED
+    velocity, as an autopilot's GPS gives them); the plant still holds airspeed.
+    """
+
+    turbulence: str = "none"
+    severity: str = "moderate"
+    windspeed_20ft_m_s: float = 0.0
+    wind_north_m_s: float = 0.0
+    wind_east_m_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        need_choice("atmosphere.turbulence", self.turbulence, ("none", "milspec", "tustin"))
+        need_choice("atmosphere.severity", self.severity, ("light", "moderate", "severe"))
+        need(
+            _finite(self.windspeed_20ft_m_s) and 0 <= self.windspeed_20ft_m_s <= 40,
+            "atmosphere.windspeed_20ft_m_s",
+            "in [0, 40] m/s (0: the severity's)",
+            self.windspeed_20ft_m_s,
+        )
+        for name in ("wind_north_m_s", "wind_east_m_s"):
+            need_finite(f"atmosphere.{name}", getattr(self, name))
+        speed = math.hypot(self.wind_north_m_s, self.wind_east_m_s)
+        need(speed <= 10.0, "atmosphere.wind_north_m_s/wind_east_m_s", "a wind speed ≤ 10 m/s", round(speed, 6))
 
 
 @dataclass(frozen=True, slots=True)
@@ -340,6 +374,7 @@ class Config:
     """The whole effective configuration."""
 
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    atmosphere: AtmosphereConfig = field(default_factory=AtmosphereConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     design: DesignConfig = field(default_factory=DesignConfig)
     compensation: CompensationConfig = field(default_factory=CompensationConfig)

@@ -16,7 +16,15 @@ from fcbridge.units import wrap_angle
 from sim.plants.aircraft import AircraftState, AttitudeCommand
 from sim.plants.jsbsim_config import JsbsimAircraftConfig, TrimReport
 from sim.plants.jsbsim_inner_loops import LoopIntegrators, LoopMeasurement, Surfaces, all_finite, inner_loops
-from sim.plants.jsbsim_properties import TRIM_FULL, TRIM_TURN, TURB_MILSPEC, Property, Props
+from sim.plants.jsbsim_properties import (
+    TRIM_FULL,
+    TRIM_TURN,
+    TURB_MILSPEC,
+    TURB_NONE,
+    TURB_TUSTIN,
+    Property,
+    Props,
+)
 
 __all__ = ["JsbsimAircraft"]
 
@@ -169,8 +177,12 @@ class JsbsimAircraft:
         beta_rad: float = 0.0,
         rates_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ) -> None:
-        """Write every IC property we rely on, so nothing is left over from a previous reset or trim."""
+        """Write every IC property we rely on, so nothing is left over from a previous reset or trim.
+
+        The IC is in still air: a wind is added after the trim (_impose_wind)."""
         c = self._config
+        if c.has_wind:
+            self._set(Props.IC_WIND_MAG, 0.0)  # JSBSim's IC keeps its wind through every setter below
         self._set(Props.IC_TERRAIN, c.ground_elevation_m)
         self._set(Props.IC_LAT, c.latitude_deg)
         self._set(Props.IC_LON, c.longitude_deg)
@@ -240,11 +252,18 @@ class JsbsimAircraft:
         small sideslip (≈ 0.6° at 30° bank), which the yaw loop then coordinates away.
         """
         c = self._config
+        if c.turbulence != "none":
+            # a fresh executive's state (milspec at index 0: no turbulence, no random draws) for the trim,
+            # which also clears the turbulent rates a previous flight left in FGWinds
+            self._set(Props.TURB_TYPE, TURB_MILSPEC)
+            self._set(Props.TURB_SEVERITY, 0.0)
         mode, gamma_trim, roll_trim, note = self._trim_with_fallbacks()
         steady = gamma_trim == c.flight_path0_rad and roll_trim == c.roll0_rad
         elevator, aileron, rudder, throttle, alpha = self._take_over_trims()
         if not steady:
             self._impose_initial_state(alpha)
+        if c.has_wind:
+            self._impose_wind()
         self._set_turbulence()
         return TrimReport(
             steady=steady,
@@ -310,15 +329,49 @@ class JsbsimAircraft:
                 break
             heading += err
 
-    def _set_turbulence(self) -> None:
+    def _impose_wind(self) -> None:
+        """Put the trimmed aircraft into the steady wind: the same state relative to the air (which a uniform
+        wind leaves trimmed), the heading turned so that the ground track starts at χ₀.
+
+        JSBSim's IC keeps the ground velocity when its wind is set, and keeps the wind when a ground velocity
+        component is set; run_ic hands the IC's wind to the atmosphere. So the still-air IC is rebuilt from
+        the trimmed state, the wind set, and the ground velocity moved by it (air = ground − wind). The air
+        track that gives ground track χ₀ solves A sin(track − χ₀) = w_N sin χ₀ − w_E cos χ₀ (A: horizontal
+        airspeed); a few fixed-point steps on the heading then remove what the small sideslip leaves.
+        """
         c = self._config
-        if c.turbulence_severity > 0:
-            self._set(Props.RANDOM_SEED, float(c.seed))
-            self._set(Props.TURB_TYPE, TURB_MILSPEC)
-            self._set(Props.TURB_SEVERITY, float(c.turbulence_severity))
-            self._set(Props.TURB_WIND_20FT, c.turbulence_wind_20ft_m_s)
-        else:
-            self._set(Props.TURB_TYPE, 0.0)
+        wn, we = c.wind_north_m_s, c.wind_east_m_s
+        gamma, roll = self.get(Props.GAMMA), self.get(Props.ROLL)
+        alpha, beta = self.get(Props.ALPHA), self.get(Props.BETA)
+        rates = (self.get(Props.P), self.get(Props.Q), self.get(Props.R))
+        vn, ve = self.get(Props.V_NORTH), self.get(Props.V_EAST)  # still air: the air velocity
+        offset = wrap_angle(math.atan2(ve, vn) - self.get(Props.YAW))  # air track − heading (sideslip, turn)
+        chi0 = c.course0_rad
+        cross = wn * math.sin(chi0) - we * math.cos(chi0)
+        heading = chi0 + math.asin(cross / math.hypot(vn, ve)) - offset
+        for _ in range(6):
+            self._set_ic(gamma, roll, heading, alpha, beta, rates)
+            north, east = self.get(Props.IC_V_NORTH), self.get(Props.IC_V_EAST)
+            self._set(Props.IC_WIND_MAG, math.hypot(wn, we))
+            self._set(Props.IC_WIND_DIR, math.degrees(math.atan2(we, wn)))
+            self._set(Props.IC_V_NORTH, north + wn)
+            self._set(Props.IC_V_EAST, east + we)
+            self._fdm.run_ic()
+            err = wrap_angle(chi0 - self._course())
+            if abs(err) < 1e-9:
+                break
+            heading += err
+
+    def _set_turbulence(self) -> None:
+        """Switch the configured turbulence on, its generator freshly seeded (so every reset repeats it)."""
+        c = self._config
+        if c.turbulence == "none":
+            self._set(Props.TURB_TYPE, TURB_NONE)
+            return
+        self._set(Props.TURB_SEED, float(c.seed))
+        self._set(Props.TURB_WIND_20FT, c.turbulence_wind_20ft_m_s)
+        self._set(Props.TURB_SEVERITY, float(c.turbulence_severity))
+        self._set(Props.TURB_TYPE, TURB_MILSPEC if c.turbulence == "milspec" else TURB_TUSTIN)
 
     # ---- SimAircraft ---------------------------------------------------------------------------------------------
 

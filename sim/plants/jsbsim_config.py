@@ -12,6 +12,7 @@ from fcbridge.validation import (
     ConfigError,
     bound_of,
     need,
+    need_choice,
     need_finite,
     need_in_range,
     need_int,
@@ -24,6 +25,9 @@ __all__ = [
     "jsbsim_rate_for",
     "TrimReport",
     "JSBSIM_SCENARIO_BOUNDS",
+    "TURBULENCE_MODELS",
+    "TurbulenceLevel",
+    "TURBULENCE_LEVELS",
 ]
 
 DEFAULT_JSBSIM_RATE_HZ = 120.0  # JSBSim's own default integration rate
@@ -38,6 +42,27 @@ _FLIGHT_PATH0_RAD = Bound(
 _ROLL0_RAD = Bound(math.radians(_ROLL0_DEG.lo), math.radians(_ROLL0_DEG.hi), unit="rad")
 # the inner loops' default airspeed clip, which must hold the scenario's airspeed (J3Cub clear of the stall)
 _AIRSPEED_MIN_M_S, _AIRSPEED_MAX_M_S = 20.0, 40.0
+_KNOT_M_S = 1852.0 / 3600.0
+
+TURBULENCE_MODELS = ("none", "milspec", "tustin")
+
+
+@dataclass(frozen=True, slots=True)
+class TurbulenceLevel:
+    """One MIL-F-8785C intensity as JSBSim takes it: its severity index and W20 (the wind at 20 ft)."""
+
+    severity: int
+    wind_20ft_m_s: float
+
+
+#: atmosphere.severity → JSBSim (FGWinds' reference table, from figures 7 and 9 of MIL-F-8785C)
+TURBULENCE_LEVELS: Mapping[str, TurbulenceLevel] = MappingProxyType(
+    {
+        "light": TurbulenceLevel(3, 15.0 * _KNOT_M_S),
+        "moderate": TurbulenceLevel(4, 30.0 * _KNOT_M_S),
+        "severe": TurbulenceLevel(6, 45.0 * _KNOT_M_S),
+    }
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,7 +77,12 @@ class JsbsimAircraftConfig:
     rate_hz: JSBSim's integration rate; control_dt_s × rate_hz must be an integer (steps per control period).
     roll_limit_rad, load_factor_min/max, airspeed_min/max_m_s: what the inner loops accept (commands are
     clipped, as an autopilot's inner loops do); the defaults keep J3Cub at 25 m/s clear of the stall.
-    turbulence_severity: 0 off, 1…7 MIL-spec severity with JSBSim's RNG seeded from seed.
+    turbulence: none | milspec | tustin (JSBSim's Dryden models, TURBULENCE_MODELS), its generator seeded
+    from seed; turbulence_severity: JSBSim's severity index 1…7 (0 with none), the MIL-F-8785C probability-of-
+    exceedance curve that sets the intensity above 2000 ft; turbulence_wind_20ft_m_s: W20, which sets it
+    below 1000 ft (σ_w = 0.1 W20; 300 m is 984 ft, so here W20 alone sets the intensity).
+    wind_north_m_s, wind_east_m_s: a steady wind (where the air moves to), |w| ≤ airspeed / 2; the aircraft is
+    trimmed in the air mass and starts with its ground track at course0 (its heading turned into the wind).
     """
 
     aircraft: str = "J3Cub"
@@ -72,8 +102,11 @@ class JsbsimAircraftConfig:
     load_factor_max: float = 1.9
     airspeed_min_m_s: float = _AIRSPEED_MIN_M_S
     airspeed_max_m_s: float = _AIRSPEED_MAX_M_S
+    turbulence: str = "none"
     turbulence_severity: int = 0
     turbulence_wind_20ft_m_s: float = 5.0
+    wind_north_m_s: float = 0.0
+    wind_east_m_s: float = 0.0
     seed: int = 12345
 
     def __post_init__(self) -> None:
@@ -112,15 +145,32 @@ class JsbsimAircraftConfig:
             "jsbsim.airspeed_min_m_s", self.airspeed_min_m_s, Bound(0.0, self.airspeed_m_s, lo_open=True, unit="m/s")
         )
         need_in_range("jsbsim.airspeed_max_m_s", self.airspeed_max_m_s, Bound(self.airspeed_m_s, math.inf, unit="m/s"))
-        need_int("jsbsim.turbulence_severity", self.turbulence_severity, Bound(0, 7))
-        need_in_range(
-            "jsbsim.turbulence_wind_20ft_m_s", self.turbulence_wind_20ft_m_s, Bound(0.0, math.inf, unit="m/s")
+        need_choice("jsbsim.turbulence", self.turbulence, TURBULENCE_MODELS)
+        if self.turbulence == "none":
+            need_int("jsbsim.turbulence_severity", self.turbulence_severity, Bound(0, 0, doc="turbulence is none"))
+        else:  # JSBSim reads index 0 as "off": refuse a model that would silently do nothing
+            need_int("jsbsim.turbulence_severity", self.turbulence_severity, Bound(1, 7))
+        need_in_range(  # W20 = 0 is no turbulence below 1000 ft: refused with a model on, as severity 0 is
+            "jsbsim.turbulence_wind_20ft_m_s",
+            self.turbulence_wind_20ft_m_s,
+            Bound(0.0, math.inf, lo_open=self.turbulence != "none", unit="m/s"),
+        )
+        need_finite("jsbsim.wind_north_m_s", self.wind_north_m_s)
+        need_finite("jsbsim.wind_east_m_s", self.wind_east_m_s)
+        need_in_range(  # the heading that puts the ground track on course0 exists only for |w| < V
+            "jsbsim.wind_speed_m_s",
+            math.hypot(self.wind_north_m_s, self.wind_east_m_s),
+            Bound(0.0, 0.5 * self.airspeed_m_s, unit="m/s", doc="half the airspeed"),
         )
         need_int("jsbsim.seed", self.seed, Bound(0, 2**31, hi_open=True))
 
     @property
     def steps_per_control(self) -> int:
         return int(round(self.control_dt_s * self.rate_hz))
+
+    @property
+    def has_wind(self) -> bool:
+        return self.wind_north_m_s != 0.0 or self.wind_east_m_s != 0.0
 
 
 def jsbsim_rate_for(control_dt_s: float, minimum_hz: float = DEFAULT_JSBSIM_RATE_HZ) -> float:

@@ -10,11 +10,12 @@ import dataclasses
 import math
 from typing import Any
 
-from fcbridge.config import Config
+from fcbridge.config import AtmosphereConfig, Config
 from fcbridge.validation import need_in_range
 from sim.plants.jsbsim_aircraft import JsbsimAircraft
 from sim.plants.jsbsim_config import (
     JSBSIM_SCENARIO_BOUNDS,
+    TURBULENCE_LEVELS,
     JsbsimAircraftConfig,
     TrimReport,
     jsbsim_rate_for,
@@ -46,11 +47,30 @@ __all__ = [
     "jsbsim_rate_for",
     "jsbsim_aircraft_from_config",
     "JSBSIM_SCENARIO_BOUNDS",
+    "TURBULENCE_LEVELS",
+    "atmosphere_fields",
 ]
 
 
+def atmosphere_fields(atmosphere: AtmosphereConfig) -> dict[str, Any]:
+    """The JsbsimAircraftConfig fields of [atmosphere]: none when it is at rest (the defaults then hold), else
+    the model, the severity level's JSBSim index and W20 (windspeed_20ft_m_s > 0 replaces the level's) and the
+    wind."""
+    out: dict[str, Any] = {}
+    if atmosphere.turbulence != "none":
+        level = TURBULENCE_LEVELS[atmosphere.severity]
+        out["turbulence"] = atmosphere.turbulence
+        out["turbulence_severity"] = level.severity
+        out["turbulence_wind_20ft_m_s"] = atmosphere.windspeed_20ft_m_s or level.wind_20ft_m_s
+    if atmosphere.wind_north_m_s or atmosphere.wind_east_m_s:
+        out["wind_north_m_s"] = atmosphere.wind_north_m_s
+        out["wind_east_m_s"] = atmosphere.wind_east_m_s
+    return out
+
+
 def jsbsim_aircraft_from_config(config: Config, **overrides: Any) -> JsbsimAircraft:
-    """The JSBSim aircraft for a scenario: χ₀, γ₀, φ₀, airspeed, seed and dt from [scenario].
+    """The JSBSim aircraft for a scenario: χ₀, γ₀, φ₀, airspeed, seed and dt from [scenario], turbulence and
+    wind from [atmosphere] (the turbulence generator is seeded from scenario.seed).
 
     The JSBSim rate defaults to the smallest whole multiple of the control rate ≥ 120 Hz (200 Hz for
     dt = 0.01 s). overrides are JsbsimAircraftConfig fields (e.g. aircraft="J3Cub", rate_hz=…).
@@ -68,6 +88,7 @@ def jsbsim_aircraft_from_config(config: Config, **overrides: Any) -> JsbsimAircr
         "seed": s.seed % 2**31,
         "control_dt_s": s.dt_s,
         "rate_hz": jsbsim_rate_for(s.dt_s),
+        **atmosphere_fields(config.atmosphere),
     }
     kwargs.update(overrides)
     names = {f.name for f in dataclasses.fields(JsbsimAircraftConfig)}

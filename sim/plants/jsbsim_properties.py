@@ -6,7 +6,17 @@ from dataclasses import dataclass
 
 from fcbridge.units import STANDARD_GRAVITY_M_S2
 
-__all__ = ["GRAVITY_M_S2", "FT_TO_M", "Property", "Props", "TRIM_FULL", "TRIM_TURN", "TURB_MILSPEC"]
+__all__ = [
+    "GRAVITY_M_S2",
+    "FT_TO_M",
+    "Property",
+    "Props",
+    "TRIM_FULL",
+    "TRIM_TURN",
+    "TURB_NONE",
+    "TURB_MILSPEC",
+    "TURB_TUSTIN",
+]
 
 GRAVITY_M_S2 = STANDARD_GRAVITY_M_S2  # JSBSim's g, the one its accelerations/N* properties divide by
 FT_TO_M = 0.3048
@@ -29,7 +39,6 @@ class Props:
     DO_SIMPLE_TRIM = Property(
         "simulation/do_simple_trim", "enum", 1.0, "1 full (wings level), 5 turn; raises TrimFailureError"
     )
-    RANDOM_SEED = Property("simulation/randomseed", "int", 1.0, "seed of JSBSim's turbulence RNG")
     # initial conditions
     IC_VT = Property("ic/vt-fps", "ft/s", FT_TO_M, "true airspeed")
     IC_H_SL = Property("ic/h-sl-ft", "ft", FT_TO_M, "altitude above sea level")
@@ -44,6 +53,10 @@ class Props:
     IC_P = Property("ic/p-rad_sec", "rad/s", 1.0, "body roll rate")
     IC_Q = Property("ic/q-rad_sec", "rad/s", 1.0, "body pitch rate")
     IC_R = Property("ic/r-rad_sec", "rad/s", 1.0, "body yaw rate")
+    IC_V_NORTH = Property("ic/vn-fps", "ft/s", FT_TO_M, "ground velocity north (keeps the IC's wind)")
+    IC_V_EAST = Property("ic/ve-fps", "ft/s", FT_TO_M, "ground velocity east (keeps the IC's wind)")
+    IC_WIND_MAG = Property("ic/vw-mag-fps", "ft/s", FT_TO_M, "IC wind speed (keeps the ground velocity)")
+    IC_WIND_DIR = Property("ic/vw-dir-deg", "deg", 1.0, "IC wind direction, where the air moves to, from north")
     # state
     ROLL = Property("attitude/phi-rad", "rad", 1.0, "Euler roll φ, right wing down +")
     PITCH = Property("attitude/theta-rad", "rad", 1.0, "Euler pitch θ, nose up +")
@@ -76,13 +89,25 @@ class Props:
     SET_RUNNING = Property("propulsion/set-running", "int", 1.0, "−1: start all engines")
     MAGNETO = Property("propulsion/magneto_cmd", "int", 1.0, "3: both magnetos")
     # atmosphere
-    TURB_TYPE = Property("atmosphere/turb-type", "enum", 1.0, "0 none, 3 MIL-F-8785C/MIL-HDBK-1797 (milspec)")
-    TURB_SEVERITY = Property("atmosphere/turbulence/milspec/severity", "int", 1.0, "milspec severity 0…7")
-    TURB_WIND_20FT = Property(
-        "atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps", "ft/s", FT_TO_M, "milspec reference wind"
+    TURB_TYPE = Property("atmosphere/turb-type", "enum", 1.0, "0 none, 3 milspec, 4 tustin (both Dryden)")
+    TURB_SEVERITY = Property(
+        "atmosphere/turbulence/milspec/severity", "int", 1.0, "probability-of-exceedance curve 0 (off) … 7"
     )
+    TURB_WIND_20FT = Property(
+        "atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps", "ft/s", FT_TO_M, "W20: intensity below 1000 ft"
+    )
+    # simulation/randomseed set before each reset did not repeat the turbulence in one executive (measured,
+    # JSBSim 1.3.3); atmosphere/randomseed gives FGWinds a fresh generator of its own, which does
+    TURB_SEED = Property("atmosphere/randomseed", "int", 1.0, "seed of a fresh turbulence generator")
+    WIND_NORTH = Property("atmosphere/wind-north-fps", "ft/s", FT_TO_M, "steady wind north (air moving to)")
+    WIND_EAST = Property("atmosphere/wind-east-fps", "ft/s", FT_TO_M, "steady wind east")
+    TURB_NORTH = Property("atmosphere/turb-north-fps", "ft/s", FT_TO_M, "turbulence velocity north")
+    TURB_EAST = Property("atmosphere/turb-east-fps", "ft/s", FT_TO_M, "turbulence velocity east")
+    TURB_DOWN = Property("atmosphere/turb-down-fps", "ft/s", FT_TO_M, "turbulence velocity down")
 
 
 TRIM_FULL = 1  # JSBSim simple-trim modes (FGTrim::TrimMode)
 TRIM_TURN = 5
+TURB_NONE = 0  # JSBSim's FGWinds::tType
 TURB_MILSPEC = 3
+TURB_TUSTIN = 4
