@@ -123,16 +123,22 @@ class JsbsimAircraft:
             raise ValueError(f"aircraft {self._config.aircraft!r} is not in the jsbsim wheel ({root}/aircraft)")
         self._log_bridge = _LogBridge()
         self._install_log_bridge()
-        with _quiet_jsbsim_environment():
-            self._fdm = jsbsim.FGFDMExec(root)
-        self._fdm.set_debug_level(0)
-        if not self._fdm.load_model(self._config.aircraft):
-            raise ValueError(f"JSBSim could not load aircraft {self._config.aircraft!r}")
-        # No output files: some aircraft declare CSV/socket outputs that would land in the working directory.
-        self._fdm.disable_output()
-        self._fdm.set_dt(1.0 / self._config.rate_hz)
+        self._fdm = self._new_executive(root)
         self._warned_non_finite = False
         self.reset()
+
+    def _new_executive(self, root: str) -> Any:
+        """A JSBSim executive with the aircraft loaded, no output files, at rate_hz."""
+        with _quiet_jsbsim_environment():
+            fdm = jsbsim.FGFDMExec(root)
+        fdm.set_debug_level(0)
+        if not fdm.load_model(self._config.aircraft):
+            raise ValueError(f"JSBSim could not load aircraft {self._config.aircraft!r}")
+        # No output files: some aircraft declare CSV/socket outputs that would land in the working directory.
+        fdm.disable_output()
+        fdm.set_dt(1.0 / self._config.rate_hz)
+        self._flown = False
+        return fdm
 
     def _install_log_bridge(self) -> None:
         # JSBSim's logger is per thread (its default prints to stdout, where the vehicle says READY)
@@ -376,8 +382,15 @@ class JsbsimAircraft:
     # ---- SimAircraft ---------------------------------------------------------------------------------------------
 
     def reset(self) -> AircraftState:
-        """Re-initialise and re-trim at the configured state (the same state every time, to ~1e-15)."""
+        """Re-initialise and re-trim at the configured state (the same state every time, to ~1e-15).
+
+        With turbulence, a flown executive is replaced by a fresh one (≈ 30 ms): JSBSim 1.3.3 keeps its
+        rotational-turbulence filter states through a reset (measured), so only a new executive replays the
+        seed's gusts, to the byte.
+        """
         self._install_log_bridge()
+        if self._flown and self._config.turbulence != "none":
+            self._fdm = self._new_executive(jsbsim.get_default_root_dir())
         self._trim = self._initialise()
         t = self._trim
         # integrators hold the trimmed surfaces; the yaw and pitch loops act on −rudder and −elevator
@@ -422,6 +435,7 @@ class JsbsimAircraft:
             raise ValueError(f"non-finite attitude command {command}")
         n = self.steps_for(dt_s)
         self._install_log_bridge()
+        self._flown = True
         c = self._config
         roll_c = min(max(command.roll_rad, -c.roll_limit_rad), c.roll_limit_rad)
         nz_c = min(max(command.load_factor, c.load_factor_min), c.load_factor_max)
