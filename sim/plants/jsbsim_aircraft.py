@@ -109,6 +109,8 @@ class JsbsimAircraft:
     Integrators start at the trimmed surfaces (bumpless). Commands are clipped to the configured envelope.
     State is reported in SI/NED: χ = atan2(v_E, v_N), γ = atan2(−v_D, ‖v_NE‖), n_z = −a_z,body/g
     (JSBSim's accelerations/Nz, 1 in level flight), position from the start point (down_m = −altitude).
+    The velocities are over the ground: in wind χ and γ are ground-track angles (what GPS gives an
+    autopilot), while the airspeed (held by the throttle loop) is JSBSim's true airspeed.
 
     One JSBSim executive per instance. The vehicle process builds one; tests build a few in sequence
     (never two flying at once in different threads: JSBSim's logger is per thread, shared by executives).
@@ -124,6 +126,7 @@ class JsbsimAircraft:
         self._log_bridge = _LogBridge()
         self._install_log_bridge()
         self._fdm = self._new_executive(root)
+        self._flown = False  # stepped since the executive was built (a reset with turbulence then rebuilds it)
         self._warned_non_finite = False
         self.reset()
 
@@ -137,7 +140,6 @@ class JsbsimAircraft:
         # No output files: some aircraft declare CSV/socket outputs that would land in the working directory.
         fdm.disable_output()
         fdm.set_dt(1.0 / self._config.rate_hz)
-        self._flown = False
         return fdm
 
     def _install_log_bridge(self) -> None:
@@ -369,7 +371,7 @@ class JsbsimAircraft:
             heading += err
 
     def _set_turbulence(self) -> None:
-        """Switch the configured turbulence on, its generator freshly seeded (so every reset repeats it)."""
+        """Switch the configured turbulence on, with a generator of its own seeded from the config's seed."""
         c = self._config
         if c.turbulence == "none":
             self._set(Props.TURB_TYPE, TURB_NONE)
@@ -391,6 +393,7 @@ class JsbsimAircraft:
         self._install_log_bridge()
         if self._flown and self._config.turbulence != "none":
             self._fdm = self._new_executive(jsbsim.get_default_root_dir())
+            self._flown = False
         self._trim = self._initialise()
         t = self._trim
         # integrators hold the trimmed surfaces; the yaw and pitch loops act on −rudder and −elevator
