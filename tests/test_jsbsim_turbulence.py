@@ -3,8 +3,11 @@ the offline closed loop and a sweep (local and Dask byte-identical)."""
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -256,3 +259,28 @@ def test_vehicle_plant_from_the_command_line_overrides_flies_the_turbulence():
     rows = _hold_trim(ac, 1.0)
     assert ac.config.turbulence == "milspec" and np.std(rows[:, 0]) > 0.005
     assert (ac.get(Props.WIND_NORTH), ac.get(Props.WIND_EAST)) == pytest.approx((-4.0, 3.0))
+
+
+def _mavlink_record(out: Path, *overrides: str) -> list[list[str]]:
+    """`fcbridge --sim jsbsim --set ...` for 3 simulated seconds in lockstep; record.csv without its timings."""
+    sets = [a for o in (*_ROUGH, *overrides) for a in ("--set", o)]
+    cmd = [sys.executable, "-m", "fcbridge.cli", "--sim", "jsbsim", *sets, "--duration", "3", "--out", str(out)]
+    r = subprocess.run(
+        [*cmd, "--companion-port", "0", "--gcs", "none", "--no-plot"], capture_output=True, text=True, timeout=150
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    with (out / "record.csv").open(newline="", encoding="utf-8") as fh:
+        rows = list(csv.reader(fh))
+    keep = [i for i, name in enumerate(rows[0]) if name not in ("solve_ms", "tick_ms")]
+    return [[row[i] for i in keep] for row in rows]
+
+
+@pytest.mark.jsbsim
+@pytest.mark.loopback
+@pytest.mark.timeout(400)
+def test_mavlink_vehicle_flies_the_seeded_turbulence_from_command_line_overrides(tmp_path):
+    first = _mavlink_record(tmp_path / "a", "scenario.seed=31")
+    assert len(first) == 301  # header + 300 ticks
+    assert _mavlink_record(tmp_path / "b", "scenario.seed=31") == first  # lockstep: one seed, one record
+    # config/jsbsim.toml adds no white noise: the seed reaches the flight only through the turbulence
+    assert _mavlink_record(tmp_path / "c", "scenario.seed=32") != first
