@@ -16,7 +16,15 @@ from fcbridge.units import wrap_angle
 from sim.plants.aircraft import AircraftState, AttitudeCommand
 from sim.plants.jsbsim_config import JsbsimAircraftConfig, TrimReport
 from sim.plants.jsbsim_inner_loops import LoopIntegrators, LoopMeasurement, Surfaces, all_finite, inner_loops
-from sim.plants.jsbsim_properties import TRIM_FULL, TRIM_TURN, TURB_MILSPEC, Property, Props
+from sim.plants.jsbsim_properties import (
+    TRIM_FULL,
+    TRIM_TURN,
+    TURB_MILSPEC,
+    TURB_NONE,
+    TURB_TUSTIN,
+    Property,
+    Props,
+)
 
 __all__ = ["JsbsimAircraft"]
 
@@ -101,6 +109,8 @@ class JsbsimAircraft:
     Integrators start at the trimmed surfaces (bumpless). Commands are clipped to the configured envelope.
     State is reported in SI/NED: χ = atan2(v_E, v_N), γ = atan2(−v_D, ‖v_NE‖), n_z = −a_z,body/g
     (JSBSim's accelerations/Nz, 1 in level flight), position from the start point (down_m = −altitude).
+    The velocities are over the ground: in wind χ and γ are ground-track angles (what GPS gives an
+    autopilot), while the airspeed (held by the throttle loop) is JSBSim's true airspeed.
 
     One JSBSim executive per instance. The vehicle process builds one; tests build a few in sequence
     (never two flying at once in different threads: JSBSim's logger is per thread, shared by executives).
@@ -115,16 +125,22 @@ class JsbsimAircraft:
             raise ValueError(f"aircraft {self._config.aircraft!r} is not in the jsbsim wheel ({root}/aircraft)")
         self._log_bridge = _LogBridge()
         self._install_log_bridge()
-        with _quiet_jsbsim_environment():
-            self._fdm = jsbsim.FGFDMExec(root)
-        self._fdm.set_debug_level(0)
-        if not self._fdm.load_model(self._config.aircraft):
-            raise ValueError(f"JSBSim could not load aircraft {self._config.aircraft!r}")
-        # No output files: some aircraft declare CSV/socket outputs that would land in the working directory.
-        self._fdm.disable_output()
-        self._fdm.set_dt(1.0 / self._config.rate_hz)
+        self._fdm = self._new_executive(root)
+        self._flown = False  # stepped since the executive was built (a reset with turbulence then rebuilds it)
         self._warned_non_finite = False
         self.reset()
+
+    def _new_executive(self, root: str) -> Any:
+        """A JSBSim executive with the aircraft loaded, no output files, at rate_hz."""
+        with _quiet_jsbsim_environment():
+            fdm = jsbsim.FGFDMExec(root)
+        fdm.set_debug_level(0)
+        if not fdm.load_model(self._config.aircraft):
+            raise ValueError(f"JSBSim could not load aircraft {self._config.aircraft!r}")
+        # No output files: some aircraft declare CSV/socket outputs that would land in the working directory.
+        fdm.disable_output()
+        fdm.set_dt(1.0 / self._config.rate_hz)
+        return fdm
 
     def _install_log_bridge(self) -> None:
         # JSBSim's logger is per thread (its default prints to stdout, where the vehicle says READY)
@@ -169,8 +185,12 @@ class JsbsimAircraft:
         beta_rad: float = 0.0,
         rates_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ) -> None:
-        """Write every IC property we rely on, so nothing is left over from a previous reset or trim."""
+        """Write every IC property we rely on, so nothing is left over from a previous reset or trim.
+
+        The IC is in still air: a wind is added after the trim (_impose_wind)."""
         c = self._config
+        if c.has_wind:
+            self._set(Props.IC_WIND_MAG, 0.0)  # JSBSim's IC keeps its wind through every setter below
         self._set(Props.IC_TERRAIN, c.ground_elevation_m)
         self._set(Props.IC_LAT, c.latitude_deg)
         self._set(Props.IC_LON, c.longitude_deg)
@@ -240,11 +260,18 @@ class JsbsimAircraft:
         small sideslip (≈ 0.6° at 30° bank), which the yaw loop then coordinates away.
         """
         c = self._config
+        if c.turbulence != "none":
+            # a fresh executive's state (milspec at index 0: no turbulence, no random draws) for the trim,
+            # which also clears the turbulent rates a previous flight left in FGWinds
+            self._set(Props.TURB_TYPE, TURB_MILSPEC)
+            self._set(Props.TURB_SEVERITY, 0.0)
         mode, gamma_trim, roll_trim, note = self._trim_with_fallbacks()
         steady = gamma_trim == c.flight_path0_rad and roll_trim == c.roll0_rad
         elevator, aileron, rudder, throttle, alpha = self._take_over_trims()
         if not steady:
             self._impose_initial_state(alpha)
+        if c.has_wind:
+            self._impose_wind()
         self._set_turbulence()
         return TrimReport(
             steady=steady,
@@ -310,21 +337,63 @@ class JsbsimAircraft:
                 break
             heading += err
 
-    def _set_turbulence(self) -> None:
+    def _impose_wind(self) -> None:
+        """Put the trimmed aircraft into the steady wind: the same state relative to the air (which a uniform
+        wind leaves trimmed), the heading turned so that the ground track starts at χ₀.
+
+        JSBSim's IC keeps the ground velocity when its wind is set, and keeps the wind when a ground velocity
+        component is set; run_ic hands the IC's wind to the atmosphere. So the still-air IC is rebuilt from
+        the trimmed state, the wind set, and the ground velocity moved by it (air = ground − wind). The air
+        track that gives ground track χ₀ solves A sin(track − χ₀) = w_N sin χ₀ − w_E cos χ₀ (A: horizontal
+        airspeed); a few fixed-point steps on the heading then remove what the small sideslip leaves.
+        """
         c = self._config
-        if c.turbulence_severity > 0:
-            self._set(Props.RANDOM_SEED, float(c.seed))
-            self._set(Props.TURB_TYPE, TURB_MILSPEC)
-            self._set(Props.TURB_SEVERITY, float(c.turbulence_severity))
-            self._set(Props.TURB_WIND_20FT, c.turbulence_wind_20ft_m_s)
-        else:
-            self._set(Props.TURB_TYPE, 0.0)
+        wn, we = c.wind_north_m_s, c.wind_east_m_s
+        gamma, roll = self.get(Props.GAMMA), self.get(Props.ROLL)
+        alpha, beta = self.get(Props.ALPHA), self.get(Props.BETA)
+        rates = (self.get(Props.P), self.get(Props.Q), self.get(Props.R))
+        vn, ve = self.get(Props.V_NORTH), self.get(Props.V_EAST)  # still air: the air velocity
+        offset = wrap_angle(math.atan2(ve, vn) - self.get(Props.YAW))  # air track − heading (sideslip, turn)
+        chi0 = c.course0_rad
+        cross = wn * math.sin(chi0) - we * math.cos(chi0)
+        heading = chi0 + math.asin(cross / math.hypot(vn, ve)) - offset
+        for _ in range(6):
+            self._set_ic(gamma, roll, heading, alpha, beta, rates)
+            north, east = self.get(Props.IC_V_NORTH), self.get(Props.IC_V_EAST)
+            self._set(Props.IC_WIND_MAG, math.hypot(wn, we))
+            self._set(Props.IC_WIND_DIR, math.degrees(math.atan2(we, wn)))
+            self._set(Props.IC_V_NORTH, north + wn)
+            self._set(Props.IC_V_EAST, east + we)
+            self._fdm.run_ic()
+            err = wrap_angle(chi0 - self._course())
+            if abs(err) < 1e-9:
+                break
+            heading += err
+
+    def _set_turbulence(self) -> None:
+        """Switch the configured turbulence on, with a generator of its own seeded from the config's seed."""
+        c = self._config
+        if c.turbulence == "none":
+            self._set(Props.TURB_TYPE, TURB_NONE)
+            return
+        self._set(Props.TURB_SEED, float(c.seed))
+        self._set(Props.TURB_WIND_20FT, c.turbulence_wind_20ft_m_s)
+        self._set(Props.TURB_SEVERITY, float(c.turbulence_severity))
+        self._set(Props.TURB_TYPE, TURB_MILSPEC if c.turbulence == "milspec" else TURB_TUSTIN)
 
     # ---- SimAircraft ---------------------------------------------------------------------------------------------
 
     def reset(self) -> AircraftState:
-        """Re-initialise and re-trim at the configured state (the same state every time, to ~1e-15)."""
+        """Re-initialise and re-trim at the configured state (the same state every time, to ~1e-15).
+
+        With turbulence, a flown executive is replaced by a fresh one (≈ 30 ms): JSBSim 1.3.3 keeps its
+        rotational-turbulence filter states through a reset (measured), so only a new executive replays the
+        seed's gusts, to the byte.
+        """
         self._install_log_bridge()
+        if self._flown and self._config.turbulence != "none":
+            self._fdm = self._new_executive(jsbsim.get_default_root_dir())
+            self._flown = False
         self._trim = self._initialise()
         t = self._trim
         # integrators hold the trimmed surfaces; the yaw and pitch loops act on −rudder and −elevator
@@ -369,6 +438,7 @@ class JsbsimAircraft:
             raise ValueError(f"non-finite attitude command {command}")
         n = self.steps_for(dt_s)
         self._install_log_bridge()
+        self._flown = True
         c = self._config
         roll_c = min(max(command.roll_rad, -c.roll_limit_rad), c.roll_limit_rad)
         nz_c = min(max(command.load_factor, c.load_factor_min), c.load_factor_max)
