@@ -32,6 +32,8 @@ from fcbridge.validation import (
 )
 
 __all__ = [
+    "ACTUATION_MODES",
+    "ActuationConfig",
     "AutopilotConfig",
     "BaselineConfig",
     "CompensationConfig",
@@ -335,6 +337,28 @@ class AutopilotConfig:
         _check_bounds(self, "autopilot")
 
 
+#: how the offline closed loop's plant takes the controller's (φ_cmd, n_cmd): sim/plants/actuation.py
+ACTUATION_MODES = ("direct", "ardupilot")
+
+
+@dataclass(frozen=True, slots=True)
+class ActuationConfig:
+    """How the offline closed loop (sim.closed_loop, sweeps) actuates its plant (sim/plants/actuation.py).
+
+    mode: "direct" flies (φ_cmd, n_cmd) as commanded (the paper's u); "ardupilot" flies them as the
+    loopback's ardupilot personality does: the daemon's n_z → θ outer loop ([autopilot]), then ArduPlane's
+    first-order pitch attitude loop. pitch_time_constant_s: that loop's τ (PTCH2SRV_TCONST, 0.5 s; also the
+    simulated vehicle's, in the parameter's range 0.2–1 s).
+    """
+
+    mode: str = "direct"
+    pitch_time_constant_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        need_choice("actuation.mode", self.mode, ACTUATION_MODES)
+        _check_bounds(self, "actuation")
+
+
 @dataclass(frozen=True, slots=True)
 class Config:
     """The whole effective configuration."""
@@ -348,6 +372,7 @@ class Config:
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
     certificate: CertificateConfig = field(default_factory=CertificateConfig)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
+    actuation: ActuationConfig = field(default_factory=ActuationConfig)
 
     def replace(self, **sections: Any) -> Config:
         return dataclasses.replace(self, **sections)

@@ -248,6 +248,8 @@ CONFIG_BOUNDS: Mapping[str, Bound] = MappingProxyType(
         "autopilot.incidence_time_constant_s": Bound(0.05, 30.0, unit="s"),
         "autopilot.max_lead_deg": Bound(0.1, 30.0, unit="deg"),
         "autopilot.exit_mode": Bound(-1, 2**32 - 1, doc="-1: the mode before engaging"),
+        # the offline plant's autopilot: PTCH2SRV_TCONST's own range (sim/vehicle/personalities/ardupilot.py)
+        "actuation.pitch_time_constant_s": Bound(0.2, 1.0, unit="s", doc="pitch attitude loop time constant"),
     }
 )
 

@@ -17,7 +17,7 @@ from typing import Any
 from fcbridge.config import Config, ConfigError, load_config
 from fcbridge.link.framing import SigningConfig
 from sim.plants.aircraft import SimAircraft
-from sim.plants.registry import build_aircraft, get_plant, plant_names
+from sim.plants.registry import build_plant, get_plant, plant_names
 from sim.vehicle import NoiseConfig, VehicleConfig, VehicleReport, run_vehicle
 from sim.vehicle.personalities import get_personality, personality_names
 
@@ -133,6 +133,7 @@ def _vehicle_config(args: argparse.Namespace, config: Config, signing: SigningCo
         tlog_path=args.tlog,
         noise=_noise(args),
         autopilot=args.autopilot,
+        pitch_time_constant_s=config.actuation.pitch_time_constant_s,
         **optional,
     )
 
@@ -140,7 +141,8 @@ def _vehicle_config(args: argparse.Namespace, config: Config, signing: SigningCo
 def _aircraft(plant: str, config: Config) -> SimAircraft:
     """The scenario's aircraft on the chosen plant; raises _UsageError if it cannot be built."""
     try:
-        return build_aircraft(plant, config)  # a plant's heavy dependency (jsbsim) is imported only now
+        # the bare plant: the personality is the autopilot here, so [actuation] mode is the offline loop's only
+        return build_plant(plant, config)  # a plant's heavy dependency (jsbsim) is imported only now
     except (ValueError, RuntimeError) as exc:
         raise _UsageError(f"{plant} plant: {exc}") from exc
 

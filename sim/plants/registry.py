@@ -9,7 +9,7 @@ from fcbridge.config import Config
 from fcbridge.orchestrate.sim_entry import PlantInfo, read_plant_table
 from sim.plants.aircraft import SimAircraft
 
-__all__ = ["REGISTRY_FILE", "registry", "plant_names", "get_plant", "build_aircraft"]
+__all__ = ["REGISTRY_FILE", "registry", "plant_names", "get_plant", "build_plant", "build_aircraft"]
 
 REGISTRY_FILE = Path(__file__).with_name("registry.toml")
 
@@ -31,8 +31,20 @@ def get_plant(name: str) -> PlantInfo:
     return table[name]
 
 
-def build_aircraft(name: str, config: Config) -> SimAircraft:
-    """The named plant's aircraft for a scenario. Its module is imported only now, so a plant's heavy
-    dependency (jsbsim) is loaded only when that plant flies."""
+def build_plant(name: str, config: Config) -> SimAircraft:
+    """The named plant's bare aircraft for a scenario (what the simulated vehicle flies: its personality is
+    the autopilot). Its module is imported only now, so a plant's heavy dependency (jsbsim) is loaded only
+    when that plant flies."""
     module, _, function = get_plant(name).factory.partition(":")
     return getattr(importlib.import_module(module), function)(config)
+
+
+def build_aircraft(name: str, config: Config) -> SimAircraft:
+    """The named plant as the offline closed loop flies it: the bare plant behind config.actuation
+    (sim.plants.actuation; "direct" is the bare plant itself)."""
+    plant = build_plant(name, config)
+    if config.actuation.mode == "direct":
+        return plant  # and the daemon's modules behind the actuation stay unimported
+    from sim.plants.actuation import with_actuation
+
+    return with_actuation(plant, config)

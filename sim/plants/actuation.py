@@ -1,0 +1,120 @@
+"""Autopilot actuation as a plant option: the controller's (φ_cmd, n_cmd) flown through an autopilot's attitude loops.
+
+"direct" is the paper's u: the plant gets (φ_cmd, n_cmd) as commanded. "ardupilot" flies the chain the
+loopback flies with ``fcbridge sim --autopilot ardupilot`` and ``fcbridge daemon --autopilot ardupilot``,
+without the wire in between, once per control period dt:
+
+    θ_cmd = PitchLoop.step(n_cmd, φ, θ, γ, dt)                 (the daemon's outer loop, [autopilot])
+    φ_t   = clip(φ_cmd, ±roll_max)                             (the daemon's roll clip)
+    θ_t   = clip(θ_cmd, PTCH_LIM_MIN, PTCH_LIM_MAX)            (the vehicle's pitch clip)
+    n_z   = clip(load_factor_for_pitch(θ_t, θ, γ, φ_t, V, τ), NZ_LIM_MIN, NZ_LIM_MAX)
+                                                               (ArduPlane's pitch attitude loop, θ̇ = (θ_t − θ)/τ)
+
+with φ, θ, γ, V the plant's state at the step's start (what the daemon measures and what the vehicle's
+physics step reads), τ = actuation.pitch_time_constant_s; the plant then flies (φ_t, n_z) over dt. The
+PitchLoop starts bumpless at the state after reset (θ_cmd = θ), as the daemon does at engagement, and
+its pitch clip is narrowed to the vehicle's PTCH_LIM_* as the daemon does once it has read them.
+
+What is not modelled, as the ardupilot personality does not model it either: a roll attitude loop
+(RLL2SRV_TCONST: the kinematic plant banks at once, JSBSim's own inner loop tracks φ_t), TECS and
+throttle (the plant holds its airspeed), the 3 s forced-angle timeout and its loiter fallback (the offline
+loop never stops sending). Not modelled of the wire: telemetry sampling (the daemon sees 25 Hz streams,
+stamped apart, and predicts between them), the float32 quaternion and the integer-ms clocks.
+"""
+
+from __future__ import annotations
+
+import math
+
+from fcbridge.config import Config
+from fcbridge.daemon.profiles.pitch_loop import PitchLoop, PitchLoopConfig
+from sim.plants.aircraft import AircraftState, AttitudeCommand, SimAircraft
+from sim.vehicle.config import VehicleConfig
+from sim.vehicle.pitch_loop import load_factor_for_pitch
+
+__all__ = ["ArduPilotActuation", "ardupilot_vehicle_config", "pitch_loop_config", "with_actuation"]
+
+
+def pitch_loop_config(config: Config) -> PitchLoopConfig:
+    """The daemon's n_z → θ loop settings from [autopilot], as the ardupilot profile builds them."""
+    ap = config.autopilot
+    return PitchLoopConfig(
+        flight_path_gain=ap.flight_path_gain,
+        incidence_time_constant_s=ap.incidence_time_constant_s,
+        max_lead_rad=math.radians(ap.max_lead_deg),
+        pitch_min_rad=math.radians(ap.pitch_min_deg),
+        pitch_max_rad=math.radians(ap.pitch_max_deg),
+    )
+
+
+def ardupilot_vehicle_config(config: Config) -> VehicleConfig:
+    """The simulated ArduPlane's settings for this scenario, as ``fcbridge sim --autopilot ardupilot`` sets them:
+    the [limits] as ROLL_LIMIT_DEG / NZ_LIM_*, actuation.pitch_time_constant_s as PTCH2SRV_TCONST, and the
+    vehicle's own PTCH_LIM_* defaults."""
+    return VehicleConfig(
+        gcs_url=None,
+        autopilot="ardupilot",
+        roll_limit_deg=config.limits.roll_max_deg,
+        load_factor_min=config.limits.load_factor_min,
+        load_factor_max=config.limits.load_factor_max,
+        pitch_time_constant_s=config.actuation.pitch_time_constant_s,
+    )
+
+
+class ArduPilotActuation:
+    """A SimAircraft that flies its inner plant through the daemon's pitch loop and ArduPlane's (module docstring).
+
+    ``pitch_target_rad`` and ``load_factor_target`` are the last step's θ_t and n_z (after the clips).
+    """
+
+    def __init__(self, inner: SimAircraft, config: Config) -> None:
+        vc = ardupilot_vehicle_config(config)
+        self._inner = inner
+        self._loop_config = pitch_loop_config(config)
+        self._airspeed_m_s = config.scenario.airspeed_m_s  # the daemon's model V, the one K was designed for
+        # the daemon clips roll to [limits] and to the autopilot's ROLL_LIMIT_DEG; the vehicle clips again
+        self._roll_max_rad = math.radians(min(config.limits.roll_max_deg, vc.roll_limit_deg))
+        self._pitch_min_rad = math.radians(vc.pitch_limit_min_deg)
+        self._pitch_max_rad = math.radians(vc.pitch_limit_max_deg)
+        self._nz_min, self._nz_max = vc.load_factor_min, vc.load_factor_max
+        self.time_constant_s = vc.pitch_time_constant_s
+        self._loop = self._new_loop(inner.state())
+        self.pitch_target_rad = inner.state().pitch_rad
+        self.load_factor_target = inner.state().load_factor
+
+    @property
+    def inner(self) -> SimAircraft:
+        return self._inner
+
+    def _new_loop(self, state: AircraftState) -> PitchLoop:
+        loop = PitchLoop(self._loop_config, airspeed_m_s=self._airspeed_m_s)
+        loop.set_pitch_limits(self._pitch_min_rad, self._pitch_max_rad)
+        loop.reset(state.pitch_rad, state.flight_path_rad)  # engagement: bumpless
+        return loop
+
+    def reset(self) -> AircraftState:
+        state = self._inner.reset()
+        self._loop = self._new_loop(state)
+        self.pitch_target_rad, self.load_factor_target = state.pitch_rad, state.load_factor
+        return state
+
+    def state(self) -> AircraftState:
+        return self._inner.state()
+
+    def step(self, command: AttitudeCommand, dt_s: float) -> AircraftState:
+        """One control period: (φ_cmd, n_cmd) → (φ_t, θ_t) → (φ_t, n_z) → the inner plant over dt_s."""
+        s = self._inner.state()
+        roll = min(max(command.roll_rad, -self._roll_max_rad), self._roll_max_rad)
+        theta = self._loop.step(command.load_factor, s.roll_rad, s.pitch_rad, s.flight_path_rad, dt_s)
+        theta = min(max(theta, self._pitch_min_rad), self._pitch_max_rad)
+        nz = load_factor_for_pitch(theta, s.pitch_rad, s.flight_path_rad, roll, s.airspeed_m_s, self.time_constant_s)
+        nz = min(max(nz, self._nz_min), self._nz_max)
+        self.pitch_target_rad, self.load_factor_target = theta, nz
+        return self._inner.step(AttitudeCommand(roll, nz, command.airspeed_m_s), dt_s)
+
+
+def with_actuation(aircraft: SimAircraft, config: Config) -> SimAircraft:
+    """The plant as actuation.mode flies it: "direct" is the plant itself (nothing in between)."""
+    if config.actuation.mode == "direct":
+        return aircraft
+    return ArduPilotActuation(aircraft, config)
