@@ -94,7 +94,9 @@ def test_a_step_in_n_cmd_gives_the_first_order_pitch_response_of_the_configured_
 
 def test_the_pitch_target_is_the_daemons_ardupilot_profile_target_tick_by_tick():
     ap = ["autopilot.flight_path_gain=1.7", "autopilot.max_lead_deg=3", "autopilot.incidence_time_constant_s=0.7"]
-    cfg = load_config(None, ["actuation.mode=ardupilot", "autopilot.pitch_min_deg=-10", "autopilot.pitch_max_deg=15", *ap])
+    cfg = load_config(
+        None, ["actuation.mode=ardupilot", "autopilot.pitch_min_deg=-10", "autopilot.pitch_max_deg=15", *ap]
+    )
     ac = build_aircraft("kinematic", cfg)
     a = cfg.autopilot
     profile = make_profile(
@@ -114,7 +116,17 @@ def test_the_pitch_target_is_the_daemons_ardupilot_profile_target_tick_by_tick()
     profile.reset(s.pitch_rad, s.flight_path_rad)
     for k, cmd in enumerate(_commands(400)):
         inputs = TargetInputs(
-            k * 10, cmd.roll_rad, cmd.load_factor, s.roll_rad, s.pitch_rad, s.yaw_rad, s.flight_path_rad, 25.0, 0.01, 1, 1
+            k * 10,
+            cmd.roll_rad,
+            cmd.load_factor,
+            s.roll_rad,
+            s.pitch_rad,
+            s.yaw_rad,
+            s.flight_path_rad,
+            25.0,
+            0.01,
+            1,
+            1,
         )
         expected = profile.pitch_target(inputs)
         s = ac.step(cmd, 0.01)
