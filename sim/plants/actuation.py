@@ -19,7 +19,9 @@ What is not modelled, as the ardupilot personality does not model it either: a r
 (RLL2SRV_TCONST: the kinematic plant banks at once, JSBSim's own inner loop tracks φ_t), TECS and
 throttle (the plant holds its airspeed), the 3 s forced-angle timeout and its loiter fallback (the offline
 loop never stops sending). Not modelled of the wire: telemetry sampling (the daemon sees 25 Hz streams,
-stamped apart, and predicts between them), the float32 quaternion and the integer-ms clocks.
+stamped apart, and predicts between them), the float32 quaternion and the integer-ms clocks. Against the
+real-time loopback, started from its state at engagement (tools/actuation_equivalence.py, docs/design.md §9):
+ITAE within 2–3 % on the kinematic plant without disturbance, trajectories within 1.5° (rms 0.3°).
 """
 
 from __future__ import annotations
