@@ -337,13 +337,13 @@ class AutopilotConfig:
         _check_bounds(self, "autopilot")
 
 
-#: how the offline closed loop's plant takes the controller's (φ_cmd, n_cmd): sim/plants/actuation.py
+#: how the offline closed loop's plant takes the controller's (φ_cmd, n_cmd)
 ACTUATION_MODES = ("direct", "ardupilot")
 
 
 @dataclass(frozen=True, slots=True)
 class ActuationConfig:
-    """How the offline closed loop (sim.closed_loop, sweeps) actuates its plant (sim/plants/actuation.py).
+    """How the offline closed loop (and so the sweeps) actuates its plant, on either plant.
 
     mode: "direct" flies (φ_cmd, n_cmd) as commanded (the paper's u); "ardupilot" flies them as the
     loopback's ardupilot personality does: the daemon's n_z → θ outer loop ([autopilot]), then ArduPlane's
