@@ -14,6 +14,11 @@ same state gives the scale of what the actuation changes. Prints, and writes DIR
 largest and rms differences of χ and γ on the loopback's tick times, per time window, and ITAE, overshoot
 and final error of both. A kinematic comparison wants scenario.disturbance_level=0: the real-time vehicle
 draws its disturbance per physics step from arming, so its realisation is shifted against the offline one.
+
+The real-time start races: the daemon engages on the arming COMMAND_ACK, and when its first tick comes before
+the vehicle's first ATTITUDE after arming it starts from the disarmed ("parked", level) attitude: the
+controller from φ = 0 and the pitch loop from α̂ = θ − γ = −γ, which the offline chain cannot reproduce.
+Such a run is flagged (engagement.parked_attitude) and its comparison says little.
 """
 
 from __future__ import annotations
@@ -44,13 +49,18 @@ WINDOWS_S = ((0.0, 2.0), (2.0, 5.0), (5.0, 10.0), (10.0, math.inf))
 
 @dataclass(frozen=True, slots=True)
 class EngagementState:
-    """The vehicle's state at the first engaged target: time_boot_ms and χ, γ, φ (rad), n_z (g)."""
+    """The vehicle's state at the first engaged target: time_boot_ms and χ, γ, φ (rad), n_z (g).
+
+    parked_attitude: the daemon's last ATTITUDE before that target was still the disarmed one (level, θ = 0):
+    the daemon then engaged on it, and its pitch loop started from α̂ = 0 − γ (see the module docstring).
+    """
 
     time_boot_ms: int
     course_rad: float
     flight_path_rad: float
     roll_rad: float
     load_factor: float
+    parked_attitude: bool
 
 
 def engagement_state(tlog: Path) -> EngagementState:
@@ -61,7 +71,7 @@ def engagement_state(tlog: Path) -> EngagementState:
     log = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
     engaged, boot0 = False, None
     pos: list[tuple[float, float, float, float]] = []
-    att: list[tuple[float, float]] = []
+    att: list[tuple[float, float, float]] = []
     imu: list[tuple[float, float]] = []
     while (msg := log.recv_match()) is not None:
         kind = msg.get_type()
@@ -72,7 +82,7 @@ def engagement_state(tlog: Path) -> EngagementState:
         elif kind == "GLOBAL_POSITION_INT":
             pos.append((msg.time_boot_ms, msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
         elif kind == "ATTITUDE":
-            att.append((msg.time_boot_ms, msg.roll))
+            att.append((msg.time_boot_ms, msg.roll, msg.pitch))
         elif kind == "RAW_IMU":  # milli-g along body z, down positive; time_usec is the boot time here
             imu.append((msg.time_usec / 1000.0, -msg.zacc / 1000.0))
     if boot0 is None or not pos or not att or not imu:
@@ -85,6 +95,7 @@ def engagement_state(tlog: Path) -> EngagementState:
         flight_path_rad=math.atan2(-vd, math.hypot(vn, ve)),
         roll_rad=float(np.interp(boot0, a[:, 0], a[:, 1])),
         load_factor=float(np.interp(boot0, i[:, 0], i[:, 1])),
+        parked_attitude=bool(np.all(a[a[:, 0] <= boot0][-1:, 1:] == 0.0)),
     )
 
 
@@ -129,6 +140,8 @@ def compare(run_dir: Path, plant: str, sets: list[str]) -> dict:
         windows = {}
         for lo, hi in WINDOWS_S:
             sel = (t >= lo) & (t < hi)
+            if not sel.any():
+                continue  # a run shorter than the window
             windows[f"{lo:g}-{hi:g}s"] = {
                 "max_abs_d_chi_deg": float(np.abs(d_chi[sel]).max()),
                 "max_abs_d_gamma_deg": float(np.abs(d_gamma[sel]).max()),
@@ -149,6 +162,7 @@ def _print(res: dict) -> None:
     print(
         f"{res['plant']} {' '.join(res['sets'])}: engaged at χ {math.degrees(e['course_rad']):.2f}°, "
         f"γ {math.degrees(e['flight_path_rad']):.2f}°, φ {math.degrees(e['roll_rad']):.2f}°, n_z {e['load_factor']:.3f}"
+        + (" (on the parked attitude: not comparable)" if e["parked_attitude"] else "")
     )
     rows = [("loopback ardupilot", res["loopback"], None)]
     rows += [(f"offline {m}", res[f"offline_{m}"]["metrics"], res[f"offline_{m}"]) for m in ("ardupilot", "direct")]
@@ -181,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.loopback is None:
         sets = [a for s in args.set for a in ("--set", s)]
         code = cli.main(
-            ["run", "--sim", args.plant, "--autopilot", "ardupilot", "--out", str(run_dir), "--no-plot", *sets]
+            ["run", "--sim", args.plant, "--autopilot", "ardupilot", "--companion-port", "0"]
+            + ["--out", str(run_dir), "--no-plot", *sets]
         )
         if code != 0:
             print(f"error: the loopback run failed (exit {code})", file=sys.stderr)
