@@ -69,7 +69,7 @@ def engagement_state(tlog: Path) -> EngagementState:
     from pymavlink import mavutil
 
     log = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
-    engaged, boot0 = False, None
+    engaged, boot0, parked_used = False, None, False
     pos: list[tuple[float, float, float, float]] = []
     att: list[tuple[float, float, float]] = []
     imu: list[tuple[float, float]] = []
@@ -79,6 +79,8 @@ def engagement_state(tlog: Path) -> EngagementState:
             engaged = True
         elif kind == "SET_ATTITUDE_TARGET" and engaged and boot0 is None:
             boot0 = int(msg.time_boot_ms)
+            # the attitude the daemon engaged on: the last one it had received, in the log's order
+            parked_used = bool(att) and att[-1][1] == 0.0 and att[-1][2] == 0.0
         elif kind == "GLOBAL_POSITION_INT":
             pos.append((msg.time_boot_ms, msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
         elif kind == "ATTITUDE":
@@ -95,7 +97,7 @@ def engagement_state(tlog: Path) -> EngagementState:
         flight_path_rad=math.atan2(-vd, math.hypot(vn, ve)),
         roll_rad=float(np.interp(boot0, a[:, 0], a[:, 1])),
         load_factor=float(np.interp(boot0, i[:, 0], i[:, 1])),
-        parked_attitude=bool(np.all(a[a[:, 0] <= boot0][-1:, 1:] == 0.0)),
+        parked_attitude=parked_used,
     )
 
 
