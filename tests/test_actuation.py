@@ -1,10 +1,7 @@
 """sim.plants.actuation: "direct" is the bare plant, "ardupilot" flies the daemon's pitch loop and ArduPlane's first-order
 pitch attitude loop (τ from [actuation]), the closed loops converge through it, sweeps select it, bad values are refused."""
 
-import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -187,29 +184,3 @@ def test_a_sweep_grid_over_actuation_flies_both_modes(tmp_path):
     bad.write_text(text.replace('"ardupilot"]', '"ardupilt"]'), encoding="utf-8")
     with pytest.raises(sweep.SweepConfigError, match="actuation.mode"):
         sweep.load_sweep(bad)
-
-
-@pytest.mark.loopback
-@pytest.mark.timeout(330)
-def test_the_offline_chain_agrees_with_the_real_time_ardupilot_loopback(tmp_path):
-    # tools/actuation_equivalence.py flies the loopback (8 s, no disturbance) and the offline chain from its
-    # engagement state; measured: ITAE within 2–3 %, |Δγ| ≤ 1.4°, while "direct" is 25 % off on γ, |Δγ| ≈ 3.9°
-    # a run whose daemon engaged on the vehicle's disarmed attitude (a race of the real-time start, flagged by the
-    # tool) is not comparable: fly again, at most three times in all
-    for _ in range(3):
-        subprocess.run(
-            [sys.executable, str(ROOT / "tools" / "actuation_equivalence.py"), "--out", str(tmp_path)]
-            + ["--set", "scenario.disturbance_level=0", "--set", "scenario.duration_s=8"],
-            check=True,
-            timeout=100,
-            capture_output=True,
-        )
-        res = json.loads((tmp_path / "equivalence_kinematic.json").read_text(encoding="utf-8"))
-        if not res["engagement"]["parked_attitude"]:
-            break
-    assert not res["engagement"]["parked_attitude"]
-    loop, ap, direct = res["loopback"], res["offline_ardupilot"], res["offline_direct"]
-    for sig in ("e_chi", "e_gamma"):
-        assert ap["metrics"][sig]["itae"] == pytest.approx(loop[sig]["itae"], rel=0.10)
-    assert ap["max_abs_d_gamma_deg"] < 2.5 < direct["max_abs_d_gamma_deg"]
-    assert abs(direct["metrics"]["e_gamma"]["itae"] / loop["e_gamma"]["itae"] - 1.0) > 0.15

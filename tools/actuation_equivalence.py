@@ -18,7 +18,9 @@ draws its disturbance per physics step from arming, so its realisation is shifte
 The real-time start races: the daemon engages on the arming COMMAND_ACK, and when its first tick comes before
 the vehicle's first ATTITUDE after arming it starts from the disarmed ("parked", level) attitude: the
 controller from φ = 0 and the pitch loop from α̂ = θ − γ = −γ, which the offline chain cannot reproduce.
-Such a run is flagged (engagement.parked_attitude) and its comparison says little.
+Such a run is flagged (engagement.parked_attitude), and so is one whose daemon engaged on a roll more than 1°
+from the vehicle's (the pre-engagement targets moved it meanwhile): engagement.comparable is false, and the
+comparison then says little.
 """
 
 from __future__ import annotations
@@ -61,6 +63,12 @@ class EngagementState:
     roll_rad: float
     load_factor: float
     parked_attitude: bool
+    engaged_roll_rad: float
+
+    @property
+    def comparable(self) -> bool:
+        """The daemon engaged on a flying attitude within 1° of the vehicle's roll at that time."""
+        return not self.parked_attitude and abs(self.engaged_roll_rad - self.roll_rad) <= math.radians(1.0)
 
 
 def engagement_state(tlog: Path) -> EngagementState:
@@ -69,7 +77,7 @@ def engagement_state(tlog: Path) -> EngagementState:
     from pymavlink import mavutil
 
     log = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
-    engaged, boot0, parked_used = False, None, False
+    engaged, boot0, parked_used, roll_used = False, None, False, math.nan
     pos: list[tuple[float, float, float, float]] = []
     att: list[tuple[float, float, float]] = []
     imu: list[tuple[float, float]] = []
@@ -81,6 +89,7 @@ def engagement_state(tlog: Path) -> EngagementState:
             boot0 = int(msg.time_boot_ms)
             # the attitude the daemon engaged on: the last one it had received, in the log's order
             parked_used = bool(att) and att[-1][1] == 0.0 and att[-1][2] == 0.0
+            roll_used = att[-1][1] if att else math.nan
         elif kind == "GLOBAL_POSITION_INT":
             pos.append((msg.time_boot_ms, msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
         elif kind == "ATTITUDE":
@@ -98,6 +107,7 @@ def engagement_state(tlog: Path) -> EngagementState:
         roll_rad=float(np.interp(boot0, a[:, 0], a[:, 1])),
         load_factor=float(np.interp(boot0, i[:, 0], i[:, 1])),
         parked_attitude=parked_used,
+        engaged_roll_rad=float(roll_used),
     )
 
 
@@ -134,7 +144,8 @@ def compare(run_dir: Path, plant: str, sets: list[str]) -> dict:
     # the record's x is the daemon's estimate; its e is against the measured course and flight path
     loop_chi = np.unwrap(ref_chi - rec["e_chi_rad"][:n])
     loop_gamma = ref_gamma - rec["e_gamma_rad"][:n]
-    out: dict = {"plant": plant, "sets": sets, "engagement": asdict(eng), "ticks": int(n)}
+    out: dict = {"plant": plant, "sets": sets, "engagement": {**asdict(eng), "comparable": eng.comparable}}
+    out["ticks"] = int(n)
     out["loopback"] = _metrics(t, rec["e_chi_rad"][:n], rec["e_gamma_rad"][:n])
     for mode, r in flown.items():
         d_chi = np.degrees(loop_chi - np.interp(t, r.t, np.unwrap(r.x[:, 0])))
@@ -164,7 +175,7 @@ def _print(res: dict) -> None:
     print(
         f"{res['plant']} {' '.join(res['sets'])}: engaged at χ {math.degrees(e['course_rad']):.2f}°, "
         f"γ {math.degrees(e['flight_path_rad']):.2f}°, φ {math.degrees(e['roll_rad']):.2f}°, n_z {e['load_factor']:.3f}"
-        + (" (on the parked attitude: not comparable)" if e["parked_attitude"] else "")
+        + ("" if e["comparable"] else " (engaged on another attitude than flown: not comparable)")
     )
     rows = [("loopback ardupilot", res["loopback"], None)]
     rows += [(f"offline {m}", res[f"offline_{m}"]["metrics"], res[f"offline_{m}"]) for m in ("ardupilot", "direct")]
