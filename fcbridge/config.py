@@ -166,20 +166,33 @@ class CompensationConfig:
 @dataclass(frozen=True, slots=True)
 class ControllerConfig:
     """Which K the controller flies and which ΔK: gains ∈ {design, paper, decoupled, file},
-    compensation ∈ {online, off, paper_fixed}; gains_file for gains = "file"."""
+    compensation ∈ {online, off, paper_fixed, fixed}; gains_file for gains = "file"; delta_k_fixed : (m, 2n)
+    = (ΔKp | ΔKi), the constant ΔK of compensation = "fixed" (e.g. a sweep's calibrated time-mean of online ΔK;
+    its ‖·‖₂ ≤ design.k_max is checked where the controller is built, the one place both sections meet)."""
 
     gains: str = "design"
     compensation: str = "online"
     gains_file: str = ""
+    delta_k_fixed: tuple[tuple[float, ...], ...] = ()
 
     def __post_init__(self) -> None:
         need_choice("controller.gains", self.gains, ("design", "paper", "decoupled", "file"))
-        need_choice("controller.compensation", self.compensation, ("online", "off", "paper_fixed"))
+        need_choice("controller.compensation", self.compensation, ("online", "off", "paper_fixed", "fixed"))
         need(
             self.gains != "file" or bool(self.gains_file),
             "controller.gains_file",
             'set when gains = "file"',
             self.gains_file,
+        )
+        dk = self.delta_k_fixed
+        # m × 2n = 2 × 4 for the (χ, γ) plant with inputs (φ, n_z)
+        ok = len(dk) == 0 or (len(dk) == 2 and all(len(r) == 4 and all(_finite(c) for c in r) for r in dk))
+        need(ok, "controller.delta_k_fixed", "empty or a finite 2×4 array (ΔKp | ΔKi)", dk)
+        need(
+            self.compensation != "fixed" or len(dk) > 0,
+            "controller.delta_k_fixed",
+            'set when compensation = "fixed"',
+            dk,
         )
 
 

@@ -319,7 +319,8 @@ class Controller:
 def build_controller(
     config: Config, gains: GainSet, plant: PlantModel, compensation: str | None = None, *, enforce_budget: bool = False
 ) -> Controller:
-    """A Controller wired from the config: limits, reference, stage-2 backend, compensation mode.
+    """A Controller wired from the config: limits, reference, stage-2 backend, compensation mode
+    (online, off, paper_fixed: the paper's printed ΔK, fixed: controller.delta_k_fixed).
 
     enforce_budget: reject stage-2 answers slower than compensation.solve_budget_ms (real time only:
     a wall-clock decision would make a lockstep run depend on machine load).
@@ -369,7 +370,33 @@ def build_controller(
             tau_min=c.tau_min,
             tau_min_fraction=frac,
         )
+    if comp == "fixed":
+        return Controller(
+            plant,
+            gains,
+            limits,
+            ref,
+            compensation="fixed",
+            fixed_delta_k=_configured_delta_k(config, plant),
+            tau_min=c.tau_min,
+            tau_min_fraction=frac,
+        )
     return Controller(plant, gains, limits, ref, compensation="off", tau_min=c.tau_min, tau_min_fraction=frac)
+
+
+def _configured_delta_k(config: Config, plant: PlantModel) -> np.ndarray:
+    """controller.delta_k_fixed as an (m, 2n) array, held to the stage-1 gain bound ‖ΔK‖₂ ≤ design.k_max."""
+    shape = (plant.n_inputs, 2 * plant.n_states)
+    dk = np.array(config.controller.delta_k_fixed, dtype=float).reshape(-1)
+    if dk.size != shape[0] * shape[1]:
+        raise ConfigError(f'controller.delta_k_fixed must be a {shape[0]}×{shape[1]} array for compensation "fixed"')
+    dk = dk.reshape(shape)
+    norm = float(np.linalg.norm(dk, 2))
+    if norm > config.design.k_max:
+        raise ConfigError(
+            f"controller.delta_k_fixed must have ‖ΔK‖₂ ≤ design.k_max = {config.design.k_max}, got {norm:.6g}"
+        )
+    return dk
 
 
 def region_fits_config(region: SaturationRegion, config: Config) -> bool:

@@ -149,11 +149,17 @@ def response_metrics(rec: ClosedLoopRecord) -> dict[str, dict[str, float]]:
 
 @dataclass(frozen=True, slots=True)
 class Variant:
-    """A controller to compare: which K (resolve_gains kind) and which ΔK (build_controller compensation)."""
+    """A controller to compare: which K (resolve_gains kind) and which ΔK (build_controller compensation).
+
+    calibration: None, or how a sweep tunes the variant on its calibration cases before flying it (a
+    sim.sweep.calibrate method: "mean_dK" sets controller.delta_k_fixed, "tuned_PID" baseline.omega_n and
+    baseline.zeta); such a variant flies only with those overrides, so only in a sweep with [calibration].
+    """
 
     name: str
     gains: str
     compensation: str
+    calibration: str | None = None
 
 
 # the controllers the sweep and tools/reproduce_paper.py compare, by name
@@ -166,6 +172,11 @@ VARIANTS: dict[str, Variant] = {
         Variant("sound_K", "design", "off"),
         Variant("sound_K+online_dK", "design", "online"),
         Variant("decoupled_PID", "decoupled", "off"),
+        # the baselines issue #12 asks online ΔK to beat: its own time-mean held fixed, a per-channel PID
+        # tuned on the calibration cases under the same limits and ‖K‖₂ bound, and an LQR-designed PI
+        Variant("sound_K+mean_dK", "design", "fixed", calibration="mean_dK"),
+        Variant("tuned_decoupled_PID", "decoupled", "off", calibration="tuned_PID"),
+        Variant("lqr_PI", "lqr", "off"),
     )
 }
 

@@ -23,6 +23,16 @@ from fcbridge.gains import GainSet, paper_delta_k, plant_from_config
 from sim.closed_loop import VARIANTS, ClosedLoopRecord, Variant, fly
 
 SIGNALS = ("e_chi", "e_gamma", "e_dot_chi", "e_dot_gamma")
+# the six controllers of the paper's comparison; the sweep's calibrated baselines need its calibration
+# cases, and lqr_PI its own gain design
+PAPER_VARIANTS = (
+    "paper_K",
+    "paper_K+paper_dK_fixed",
+    "paper_K+online_dK",
+    "sound_K",
+    "sound_K+online_dK",
+    "decoupled_PID",
+)
 
 
 def run_variant(config: Config, variant: Variant) -> tuple[dict, ClosedLoopRecord, GainSet]:
@@ -157,8 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     results, recs, gains = {}, {}, {}
-    for name, variant in VARIANTS.items():
-        per_seed = []
+    for name in PAPER_VARIANTS:
+        variant, per_seed = VARIANTS[name], []
         for i in range(args.seeds):
             cfg = load_config(args.config, args.set + [f"scenario.seed={base.scenario.seed + i}"])
             summary, rec, g = run_variant(cfg, variant)

@@ -14,30 +14,58 @@
 # Each run is keyed by a run id hashed from everything that determines it (base scenario, plant,
 # variant, overrides), so rerunning with the same --out skips the runs already in results.csv.
 #
-# The modules, in the order a sweep meets them: ``spec`` (the sweep file → SweepSpec), ``plan`` (cases, seeds,
-# RunSpec, the table's columns), ``executors`` (run_one, the local pool and Dask), ``table`` (results.csv cells,
-# resume, the atomic rewrite), ``report`` (summary.md, boxplots.png, cdfs.png), ``run`` (run_sweep, which ties
-# them together) and ``cli`` (main; ``__main__`` runs it).
+# Calibrated variants (sound_K+mean_dK, tuned_decoupled_PID) are tuned first, on calibration cases drawn
+# from the same distributions on a seed stream of their own (SeedSequence([calibration seed, tag, grid
+# index, sample index])): the spec refuses a file whose calibration and evaluation disturbance seeds meet.
+# Calibration runs go through the same executor into calibration.csv (resumable like results.csv); the
+# calibrated overrides (calibration.json) join the evaluation runs' overrides, and so their run ids.
+# A file with [[part]] holds several studies (e.g. kinematic and JSBSim); results.csv then has a part column.
+#
+# The modules, in the order a sweep meets them: ``spec`` (the sweep file → SweepSpec), ``seeds`` (the
+# case seed streams), ``plan`` (cases, RunSpec, the table's columns), ``calibrate`` (the calibration runs
+# and the overrides they yield), ``executors`` (run_one, the local pool and Dask), ``table`` (results.csv
+# cells, resume, the atomic rewrite), ``report`` (summary.md, boxplots.png, cdfs.png), ``run`` (run_sweep,
+# which ties them together) and ``cli`` (main; ``__main__`` runs it).
 
 from sim.closed_loop import VARIANTS, Variant
+from sim.sweep.calibrate import CalibrationError, CalibrationRun, plan_calibration
 from sim.sweep.cli import main
 from sim.sweep.executors import EXECUTOR_ERROR, RunDiverged, run_one
-from sim.sweep.plan import METRIC_COLUMNS, RUN_COLUMNS, SCENARIO_INPUTS, SIGNALS, RunSpec, plan_runs, table_columns
+from sim.sweep.plan import (
+    METRIC_COLUMNS,
+    RUN_COLUMNS,
+    SCENARIO_INPUTS,
+    SIGNALS,
+    Case,
+    RunSpec,
+    plan_cases,
+    plan_runs,
+    table_columns,
+)
 from sim.sweep.report import SweepOutcome, write_report
-from sim.sweep.run import run_sweep
-from sim.sweep.spec import DEFAULT_VARIANTS, SweepConfigError, SweepSpec, load_sweep
+from sim.sweep.run import CalibrationOutcome, run_calibration, run_sweep
+from sim.sweep.spec import DEFAULT_VARIANTS, CalibrationSpec, SweepConfigError, SweepPart, SweepSpec, load_sweep
 
 __all__ = [
     "SweepConfigError",
+    "CalibrationError",
     "Variant",
     "VARIANTS",
     "SweepSpec",
+    "SweepPart",
+    "CalibrationSpec",
+    "Case",
     "RunSpec",
+    "CalibrationRun",
     "SweepOutcome",
+    "CalibrationOutcome",
     "load_sweep",
+    "plan_cases",
     "plan_runs",
+    "plan_calibration",
     "table_columns",
     "run_one",
+    "run_calibration",
     "run_sweep",
     "write_report",
     "main",

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from fcbridge.validation import ConfigError
+from sim.sweep.calibrate import CalibrationError
 from sim.sweep.run import run_sweep
 from sim.sweep.spec import load_sweep
 
@@ -64,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"sim.sweep: ConfigError: {exc}", file=sys.stderr)
         return 2
-    except ConnectionError as exc:
+    except (ConnectionError, CalibrationError) as exc:
         print(f"sim.sweep: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
@@ -78,8 +79,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{outcome.errors} with errors, {outcome.wall_s:.1f} s",
         file=sys.stderr,
     )
+    cal = f"{out / 'calibration.csv'}, {out / 'calibration.json'}, " if spec.calibrated_variants else ""
     print(
-        f"wrote {out / 'results.csv'}, {out / 'summary.md'}, {out / 'boxplots.png'}, {out / 'cdfs.png'}",
+        f"wrote {cal}{out / 'results.csv'}, {out / 'summary.md'}, {out / 'boxplots.png'}, {out / 'cdfs.png'}",
         file=sys.stderr,
     )
     return 0

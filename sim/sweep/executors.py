@@ -48,6 +48,10 @@ def _fly(run: RunSpec) -> dict[str, Any]:
         out[key] = flown.stats[key]
     out["hold_ticks"] = int(rec.hold_ticks)
     out["alpha_trim_1_s"] = float(flown.gains.alpha)
+    # what a calibration of sound_K+mean_dK needs (results.csv has no columns for them)
+    out["ticks"] = int(rec.delta_k.shape[0])
+    mean_dk = rec.delta_k.mean(axis=0) if rec.delta_k.shape[0] else np.zeros(rec.delta_k.shape[1:])
+    out.update({f"delta_k_mean_{i}{j}": float(mean_dk[i, j]) for i, j in np.ndindex(*mean_dk.shape)})
     return out
 
 
@@ -60,6 +64,7 @@ def _base_row(run: RunSpec) -> dict[str, Any]:
         "gains": run.variant.gains,
         "compensation": run.variant.compensation,
         "plant": run.plant,
+        "part": run.part,
     }
     row.update(run.inputs)
     return row
@@ -87,13 +92,13 @@ def _executor_error_row(run: RunSpec, exc: BaseException) -> dict[str, Any]:
     return row
 
 
-def _iter_local(runs: list[RunSpec], workers: int) -> Iterator[dict[str, Any]]:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+def _iter_local(runs: list[RunSpec], workers: int, pool: Any = None) -> Iterator[dict[str, Any]]:
+    """Rows of runs as they finish on a process pool (a new one unless `pool`, which is left running)."""
+    from concurrent.futures import as_completed
 
-    # spawn, not fork: the parent already runs threads (the progress bar's monitor), and a forked
-    # child can inherit one of their locks held
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    own = pool is None
+    pool = pool if pool is not None else local_pool(workers)
+    futures: dict[Any, RunSpec] = {}
     try:
         futures = {pool.submit(run_one, r): r for r in runs}
         for fut in as_completed(futures):
@@ -102,22 +107,47 @@ def _iter_local(runs: list[RunSpec], workers: int) -> Iterator[dict[str, Any]]:
             except Exception as exc:  # e.g. BrokenProcessPool when a worker is killed
                 yield _executor_error_row(futures[fut], exc)
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        if own:
+            pool.shutdown(wait=True, cancel_futures=True)
+        else:
+            for fut in futures:
+                fut.cancel()
 
 
-def _iter_dask(runs: list[RunSpec], workers: int, scheduler: str | None) -> Iterator[dict[str, Any]]:
-    from distributed import Client, LocalCluster, as_completed
+def local_pool(workers: int) -> Any:
+    """A process pool for _iter_local: spawn, not fork, since the parent already runs threads (the progress
+    bar's monitor), and a forked child can inherit one of their locks held."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
 
-    cluster = None
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+
+def dask_client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
+    """(client, cluster) for _iter_dask: the scheduler's, or a LocalCluster's (cluster None for a scheduler)."""
+    from distributed import Client, LocalCluster
+
     if scheduler:
         try:
-            client = Client(scheduler, timeout="20s")
+            return Client(scheduler, timeout="20s"), None
         except (OSError, TimeoutError) as exc:
             raise ConnectionError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from exc
-    else:
-        # one thread per worker process: the runs are GIL-bound numpy/solver code
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
-        client = Client(cluster)
+    # one thread per worker process: the runs are GIL-bound numpy/solver code
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def _iter_dask(
+    runs: list[RunSpec], workers: int, scheduler: str | None, client: Any = None
+) -> Iterator[dict[str, Any]]:
+    """Rows of runs as they finish on Dask (a new client unless `client`, which is left open)."""
+    from distributed import as_completed
+
+    own = client is None
+    cluster = None
+    if own:
+        client, cluster = dask_client(workers, scheduler)
+    futures: list[Any] = []
     try:
         # the key is the run id, so resubmitting a run to a long-lived cluster reuses its result
         futures = [client.submit(run_one, r, key=f"fcbridge-sweep-{r.run_id}", pure=False) for r in runs]
@@ -129,6 +159,10 @@ def _iter_dask(runs: list[RunSpec], workers: int, scheduler: str | None) -> Iter
                 yield _executor_error_row(by_key[fut.key], exc)
             fut.release()
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        if own:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        else:
+            for fut in futures:
+                fut.release()

@@ -6,6 +6,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import tomllib
 import typing
 from collections.abc import Iterable
@@ -17,8 +18,18 @@ from fcbridge.config import Config, apply_overrides, config_from_dict, config_to
 from fcbridge.validation import Bound, ConfigError, bound_of, need, need_choice, need_in_range, need_int
 from sim.closed_loop import VARIANTS, Variant
 from sim.plants.registry import plant_names
+from sim.sweep.seeds import case_seed, drawn
 
-__all__ = ["SweepConfigError", "DEFAULT_VARIANTS", "SweepSpec", "load_sweep"]
+__all__ = [
+    "SweepConfigError",
+    "DEFAULT_VARIANTS",
+    "DEFAULT_PID_OMEGA_N",
+    "DEFAULT_PID_ZETA",
+    "CalibrationSpec",
+    "SweepPart",
+    "SweepSpec",
+    "load_sweep",
+]
 
 
 class SweepConfigError(ConfigError):
@@ -26,16 +37,90 @@ class SweepConfigError(ConfigError):
 
 
 DEFAULT_VARIANTS = ("paper_K", "paper_K+paper_dK_fixed", "sound_K", "sound_K+online_dK", "decoupled_PID")
+# the (ω_n, ζ) grid tuned_decoupled_PID searches unless [calibration] names its own (the configured
+# baseline's own pair is always a candidate too, so the tuned PID is never worse on the calibration cases)
+DEFAULT_PID_OMEGA_N = (0.4, 0.6, 0.8, 1.0, 1.2, 1.5)
+DEFAULT_PID_ZETA = (0.6, 0.75, 0.9, 1.1)
 
 _SWEEP_KEYS = ("base", "seed", "samples", "plant", "variants", "converged_deg")
-_TABLES = ("sweep", "set", "grid", "random")
+_CALIBRATION_KEYS = ("seed", "samples", "pid_omega_n", "pid_zeta")
+_PART_KEYS = ("name", "base", "plant", "samples", "set", "grid", "random")
+_TABLES = ("sweep", "set", "grid", "random", "calibration", "part")
+_CASE_TABLES = ("set", "grid", "random")
 _MAX_RUNS = 1_000_000
+SINGLE_PART = "main"  # the part name of a file without [[part]] (no part column, no part in the run ids)
+
+# The config keys the base digest (and so every run id) was first computed over. A key added to Config
+# later enters the digest only when it differs from its default: a new key at its default flies as before,
+# so adding one keeps every existing sweep's run ids, and its resume.
+_FORMAT1_KEYS = frozenset(
+    f"{section}.{key}"
+    for section, keys in {
+        "scenario": "duration_s dt_s seed airspeed_m_s course0_deg flight_path0_deg roll0_deg load_factor0 "
+        "course_ref_deg flight_path_ref_deg disturbance_level",
+        "limits": "roll_max_deg load_factor_min load_factor_max roll_rate_max_deg_s load_factor_rate_max_per_s",
+        "design": "method k_max kappa alpha_max bisection_steps hinf_alpha eps_p eps_q",
+        "compensation": "delta rho tau_min backend solve_budget_ms fault_rate fault_kinds fault_seed",
+        "controller": "gains compensation gains_file",
+        "paper": "kp ki delta_kp delta_ki",
+        "baseline": "zeta omega_n",
+        "certificate": "roll_max_deg flight_path_max_deg load_factor_min load_factor_max airspeed_min_m_s "
+        "airspeed_max_m_s d_bar_rad_s beta_fraction tau_min_fraction bisection_steps",
+        "autopilot": "telemetry_rate_hz min_telemetry_rate_hz stale_after_s reboot_jump_s thrust offboard_lead_s "
+        "pitch_min_deg pitch_max_deg flight_path_gain incidence_time_constant_s max_lead_deg exit_mode",
+    }.items()
+    for key in keys.split()
+)
+_FORMAT1_SECTIONS = frozenset(k.split(".")[0] for k in _FORMAT1_KEYS)
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationSpec:
+    """[calibration]: the seed and the cases per grid point of every part's calibration stream, and the
+    (ω_n, ζ) grid tuned_decoupled_PID searches."""
+
+    seed: int
+    samples: int
+    pid_omega_n: tuple[float, ...]
+    pid_zeta: tuple[float, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class SweepPart:
+    """One study of a sweep file (a [[part]], or the whole file without them): its base scenario, plant,
+    samples and case tables. fixed : [(key, value)], grid : [(key, values)], random : [(key, low, high)]."""
+
+    name: str
+    base_path: Path | None
+    base_data: dict[str, Any]
+    base_digest: str
+    samples: int
+    plant: str
+    fixed: tuple[tuple[str, Any], ...]
+    grid: tuple[tuple[str, tuple[Any, ...]], ...]
+    random: tuple[tuple[str, float, float], ...]
+
+    @property
+    def swept_keys(self) -> tuple[str, ...]:
+        return tuple(k for k, _ in self.grid) + tuple(k for k, _, _ in self.random)
+
+    @property
+    def n_grid(self) -> int:
+        return math.prod(len(v) for _, v in self.grid)
+
+    @property
+    def n_cases(self) -> int:
+        return self.n_grid * self.samples
 
 
 @dataclass(frozen=True, slots=True)
 class SweepSpec:
     """A validated sweep file. Keys are dotted config paths ("scenario.roll0_deg");
-    fixed : [(key, value)], grid : [(key, values)], random : [(key, low, high)], all in file order."""
+    fixed : [(key, value)], grid : [(key, values)], random : [(key, low, high)], all in file order.
+
+    parts: the studies the file holds, each flown by every variant (one part named "main" without [[part]];
+    with [[part]] the top-level base, plant, samples and tables are the file's shared defaults);
+    calibration: the [calibration] table (None without one)."""
 
     path: Path
     base_path: Path | None
@@ -49,18 +134,25 @@ class SweepSpec:
     fixed: tuple[tuple[str, Any], ...]
     grid: tuple[tuple[str, tuple[Any, ...]], ...]
     random: tuple[tuple[str, float, float], ...]
+    parts: tuple[SweepPart, ...]
+    multipart: bool = False
+    calibration: CalibrationSpec | None = None
 
     @property
     def swept_keys(self) -> tuple[str, ...]:
-        return tuple(k for k, _ in self.grid) + tuple(k for k, _, _ in self.random)
+        return tuple(dict.fromkeys(k for part in self.parts for k in part.swept_keys))
 
     @property
     def n_cases(self) -> int:
-        return math.prod(len(v) for _, v in self.grid) * self.samples
+        return sum(part.n_cases for part in self.parts)
 
     @property
     def n_runs(self) -> int:
         return self.n_cases * len(self.variants)
+
+    @property
+    def calibrated_variants(self) -> tuple[Variant, ...]:
+        return tuple(v for v in self.variants if v.calibration is not None)
 
 
 def _toml_literal(v: Any) -> str:
@@ -81,26 +173,27 @@ def _config_fields() -> dict[str, dict[str, Any]]:
     return {f.name: typing.get_type_hints(typing.get_type_hints(Config)[f.name]) for f in dataclasses.fields(Config)}
 
 
-def _keyed(doc: dict[str, Any], table: str, where: str) -> list[tuple[str, Any]]:
-    """[(section.key, value)] of a [set]/[grid]/[random] table of config sections."""
+def _keyed(doc: dict[str, Any], table: str, where: str, prefix: str = "") -> list[tuple[str, Any]]:
+    """[(section.key, value)] of a [set]/[grid]/[random] table of config sections (prefix: "part.NAME." in a part)."""
     data = doc.get(table, {})
+    label = f"{prefix}{table}"
     if not isinstance(data, dict):
-        raise SweepConfigError(f"{where}: [{table}] must be a table of config sections, got {data!r}")
+        raise SweepConfigError(f"{where}: [{label}] must be a table of config sections, got {data!r}")
     fields = _config_fields()
     out: list[tuple[str, Any]] = []
     for section, keys in data.items():
         if section not in fields:
-            raise SweepConfigError(f"{where}: {table}.{section} is not a config section (known: {', '.join(fields)})")
+            raise SweepConfigError(f"{where}: {label}.{section} is not a config section (known: {', '.join(fields)})")
         if not isinstance(keys, dict):
-            raise SweepConfigError(f"{where}: {table}.{section} must be a table of keys, got {keys!r}")
+            raise SweepConfigError(f"{where}: {label}.{section} must be a table of keys, got {keys!r}")
         for key, value in keys.items():
             if key not in fields[section]:
                 raise SweepConfigError(
-                    f"{where}: {table}.{section}.{key} is not a known key (known: {', '.join(fields[section])})"
+                    f"{where}: {label}.{section}.{key} is not a known key (known: {', '.join(fields[section])})"
                 )
             if (section, key) == ("scenario", "seed"):
                 raise SweepConfigError(
-                    f"{where}: {table}.scenario.seed cannot be set: every case's disturbance "
+                    f"{where}: {label}.scenario.seed cannot be set: every case's disturbance "
                     "seed is derived from sweep.seed (change that, or sweep.samples)"
                 )
             out.append((f"{section}.{key}", value))
@@ -133,6 +226,29 @@ def _check_values(
             raise SweepConfigError(f"{where}: {label} = {v!r} is not a valid {key}: {exc}") from exc
 
 
+def base_digest(config: Config) -> str:
+    """The digest of a base scenario that run ids hash: its effective TOML (config_to_toml), with a key added
+    after format 1 left out where it is at its default, and a section added after it where all its keys are."""
+    default = Config()
+    blocks: list[tuple[str, list[str], int]] = []  # (section, lines, key lines kept)
+    for line in config_to_toml(config).split("\n"):
+        if line.startswith("[") and line.endswith("]"):
+            blocks.append((line[1:-1], [line], 0))
+            continue
+        section, lines, kept = blocks[-1]
+        if " = " in line:
+            key = line.split(" = ", 1)[0]
+            if f"{section}.{key}" not in _FORMAT1_KEYS and getattr(getattr(config, section), key) == getattr(
+                getattr(default, section), key
+            ):
+                continue
+            kept += 1
+        lines.append(line)
+        blocks[-1] = (section, lines, kept)
+    text = "\n".join(line for section, lines, kept in blocks if kept or section in _FORMAT1_SECTIONS for line in lines)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and validate a sweep file; every error names the file, the key and the value."""
     p = Path(path)
@@ -153,18 +269,27 @@ def load_sweep(path: str | Path) -> SweepSpec:
     for key in sw:
         if key not in _SWEEP_KEYS:
             raise SweepConfigError(f"{where}: sweep.{key} is not a known key (known: {', '.join(_SWEEP_KEYS)})")
-    base_path, base_data, base_config = _load_base(p, sw, where)
+    base_path, base_data, base_config = _load_base(p, sw.get("base", ""), "sweep.base", where)
     seed, samples, plant, names, conv = _sweep_keys(sw, where)
-    fixed, grid_out, rand_out = _tables(doc, base_data, where)
     variants = tuple(VARIANTS[n] for n in names)
-    n_runs = math.prod(len(v) for _, v in grid_out) * samples * len(variants)
+    calibration = _calibration(doc, seed, variants, where)
+    shared = _entries(doc, "", where)
+    # with [[part]] the shared tables are each part's defaults, and must also hold on sweep.base
+    fixed, grid_out, rand_out = _validated(base_data, shared, where)
+    if "part" in doc:
+        parts = _parts(p, doc["part"], sw, shared, samples, plant, where)
+    else:
+        digest = base_digest(base_config)
+        parts = (SweepPart(SINGLE_PART, base_path, base_data, digest, samples, plant, fixed, grid_out, rand_out),)
+    n_runs = sum(part.n_cases for part in parts) * len(variants)
     _need(n_runs <= _MAX_RUNS, where, "the number of runs (grid points × samples × variants)", f"≤ {_MAX_RUNS}", n_runs)
-    digest = hashlib.sha256(config_to_toml(base_config).encode()).hexdigest()
+    if calibration is not None:
+        _check_calibration(calibration, seed, parts, variants, where)
     return SweepSpec(
         path=p,
         base_path=base_path,
         base_data=base_data,
-        base_digest=digest,
+        base_digest=base_digest(base_config),
         seed=seed,
         samples=samples,
         plant=plant,
@@ -173,24 +298,26 @@ def load_sweep(path: str | Path) -> SweepSpec:
         fixed=tuple(fixed),
         grid=tuple(grid_out),
         random=tuple(rand_out),
+        parts=parts,
+        multipart="part" in doc,
+        calibration=calibration,
     )
 
 
-def _load_base(p: Path, sw: dict[str, Any], where: str) -> tuple[Path | None, dict[str, Any], Config]:
-    """sweep.base: its path, its TOML data and its validated Config."""
-    base = sw.get("base", "")
-    _need(isinstance(base, str), where, "sweep.base", 'a path string ("" = the embedded paper scenario)', base)
+def _load_base(p: Path, base: Any, key: str, where: str) -> tuple[Path | None, dict[str, Any], Config]:
+    """A base scenario (sweep.base or part.NAME.base): its path, its TOML data and its validated Config."""
+    _need(isinstance(base, str), where, key, 'a path string ("" = the embedded paper scenario)', base)
     base_path = (p.parent / base) if base else None
     base_data: dict[str, Any] = {}
     if base_path is not None:
         try:
             base_data = tomllib.loads(base_path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise SweepConfigError(f"{where}: sweep.base = {base!r}: cannot load {base_path}: {exc}") from exc
+            raise SweepConfigError(f"{where}: {key} = {base!r}: cannot load {base_path}: {exc}") from exc
     try:
         base_config = config_from_dict(base_data)
     except ConfigError as exc:
-        raise SweepConfigError(f"{where}: sweep.base = {base!r}: {exc}") from exc
+        raise SweepConfigError(f"{where}: {key} = {base!r}: {exc}") from exc
     return base_path, base_data, base_config
 
 
@@ -221,37 +348,150 @@ def _sweep_keys(sw: dict[str, Any], where: str) -> tuple[int, int, str, list[str
     return seed, samples, plant, names, conv
 
 
-def _tables(
-    doc: dict[str, Any], base_data: dict[str, Any], where: str
+def _calibration(doc: dict[str, Any], seed: int, variants: tuple[Variant, ...], where: str) -> CalibrationSpec | None:
+    """[calibration], validated; a sweep with a calibrated variant must have one."""
+    tuned = [v.name for v in variants if v.calibration is not None]
+    if "calibration" not in doc:
+        if tuned:
+            raise SweepConfigError(
+                f"{where}: sweep.variants includes {', '.join(tuned)}, tuned on calibration cases: the sweep "
+                "needs a [calibration] table (calibration.samples, calibration.seed)"
+            )
+        return None
+    cal = doc["calibration"]
+    _need(isinstance(cal, dict), where, "[calibration]", "a table", cal)
+    for key in cal:
+        if key not in _CALIBRATION_KEYS:
+            raise SweepConfigError(
+                f"{where}: calibration.{key} is not a known key (known: {', '.join(_CALIBRATION_KEYS)})"
+            )
+    cseed = _checked(where, need_int, "calibration.seed", cal.get("seed", seed), bound_of("scenario.seed"))
+    samples = _checked(where, need_int, "calibration.samples", cal.get("samples", 1), Bound(1, _MAX_RUNS))
+    grids: list[tuple[float, ...]] = []
+    for key, default in (("pid_omega_n", DEFAULT_PID_OMEGA_N), ("pid_zeta", DEFAULT_PID_ZETA)):
+        vs = cal.get(key, list(default))
+        _need(isinstance(vs, list) and len(vs) > 0, where, f"calibration.{key}", "a non-empty list of numbers", vs)
+        bound = bound_of(f"baseline.{key.removeprefix('pid_')}")
+        grids.append(
+            tuple(_checked(where, need_in_range, f"calibration.{key}[{i}]", v, bound) for i, v in enumerate(vs))
+        )
+    return CalibrationSpec(seed=cseed, samples=samples, pid_omega_n=grids[0], pid_zeta=grids[1])
+
+
+def _check_calibration(
+    cal: CalibrationSpec, seed: int, parts: tuple[SweepPart, ...], variants: tuple[Variant, ...], where: str
+) -> None:
+    """Calibration and evaluation cases never share a disturbance seed, in any part; the runs stay capped."""
+    # parts draw from the same streams (a case of one part pairs with the same case of another), so the
+    # (grid index, sample) pairs of all parts cover every seed the file flies
+    evaluation = {(gi, s) for part in parts for gi in range(part.n_grid) for s in range(part.samples)}
+    calibration = {(gi, s) for part in parts for gi in range(part.n_grid) for s in range(cal.samples)}
+    ev = {case_seed(seed, gi, s) for gi, s in evaluation}
+    shared = ev & {case_seed(cal.seed, gi, s, calibration=True) for gi, s in calibration}
+    if shared:
+        raise SweepConfigError(
+            f"{where}: calibration.seed = {cal.seed} draws calibration cases whose scenario.seed equals an "
+            f"evaluation case's ({len(shared)} shared, e.g. {min(shared)}): the calibration and evaluation "
+            "seeds must be disjoint; choose another calibration.seed"
+        )
+    per_case = sum(
+        1 if v.calibration == "mean_dK" else len(cal.pid_omega_n) * len(cal.pid_zeta) + 1
+        for v in variants
+        if v.calibration is not None
+    )
+    n_cal = sum(part.n_grid for part in parts) * cal.samples * per_case
+    _need(n_cal <= _MAX_RUNS, where, "the number of calibration runs", f"≤ {_MAX_RUNS}", n_cal)
+
+
+_Entry = tuple[str, str, Any, str]  # (table, key, value, label prefix)
+
+
+def _entries(doc: dict[str, Any], prefix: str, where: str) -> list[_Entry]:
+    """The [set], [grid] and [random] entries of a file (or of a part), a key in one table at most."""
+    out: list[_Entry] = []
+    seen: dict[str, str] = {}
+    for table in _CASE_TABLES:
+        for key, value in _keyed(doc, table, where, prefix):
+            if key in seen:
+                raise SweepConfigError(f"{where}: {key} appears in both [{prefix}{seen[key]}] and [{prefix}{table}]")
+            seen[key] = table
+            out.append((table, key, value, prefix))
+    return out
+
+
+def _parts(
+    p: Path,
+    docs: Any,
+    sw: dict[str, Any],
+    shared: list[_Entry],
+    samples: int,
+    plant: str,
+    where: str,
+) -> tuple[SweepPart, ...]:
+    """[[part]]: each part's base, plant, samples and tables on top of the file's shared ones."""
+    _need(
+        isinstance(docs, list) and len(docs) > 0 and all(isinstance(d, dict) for d in docs),
+        where,
+        "[[part]]",
+        "an array of tables",
+        docs,
+    )
+    parts: list[SweepPart] = []
+    for i, pd in enumerate(docs):
+        name = pd.get("name")
+        _need(
+            isinstance(name, str) and re.fullmatch(r"[A-Za-z0-9_.+-]+", name) is not None,
+            where,
+            f"part[{i}].name",
+            "a name of letters, digits and _ . + -",
+            name,
+        )
+        _need(name not in {q.name for q in parts}, where, f"part[{i}].name", "unique among the parts", name)
+        prefix = f"part.{name}."
+        for key in pd:
+            if key not in _PART_KEYS:
+                raise SweepConfigError(f"{where}: {prefix}{key} is not a known key (known: {', '.join(_PART_KEYS)})")
+        base_key = f"{prefix}base" if "base" in pd else "sweep.base"
+        base_path, base_data, base_config = _load_base(p, pd.get("base", sw.get("base", "")), base_key, where)
+        part_samples = _checked(where, need_int, f"{prefix}samples", pd.get("samples", samples), Bound(1, _MAX_RUNS))
+        part_plant = _checked(where, need_choice, f"{prefix}plant", pd.get("plant", plant), plant_names())
+        # a part's entry replaces the file's entry of the same key, whichever table either is in
+        own = _entries(pd, prefix, where)
+        mine = {k for _, k, _, _ in own}
+        entries = [e for e in shared if e[1] not in mine] + own
+        fixed, grid, rand = _validated(base_data, entries, where)
+        parts.append(
+            SweepPart(name, base_path, base_data, base_digest(base_config), part_samples, part_plant, fixed, grid, rand)
+        )
+    return tuple(parts)
+
+
+def _validated(
+    base_data: dict[str, Any], entries: list[_Entry], where: str
 ) -> tuple[list[tuple[str, Any]], list[tuple[str, tuple[Any, ...]]], list[tuple[str, float, float]]]:
     """[set], [grid] and [random], each value checked by the scenario config's own validation."""
-    fixed = _keyed(doc, "set", where)
-    grid = _keyed(doc, "grid", where)
-    rand = _keyed(doc, "random", where)
-    seen: dict[str, str] = {}
-    for table, items in (("set", fixed), ("grid", grid), ("random", rand)):
-        for key, _ in items:
-            if key in seen:
-                raise SweepConfigError(f"{where}: {key} appears in both [{seen[key]}] and [{table}]")
-            seen[key] = table
+    fixed = [(k, v, pre) for t, k, v, pre in entries if t == "set"]
+    grid = [(k, v, pre) for t, k, v, pre in entries if t == "grid"]
+    rand = [(k, v, pre) for t, k, v, pre in entries if t == "random"]
 
     fixed_ov: list[str] = []
-    for key, v in fixed:
-        _check_values(base_data, fixed_ov, key, [(f"set.{key}", v)], where)
+    for key, v, pre in fixed:
+        _check_values(base_data, fixed_ov, key, [(f"{pre}set.{key}", v)], where)
         fixed_ov.append(f"{key}={_toml_literal(v)}")
     grid_out: list[tuple[str, tuple[Any, ...]]] = []
-    for key, vs in grid:
-        _need(isinstance(vs, list) and len(vs) > 0, where, f"grid.{key}", "a non-empty list of values", vs)
-        _check_values(base_data, fixed_ov, key, [(f"grid.{key}[{i}]", v) for i, v in enumerate(vs)], where)
+    for key, vs, pre in grid:
+        _need(isinstance(vs, list) and len(vs) > 0, where, f"{pre}grid.{key}", "a non-empty list of values", vs)
+        _check_values(base_data, fixed_ov, key, [(f"{pre}grid.{key}[{i}]", v) for i, v in enumerate(vs)], where)
         grid_out.append((key, tuple(vs)))
     fields = _config_fields()
     rand_out: list[tuple[str, float, float]] = []
-    for key, rng in rand:
+    for key, rng, pre in rand:
         section, name = key.split(".")
+        label = f"{pre}random.{key}"
         _need(
             fields[section][name] is float,
             where,
-            f"random.{key}",
+            label,
             "a real-valued key (use [grid] for integer, string and boolean keys)",
             rng,
         )
@@ -260,25 +500,18 @@ def _tables(
             and len(rng) == 2
             and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in rng)
         )
-        _need(ok, where, f"random.{key}", "[low, high], two finite numbers", rng)
+        _need(ok, where, label, "[low, high], two finite numbers", rng)
         lo, hi = float(rng[0]), float(rng[1])
-        _need(lo <= hi, where, f"random.{key}", "[low, high] with low ≤ high", rng)
+        _need(lo <= hi, where, label, "[low, high] with low ≤ high", rng)
         # a draw is uniform in [lo, hi], then rounded: the rounded ends bound every value a run flies
         # (rounding is monotone), and each key's valid set is an interval, except dt_s's whole-ms grid
         _need(
             key != "scenario.dt_s" or lo == hi,
             where,
-            f"random.{key}",
+            label,
             "[low, high] with low = high (a drawn period is not a whole number of ms: use [grid])",
             rng,
         )
-        _check_values(
-            base_data, fixed_ov, key, [(f"random.{key}[0]", _drawn(lo)), (f"random.{key}[1]", _drawn(hi))], where
-        )
+        _check_values(base_data, fixed_ov, key, [(f"{label}[0]", drawn(lo)), (f"{label}[1]", drawn(hi))], where)
         rand_out.append((key, lo, hi))
-    return fixed, grid_out, rand_out
-
-
-def _drawn(value: float) -> float:
-    """A random draw as a run flies it: 4 decimals keeps the table readable; the run uses exactly this."""
-    return round(value, 4)
+    return [(k, v) for k, v, _ in fixed], grid_out, rand_out

@@ -1,4 +1,4 @@
-"""results.csv: one cell per value (exact floats), the rows a resumed sweep finds, the atomic rewrite."""
+"""results.csv (and calibration.csv): one cell per value (exact floats), the rows a resumed sweep finds, the atomic rewrite."""
 
 from __future__ import annotations
 
@@ -37,7 +37,8 @@ def _read_table(path: Path, header: list[str], plan_ids: set[str]) -> dict[str, 
             raise SweepConfigError(
                 f"{path} was written by a different sweep (its columns differ); use another --out or delete it"
             )
-        rows = {r[2]: dict(zip(header, r)) for r in reader if len(r) == len(header)}
+        at = header.index("run_id")
+        rows = {r[at]: dict(zip(header, r)) for r in reader if len(r) == len(header)}
     stale = set(rows) - plan_ids
     if stale:
         raise SweepConfigError(

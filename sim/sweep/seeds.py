@@ -1,0 +1,56 @@
+"""The seed streams of a sweep: a case's draws come from SeedSequence entropy naming its stage, grid point and sample."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = ["CALIBRATION_TAG", "case_entropy", "case_values", "case_seed", "drawn"]
+
+# Evaluation entropy is [seed, grid index, sample] (unchanged since the first sweeps, so their tables keep
+# their bytes); calibration entropy is [seed, CALIBRATION_TAG, grid index, sample]. A grid index is below
+# the sweep's 10⁶-run cap and the tag is not, so within one sweep seed the two entropies never coincide.
+# Across two different seeds they can (SeedSequence splits a seed ≥ 2³² into 32-bit words), which is why
+# the spec also compares the drawn scenario seeds themselves.
+CALIBRATION_TAG = 0xCA1B5EED
+
+
+def case_entropy(seed: int, grid_index: int, sample: int, *, calibration: bool = False) -> list[int]:
+    """The SeedSequence entropy of one case: its stage (evaluation or calibration), grid point and sample."""
+    return [seed, CALIBRATION_TAG, grid_index, sample] if calibration else [seed, grid_index, sample]
+
+
+def case_seed(seed: int, grid_index: int, sample: int, *, calibration: bool = False) -> int:
+    """The case's scenario.seed: the first draw of its stream (what case_values puts there)."""
+    rng = np.random.default_rng(np.random.SeedSequence(case_entropy(seed, grid_index, sample, calibration=calibration)))
+    return int(rng.integers(0, 2**62))
+
+
+def case_values(
+    seed: int,
+    grid_keys: Sequence[str],
+    random: Sequence[tuple[str, float, float]],
+    grid_index: int,
+    point: Sequence[Any],
+    sample: int,
+    *,
+    calibration: bool = False,
+) -> dict[str, Any]:
+    """The case's swept values and its disturbance seed, drawn from its own seed stream.
+
+    Draw order is fixed (seed first, then the random keys sorted by name), so neither the order of the
+    keys in the file nor the number of samples changes an existing case: growing `samples` extends a sweep.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(case_entropy(seed, grid_index, sample, calibration=calibration)))
+    values: dict[str, Any] = {"scenario.seed": int(rng.integers(0, 2**62))}
+    values.update(dict(zip(grid_keys, point)))
+    for key, lo, hi in sorted(random):
+        values[key] = drawn(float(rng.uniform(lo, hi)))
+    return values
+
+
+def drawn(value: float) -> float:
+    """A random draw as a run flies it: 4 decimals keeps the table readable; the run uses exactly this."""
+    return round(value, 4)
