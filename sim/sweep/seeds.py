@@ -11,10 +11,11 @@ __all__ = ["CALIBRATION_TAG", "case_entropy", "case_values", "case_seed", "drawn
 
 # Evaluation entropy is [seed, grid index, sample] (unchanged since the first sweeps, so their tables keep
 # their bytes); calibration entropy is [seed, CALIBRATION_TAG, grid index, sample]. A grid index is below
-# the sweep's 10⁶-run cap and the tag is not, so within one sweep seed the two entropies never coincide.
-# Across two different seeds they can (SeedSequence splits a seed ≥ 2³² into 32-bit words), which is why
-# the spec also compares the drawn scenario seeds themselves.
-CALIBRATION_TAG = 0xCA1B5EED
+# the sweep's 10⁶-run cap and the tag is not, so on one seed (calibration.seed's default) the two never
+# coincide. On two different seeds they can: SeedSequence splits a seed ≥ 2³² into 32-bit words, so
+# sweep.seed = TAG·2³² + s and calibration.seed = s give the same entropy. The spec therefore compares the
+# drawn scenario seeds themselves and refuses such a file.
+CALIBRATION_TAG = 0x5EEDCA1B
 
 
 def case_entropy(seed: int, grid_index: int, sample: int, *, calibration: bool = False) -> list[int]:
