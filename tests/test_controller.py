@@ -139,3 +139,26 @@ def test_a_region_designed_for_looser_limits_is_dropped(setup):
     tighter = cfg.replace(limits=type(cfg.limits)(roll_max_deg=30.0))
     c = build_controller(tighter, gains, plant, "off")
     assert c.region is None
+
+
+def test_fixed_compensation_applies_the_configured_delta_k_within_the_gain_bound(setup):
+    from fcbridge.config import ConfigError, apply_overrides, config_from_dict
+
+    cfg, plant, gains = setup
+    dk = [[0.1, -0.2, 0.05, 0.0], [0.0, 0.3, 0.0, -0.1]]
+    fixed = config_from_dict(apply_overrides({}, [f"controller.delta_k_fixed={dk}"]))
+    c = build_controller(fixed, gains, plant, "fixed")
+    c.reset(np.array([0.1, 1.0]))
+    tk = c.tick(np.array([0.2, 0.05]), np.array([0.01, 0.0]), 0.01)
+    assert tk.ok and tk.source == "fixed"
+    np.testing.assert_array_equal(tk.delta_k, dk)
+    # ‖ΔK‖₂ just past design.k_max is refused where the controller is built, naming the key
+    big = np.array(dk) / np.linalg.norm(dk, 2) * cfg.design.k_max * (1 + 1e-9)
+    over = config_from_dict(apply_overrides({}, [f"controller.delta_k_fixed={big.tolist()}"]))
+    with pytest.raises(ConfigError, match="controller.delta_k_fixed must have ‖ΔK‖₂ ≤ design.k_max"):
+        build_controller(over, gains, plant, "fixed")
+    at = config_from_dict(apply_overrides({}, [f"controller.delta_k_fixed={(big / (1 + 2e-9)).tolist()}"]))
+    assert build_controller(at, gains, plant, "fixed").compensation == "fixed"
+    # "fixed" without a ΔK is a config error, not a silent ΔK = 0
+    with pytest.raises(ConfigError, match="controller.delta_k_fixed"):
+        build_controller(cfg, gains, plant, "fixed")
