@@ -12,7 +12,7 @@ from fcbridge.config import apply_overrides, config_from_dict
 from sim.closed_loop import fly
 from sim.sweep.plan import RunSpec
 
-__all__ = ["EXECUTOR_ERROR", "RunDiverged", "run_one"]
+__all__ = ["EXECUTOR_ERROR", "RunDiverged", "run_one", "local_pool", "dask_client"]
 
 
 EXECUTOR_ERROR = "executor: "  # a run the executor lost (e.g. a killed worker): retried on resume
