@@ -170,9 +170,8 @@ def test_a_bad_lqr_value_is_a_config_error_naming_the_key(override, key, capsys)
     ],
 )
 def test_the_daemon_flies_lqr_gains_at_the_ends_of_the_lqr_bounds(overrides):
-    from support.fakes import CaptureLink
-
     from fcbridge.daemon import ControllerDaemon, DaemonOptions
+    from support.fakes import CaptureLink
 
     cfg = load_config(None, ["controller.gains=lqr", *overrides])
     daemon = ControllerDaemon(cfg, DaemonOptions(enforce_solve_budget=False), link=CaptureLink())
