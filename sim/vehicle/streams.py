@@ -54,6 +54,9 @@ class StreamScheduler:
         self._wall_s = -math.inf  # streams fall due at the first run
         self._interval: dict[Link, dict[int, float]] = {link: {} for link in Link}
         self._due: dict[Link, dict[int, float]] = {link: {} for link in Link}
+        # per phase, the earliest due time of an enabled stream (None: to be recomputed); the loop asks
+        # every wake-up, and a lockstep step wakes it several times while nothing at all is due
+        self._earliest: dict[LockstepPhase, float] = {}
         order = [_ID_HEARTBEAT] + [m for g in self._groups for m in g.message_ids] + list(ON_REQUEST)
         self._offset = {m: i * self._personality.stamp_stagger_s for i, m in enumerate(dict.fromkeys(order))}
         self._requestable = frozenset(order)
@@ -65,6 +68,7 @@ class StreamScheduler:
                 for mid in self._personality.companion_default_off:
                     self._interval[link].pop(mid, None)
                     self._due[link].pop(mid, None)
+        self._earliest.clear()
 
     def set_wall(self, wall_s: float) -> None:
         """The wall time of the current input: a changed interval falls due now."""
@@ -86,6 +90,7 @@ class StreamScheduler:
 
     def _set_interval(self, link: Link, msg_id: int, interval_s: float) -> None:
         self._interval[link][msg_id] = interval_s
+        self._earliest.clear()
         # the stagger is below every interval in use (a few ms per message), so no message skips a period
         self._due[link][msg_id] = self._wall_s + min(self._offset.get(msg_id, 0.0), 0.5 * interval_s)
 
@@ -102,17 +107,25 @@ class StreamScheduler:
 
     def next_due(self, phase: LockstepPhase) -> float:
         """The earliest wall time at which a stream message is due."""
-        best = math.inf
+        best = self._earliest.get(phase)
+        if best is not None:
+            return best
+        best, unscheduled = math.inf, False
         for link in Link:
-            special = self._lockstep_link(link)
+            special, due = self._lockstep_link(link), self._due[link]
             for mid, iv in self._interval[link].items():
                 if (self._effective(iv, phase) if special and mid in LOCKSTEP_SET else iv) > 0.0:
-                    best = min(best, self._due[link].get(mid, self._wall_s))
+                    unscheduled = unscheduled or mid not in due
+                    best = min(best, due.get(mid, self._wall_s))
+        if not unscheduled:  # a stream never scheduled is due at the current wall time: not cached
+            self._earliest[phase] = best
         return best
 
     def take_due(self, phase: LockstepPhase) -> list[tuple[Link, int]]:
         """The (link, message id) pairs due now, in schedule order; each is rescheduled."""
         wall, out = self._wall_s, []
+        if wall + 1e-9 < self.next_due(phase):
+            return out  # nothing due: every due time is at or after the earliest
         for link in Link:
             due, special = self._due[link], self._lockstep_link(link)
             for mid, iv in self._interval[link].items():
@@ -125,6 +138,8 @@ class StreamScheduler:
                 out.append((link, mid))
                 nxt = t + eff
                 due[mid] = nxt if nxt > wall else wall + eff
+        if out:
+            self._earliest.clear()
         return out
 
     # ---------------------------------------------------------------- requests
