@@ -18,6 +18,7 @@ GRAVITY_M_S2 = 9.81
 #: there would misreport JSBSim's load factor by 0.03 %; using 9.80665 in the model would change the paper's
 #: design. Both live here so there is one place to look up which g a formula means.
 STANDARD_GRAVITY_M_S2 = 9.80665
+_TWO_PI = 2.0 * math.pi
 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
@@ -26,5 +27,9 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     The interval is half-open on purpose: −π and π are the same direction and both map to +π
     (atan2(sin a, cos a) would return −π for a = −π, so it is not used). A float in gives a float out.
     """
-    w = math.pi - np.mod(math.pi - np.asarray(angle, dtype=float), 2.0 * math.pi)
+    if isinstance(angle, float):
+        # a scalar (np.float64 too) without the array round trip: Python's float % is np.mod's
+        # floored remainder bit for bit (fmod, then the divisor's sign), at a tenth of the cost
+        return float(math.pi - ((math.pi - angle) % _TWO_PI))
+    w = math.pi - np.mod(math.pi - np.asarray(angle, dtype=float), _TWO_PI)
     return float(w) if np.ndim(w) == 0 else w

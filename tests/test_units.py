@@ -57,3 +57,15 @@ def test_model_gravity_is_the_papers_and_standard_gravity_is_jsbsims():
     assert GRAVITY_M_S2 == 9.81 and STANDARD_GRAVITY_M_S2 == 9.80665
     assert plant.GRAVITY_M_S2 is GRAVITY_M_S2
     assert plant.FixedWingKinematic().gravity_m_s2 == GRAVITY_M_S2
+
+
+def test_scalar_wrap_equals_the_array_wrap_bit_for_bit():
+    # the scalar fast path must give exactly what the elementwise (array) path gives
+    rng = np.random.default_rng(7)
+    angles = np.concatenate(
+        [rng.normal(0.0, 4.0, 2000), rng.normal(0.0, 1e6, 500), [0.0, -0.0, math.pi, -math.pi, 3 * math.pi, 1e-300]]
+    )
+    wrapped = wrap_angle(angles)
+    for a, w in zip(angles, wrapped):
+        assert np.float64(wrap_angle(float(a))).tobytes() == np.float64(w).tobytes()
+        assert np.float64(wrap_angle(np.float64(a))).tobytes() == np.float64(w).tobytes()
