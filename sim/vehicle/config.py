@@ -129,7 +129,11 @@ class NoiseConfig:
 
     @property
     def enabled(self) -> bool:
-        return any(getattr(self, f.name) > 0.0 for f in fields(self) if f.name != "seed")
+        return any(getattr(self, name) > 0.0 for name in _NOISE_STD_FIELDS)
+
+
+# the standard deviations of NoiseConfig (every field but the seed): measure() asks `enabled` every step
+_NOISE_STD_FIELDS = tuple(f.name for f in fields(NoiseConfig) if f.name != "seed")
 
 
 @dataclass(frozen=True, slots=True)
