@@ -69,6 +69,7 @@ _G = 9.80665
 # the earth field in NED at the home (CMAC, roughly: 0.24 G north, 0.05 G east, 0.51 G up), gauss
 _MAG_NED_G = (0.24, 0.05, -0.51)
 _BATTERY_CELLS, _CELL_FULL_V, _BATTERY_MINUTES = 3, 4.2, 60.0
+_NO_DRAWS = (0.0,) * 13  # measure() without noise: every σ·r term is 0.0 · 0.0, as with np.zeros(13)
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,8 +139,9 @@ def measure(s: AircraftState, noise: NoiseConfig, rng: np.random.Generator) -> M
     γ is recomputed from the noisy velocity, γ = atan2(−v_D, ‖v_NE‖), as the daemon will decode it.
     """
     nz = noise
+    # the draws as Python floats: the same doubles, without 13 numpy scalar look-ups and products per step
     if nz.enabled:
-        r = rng.standard_normal(13)
+        r = rng.standard_normal(13).tolist()
         att, rate, vel, pos, lf = (
             nz.attitude_std_rad,
             nz.rate_std_rad_s,
@@ -148,7 +150,7 @@ def measure(s: AircraftState, noise: NoiseConfig, rng: np.random.Generator) -> M
             nz.load_factor_std,
         )
     else:
-        r = np.zeros(13)
+        r = _NO_DRAWS
         att = rate = vel = pos = lf = 0.0
     vn, ve, vd = s.v_north_m_s + vel * r[6], s.v_east_m_s + vel * r[7], s.v_down_m_s + vel * r[8]
     return Measured(
