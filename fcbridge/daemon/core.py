@@ -310,7 +310,7 @@ class DaemonCore:
     def _send_target(
         self, boot_ms: int, u: np.ndarray, att: AttitudeTelemetry, gamma: float, dt_s: float | None = None
     ) -> None:
-        if not np.all(np.isfinite(u)) or self.profile is None:
+        if not np.isfinite(u).all() or self.profile is None:
             return  # never put a non-finite target on the wire
         try:
             msgs = self.profile.targets(self._target_inputs(boot_ms, u, att, gamma, dt_s or self.config.scenario.dt_s))

@@ -21,7 +21,9 @@ def round_clip(x: float, lo: int, hi: int, what: str) -> int:
     """x rounded to an integer wire value and clipped to [lo, hi]; ValueError if x is not finite."""
     if not math.isfinite(x):
         raise ValueError(f"{what} must be finite, got {x!r}")
-    return max(lo, min(hi, int(round(x))))
+    v = int(round(x))
+    # comparisons instead of max(lo, min(hi, v)): a telemetry set rounds 17 values per step
+    return lo if v < lo else (hi if v > hi else v)
 
 
 def finite_field(msg: MAVLinkMessage, field: str) -> float:
