@@ -292,3 +292,19 @@ def _set_msgs(m, t):
         m.global_position_int_encode(t, 0, 0, 100000, 100000, 2400, 600, -300, 0),
         m.scaled_imu_encode(t, 0, 0, -1000, 0, 0, 0, 0, 0, 0),
     )
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_engagement_waits_for_telemetry_sampled_after_the_vehicle_armed(seed):
+    # the vehicle reports a level attitude until armed (as our simulator does); a tick between the arm ACK
+    # and the next ATTITUDE must not start the controller from that parked attitude
+    peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False, parked_until_armed=True, seed=seed))
+    s = run_session(_core(), peer, 4.0)
+    engaged = [t for t, text in s.texts if text.startswith("FCB: engaged")]
+    assert engaged, s.texts
+    first = [m for t, m in s.daemon_frames if t >= engaged[0] and m.get_type() == "SET_ATTITUDE_TARGET"][0]
+    roll, pitch, _ = euler_from_quaternion(first.q)
+    # bumpless from the armed aircraft: φ0 = 20° (rolling out towards level at 1/0.4 s once engaged, so a
+    # sample or two later ≈ 16–20°), θ0 = γ0 + incidence ≈ 11.6°; the parked sample would give 0°, 0°
+    assert 12.0 < math.degrees(roll) <= 20.0 + 1e-6
+    assert math.degrees(pitch) > 6.0

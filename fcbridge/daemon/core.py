@@ -142,6 +142,8 @@ class DaemonCore:
         self._engaged_boot_ms: int | None = None  # lockstep: start of the scenario clock (first engagement)
         self.engaged_at_s: float | None = None  # the daemon's clock at the first engagement
         self._active = False  # engaged now (False again after a link loss until re-engaged)
+        # when the vehicle last became armed and in mode: (re-)engagement waits for telemetry newer than this
+        self._engaged_since_s = -math.inf
         self._last_tick_ms: int | None = None
         self._last_tick_s: float | None = None
         self._next_tick_s: float | None = None
@@ -375,6 +377,7 @@ class DaemonCore:
                 return
         eng = self.engagement
         assert eng is not None  # set with the profile
+        was_engaged = eng.engaged
         if name == "HEARTBEAT" and from_vehicle:
             eng.on_heartbeat(msg)
         elif name == "COMMAND_ACK" and from_vehicle:
@@ -387,6 +390,8 @@ class DaemonCore:
             self._on_vehicle_param(msg)
         elif name in (*PARAM_REQUESTS, "COMMAND_LONG"):
             self._handle_request(msg, name, src_sys, src_comp)
+        if eng.engaged and not was_engaged:
+            self._engaged_since_s = now
 
     def _target_ids(self) -> tuple[int, int]:
         return int(self.target_system or 1), self.target_component
@@ -602,7 +607,7 @@ class DaemonCore:
         u_meas = np.array([att.roll_rad, self.samples.load_factor])
         boot_ms = self.boot_clock.to_boot_ms(now)
         dt = self.config.scenario.dt_s
-        if not engaged:
+        if not engaged or (not self._active and not self._fresh_since_engaged()):
             self._track_measured(u_meas)
             self._send_target(boot_ms, self.controller.command, att, pos.flight_path_rad, dt)
             return
@@ -622,6 +627,14 @@ class DaemonCore:
             dt = now - self._last_tick_s  # the period actually elapsed on the daemon's clock
         self._last_tick_s = now
         self._control(boot_ms, now - float(self.engaged_at_s), est, dt, att, pos)  # type: ignore[arg-type]
+
+    def _fresh_since_engaged(self) -> bool:
+        """Attitude, velocity (and IMU, if it comes) all sampled after the vehicle became armed and in mode:
+        an arming can move what the vehicle reports (a simulator starts its scenario there), and
+        engaging on a sample from before it would start the controller from a state that is gone."""
+        smp = self.samples
+        times = [smp.attitude_s, smp.position_s] + ([smp.imu_s] if smp.imu is not None else [])
+        return min(times) > self._engaged_since_s
 
     # -- periodic work --------------------------------------------------------------------------------
     def next_wakeup(self, now: float) -> float:

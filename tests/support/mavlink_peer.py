@@ -60,6 +60,8 @@ class PeerConfig:
     seed: int = 1
     initial_mode: int = 5  # FBWA (ArduPlane) / 0x30000 POSCTL (PX4)
     armed: bool = True
+    # like our simulated vehicle: attitude reported level (φ = θ = 0) until armed, when the scenario starts
+    parked_until_armed: bool = False
 
 
 @dataclass
@@ -208,6 +210,8 @@ class ScriptedAutopilot:
     def _message(self, mid: int, now: float) -> Any:
         ms = self.boot_ms(now)
         if mid == _ATT:
+            if self.cfg.parked_until_armed and not self.armed:
+                return mavlink.MAVLink_attitude_message(ms, 0.0, 0.0, self.chi, 0, 0, 0)
             return mavlink.MAVLink_attitude_message(ms, self.phi, self.theta, self.chi, 0, 0, 0)
         if mid == _GPI:
             V = self.cfg.airspeed_m_s
