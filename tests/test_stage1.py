@@ -3,9 +3,11 @@
 import numpy as np
 import pytest
 
+from fcbridge.config import load_config
 from fcbridge.control import stage1
 from fcbridge.control.certificate import lyapunov_residual_max_eig
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
+from fcbridge.gains import design_from_config
 from fcbridge.plant import FixedWingKinematic
 
 
@@ -93,3 +95,15 @@ def test_infeasible_design_is_a_typed_failure():
     res = stage1.design_sound(L1, L2, stage1.SoundDesignSettings(bisection_steps=3))
     assert res.K is None and not res.certificate_ok
     assert "infeasible" in res.status
+
+
+def test_the_bisection_ends_only_on_gains_numpy_certifies():
+    # a case from the evidence sweep: at this trim the solver's "optimal_inaccurate" answer near α* missed
+    # the LMI by 1.3e-6, the bisection accepted it, and the design was refused as failing its own check
+    config = load_config(
+        None,
+        ["scenario.airspeed_m_s=29.5219", "scenario.flight_path_ref_deg=5.1727", "scenario.course_ref_deg=29.8737"],
+    )
+    res = design_from_config(config)
+    assert res.certificate_ok, res.notes
+    assert res.certificate_max_eig <= 1e-6 and res.alpha > 0.5

@@ -318,6 +318,18 @@ class _SoundProblem:
         return str(self.problem.status), np.array(self.X.value), np.array(self.Y.value), g
 
 
+def _checked(L1, L2, s: SoundDesignSettings, alpha: float, X, Y):
+    """K = Y X⁻¹, P = X⁻¹ and the independent numpy check of what they certify: λ_max(JᵀP + PJ + 2αP) ≤ tol,
+    P ≻ 0, ‖K‖₂ ≤ k_max. Returns (K, P, J, λ_max, ‖K‖₂, ok)."""
+    P = symmetric(np.linalg.inv(symmetric(X)))
+    K = Y @ P
+    J = closed_loop_jacobian(L1, L2, K)
+    max_eig = lyapunov_residual_max_eig(J, P, alpha)
+    k_norm = float(np.linalg.norm(K, 2))
+    ok = bool(max_eig <= _CERT_TOL and is_positive_definite(P) and k_norm <= s.k_max * (1 + 1e-6))
+    return K, P, J, max_eig, k_norm, ok
+
+
 def _sound_result(
     method: str,
     L1,
@@ -331,13 +343,7 @@ def _sound_result(
     hinf: float | None,
     notes: list[str],
 ) -> Stage1Result:
-    P = np.linalg.inv(symmetric(X))
-    P = symmetric(P)
-    K = Y @ P
-    J = closed_loop_jacobian(L1, L2, K)
-    max_eig = lyapunov_residual_max_eig(J, P, alpha)
-    k_norm = float(np.linalg.norm(K, 2))
-    ok = bool(max_eig <= _CERT_TOL and is_positive_definite(P) and k_norm <= s.k_max * (1 + 1e-6))
+    K, P, J, max_eig, k_norm, ok = _checked(L1, L2, s, alpha, X, Y)
     notes.append(
         f"independent check: λ_max(JᵀP + PJ + 2αP) = {max_eig:.3e}, ‖K‖₂ = {k_norm:.4f}, "
         f"cond(P) = {np.linalg.cond(P):.2f}"
@@ -391,7 +397,9 @@ def design_sound(L1: np.ndarray, L2: np.ndarray, settings: SoundDesignSettings |
     for _ in range(s.bisection_steps):
         mid = 0.5 * (lo + hi)
         st, Xm, Ym, _ = prob.solve(mid)
-        if Xm is not None:
+        # feasible only if numpy confirms it: an "optimal_inaccurate" answer near α* can miss the LMI by
+        # ~1e-6, and accepting it would end the bisection on gains whose certificate fails the check
+        if Xm is not None and _checked(L1, L2, s, mid, Xm, Ym)[-1]:
             lo, best = mid, (Xm, Ym, st)
         else:
             hi = mid
