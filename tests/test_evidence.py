@@ -1,0 +1,55 @@
+"""The evidence sweep (config/evidence.toml), reduced to one short case per part: it loads, flies every part
+and variant without errors on the local pool, writes the paired statistics, and a Dask LocalCluster gives the
+same bytes."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+from sim import sweep
+
+CONFIG = Path(__file__).resolve().parents[1] / "config"
+
+
+def _reduced(tmp_path: Path) -> Path:
+    """config/evidence.toml with one case per part, one calibration case, two PID candidates, 1.5 s flights."""
+    text = (CONFIG / "evidence.toml").read_text(encoding="utf-8")
+    text = re.sub(r"(?m)^samples = \d+", "samples = 1", text)
+    text = re.sub(r"(?m)^duration_s = [0-9.]+", "duration_s = 1.5", text)
+    text = re.sub(r"(?m)^pid_omega_n = \[.*\]", "pid_omega_n = [0.6, 0.8]", text)
+    text = re.sub(r"(?m)^pid_zeta = \[.*\]", "pid_zeta = [0.9]", text)
+    text = re.sub(r'(?m)^base = "([^"]+)"', lambda m: f'base = "{(CONFIG / m.group(1)).as_posix()}"', text)
+    path = tmp_path / "evidence.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_the_evidence_sweep_file_loads_with_disjoint_calibration_and_every_study():
+    spec = sweep.load_sweep(CONFIG / "evidence.toml")
+    parts = {p.name: p for p in spec.parts}
+    assert {"kinematic", "kinematic+autopilot", "jsbsim", "jsbsim+turbulence", "jsbsim+turbulence+autopilot"} <= set(
+        parts
+    )
+    assert {p.plant for p in spec.parts} == {"kinematic", "jsbsim"}
+    assert "sound_K" in {v.name for v in spec.variants}
+    # the disjointness of calibration and evaluation seeds is checked by load_sweep; check it again here
+    seeds = lambda cases: {o for c in cases for o in c.overrides if o.startswith("scenario.seed=")}  # noqa: E731
+    assert not seeds(sweep.plan_cases(spec)) & seeds(sweep.plan_cases(spec, calibration=True))
+
+
+@pytest.mark.loopback
+@pytest.mark.timeout(400)
+def test_the_reduced_evidence_sweep_flies_every_part_and_dask_gives_the_same_bytes(tmp_path):
+    spec = sweep.load_sweep(_reduced(tmp_path))
+    local = sweep.run_sweep(spec, tmp_path / "local", workers=2, progress=False)
+    assert local.errors == 0 and local.ran == len(spec.parts) * len(spec.variants)
+    summary = (local.out_dir / "summary.md").read_text(encoding="utf-8")
+    assert "Paired against sound_K" in summary
+    for part in spec.parts:
+        assert part.name in summary
+    assert (local.out_dir / "paired.png").stat().st_size > 1000
+    dask = sweep.run_sweep(spec, tmp_path / "dask", executor="dask", workers=2, progress=False)
+    assert dask.errors == 0
+    for name in ("calibration.csv", "calibration.json", "results.csv"):
+        assert (dask.out_dir / name).read_bytes() == (local.out_dir / name).read_bytes(), name
