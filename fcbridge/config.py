@@ -313,7 +313,8 @@ class AutopilotConfig:
     thrust: PX4's normalised thrust in [0, 1]; offboard_lead_s: targets streamed before OFFBOARD;
     pitch_min_deg / pitch_max_deg: pitch target limits when the autopilot does not report its own;
     flight_path_gain, incidence_time_constant_s, max_lead_deg: the n_z → pitch outer loop
-    (fcbridge.daemon.profiles.pitch_loop); exit_mode: custom mode set on exit, −1 = the mode the
+    (fcbridge.daemon.profiles.pitch_loop); pitch_time_constant_s: the autopilot's pitch attitude time
+    constant (PTCH2SRV_TCONST / FW_P_TC) its rate feed-forward assumes, 0 = none; exit_mode: custom mode set on exit, −1 = the mode the
     vehicle had before engaging. The bounds (fcbridge.validation) keep every combination valid: the
     slowest rate asked for still gives two samples within the shortest stale_after_s.
     """
@@ -326,9 +327,10 @@ class AutopilotConfig:
     offboard_lead_s: float = 1.0
     pitch_min_deg: float = -15.0
     pitch_max_deg: float = 20.0
-    flight_path_gain: float = 1.0
+    flight_path_gain: float = 2.0
     incidence_time_constant_s: float = 1.0
     max_lead_deg: float = 5.0
+    pitch_time_constant_s: float = 0.5
     exit_mode: int = -1
 
     def __post_init__(self) -> None:

@@ -17,6 +17,7 @@ from fcbridge.daemon.profiles.px4 import main_mode
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.geometry import euler_from_quaternion
 from fcbridge.link.messages.targets import attitude_target_from_wire
+from fcbridge.units import GRAVITY_M_S2
 
 
 def _inputs(**kw) -> TargetInputs:
@@ -51,8 +52,65 @@ def test_more_load_factor_means_more_pitch_and_the_lead_is_bounded():
     loop.reset(0.05, 0.0)
     thetas = [loop.step(3.0, 0.0, 0.05, 0.0, 0.01) for _ in range(300)]  # the aircraft does not follow
     assert np.all(np.diff(thetas) >= -1e-12) and thetas[-1] > 0.05
-    # γ_c − γ is clipped at max_lead: θ_cmd ≤ γ + α̂ + (1 + k_γ) max_lead
-    assert thetas[-1] <= 0.05 + (1 + cfg.flight_path_gain) * cfg.max_lead_rad + 1e-9
+    # γ_c − γ is clipped at max_lead: θ_cmd ≤ γ + α̂ + (1 + k_γ) max_lead + τ_p γ̇_cmd
+    feed_forward = cfg.pitch_time_constant_s * GRAVITY_M_S2 * (3.0 - 1.0) / 25.0
+    assert thetas[-1] <= 0.05 + (1 + cfg.flight_path_gain) * cfg.max_lead_rad + feed_forward + 1e-6
+    # and without the feed-forward the bound is the lead alone
+    loop = PitchLoop(PitchLoopConfig(max_lead_rad=math.radians(5), pitch_time_constant_s=0.0), airspeed_m_s=25.0)
+    loop.reset(0.05, 0.0)
+    last = [loop.step(3.0, 0.0, 0.05, 0.0, 0.01) for _ in range(300)][-1]
+    assert last == pytest.approx(0.05 + (1 + cfg.flight_path_gain) * cfg.max_lead_rad)
+
+
+def _fly_first_order_pitch_loop(cfg: PitchLoopConfig, n_cmd, seconds: float, tau_s: float = 0.5, d=None):
+    """PitchLoop in front of θ̇ = (θ_cmd − θ)/τ with γ = θ (no incidence) and γ̇ += d(t): (t, γ, γ_c) per step."""
+    loop, dt, v, g = PitchLoop(cfg, airspeed_m_s=25.0), 0.01, 25.0, GRAVITY_M_S2
+    gamma, gamma_c, out = 0.0, 0.0, []
+    loop.reset(0.0, 0.0)
+    for k in range(round(seconds / dt)):
+        t = k * dt
+        n = n_cmd(t, gamma)
+        theta_cmd = loop.step(n, 0.0, gamma, gamma, dt)
+        gamma_c += dt * g * (n - math.cos(gamma)) / v
+        gamma += dt * ((theta_cmd - gamma) / tau_s + (d(k) if d is not None else 0.0))
+        out.append((t, gamma, gamma_c))
+    return np.array(out)
+
+
+def test_with_the_rate_feed_forward_a_first_order_pitch_loop_flies_the_commanded_climb_without_lag():
+    climb = 1.0 + 0.1 * 25.0 / GRAVITY_M_S2  # n that asks γ̇ = 0.1 rad/s
+    with_ff = _fly_first_order_pitch_loop(PitchLoopConfig(), lambda t, _g: climb if t < 1.0 else 1.0, 3.0)
+    without = _fly_first_order_pitch_loop(
+        PitchLoopConfig(pitch_time_constant_s=0.0), lambda t, _g: climb if t < 1.0 else 1.0, 3.0
+    )
+    # γ − γ_c over the climb: the lag τ γ̇ / (1 + k_γ) without the feed-forward, (almost) none with it
+    lag_with = np.abs(with_ff[:, 1] - with_ff[:, 2]).max()
+    lag_without = np.abs(without[:, 1] - without[:, 2]).max()
+    assert lag_without == pytest.approx(0.5 * 0.1 / 3.0, rel=0.1)
+    assert lag_with < 0.1 * lag_without
+
+
+def test_the_defaults_reject_a_disturbance_on_the_flight_path_better_than_k_gamma_1_without_feed_forward():
+    # the controller's γ channel as a PI on −γ (the stage-1 gains at 25 m/s) and white d ~ U(−0.25, 0.25) rad/s
+    rng = np.random.default_rng(7)
+    d = rng.uniform(-0.25, 0.25, size=6000)
+    kp, ki = 3.7739, 2.4903
+
+    def pi_controller():
+        integral = [0.0]
+
+        def n_cmd(_t, gamma):
+            integral[0] += 0.01 * -gamma
+            return 1.0 + kp * -gamma + ki * integral[0]
+
+        return n_cmd
+
+    spread = {}
+    for name, cfg in (("defaults", PitchLoopConfig()), ("before", PitchLoopConfig(1.0, pitch_time_constant_s=0.0))):
+        run = _fly_first_order_pitch_loop(cfg, pi_controller(), 60.0, d=lambda k: d[k])
+        spread[name] = float(np.std(run[run[:, 0] > 10.0, 1]))
+    # the linear analysis in the module docstring: σ_γ 0.24° against 0.33°
+    assert spread["defaults"] < 0.8 * spread["before"]
 
 
 def test_the_pitch_target_stays_inside_the_limits():
@@ -67,6 +125,9 @@ def test_pitch_loop_config_is_validated():
         PitchLoopConfig(flight_path_gain=0.0)
     with pytest.raises(ValueError, match="pitch_min"):
         PitchLoopConfig(pitch_min_rad=0.3, pitch_max_rad=0.2)
+    with pytest.raises(ValueError, match="pitch_time_constant_s"):
+        PitchLoopConfig(pitch_time_constant_s=-0.1)
+    PitchLoopConfig(pitch_time_constant_s=0.0)  # the feed-forward off
 
 
 def _wire(msgs):

@@ -120,6 +120,7 @@ class DaemonCore:
             flight_path_gain=ap.flight_path_gain,
             incidence_time_constant_s=ap.incidence_time_constant_s,
             max_lead_deg=ap.max_lead_deg,
+            pitch_time_constant_s=ap.pitch_time_constant_s,
         )
         self._out: list[tuple[bytes, ...]] = []
         self._now = 0.0

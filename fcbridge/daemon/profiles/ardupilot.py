@@ -75,6 +75,7 @@ def pitch_loop_config(s: AutopilotSettings) -> PitchLoopConfig:
         max_lead_rad=math.radians(s.max_lead_deg),
         pitch_min_rad=math.radians(s.pitch_min_deg),
         pitch_max_rad=math.radians(s.pitch_max_deg),
+        pitch_time_constant_s=s.pitch_time_constant_s,
     )
 
 

@@ -41,9 +41,10 @@ class AutopilotSettings:
     pitch_min_deg: float = -15.0
     pitch_max_deg: float = 20.0
     roll_max_deg: float = 60.0
-    flight_path_gain: float = 1.0
+    flight_path_gain: float = 2.0
     incidence_time_constant_s: float = 1.0
     max_lead_deg: float = 5.0
+    pitch_time_constant_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.thrust) and 0.0 <= self.thrust <= 1.0):
