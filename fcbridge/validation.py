@@ -247,7 +247,7 @@ CONFIG_BOUNDS: Mapping[str, Bound] = MappingProxyType(
         "autopilot.flight_path_gain": Bound(0.01, 10.0),
         "autopilot.incidence_time_constant_s": Bound(0.05, 30.0, unit="s"),
         "autopilot.max_lead_deg": Bound(0.1, 30.0, unit="deg"),
-        "autopilot.pitch_time_constant_s": Bound(0.0, 2.0, unit="s", doc="pitch loop τ the rate feed-forward assumes; 0 = off"),
+        "autopilot.pitch_time_constant_s": Bound(0.0, 2.0, unit="s", doc="τ the rate feed-forward assumes; 0 = off"),
         "autopilot.exit_mode": Bound(-1, 2**32 - 1, doc="-1: the mode before engaging"),
     }
 )
