@@ -16,9 +16,9 @@ from support.processes import REPO, Proc, ServeProc, child_env, stop_quietly, ur
 
 pytestmark = [pytest.mark.loopback, pytest.mark.timeout(180)]
 
-# a climbing right turn 60° off the reference course (issue #10's acceptance case), in moderate turbulence:
-# the paper's L = 0.5 rad/s white noise alone moves γ by up to ≈ 1.0° through ArduPlane's angle-only pitch
-# channel (measured 1.03° over the last 5 s), so the 1° hold is asked at L = 0.2
+# a climbing right turn 60° off the reference course (issue #10's acceptance case) at the default scenario's
+# disturbance, the paper's L = 0.5: the pitch outer loop's rate feed-forward and k_γ = 2 hold γ to ≈ 0.85° at
+# worst over the seeds and airspeeds tests/test_autopilots_in_process.py flies (1.03° before, on loopback)
 _START = (
     "--set",
     "scenario.course0_deg=60",
@@ -26,8 +26,6 @@ _START = (
     "scenario.flight_path0_deg=8",
     "--set",
     "scenario.roll0_deg=20",
-    "--set",
-    "scenario.disturbance_level=0.2",
 )
 _FLY_S = 40.0
 
