@@ -27,6 +27,7 @@ LEVEL = [
     "scenario.load_factor0=1",
     "autopilot.flight_path_gain=1.0",
     "autopilot.max_lead_deg=5.0",
+    "autopilot.pitch_time_constant_s=0",  # no rate feed-forward: the pure first-order chain
 ]
 
 
@@ -90,6 +91,21 @@ def test_a_step_in_n_cmd_gives_the_first_order_pitch_response_of_the_configured_
     rate, rate_cmd = (GRAVITY_M_S2 * (n - math.cos(gamma[-1])) / v for n in (nz[-1], n_step))
     ramp_lag = (tau / (1.0 + k_gamma)) * GRAVITY_M_S2 / v * math.sin(gamma[-1])
     assert rate == pytest.approx(rate_cmd * (1.0 - ramp_lag), rel=0.005)
+
+
+def test_with_the_rate_feed_forward_the_flight_path_rate_follows_the_command_without_the_lag():
+    # [autopilot] pitch_time_constant_s = τ (the default 0.5 s = PTCH2SRV_TCONST): θ_cmd carries τ γ̇_cmd, so
+    # the first-order pitch loop flies γ̇_cmd from the first period on instead of lagging by τ / (1 + k_γ)
+    cfg = load_config(None, [*LEVEL[:-1], "autopilot.pitch_time_constant_s=0.5"])
+    ac = build_aircraft("kinematic", cfg)
+    dt, v, n_step = cfg.scenario.dt_s, cfg.scenario.airspeed_m_s, 1.1
+    s, lag = ac.state(), []
+    for _ in range(100):
+        gamma = s.flight_path_rad
+        s = ac.step(AttitudeCommand(0.0, n_step, v), dt)
+        lag.append(1.0 - (s.load_factor - math.cos(gamma)) / (n_step - math.cos(gamma)))
+    lag = np.abs(np.array(lag))
+    assert lag.max() < 0.05  # without the feed-forward the first periods lag by ≈ 1 − dt (1 + k_γ)/τ ≈ 96 %
 
 
 def test_the_pitch_target_is_the_daemons_ardupilot_profile_target_tick_by_tick():

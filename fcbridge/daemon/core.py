@@ -38,9 +38,9 @@ from fcbridge.daemon.engagement import Engagement
 from fcbridge.daemon.gcs_params import PARAM_REQUESTS, GcsParams
 from fcbridge.daemon.options import DaemonOptions
 from fcbridge.daemon.profiles import (
-    AutopilotSettings,
     Profile,
     TargetInputs,
+    autopilot_settings,
     make_profile,
     profile_for_heartbeat,
 )
@@ -111,17 +111,7 @@ class DaemonCore:
         self.record = recorder if recorder is not None else TickRecorder(None)
         self.estimator = FlightPathEstimator(self.plant, EstimatorConfig())
         ap = config.autopilot
-        self._settings = AutopilotSettings(
-            thrust=ap.thrust,
-            offboard_lead_s=ap.offboard_lead_s,
-            pitch_min_deg=ap.pitch_min_deg,
-            pitch_max_deg=ap.pitch_max_deg,
-            roll_max_deg=config.limits.roll_max_deg,
-            flight_path_gain=ap.flight_path_gain,
-            incidence_time_constant_s=ap.incidence_time_constant_s,
-            max_lead_deg=ap.max_lead_deg,
-            pitch_time_constant_s=ap.pitch_time_constant_s,
-        )
+        self._settings = autopilot_settings(config)
         self._out: list[tuple[bytes, ...]] = []
         self._now = 0.0
         self._start: float | None = None

@@ -29,6 +29,8 @@ from __future__ import annotations
 import math
 
 from fcbridge.config import Config
+from fcbridge.daemon.profiles.ardupilot import pitch_loop_config as profile_pitch_loop_config
+from fcbridge.daemon.profiles.base import autopilot_settings
 from fcbridge.daemon.profiles.pitch_loop import PitchLoop, PitchLoopConfig
 from sim.plants.aircraft import AircraftState, AttitudeCommand, SimAircraft
 from sim.vehicle.config import VehicleConfig
@@ -38,15 +40,8 @@ __all__ = ["ArduPilotActuation", "ardupilot_vehicle_config", "pitch_loop_config"
 
 
 def pitch_loop_config(config: Config) -> PitchLoopConfig:
-    """The daemon's n_z → θ loop settings from [autopilot], as the ardupilot profile builds them."""
-    ap = config.autopilot
-    return PitchLoopConfig(
-        flight_path_gain=ap.flight_path_gain,
-        incidence_time_constant_s=ap.incidence_time_constant_s,
-        max_lead_rad=math.radians(ap.max_lead_deg),
-        pitch_min_rad=math.radians(ap.pitch_min_deg),
-        pitch_max_rad=math.radians(ap.pitch_max_deg),
-    )
+    """The daemon's n_z → θ loop settings from [autopilot], built exactly as the ardupilot profile builds them."""
+    return profile_pitch_loop_config(autopilot_settings(config))
 
 
 def ardupilot_vehicle_config(config: Config) -> VehicleConfig:

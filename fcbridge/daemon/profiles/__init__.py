@@ -11,7 +11,7 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.daemon.profiles.ardupilot import ArduPilotProfile
-from fcbridge.daemon.profiles.base import AutopilotSettings, Profile, TargetInputs
+from fcbridge.daemon.profiles.base import AutopilotSettings, Profile, TargetInputs, autopilot_settings
 from fcbridge.daemon.profiles.fcbridge import FcbridgeProfile
 from fcbridge.daemon.profiles.px4 import Px4Profile
 
@@ -21,6 +21,7 @@ __all__ = [
     "AutopilotSettings",
     "Profile",
     "TargetInputs",
+    "autopilot_settings",
     "make_profile",
     "profile_for_heartbeat",
 ]

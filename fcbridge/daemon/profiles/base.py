@@ -8,7 +8,9 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-__all__ = ["AutopilotSettings", "Profile", "TargetInputs", "set_mode_command"]
+from fcbridge.config import Config
+
+__all__ = ["AutopilotSettings", "Profile", "TargetInputs", "autopilot_settings", "set_mode_command"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +51,22 @@ class AutopilotSettings:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.thrust) and 0.0 <= self.thrust <= 1.0):
             raise ValueError(f"thrust must be in [0, 1], got {self.thrust}")
+
+
+def autopilot_settings(config: Config) -> AutopilotSettings:
+    """The profile settings of a config: its [autopilot] section and the roll limit of [limits]."""
+    ap = config.autopilot
+    return AutopilotSettings(
+        thrust=ap.thrust,
+        offboard_lead_s=ap.offboard_lead_s,
+        pitch_min_deg=ap.pitch_min_deg,
+        pitch_max_deg=ap.pitch_max_deg,
+        roll_max_deg=config.limits.roll_max_deg,
+        flight_path_gain=ap.flight_path_gain,
+        incidence_time_constant_s=ap.incidence_time_constant_s,
+        max_lead_deg=ap.max_lead_deg,
+        pitch_time_constant_s=ap.pitch_time_constant_s,
+    )
 
 
 def set_mode_command(target_system: int, target_component: int, custom_mode: int, custom_sub_mode: int = 0) -> Any:
