@@ -46,8 +46,8 @@ def test_the_reduced_evidence_sweep_flies_every_part_and_dask_gives_the_same_byt
     assert local.errors == 0 and local.ran == len(spec.parts) * len(spec.variants)
     summary = (local.out_dir / "summary.md").read_text(encoding="utf-8")
     assert "Paired against sound_K" in summary
-    for part in spec.parts:
-        assert part.name in summary
+    for part in spec.parts:  # a per-variant table per study (plants differ: never pooled) and a paired table
+        assert f"### Study `{part.name}`" in summary and f"### Part `{part.name}`" in summary
     assert (local.out_dir / "paired.png").stat().st_size > 1000
     dask = sweep.run_sweep(spec, tmp_path / "dask", executor="dask", workers=2, progress=False)
     assert dask.errors == 0

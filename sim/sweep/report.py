@@ -133,6 +133,8 @@ def _g(x: float, fmt: str = ".3g") -> str:
 
 
 def _describe(spec: SweepSpec) -> list[str]:
+    if len(spec.parts) > 1:
+        return _describe_parts(spec)
     grid = "; ".join(f"{k} ∈ {{{', '.join(_cell(v) for v in vs)}}}" for k, vs in spec.grid)
     rand = "; ".join(f"{k} ~ U[{_g(lo)}, {_g(hi)}]" for k, lo, hi in spec.random)
     fixed = "; ".join(f"{k} = {_cell(v)}" for k, v in spec.fixed)
@@ -155,6 +157,44 @@ def _describe(spec: SweepSpec) -> list[str]:
         "(runs with errors count as not converged)."
     )
     return lines
+
+
+def _describe_parts(spec: SweepSpec) -> list[str]:
+    """The header of a [[part]] file: one line per study (its plant, base and case tables)."""
+    lines = [
+        f"Sweep `{spec.path}`: {spec.n_runs} runs = {spec.n_cases} cases in {len(spec.parts)} studies × "
+        f"{len(spec.variants)} variants (offline closed loop); sweep seed {spec.seed}.",
+        "",
+    ]
+    for part in spec.parts:
+        base = f"`{part.base_path}`" if part.base_path else "the embedded paper scenario"
+        what = [f"{k} = {_cell(v)}" for k, v in part.fixed]
+        what += [f"{k} ∈ {{{', '.join(_cell(v) for v in vs)}}}" for k, vs in part.grid]
+        what += [f"{k} ~ U[{_g(lo)}, {_g(hi)}]" for k, lo, hi in part.random]
+        lines.append(
+            f"- `{part.name}`: plant {part.plant}, base {base}, {part.n_cases} cases "
+            f"({part.n_grid} grid points × {part.samples} samples)" + (f"; {'; '.join(what)}" if what else "")
+        )
+    lines += [
+        "",
+        "Each case is flown by every variant with the same inputs and disturbance seed. "
+        f"Converged: mean |e| over the last 2 s below {_g(spec.converged_deg)}° on both χ and γ "
+        "(runs with errors count as not converged). The per-variant tables are per study: plants and "
+        "scenarios differ between studies, so their runs are not pooled.",
+    ]
+    return lines
+
+
+def _variant_tables(spec: SweepSpec, rows: list[dict[str, str]]) -> list[str]:
+    """The per-variant table, one per study of a [[part]] file."""
+    if len(spec.parts) <= 1:
+        return _variant_table(_by_variant(spec, rows))
+    md: list[str] = []
+    for part in spec.parts:
+        md += [f"### Study `{part.name}`", ""]
+        md += _variant_table(_by_variant(spec, [r for r in rows if r.get("part") == part.name]))
+        md.append("")
+    return md
 
 
 def _variant_table(groups: dict[str, list[dict[str, str]]]) -> list[str]:
@@ -399,7 +439,7 @@ def write_report(
     if plotted:
         _paired_plot(out, comp)
     md = ["# Sweep summary", "", *_describe(spec), ""]
-    md += _variant_table(groups)
+    md += _variant_tables(spec, rows)
     md += _paired_section(comp, certified)
     md += _worst_cases(spec, groups)
     failed = [r for r in rows if r["error"]]
