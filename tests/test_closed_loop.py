@@ -76,12 +76,15 @@ def test_v_rises_on_certified_ticks_only_below_the_iss_level():
     assert np.all(V[:-1][rises] <= g.region.iss_level)
 
 
-def test_inside_the_iss_envelope_a_run_once_certified_stays_certified_over_ten_seeds():
-    cfg = load_config(None, ["scenario.disturbance_level=0.002"])
+def test_inside_the_iss_envelope_a_run_once_certified_stays_certified_over_four_seeds():
+    # The seed only redraws the |d| ≤ 0.001 rad/s disturbance: measured, every seed certifies at tick 575 and
+    # is under the ISS level from tick 593 on, so four seeds over 10 s (4 s of tail past the 200-tick window)
+    # sample the disturbance as well as ten seeds over 20 s did, where V sat at 1e-10 for the last 12 s.
+    cfg = load_config(None, ["scenario.disturbance_level=0.002", "scenario.duration_s=10"])
     g = resolve_gains(cfg)
     assert g.region.iss_inside
     plant = plant_from_config(cfg)
-    for seed in range(10):
+    for seed in range(4):
         c = cfg.replace(
             scenario=type(cfg.scenario)(
                 **{**{f: getattr(cfg.scenario, f) for f in cfg.scenario.__slots__}, "seed": seed}
@@ -90,6 +93,7 @@ def test_inside_the_iss_envelope_a_run_once_certified_stays_certified_over_ten_s
         rec = run_closed_loop(c, build_controller(c, g, plant, "off"))
         k0 = int(np.argmax(rec.certified))
         assert rec.certified[k0] and rec.certified[k0:].all(), seed
+        assert k0 < rec.certified.size - 300, seed  # certified well before the end: the tail below is flown
         assert np.all(rec.v_lyap[k0:] <= g.region.level)
         assert np.all(rec.v_lyap[-200:] <= g.region.iss_level)
 
@@ -108,11 +112,16 @@ def test_online_compensation_lowers_gamma_overshoot_against_the_same_k(paper_off
 
 
 def test_same_seed_is_bit_reproducible_and_other_seed_differs(paper_off):
+    # the disturbance is drawn tick by tick, so a 5 s flight of the same seed is the first 5 s of the 20 s one
     a, _ = paper_off
-    b, _ = _run(comp="off")
-    np.testing.assert_array_equal(a.x, b.x)
-    c, _ = _run(["scenario.seed=99"], comp="off")
-    assert not np.array_equal(a.x, c.x)
+    b, _ = _run(["scenario.duration_s=5"], comp="off")
+    n = b.x.shape[0]
+    assert 400 < n < a.x.shape[0]
+    np.testing.assert_array_equal(a.x[:n], b.x)
+    np.testing.assert_array_equal(a.u[:n], b.u)
+    np.testing.assert_array_equal(a.certified[: n - 1], b.certified)
+    c, _ = _run(["scenario.seed=99", "scenario.duration_s=5"], comp="off")
+    assert not np.array_equal(a.x[:n], c.x)
 
 
 @pytest.mark.parametrize(
@@ -150,30 +159,45 @@ def test_the_estimate_error_the_certificate_ignores_is_small_against_the_region_
 
 
 def _recheck_certified(rec, K, region, airspeed, gamma_ref, tau_min):
-    """Every certified tick re-checked from ξ̂ and ΔK alone: V ≤ c, the sector LMI, the rows, ‖K + ΔK‖₂."""
+    """Every certified tick re-checked from ξ̂ and ΔK alone: V ≤ c, the sector LMI, the rows, ‖K + ΔK‖₂.
+
+    All ticks at once (stacked (n, ·, ·) arrays, numpy's batched eigvalsh and norms), each tick's check its own.
+    """
     k = 9.81 / airspeed
     P, T, G = region.P, region.T, region.G
     Pinv = np.linalg.inv(P)
     idx = np.flatnonzero(rec.certified)
-    for i in idx:
-        xi = rec.xi[i]
-        assert xi @ P @ xi <= region.level
-        Ka = K + rec.delta_k[i]
-        phi = math.atan(-xi[0] / k)
-        gamma = gamma_ref - xi[3]
-        nz = (math.cos(gamma) - xi[1] / k) / math.cos(phi)
-        A = np.array([[0.0, 0.0], [0.0, k * math.sin(gamma)]])
-        B = np.array([[k / math.cos(phi) ** 2, 0.0], [-k * nz * math.sin(phi), k * math.cos(phi)]])
-        J = np.block([[A - B @ Ka[:, :2], -B @ Ka[:, 2:]], [np.eye(2), np.zeros((2, 2))]])
-        L2 = np.vstack([-B, np.zeros((2, 2))])
-        C = -P @ L2 + G.T * T
-        S = np.block([[J.T @ P + P @ J + tau_min * P, C], [C.T, -2 * np.diag(T)]])
-        assert np.linalg.eigvalsh(0.5 * (S + S.T))[-1] <= 1e-9
-        for j in range(2):
-            rw = Ka[j] - G[j]
-            assert math.sqrt(region.level * rw @ Pinv @ rw) + np.abs(rw[:2]) @ region.d_bar <= region.rate_limits[j]
-        assert np.linalg.norm(Ka, 2) <= region.k_max * (1 + 1e-9)
-    return idx.size
+    n = idx.size
+    xi = rec.xi[idx]  # (n, 4)
+    assert np.all(np.einsum("ni,ij,nj->n", xi, P, xi) <= region.level)
+    Ka = K + rec.delta_k[idx]  # (n, 2, 4)
+    phi = np.arctan(-xi[:, 0] / k)
+    gamma = gamma_ref - xi[:, 3]
+    nz = (np.cos(gamma) - xi[:, 1] / k) / np.cos(phi)
+    A = np.zeros((n, 2, 2))
+    A[:, 1, 1] = k * np.sin(gamma)
+    B = np.zeros((n, 2, 2))
+    B[:, 0, 0] = k / np.cos(phi) ** 2
+    B[:, 1, 0] = -k * nz * np.sin(phi)
+    B[:, 1, 1] = k * np.cos(phi)
+    J = np.zeros((n, 4, 4))
+    J[:, :2, :2] = A - B @ Ka[:, :, :2]
+    J[:, :2, 2:] = -B @ Ka[:, :, 2:]
+    J[:, 2:, :2] = np.eye(2)
+    L2 = np.zeros((n, 4, 2))
+    L2[:, :2, :] = -B
+    C = -P @ L2 + G.T * T  # (n, 4, 2)
+    S = np.zeros((n, 6, 6))
+    S[:, :4, :4] = np.swapaxes(J, 1, 2) @ P + P @ J + tau_min * P
+    S[:, :4, 4:] = C
+    S[:, 4:, :4] = np.swapaxes(C, 1, 2)
+    S[:, 4:, 4:] = -2 * np.diag(T)
+    assert np.all(np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, 1, 2)))[:, -1] <= 1e-9)
+    rw = Ka - G  # (n, 2, 4)
+    rows = np.sqrt(region.level * np.einsum("nji,ik,njk->nj", rw, Pinv, rw)) + np.abs(rw[:, :, :2]) @ region.d_bar
+    assert np.all(rows <= region.rate_limits)
+    assert np.all(np.linalg.norm(Ka, 2, axis=(1, 2)) <= region.k_max * (1 + 1e-9))
+    return n
 
 
 def test_on_the_default_sweep_every_certified_tick_rechecks_independently():
@@ -184,11 +208,14 @@ def test_on_the_default_sweep_every_certified_tick_rechecks_independently():
 
     spec = load_sweep(Path(__file__).resolve().parents[1] / "config" / "sweep.toml")
     runs = [r for r in plan_runs(spec) if r.variant.name in ("sound_K", "sound_K+online_dK")]
-    # the first three cases of each disturbance level (L = 0.5, 1.0), both sound variants
-    picked = [r for r in runs if r.case_index % spec.samples < 3]
+    # both sound variants on the first three cases at L = 0.5 and the first at L = 1.0 (measured: no case at
+    # L = 1.0 has a region, the second and third only repeated "none certified"), flown 10 s: the first
+    # certified tick comes at ≈ 5 s, so each run still rechecks ≈ 500 certified ticks, the entry included
+    picked = [r for r in runs if r.case_index % spec.samples < (3 if r.case_index < spec.samples else 1)]
+    assert len(picked) == 8
     certified_runs = 0
     for run in picked:
-        cfg = config_from_dict(apply_overrides(run.base_data, run.overrides))
+        cfg = config_from_dict(apply_overrides(run.base_data, [*run.overrides, "scenario.duration_s=10"]))
         plant = plant_from_config(cfg)
         g = resolve_gains(cfg, run.variant.gains)
         ctl = build_controller(cfg, g, plant, run.variant.compensation)
