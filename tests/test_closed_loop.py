@@ -134,7 +134,9 @@ def test_same_seed_is_bit_reproducible_and_other_seed_differs(paper_off):
     ],
 )
 def test_other_scenarios_settle_and_are_certified_exactly_where_a_region_exists(overrides, region_exists):
-    cfg = load_config(None, overrides + ["scenario.duration_s=30"])
+    # measured at 30 s: every |e| is under 0.05 from 7.7 s on and certified from tick 700, so 15 s leaves a
+    # settled tail longer than the 500 ticks checked below
+    cfg = load_config(None, overrides + ["scenario.duration_s=15"])
     flown = fly(cfg, Variant("fixed_K", cfg.controller.gains, "off"))
     rec, g, m = flown.record, flown.gains, flown.metrics
     assert m["e_chi"]["final_abs"] < 0.05 and m["e_gamma"]["final_abs"] < 0.05
