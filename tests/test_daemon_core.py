@@ -31,6 +31,9 @@ def _core(config=None, **opts) -> DaemonCore:
     return DaemonCore(config or _config(), DaemonOptions(**o), wall_clock=lambda: WALL)
 
 
+# Session lengths: the fake-clock sessions are deterministic; measured, the last excursion beyond 2° / 1° is at
+# 9.0 s (PX4), 10.1–10.2 s (ArduPlane, with 20 % loss, across the time_boot_ms wrap, around a stale hold) and
+# 12.3 s (around a 2 s link loss), so each flight ends ≥ 1.7 s after that plus the 5 s hold checked.
 def _held_within(session, last_s: float, chi_deg: float, gamma_deg: float) -> tuple[float, float]:
     h = np.array(session.peer.history)
     tail = h[h[:, 0] >= h[-1, 0] - last_s]
@@ -73,7 +76,7 @@ def test_engagement_time_is_read_from_the_injected_clock_not_perf_counter():
 # -- asynchronous telemetry ----------------------------------------------------------------------------
 def test_an_ardupilot_like_peer_is_detected_asked_for_streams_and_flown_to_the_references():
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False))
-    s = run_session(_core(), peer, 22.0)
+    s = run_session(_core(), peer, 17.0)
     assert s.core.profile.name == "ardupilot" and not s.core.lockstep
     # streams asked for with SET_MESSAGE_INTERVAL at the configured 25 Hz and measured
     asked = {int(d[1]) for _, d in _commands(peer, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)}
@@ -108,13 +111,13 @@ def test_the_control_tick_runs_at_the_configured_rate_on_the_daemons_clock():
 
 def test_with_a_fifth_of_the_telemetry_lost_it_still_converges():
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False, telemetry_loss=0.2, seed=3))
-    s = run_session(_core(), peer, 22.0)
+    s = run_session(_core(), peer, 17.0)
     _held_within(s, 5.0, 2.0, 1.0)
 
 
 def test_a_px4_like_peer_gets_the_setpoint_stream_before_offboard_and_attitude_with_thrust():
     peer = ScriptedAutopilot(PeerConfig(autopilot="px4", armed=False, initial_mode=3 << 16))
-    s = run_session(_core(_config("autopilot.thrust=0.6")), peer, 20.0)
+    s = run_session(_core(_config("autopilot.thrust=0.6")), peer, 16.0)
     assert s.core.profile.name == "px4"
     first_target = peer.targets[0][0]
     offboard = [t for t, d in _commands(peer, mavlink.MAV_CMD_DO_SET_MODE) if int(d[2]) == 6]
@@ -135,7 +138,7 @@ def test_stale_telemetry_holds_says_so_and_resumes_bumpless():
         peer.cfg.telemetry_loss = 0.0
 
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False))
-    s = run_session(_core(), peer, 24.0, events={10.0: silence, 11.5: speak})
+    s = run_session(_core(), peer, 19.0, events={10.0: silence, 11.5: speak})
     assert any("stale: holding" in txt for _, txt in s.texts)
     # no target while stale: the last one before the hold is at most stale_after_s after the silence
     t0 = 1000.0
@@ -154,7 +157,7 @@ def test_after_a_link_loss_the_daemon_waits_for_the_vehicle_and_re_engages_bumpl
         peer.silent = False
 
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False))
-    s = run_session(_core(), peer, 24.0, events={8.0: cut, 10.0: restore})
+    s = run_session(_core(), peer, 20.0, events={8.0: cut, 10.0: restore})
     assert s.exit_code is None and s.core.link_losses == 1
     after = [txt for t, txt in s.texts if t > 1010.0]
     assert "FCB: link to vehicle up" in after and any("re-engaged" in txt for txt in after)
@@ -173,7 +176,7 @@ def test_an_autopilot_reboot_is_detected_and_the_streams_are_requested_again():
 
 def test_time_boot_ms_wrapping_around_mid_flight_is_flown_through():
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False, boot_ms0=(1 << 32) - 6_000))
-    s = run_session(_core(), peer, 22.0)
+    s = run_session(_core(), peer, 17.0)
     assert s.core.boot_clock.wraps == 1 and s.core.reboots == 0
     _held_within(s, 5.0, 2.0, 1.0)
 
