@@ -15,6 +15,8 @@ REGION_METHODS = ("rebuild", "dpp", "clarabel_direct", "fast")
 
 
 @pytest.mark.loopback
+# xdist: one worker runs the CPU-bound child-process tests (bench, floods) one after another
+@pytest.mark.xdist_group("cpu_bound_loopback")
 @pytest.mark.timeout(300)
 def test_quick_bench_emits_json_with_every_key(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"

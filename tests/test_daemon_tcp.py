@@ -119,6 +119,8 @@ def test_daemon_over_tcp_sees_the_link_come_up_and_reconnects_after_a_restart():
 
 
 @pytest.mark.timeout(90)
+# xdist: one worker runs the CPU-bound child-process tests (bench, floods) one after another
+@pytest.mark.xdist_group("cpu_bound_loopback")
 def test_a_flood_of_garbage_and_foreign_frames_over_tcp_does_not_stop_the_daemons_heartbeat():
     ap = HeartbeatAutopilot("tcpin:127.0.0.1:0")
     proc = _daemon(ap.link.local_address[1])

@@ -11,7 +11,8 @@ import pytest
 from fcbridge.link.framing import MavCodec
 from support.processes import fcbridge_run, parse_daemon_link
 
-pytestmark = [pytest.mark.loopback, pytest.mark.timeout(120)]
+# xdist: the floods and the other CPU-bound child-process tests run one after another on one worker
+pytestmark = [pytest.mark.loopback, pytest.mark.timeout(120), pytest.mark.xdist_group("cpu_bound_loopback")]
 
 
 def _flood(addr, stop: threading.Event, rate_hz: float, seed: int, counter: list[int]) -> None:
