@@ -14,6 +14,9 @@ from sim.closed_loop import Variant, fly, response_metrics, run_closed_loop
 # fixed ΔK 30.31 / 20.96 are what the README calls failures: the thresholds sit between.
 ITAE_OK = {"e_chi": 8.0, "e_gamma": 4.0}
 
+# one xdist worker for the module: the paper_off flight and the designs it remembers are then made once
+pytestmark = pytest.mark.xdist_group("test_closed_loop")
+
 
 def _run(overrides=(), comp=None, gains="design"):
     cfg = load_config(None, list(overrides))

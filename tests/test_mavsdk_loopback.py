@@ -31,7 +31,8 @@ from mavsdk.plugins.mission_raw.mission_raw import MissionRaw
 from mavsdk.plugins.param.param import Param, ParamError, ParamResult, ProtocolVersion
 from mavsdk.plugins.telemetry.telemetry import Telemetry
 
-pytestmark = [pytest.mark.loopback, pytest.mark.timeout(240)]
+# one xdist worker for the module: the MAVSDK session fixture is then started once, not once per worker
+pytestmark = [pytest.mark.loopback, pytest.mark.timeout(240), pytest.mark.xdist_group("test_mavsdk_loopback")]
 
 REPO = Path(__file__).resolve().parents[1]
 EARTH_RADIUS_M = 6_371_000.0

@@ -12,7 +12,8 @@ import pytest
 
 from sim.run_offline import main as offline_main
 
-pytestmark = [pytest.mark.loopback, pytest.mark.timeout(240)]
+# one xdist worker for the module: two_runs (two real-time flights) is then flown once, not once per worker
+pytestmark = [pytest.mark.loopback, pytest.mark.timeout(240), pytest.mark.xdist_group("test_run_loopback")]
 
 CONTROL_KEYS = (
     "itae",

@@ -45,6 +45,10 @@ def _rows(out: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
+# the tests of the module-scoped local_sweep share one xdist worker, so the sweep runs once, not once per worker
+_ONE_SWEEP = pytest.mark.xdist_group("test_sweep_local_sweep")
+
+
 @pytest.fixture(scope="module")
 def local_sweep(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sweep_local")
@@ -54,6 +58,7 @@ def local_sweep(tmp_path_factory):
 
 
 @pytest.mark.loopback
+@_ONE_SWEEP
 def test_local_sweep_writes_one_row_per_run_and_the_report(local_sweep):
     spec, outcome = local_sweep
     rows = _rows(outcome.out_dir)
@@ -72,6 +77,7 @@ def test_local_sweep_writes_one_row_per_run_and_the_report(local_sweep):
 
 @pytest.mark.loopback
 @pytest.mark.timeout(90)
+@_ONE_SWEEP
 def test_dask_local_cluster_table_equals_local_table(local_sweep, tmp_path):
     spec, local = local_sweep
     outcome = sweep.run_sweep(spec, tmp_path / "dask", executor="dask", workers=2, progress=False)
@@ -80,6 +86,7 @@ def test_dask_local_cluster_table_equals_local_table(local_sweep, tmp_path):
 
 
 @pytest.mark.loopback
+@_ONE_SWEEP
 def test_resume_runs_only_missing_rows_and_reproduces_the_table(local_sweep, tmp_path):
     spec, local = local_sweep
     out = tmp_path / "resume"
@@ -96,6 +103,7 @@ def test_resume_runs_only_missing_rows_and_reproduces_the_table(local_sweep, tmp
 
 
 @pytest.mark.loopback
+@_ONE_SWEEP
 def test_table_from_another_sweep_is_refused(local_sweep, tmp_path):
     spec, local = local_sweep
     out = tmp_path / "foreign"
