@@ -145,6 +145,10 @@ def test_calibration_settings_enter_only_the_calibrated_variants_run_ids(tmp_pat
         sweep.plan_runs(a)
 
 
+# the tests sharing the calibrated sweep stay on one xdist worker, so it is flown once
+_ONE_SWEEP = pytest.mark.xdist_group("test_sweep_calibration_calibrated")
+
+
 @pytest.fixture(scope="module")
 def calibrated(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sweep_cal")
@@ -154,6 +158,7 @@ def calibrated(tmp_path_factory):
 
 
 @pytest.mark.loopback
+@_ONE_SWEEP
 def test_a_calibrated_sweep_flies_its_calibration_first_and_its_overrides_after(calibrated):
     spec, outcome = calibrated
     out = outcome.out_dir
@@ -175,6 +180,7 @@ def test_a_calibrated_sweep_flies_its_calibration_first_and_its_overrides_after(
 
 @pytest.mark.loopback
 @pytest.mark.timeout(180)
+@_ONE_SWEEP
 def test_dask_local_cluster_writes_the_calibrated_sweep_byte_for_byte(calibrated, tmp_path):
     spec, local = calibrated
     outcome = sweep.run_sweep(spec, tmp_path / "dask", executor="dask", workers=2, progress=False)
@@ -184,6 +190,7 @@ def test_dask_local_cluster_writes_the_calibrated_sweep_byte_for_byte(calibrated
 
 
 @pytest.mark.loopback
+@_ONE_SWEEP
 def test_resume_does_not_fly_the_calibration_again(calibrated, tmp_path):
     spec, local = calibrated
     out = tmp_path / "resume"
@@ -203,6 +210,7 @@ def test_resume_does_not_fly_the_calibration_again(calibrated, tmp_path):
 
 
 @pytest.mark.loopback
+@_ONE_SWEEP
 def test_mean_dk_is_the_time_mean_of_the_online_dk_flown_on_the_calibration_cases(calibrated):
     from sim.closed_loop import VARIANTS, fly
 
@@ -222,6 +230,7 @@ def test_mean_dk_is_the_time_mean_of_the_online_dk_flown_on_the_calibration_case
 
 
 @pytest.mark.loopback
+@_ONE_SWEEP
 def test_the_tuned_pid_has_the_least_itae_on_the_calibration_cases_inside_the_gain_bound(calibrated):
     spec, outcome = calibrated
     entry = json.loads((outcome.out_dir / "calibration.json").read_text(encoding="utf-8"))["parts"]["main"][
