@@ -1,4 +1,4 @@
-"""The evidence sweep (config/evidence.toml), reduced to one short case per part: it loads, flies every part
+"""The evidence sweep (config/evidence.toml), reduced to one short case per part (its plan: tests/test_sweep_parts.py): it flies every part
 and variant without errors on the local pool, writes the paired statistics, and a Dask LocalCluster gives the
 same bytes."""
 
@@ -23,19 +23,6 @@ def _reduced(tmp_path: Path) -> Path:
     path = tmp_path / "evidence.toml"
     path.write_text(text, encoding="utf-8")
     return path
-
-
-def test_the_evidence_sweep_file_loads_with_disjoint_calibration_and_every_study():
-    spec = sweep.load_sweep(CONFIG / "evidence.toml")
-    parts = {p.name: p for p in spec.parts}
-    assert {"kinematic", "kinematic+autopilot", "jsbsim", "jsbsim+turbulence", "jsbsim+turbulence+autopilot"} <= set(
-        parts
-    )
-    assert {p.plant for p in spec.parts} == {"kinematic", "jsbsim"}
-    assert "sound_K" in {v.name for v in spec.variants}
-    # the disjointness of calibration and evaluation seeds is checked by load_sweep; check it again here
-    seeds = lambda cases: {o for c in cases for o in c.overrides if o.startswith("scenario.seed=")}  # noqa: E731
-    assert not seeds(sweep.plan_cases(spec)) & seeds(sweep.plan_cases(spec, calibration=True))
 
 
 @pytest.mark.loopback

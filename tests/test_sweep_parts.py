@@ -155,8 +155,14 @@ def test_part_errors_name_the_file_the_part_and_the_key(tmp_path, edit, message)
 
 def test_the_evidence_sweep_file_is_valid_and_its_parts_pair_their_cases():
     spec = sweep.load_sweep(ROOT / "config" / "evidence.toml")
-    assert [p.name for p in spec.parts] == ["kinematic", "kinematic+autopilot", "jsbsim", "jsbsim+turbulence"]
-    assert [p.plant for p in spec.parts] == ["kinematic", "kinematic", "jsbsim", "jsbsim"]
+    assert [p.name for p in spec.parts] == [
+        "kinematic",
+        "kinematic+autopilot",
+        "jsbsim",
+        "jsbsim+turbulence",
+        "jsbsim+turbulence+autopilot",
+    ]
+    assert [p.plant for p in spec.parts] == ["kinematic", "kinematic", "jsbsim", "jsbsim", "jsbsim"]
     names = [v.name for v in spec.variants]
     assert {"sound_K", "sound_K+online_dK", "sound_K+mean_dK", "tuned_decoupled_PID", "lqr_PI"} <= set(names)
     runs = sweep.plan_runs(spec, {(p.name, v.name): () for p in spec.parts for v in spec.calibrated_variants})
