@@ -448,18 +448,20 @@ class JsbsimAircraft:
         gains = c.gains
         fdm = self._fdm
         for _ in range(n):
-            m = LoopMeasurement(
-                roll_rad=fdm[Props.ROLL.name] * Props.ROLL.to_si,
-                pitch_rad=fdm[Props.PITCH.name] * Props.PITCH.to_si,
-                flight_path_rad=fdm[Props.GAMMA.name] * Props.GAMMA.to_si,
-                roll_rate_rad_s=fdm[Props.P.name] * Props.P.to_si,
-                pitch_rate_rad_s=fdm[Props.Q.name] * Props.Q.to_si,
-                yaw_rate_rad_s=fdm[Props.R.name] * Props.R.to_si,
-                sideslip_rad=fdm[Props.BETA.name] * Props.BETA.to_si,
-                load_factor=fdm[Props.NZ.name] * Props.NZ.to_si,
-                airspeed_m_s=fdm[Props.VT.name] * Props.VT.to_si,
+            # the nine readings as one flat tuple: checked once, then the measurement (no astuple deep copy)
+            values = (
+                fdm[Props.ROLL.name] * Props.ROLL.to_si,
+                fdm[Props.PITCH.name] * Props.PITCH.to_si,
+                fdm[Props.GAMMA.name] * Props.GAMMA.to_si,
+                fdm[Props.P.name] * Props.P.to_si,
+                fdm[Props.Q.name] * Props.Q.to_si,
+                fdm[Props.R.name] * Props.R.to_si,
+                fdm[Props.BETA.name] * Props.BETA.to_si,
+                fdm[Props.NZ.name] * Props.NZ.to_si,
+                fdm[Props.VT.name] * Props.VT.to_si,
             )
-            if all_finite(*dataclasses.astuple(m)):
+            if all_finite(*values):
+                m = LoopMeasurement(*values)
                 surfaces, self._integrators = inner_loops(gains, self._integrators, self._hold, m, h)
                 fdm[Props.AILERON_CMD.name] = surfaces.aileron
                 fdm[Props.ELEVATOR_CMD.name] = surfaces.elevator
