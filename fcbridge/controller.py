@@ -112,6 +112,17 @@ def certificate_flags(
     return CertificateFlags(xi, v, float(tau), lmi_ok, bool(v <= region.level))
 
 
+def _flags_from_verified_rate(region: SaturationRegion, xi: np.ndarray, tau: float, tau_min: float) -> CertificateFlags:
+    """CertificateFlags from a finite rate of RegionVerifier.rate for the gain applied, at this J and L2.
+
+    That rate is finite only when the inclusion rows, ‖K + ΔK‖₂ ≤ k_max(1 + 1e-12) and the box held, and it
+    is the same sector rate certificate_flags computes (J formed as (L1 + L2K) + L2ΔK instead of
+    L1 + L2(K + ΔK): equal up to rounding), so only τ ≥ τ_min and the level remain to be checked.
+    """
+    v = lyapunov_value(xi, region.P)
+    return CertificateFlags(xi, v, tau, tau >= tau_min, v <= region.level)
+
+
 @dataclass(frozen=True, slots=True)
 class ControlTick:
     """What one tick decided. u : (m,) command for the next period; e, e_dot : (n,);
@@ -182,6 +193,7 @@ class Controller:
         self._tau_min_fraction = tau_min_fraction
         self._fixed = fixed_delta_k
         self._angle = np.array(angle_states, dtype=bool)
+        self._not_angle = ~self._angle
         self.set_gains(gains)
         self.reference = np.asarray(reference, dtype=float)
         self._u: np.ndarray | None = None
@@ -193,6 +205,17 @@ class Controller:
         self._region = gains.region
         self._factors = _RegionFactors(gains.region) if gains.region is not None else None
         self.certificate_tau_min = self._tau_min_fraction * gains.region.beta if gains.region is not None else math.inf
+        # the region policy's verified rate is the sector rate of exactly the gain flown only while the policy
+        # was built for this K and region (set_gains with a new K keeps the old policy until it is rebuilt)
+        pr = self._policy.problem if isinstance(self._policy, RegionCompensationPolicy) else None
+        self._share_rate = (
+            self.compensation == "online"
+            and pr is not None
+            and gains.region is not None
+            and pr.region is gains.region
+            and pr.K.shape == gains.K.shape
+            and bool(np.array_equal(pr.K, gains.K))
+        )
         if self._policy is not None:
             self._policy.reset()
 
@@ -249,9 +272,9 @@ class Controller:
         n, m = self.plant.n_states, self.plant.n_inputs
         if self._u is None:
             self.reset(self.plant.trim()[1])
-        if x.shape != (n,) or x_dot.shape != (n,) or not (np.all(np.isfinite(x)) and np.all(np.isfinite(x_dot))):
+        if x.shape != (n,) or x_dot.shape != (n,) or not (np.isfinite(x).all() and np.isfinite(x_dot).all()):
             return self._hold("invalid_state", t0)
-        if np.any(np.abs(x[~self._angle]) > math.pi) or np.any(np.abs(x_dot) > _MAX_STATE_RATE_RAD_S):
+        if (np.abs(x[self._not_angle]) > math.pi).any() or (np.abs(x_dot) > _MAX_STATE_RATE_RAD_S).any():
             # finite but not a flight state (|γ| beyond 180°, rates of a tumbling estimate): nothing to act on
             return self._hold("implausible_state", t0)
         if not (math.isfinite(dt_s) and dt_s > 0):
@@ -289,9 +312,13 @@ class Controller:
         Ka = K + dK
         # ξ̂ = (−f(x̂, u), ê): the certificate state at the estimate, with u the command being held
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
-        flags = certificate_flags(
-            self._region, Ka, closed_loop_jacobian(L1, L2, Ka), L2, xi, self.certificate_tau_min, self._factors
-        )
+        if self._share_rate and math.isfinite(tau):
+            # the verifier has just checked this very gain at this state: reuse its rate, rows and norm
+            flags = _flags_from_verified_rate(self._region, xi, float(tau), self.certificate_tau_min)
+        else:
+            flags = certificate_flags(
+                self._region, Ka, closed_loop_jacobian(L1, L2, Ka), L2, xi, self.certificate_tau_min, self._factors
+            )
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
         if not np.all(np.isfinite(step.u)):
             return self._hold("non_finite_command", t0)

@@ -48,6 +48,7 @@ __all__ = [
     "RegionGainCheck",
     "RegionStage2Problem",
     "RegionStage2Solver",
+    "RegionVerifier",
     "check_region_gain",
     "make_region_stage2_solver",
     "region_stage2_problem",
@@ -249,36 +250,64 @@ def region_verified_rate(problem: RegionStage2Problem, J: np.ndarray, L2: np.nda
     """The certified sector rate of K + ΔK at this state, or −inf if ΔK fails the rows, the norm or the box.
 
     The verdict of ``check_region_gain`` (tests hold them equal), computed with the factor R of P⁻¹
-    kept by the problem instead of refactoring P three times per call: the policy runs it every tick.
+    kept by the problem instead of refactoring P three times per call: the policy runs it every tick
+    (through a RegionVerifier that keeps the per-problem constants).
     """
-    reg = problem.region
-    m, N = problem.n_inputs, problem.n_state
-    dk = np.asarray(delta_k, dtype=float)
-    # one test for the box and finiteness: a NaN fails every comparison
-    if dk.shape != (m, N) or not float(np.max(np.abs(dk))) <= problem.delta * (1.0 + 1e-9) + 1e-12:
-        return float("-inf")
-    Kt = problem.K + dk
-    KG = Kt - reg.G
-    # inclusion_margins: r − √c ‖(K − G)_i‖_{P⁻¹} − d̄ᵀ|((K − G)D)_i|, ‖a‖_{P⁻¹} = ‖R aᵀ‖
-    KR = KG @ problem.P_inv_root.T
-    used = math.sqrt(reg.level) * np.sqrt(np.einsum("ij,ij->i", KR, KR))
-    if np.any(reg.rate_limits - used - np.abs(KG[:, : problem.n_dist]) @ reg.d_bar < 0.0):
-        return float("-inf")
-    # ‖K + ΔK‖₂² = λ_max(Kt Ktᵀ), in closed form for m = 2
-    KK = Kt @ Kt.T
-    if m == 2:
-        half_tr, half_diff = 0.5 * (KK[0, 0] + KK[1, 1]), 0.5 * (KK[0, 0] - KK[1, 1])
-        norm2 = half_tr + math.sqrt(half_diff * half_diff + KK[0, 1] * KK[0, 1])
-    else:
-        norm2 = float(np.linalg.eigvalsh(KK)[-1])
-    if not math.sqrt(max(norm2, 0.0)) <= reg.k_max * (1.0 + 1e-12):
-        return float("-inf")
-    # sector_decay_rate: −λ_max(R (JtᵀP + PJt + C(2T)⁻¹Cᵀ) Rᵀ), C = −P L2 + GᵀT
-    P, T = reg.P, reg.T
-    Jt = J + L2 @ dk
-    C = -P @ L2 + reg.G.T * T
-    M = Jt.T @ P + P @ Jt + (C / (2.0 * T)) @ C.T
-    return certified_decay_rate_factored(0.5 * (M + M.T), problem.P_inv_root)
+    return RegionVerifier(problem).rate(J, L2, delta_k)
+
+
+class RegionVerifier:
+    """``region_verified_rate`` for one problem, with its constants computed once: GᵀT, 2T, √c, the bounds.
+
+    The problem is frozen, so the constants can never go stale; the arithmetic is that of the function,
+    operation for operation (the same bits).
+    """
+
+    __slots__ = ("problem", "_GT", "_two_T", "_sqrt_c", "_box", "_k_bound", "_RT", "_n")
+
+    def __init__(self, problem: RegionStage2Problem) -> None:
+        reg = problem.region
+        self.problem = problem
+        self._GT = reg.G.T * reg.T  # Gᵀ diag(T)
+        self._two_T = 2.0 * reg.T
+        self._sqrt_c = math.sqrt(reg.level)
+        self._box = problem.delta * (1.0 + 1e-9) + 1e-12
+        self._k_bound = reg.k_max * (1.0 + 1e-12)
+        self._RT = problem.P_inv_root.T
+        self._n = problem.n_dist
+
+    def rate(self, J: np.ndarray, L2: np.ndarray, delta_k: np.ndarray) -> float:
+        """J : (N, N), L2 : (N, m) at the current state, ΔK : (m, N); see region_verified_rate."""
+        pr = self.problem
+        reg = pr.region
+        m, N = pr.n_inputs, pr.n_state
+        dk = np.asarray(delta_k, dtype=float)
+        # one test for the box and finiteness: a NaN fails every comparison
+        if dk.shape != (m, N) or not float(np.abs(dk).max()) <= self._box:
+            return float("-inf")
+        Kt = pr.K + dk
+        KG = Kt - reg.G
+        # inclusion_margins: r − √c ‖(K − G)_i‖_{P⁻¹} − d̄ᵀ|((K − G)D)_i|, ‖a‖_{P⁻¹} = ‖R aᵀ‖
+        KR = KG @ self._RT
+        used = self._sqrt_c * np.sqrt(np.einsum("ij,ij->i", KR, KR))
+        if (reg.rate_limits - used - np.abs(KG[:, : self._n]) @ reg.d_bar < 0.0).any():
+            return float("-inf")
+        # ‖K + ΔK‖₂² = λ_max(Kt Ktᵀ), in closed form for m = 2
+        KK = Kt @ Kt.T
+        if m == 2:
+            k00, k01, k11 = float(KK[0, 0]), float(KK[0, 1]), float(KK[1, 1])
+            half_tr, half_diff = 0.5 * (k00 + k11), 0.5 * (k00 - k11)
+            norm2 = half_tr + math.sqrt(half_diff * half_diff + k01 * k01)
+        else:
+            norm2 = float(np.linalg.eigvalsh(KK)[-1])
+        if not math.sqrt(max(norm2, 0.0)) <= self._k_bound:
+            return float("-inf")
+        # sector_decay_rate: −λ_max(R (JtᵀP + PJt + C(2T)⁻¹Cᵀ) Rᵀ), C = −P L2 + GᵀT
+        P = reg.P
+        Jt = J + L2 @ dk
+        C = -P @ L2 + self._GT
+        M = Jt.T @ P + P @ Jt + (C / self._two_T) @ C.T
+        return certified_decay_rate_factored(0.5 * (M + M.T), pr.P_inv_root)
 
 
 class RegionStage2Solver:
@@ -295,8 +324,8 @@ def _valid(problem: RegionStage2Problem, J: object, L2: object) -> bool:
         and isinstance(L2, np.ndarray)
         and J.shape == (N, N)
         and L2.shape == (N, m)
-        and bool(np.all(np.isfinite(J)))
-        and bool(np.all(np.isfinite(L2)))
+        and bool(np.isfinite(J).all())
+        and bool(np.isfinite(L2).all())
     )
 
 
@@ -402,6 +431,9 @@ class RegionCompensationPolicy(VerifiedFallbackPolicy):
     ) -> None:
         super().__init__(tau_min, budget_s)
         self._solver, self._pr = solver, problem
+        self._verifier = RegionVerifier(problem)
+        # step() has checked (J, L2) already: a backend that offers it is called without checking them again
+        self._solve = getattr(solver, "solve_validated", solver.solve)
 
     @property
     def problem(self) -> RegionStage2Problem:
@@ -413,4 +445,5 @@ class RegionCompensationPolicy(VerifiedFallbackPolicy):
         zero = np.zeros((pr.n_inputs, pr.n_state))
         if not _valid(pr, J, L2):
             return Stage2Result("invalid_input", "zero_uncertified", zero, float("-inf"), math.nan, False, 0.0)
-        return self._decide(lambda: self._solver.solve(J, L2), lambda dk: region_verified_rate(pr, J, L2, dk), zero)
+        solve, verify = self._solve, self._verifier.rate
+        return self._decide(lambda: solve(J, L2), lambda dk: verify(J, L2, dk), zero)

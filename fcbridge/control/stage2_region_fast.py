@@ -229,6 +229,9 @@ class FastRegionStage2Solver(RegionStage2Solver):
         self._lib = lib
         self._zero = np.zeros((m, N))
         self._zero.flags.writeable = False
+        self._P = pr.region.P
+        self._GT = pr.region.G.T * pr.region.T  # Gᵀ diag(T)
+        self._two_T = 2.0 * pr.region.T
         self.native_failures = 0
         self.last_iterations = 0
 
@@ -251,8 +254,12 @@ class FastRegionStage2Solver(RegionStage2Solver):
         return self._data.copy()
 
     def _fill(self, J: np.ndarray, L2: np.ndarray) -> None:
-        Hs, PL2 = self._pr.sector_data(J, L2)
-        self._h_view[:] = -Hs.ravel()
+        # RegionStage2Problem.sector_data with GᵀT and 2T kept from construction (the same operations, same bits)
+        P = self._P
+        PL2 = P @ L2
+        C = -PL2 + self._GT
+        Hs = J.T @ P + P @ J + (C / self._two_T) @ C.T
+        self._h_view[:] = -(0.5 * (Hs + Hs.T)).ravel()
         np.matmul(self._Mmap, PL2.ravel(), out=self._g_view)
 
     def solve_native(self, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
@@ -260,6 +267,9 @@ class FastRegionStage2Solver(RegionStage2Solver):
         t0 = time.perf_counter()
         if not _valid(self._pr, J, L2):
             return RawStage2Solution("invalid_input", self._zero, math.nan, time.perf_counter() - t0, 0)
+        return self._solve_native(J, L2, t0)
+
+    def _solve_native(self, J: np.ndarray, L2: np.ndarray, t0: float) -> RawStage2Solution:
         self._fill(J, L2)
         self._x[:] = self._x0
         code = self._lib.solve(*self._ptrs)
@@ -275,7 +285,13 @@ class FastRegionStage2Solver(RegionStage2Solver):
 
     def solve(self, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
         """Solve (never raises); the answer is NOT verified: see RegionCompensationPolicy."""
-        sol = self.solve_native(J, L2)
+        return self._with_fallback(self.solve_native(J, L2), J, L2)
+
+    def solve_validated(self, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
+        """``solve`` for (J, L2) the caller has already checked with ``stage2_region._valid`` (the policy has)."""
+        return self._with_fallback(self._solve_native(J, L2, time.perf_counter()), J, L2)
+
+    def _with_fallback(self, sol: RawStage2Solution, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
         if sol.status in _SOLUTION_STATUSES or sol.status == "invalid_input":
             return sol
         if self.native_failures == 0:
@@ -283,7 +299,7 @@ class FastRegionStage2Solver(RegionStage2Solver):
                 f"fast region stage-2 solve ended {sol.status}; re-solved with Clarabel (further cases "
                 "are counted in native_failures)",
                 FastSolverFallbackWarning,
-                stacklevel=2,
+                stacklevel=3,
             )
         self.native_failures += 1
         ref = self._fallback.solve(J, L2)
