@@ -109,7 +109,7 @@ def test_region_verifier_is_the_function_bit_for_bit_and_agrees_with_the_slow_ch
     assert finite > 20
 
 
-def test_solve_validated_equals_solve_for_checked_inputs(setup):
+def test_solve_with_shared_terms_equals_solve_bit_for_bit(setup):
     cfg, plant, gains = setup
     try:
         native = load_region_native()
@@ -117,10 +117,20 @@ def test_solve_validated_equals_solve_for_checked_inputs(setup):
         pytest.skip(f"compiled region solver unavailable: {exc}")
     problem = region_stage2_problem(gains.region, gains.K, cfg.compensation.delta, cfg.compensation.rho)
     solver = FastRegionStage2Solver(problem, native=native)
+    verifier = RegionVerifier(problem)
     rng = np.random.default_rng(3)
     for x, u, _ in _random_states(rng, 30):
         L1, L2 = closed_loop_blocks(plant.A(x, u), plant.B(x, u))
         J = closed_loop_jacobian(L1, L2, gains.K)
-        a, b = solver.solve(J, L2), solver.solve_validated(J, L2)
+        PL2, Q = verifier.sector_terms(L2)
+        np.testing.assert_array_equal(solver.data_buffer(J, L2), _filled(solver, J, PL2, Q))
+        a, b = solver.solve(J, L2), solver.solve_with_terms(J, L2, PL2, Q)
         assert a.status == b.status and a.tau == b.tau
         np.testing.assert_array_equal(a.delta_k, b.delta_k)
+        # the verifier with the shared Q is the verifier computing it
+        assert verifier.rate(J, L2, b.delta_k, Q) == verifier.rate(J, L2, b.delta_k)
+
+
+def _filled(solver, J, PL2, Q):
+    solver._fill_terms(J, PL2, Q)
+    return solver._data.copy()

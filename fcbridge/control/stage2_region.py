@@ -276,8 +276,18 @@ class RegionVerifier:
         self._RT = problem.P_inv_root.T
         self._n = problem.n_dist
 
-    def rate(self, J: np.ndarray, L2: np.ndarray, delta_k: np.ndarray) -> float:
-        """J : (N, N), L2 : (N, m) at the current state, ΔK : (m, N); see region_verified_rate."""
+    def sector_terms(self, L2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(PL2, Q) with PL2 = P L2 : (N, m), Q = C(2T)⁻¹Cᵀ : (N, N), C = −PL2 + GᵀT: what a tick's solve and
+        verifications share (Hs = JᵀP + PJ + Q), computed once per tick with the operations of sector_data."""
+        PL2 = self.problem.region.P @ L2
+        C = -PL2 + self._GT
+        return PL2, (C / self._two_T) @ C.T
+
+    def rate(self, J: np.ndarray, L2: np.ndarray, delta_k: np.ndarray, Q: np.ndarray | None = None) -> float:
+        """J : (N, N), L2 : (N, m) at the current state, ΔK : (m, N); see region_verified_rate.
+
+        Q : (N, N) the sector term of ``sector_terms(L2)`` if the caller has it (the same bits as computing it).
+        """
         pr = self.problem
         reg = pr.region
         m, N = pr.n_inputs, pr.n_state
@@ -305,8 +315,9 @@ class RegionVerifier:
         # sector_decay_rate: −λ_max(R (JtᵀP + PJt + C(2T)⁻¹Cᵀ) Rᵀ), C = −P L2 + GᵀT
         P = reg.P
         Jt = J + L2 @ dk
-        C = -P @ L2 + self._GT
-        M = Jt.T @ P + P @ Jt + (C / self._two_T) @ C.T
+        if Q is None:
+            Q = self.sector_terms(L2)[1]
+        M = Jt.T @ P + P @ Jt + Q
         return certified_decay_rate_factored(0.5 * (M + M.T), pr.P_inv_root)
 
 
@@ -432,8 +443,10 @@ class RegionCompensationPolicy(VerifiedFallbackPolicy):
         super().__init__(tau_min, budget_s)
         self._solver, self._pr = solver, problem
         self._verifier = RegionVerifier(problem)
-        # step() has checked (J, L2) already: a backend that offers it is called without checking them again
-        self._solve = getattr(solver, "solve_validated", solver.solve)
+        # a backend for this very problem that takes the tick's shared sector terms (fast) is called without
+        # checking (J, L2) again (step() has) and without recomputing them
+        with_terms = getattr(solver, "solve_with_terms", None)
+        self._solve_terms = with_terms if getattr(solver, "problem", None) is problem else None
 
     @property
     def problem(self) -> RegionStage2Problem:
@@ -445,5 +458,11 @@ class RegionCompensationPolicy(VerifiedFallbackPolicy):
         zero = np.zeros((pr.n_inputs, pr.n_state))
         if not _valid(pr, J, L2):
             return Stage2Result("invalid_input", "zero_uncertified", zero, float("-inf"), math.nan, False, 0.0)
-        solve, verify = self._solve, self._verifier.rate
-        return self._decide(lambda: solve(J, L2), lambda dk: verify(J, L2, dk), zero)
+        verifier = self._verifier
+        PL2, Q = verifier.sector_terms(L2)
+        with_terms = self._solve_terms
+        if with_terms is not None:
+            solve = lambda: with_terms(J, L2, PL2, Q)  # noqa: E731
+        else:
+            solve = lambda: self._solver.solve(J, L2)  # noqa: E731
+        return self._decide(solve, lambda dk: verifier.rate(J, L2, dk, Q), zero)

@@ -258,7 +258,11 @@ class FastRegionStage2Solver(RegionStage2Solver):
         P = self._P
         PL2 = P @ L2
         C = -PL2 + self._GT
-        Hs = J.T @ P + P @ J + (C / self._two_T) @ C.T
+        self._fill_terms(J, PL2, (C / self._two_T) @ C.T)
+
+    def _fill_terms(self, J: np.ndarray, PL2: np.ndarray, Q: np.ndarray) -> None:
+        P = self._P
+        Hs = J.T @ P + P @ J + Q
         self._h_view[:] = -(0.5 * (Hs + Hs.T)).ravel()
         np.matmul(self._Mmap, PL2.ravel(), out=self._g_view)
 
@@ -271,6 +275,9 @@ class FastRegionStage2Solver(RegionStage2Solver):
 
     def _solve_native(self, J: np.ndarray, L2: np.ndarray, t0: float) -> RawStage2Solution:
         self._fill(J, L2)
+        return self._run_native(t0)
+
+    def _run_native(self, t0: float) -> RawStage2Solution:
         self._x[:] = self._x0
         code = self._lib.solve(*self._ptrs)
         status = _STATUS.get(code, "unknown")
@@ -287,9 +294,12 @@ class FastRegionStage2Solver(RegionStage2Solver):
         """Solve (never raises); the answer is NOT verified: see RegionCompensationPolicy."""
         return self._with_fallback(self.solve_native(J, L2), J, L2)
 
-    def solve_validated(self, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
-        """``solve`` for (J, L2) the caller has already checked with ``stage2_region._valid`` (the policy has)."""
-        return self._with_fallback(self._solve_native(J, L2, time.perf_counter()), J, L2)
+    def solve_with_terms(self, J: np.ndarray, L2: np.ndarray, PL2: np.ndarray, Q: np.ndarray) -> RawStage2Solution:
+        """``solve`` for (J, L2) already checked with ``stage2_region._valid``, given this tick's
+        ``RegionVerifier.sector_terms(L2)`` = (PL2, Q) of the same problem (the policy shares them)."""
+        t0 = time.perf_counter()
+        self._fill_terms(J, PL2, Q)
+        return self._with_fallback(self._run_native(t0), J, L2)
 
     def _with_fallback(self, sol: RawStage2Solution, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
         if sol.status in _SOLUTION_STATUSES or sol.status == "invalid_input":
