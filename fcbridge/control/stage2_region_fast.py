@@ -229,6 +229,9 @@ class FastRegionStage2Solver(RegionStage2Solver):
         self._lib = lib
         self._zero = np.zeros((m, N))
         self._zero.flags.writeable = False
+        self._P = pr.region.P
+        self._GT = pr.region.G.T * pr.region.T  # Gᵀ diag(T)
+        self._two_T = 2.0 * pr.region.T
         self.native_failures = 0
         self.last_iterations = 0
 
@@ -251,8 +254,16 @@ class FastRegionStage2Solver(RegionStage2Solver):
         return self._data.copy()
 
     def _fill(self, J: np.ndarray, L2: np.ndarray) -> None:
-        Hs, PL2 = self._pr.sector_data(J, L2)
-        self._h_view[:] = -Hs.ravel()
+        # RegionStage2Problem.sector_data with GᵀT and 2T kept from construction (the same operations, same bits)
+        P = self._P
+        PL2 = P @ L2
+        C = -PL2 + self._GT
+        self._fill_terms(J, PL2, (C / self._two_T) @ C.T)
+
+    def _fill_terms(self, J: np.ndarray, PL2: np.ndarray, Q: np.ndarray) -> None:
+        P = self._P
+        Hs = J.T @ P + P @ J + Q
+        self._h_view[:] = -(0.5 * (Hs + Hs.T)).ravel()
         np.matmul(self._Mmap, PL2.ravel(), out=self._g_view)
 
     def solve_native(self, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
@@ -260,7 +271,13 @@ class FastRegionStage2Solver(RegionStage2Solver):
         t0 = time.perf_counter()
         if not _valid(self._pr, J, L2):
             return RawStage2Solution("invalid_input", self._zero, math.nan, time.perf_counter() - t0, 0)
+        return self._solve_native(J, L2, t0)
+
+    def _solve_native(self, J: np.ndarray, L2: np.ndarray, t0: float) -> RawStage2Solution:
         self._fill(J, L2)
+        return self._run_native(t0)
+
+    def _run_native(self, t0: float) -> RawStage2Solution:
         self._x[:] = self._x0
         code = self._lib.solve(*self._ptrs)
         status = _STATUS.get(code, "unknown")
@@ -275,7 +292,16 @@ class FastRegionStage2Solver(RegionStage2Solver):
 
     def solve(self, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
         """Solve (never raises); the answer is NOT verified: see RegionCompensationPolicy."""
-        sol = self.solve_native(J, L2)
+        return self._with_fallback(self.solve_native(J, L2), J, L2)
+
+    def solve_with_terms(self, J: np.ndarray, L2: np.ndarray, PL2: np.ndarray, Q: np.ndarray) -> RawStage2Solution:
+        """``solve`` for (J, L2) already checked with ``stage2_region._valid``, given this tick's
+        ``RegionVerifier.sector_terms(L2)`` = (PL2, Q) of the same problem (the policy shares them)."""
+        t0 = time.perf_counter()
+        self._fill_terms(J, PL2, Q)
+        return self._with_fallback(self._run_native(t0), J, L2)
+
+    def _with_fallback(self, sol: RawStage2Solution, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
         if sol.status in _SOLUTION_STATUSES or sol.status == "invalid_input":
             return sol
         if self.native_failures == 0:
@@ -283,7 +309,7 @@ class FastRegionStage2Solver(RegionStage2Solver):
                 f"fast region stage-2 solve ended {sol.status}; re-solved with Clarabel (further cases "
                 "are counted in native_failures)",
                 FastSolverFallbackWarning,
-                stacklevel=2,
+                stacklevel=3,
             )
         self.native_failures += 1
         ref = self._fallback.solve(J, L2)
