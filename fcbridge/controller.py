@@ -386,25 +386,16 @@ def build_controller(
         return Controller(
             plant, gains, limits, ref, compensation="online", policy=policy, tau_min=c.tau_min, tau_min_fraction=frac
         )
-    if comp == "paper_fixed":
+    if comp in ("paper_fixed", "fixed"):
+        # a constant ΔK: the paper's printed one, or the configured one (e.g. a sweep's calibrated time-mean)
+        fixed = paper_delta_k(config.paper) if comp == "paper_fixed" else _configured_delta_k(config, plant)
         return Controller(
             plant,
             gains,
             limits,
             ref,
             compensation="fixed",
-            fixed_delta_k=paper_delta_k(config.paper),
-            tau_min=c.tau_min,
-            tau_min_fraction=frac,
-        )
-    if comp == "fixed":
-        return Controller(
-            plant,
-            gains,
-            limits,
-            ref,
-            compensation="fixed",
-            fixed_delta_k=_configured_delta_k(config, plant),
+            fixed_delta_k=fixed,
             tau_min=c.tau_min,
             tau_min_fraction=frac,
         )

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fcbridge.config import ConfigError, load_config
-from fcbridge.daemon.profiles import AutopilotSettings, TargetInputs, make_profile
+from fcbridge.daemon.profiles import TargetInputs, autopilot_settings, make_profile
 from fcbridge.units import GRAVITY_M_S2
 from sim import sweep
 from sim.closed_loop import VARIANTS, fly
@@ -114,18 +114,7 @@ def test_the_pitch_target_is_the_daemons_ardupilot_profile_target_tick_by_tick()
         None, ["actuation.mode=ardupilot", "autopilot.pitch_min_deg=-10", "autopilot.pitch_max_deg=15", *ap]
     )
     ac = build_aircraft("kinematic", cfg)
-    a = cfg.autopilot
-    profile = make_profile(
-        "ardupilot",
-        AutopilotSettings(
-            pitch_min_deg=a.pitch_min_deg,
-            pitch_max_deg=a.pitch_max_deg,
-            roll_max_deg=cfg.limits.roll_max_deg,
-            flight_path_gain=a.flight_path_gain,
-            incidence_time_constant_s=a.incidence_time_constant_s,
-            max_lead_deg=a.max_lead_deg,
-        ),
-    )
+    profile = make_profile("ardupilot", autopilot_settings(cfg))
     # what the daemon learns from the simulated ArduPlane's parameters (ROLL_LIMIT_DEG, PTCH_LIM_MIN/MAX_DEG)
     profile.set_limits(math.radians(cfg.limits.roll_max_deg), math.radians(-25.0), math.radians(20.0))
     s = ac.state()
