@@ -66,6 +66,23 @@ class Stage1Result:
     solve_time_s: float = 0.0
     notes: tuple[str, ...] = field(default_factory=tuple)
 
+    @classmethod
+    def failed(
+        cls,
+        mode: str,
+        method: str,
+        status: str,
+        *,
+        P: np.ndarray | None = None,
+        alpha: float | None = None,
+        solve_time_s: float = 0.0,
+        notes: tuple[str, ...] = (),
+    ) -> Stage1Result:
+        """A design that returned no K: nothing certified, no eigenvalues."""
+        return cls(
+            mode, method, status, None, P, alpha, None, False, None, None, solve_time_s=solve_time_s, notes=notes
+        )
+
 
 @dataclass(frozen=True, slots=True)
 class SoundDesignSettings:
@@ -128,7 +145,7 @@ def design_paper_evp1(L1: np.ndarray, L2: np.ndarray, eps_p: float = 1.0) -> Sta
     try:
         prob.solve(solver=_SOLVER)
     except cp.error.SolverError as exc:
-        return Stage1Result("paper", "EVP1", f"solver_error: {exc}", None, None, None, None, False, None, None)
+        return Stage1Result.failed("paper", "EVP1", f"solver_error: {exc}")
     notes: list[str] = []
     reason = zero_block_reason(L1, L2)
     if reason:
@@ -144,19 +161,8 @@ def design_paper_evp1(L1: np.ndarray, L2: np.ndarray, eps_p: float = 1.0) -> Sta
         notes.append(f"with λ ≤ −1e-6 added the solver failed: {exc}")
     elapsed = time.perf_counter() - t0
     if K_opt is None or lam_opt is None:
-        return Stage1Result(
-            "paper",
-            "EVP1",
-            status,
-            None,
-            eps_p * np.eye(N),
-            None,
-            None,
-            False,
-            None,
-            None,
-            solve_time_s=elapsed,
-            notes=tuple(notes),
+        return Stage1Result.failed(
+            "paper", "EVP1", status, P=eps_p * np.eye(N), solve_time_s=elapsed, notes=tuple(notes)
         )
     Kv = K_opt
     J = closed_loop_jacobian(L1, L2, Kv)
@@ -200,34 +206,11 @@ def design_paper_evp1_hinf(L1: np.ndarray, L2: np.ndarray, eps_p: float = 1.0) -
     try:
         prob.solve(solver=_SOLVER)
     except cp.error.SolverError as exc:
-        return Stage1Result(
-            "paper",
-            "EVP1_2",
-            f"solver_error: {exc}",
-            None,
-            eps_p * np.eye(N),
-            None,
-            None,
-            False,
-            None,
-            None,
-            notes=tuple(notes),
-        )
+        return Stage1Result.failed("paper", "EVP1_2", f"solver_error: {exc}", P=eps_p * np.eye(N), notes=tuple(notes))
     elapsed = time.perf_counter() - t0
     if K.value is None or lam.value is None:
-        return Stage1Result(
-            "paper",
-            "EVP1_2",
-            _status(prob),
-            None,
-            eps_p * np.eye(N),
-            None,
-            None,
-            False,
-            None,
-            None,
-            solve_time_s=elapsed,
-            notes=tuple(notes),
+        return Stage1Result.failed(
+            "paper", "EVP1_2", _status(prob), P=eps_p * np.eye(N), solve_time_s=elapsed, notes=tuple(notes)
         )
     Kv = np.array(K.value)
     J = closed_loop_jacobian(L1, L2, Kv)
@@ -378,17 +361,10 @@ def design_sound(L1: np.ndarray, L2: np.ndarray, settings: SoundDesignSettings |
     prob = _SoundProblem(L1, L2, s)
     status, X, Y, _ = prob.solve(0.0)
     if X is None:
-        return Stage1Result(
+        return Stage1Result.failed(
             "sound",
             "GEVP",
             f"infeasible_at_alpha_0 ({status})",
-            None,
-            None,
-            None,
-            None,
-            False,
-            None,
-            None,
             solve_time_s=time.perf_counter() - t0,
             notes=("no stabilising K within the gain and conditioning bounds",),
         )
@@ -415,17 +391,11 @@ def design_sound_hinf(
     t0 = time.perf_counter()
     status, X, Y, g = _SoundProblem(L1, L2, s, hinf=True).solve(alpha)
     if X is None:
-        return Stage1Result(
+        return Stage1Result.failed(
             "sound",
             "GEVP_HINF",
             f"infeasible ({status})",
-            None,
-            None,
-            alpha,
-            None,
-            False,
-            None,
-            None,
+            alpha=alpha,
             solve_time_s=time.perf_counter() - t0,
             notes=(f"no K with decay rate {alpha} and the H∞ block within the bounds",),
         )
