@@ -37,6 +37,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,6 +51,7 @@ __all__ = [
     "NativeStage2Library",
     "load_native",
     "make_fast_stage2_solver",
+    "resolve_failed_native",
     "MAX_N",
     "MAX_VARIABLES",
 ]
@@ -240,22 +242,29 @@ class FastStage2Solver:
 
     def solve(self, H: np.ndarray, G: np.ndarray) -> RawStage2Solution:
         """Solve stage 2 (never raises). The result is NOT verified: see CompensationPolicy."""
-        sol = self.solve_native(H, G)
-        if sol.status in _SOLUTION_STATUSES or sol.status == "invalid_input":
-            return sol
-        # rare (iteration budget, rounding trouble): Clarabel re-solves, the time of both counts
-        if self.native_failures == 0:
-            warnings.warn(
-                f"fast stage-2 solve ended {sol.status}; re-solved with Clarabel (further cases are "
-                "counted in native_failures, not reported)",
-                FastSolverFallbackWarning,
-                stacklevel=2,
-            )
-        self.native_failures += 1
-        ref = self._fallback.solve(H, G)
-        return RawStage2Solution(
-            ref.status, ref.delta_k, ref.tau, sol.solve_time_s + ref.solve_time_s, sol.iterations + ref.iterations
+        return resolve_failed_native(self, self.solve_native(H, G), lambda: self._fallback.solve(H, G), "fast")
+
+
+def resolve_failed_native(
+    solver: Any, sol: RawStage2Solution, resolve: Callable[[], RawStage2Solution], what: str, stacklevel: int = 3
+) -> RawStage2Solution:
+    """The compiled solver's answer, or Clarabel's where it ended without a solution (iteration budget,
+    rounding trouble: rare); the time and iterations of both count, solver.native_failures counts the cases
+    and only the first one warns."""
+    if sol.status in _SOLUTION_STATUSES or sol.status == "invalid_input":
+        return sol
+    if solver.native_failures == 0:
+        warnings.warn(
+            f"{what} stage-2 solve ended {sol.status}; re-solved with Clarabel (further cases are "
+            "counted in native_failures)",
+            FastSolverFallbackWarning,
+            stacklevel=stacklevel,
         )
+    solver.native_failures += 1
+    ref = resolve()
+    return RawStage2Solution(
+        ref.status, ref.delta_k, ref.tau, sol.solve_time_s + ref.solve_time_s, sol.iterations + ref.iterations
+    )
 
 
 @functools.cache

@@ -39,6 +39,7 @@ from fcbridge.control.stage2_clarabel import RawStage2Solution
 from fcbridge.control.stage2_fast import (
     FastSolverFallbackWarning,
     FastSolverUnavailable,
+    resolve_failed_native,
 )
 from fcbridge.control.stage2_region import (
     RegionStage2Problem,
@@ -302,20 +303,7 @@ class FastRegionStage2Solver(RegionStage2Solver):
         return self._with_fallback(self._run_native(t0), J, L2)
 
     def _with_fallback(self, sol: RawStage2Solution, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
-        if sol.status in _SOLUTION_STATUSES or sol.status == "invalid_input":
-            return sol
-        if self.native_failures == 0:
-            warnings.warn(
-                f"fast region stage-2 solve ended {sol.status}; re-solved with Clarabel (further cases "
-                "are counted in native_failures)",
-                FastSolverFallbackWarning,
-                stacklevel=3,
-            )
-        self.native_failures += 1
-        ref = self._fallback.solve(J, L2)
-        return RawStage2Solution(
-            ref.status, ref.delta_k, ref.tau, sol.solve_time_s + ref.solve_time_s, sol.iterations + ref.iterations
-        )
+        return resolve_failed_native(self, sol, lambda: self._fallback.solve(J, L2), "fast region", stacklevel=4)
 
 
 @functools.cache
