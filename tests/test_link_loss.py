@@ -141,7 +141,8 @@ def test_lossy_duplicating_reordering_link_keeps_control_finite_and_converging(m
     d = _daemon(relay.port, "--engage", "--tlog", str(tlog))
     procs.append(d)
     try:
-        wait_msg(gcs, "STATUSTEXT", timeout=20.0, src_comp=191, cond=lambda m: "engaged" in m.text)
+        # the daemon's own log, not its STATUSTEXT: that one message crosses the 5 %-loss relay once
+        d.wait_text("engaged, controller running", timeout=20.0)
         time.sleep(8.0)
     finally:
         d.stop(10.0)
