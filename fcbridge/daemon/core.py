@@ -108,7 +108,9 @@ class DaemonCore:
         self.options = options
         self.gcs = GcsParams(config, options, status=self._status, send=self._send)
         self.codec = MavCodec(options.system_id or 1, COMPONENT_ID, signing=options.signing, wall_clock=wall_clock)
-        self.record = recorder if recorder is not None else TickRecorder(None)
+        self._record = recorder if recorder is not None else TickRecorder(None)
+        # the last tick's record row, built by finish_tick() once its target is on the wire
+        self._pending_row: tuple | None = None
         self.estimator = FlightPathEstimator(self.plant, EstimatorConfig())
         ap = config.autopilot
         self._settings = autopilot_settings(config)
@@ -193,6 +195,20 @@ class DaemonCore:
     def lockstep(self) -> bool:
         """True when ticks follow telemetry sets (fcbridge's simulator), False on the daemon's clock."""
         return self._lockstep
+
+    @property
+    def record(self) -> TickRecorder:
+        """The per-tick record, the last tick's row included."""
+        self.finish_tick()
+        return self._record
+
+    def finish_tick(self) -> None:
+        """Book-keeping of the last control tick (its record row), kept off the path from telemetry to
+        target: a driver calls it after sending the target, so that in lockstep the vehicle is already
+        stepping while the row is built. Reading ``record`` or any later tick does it too."""
+        row, self._pending_row = self._pending_row, None
+        if row is not None:
+            self._record.append(record_row(*row))
 
     def take_outgoing(self) -> list[tuple[bytes, ...]]:
         """The datagrams queued since the last call, in order, each as its frames (send them joined)."""
@@ -541,7 +557,8 @@ class DaemonCore:
                 key="certificate",
             )
         self._send_target(boot_ms, tk.u, att, pos.flight_path_rad, dt)
-        self.record.append(record_row(t, est.state, tk, self.controller.reference, pos.course_rad, pos.flight_path_rad))
+        self.finish_tick()  # a row still pending (the driver did not call finish_tick) keeps its order
+        self._pending_row = (t, est.state, tk, self.controller.reference.copy(), pos.course_rad, pos.flight_path_rad)
         if self._now - self._last_report >= 1.0 / self.options.telemetry_report_hz:
             self._last_report = self._now
             for nm, val in (
@@ -689,7 +706,7 @@ class DaemonCore:
         if d <= 0:
             return False
         n = round(d / self.config.scenario.dt_s)
-        if self.record.count >= n:
+        if self._record.count + (self._pending_row is not None) >= n:
             return True
         if not self._lockstep:
             return self.engaged_at_s is not None and self._now - self.engaged_at_s >= d
@@ -698,6 +715,7 @@ class DaemonCore:
 
     def shutdown(self) -> None:
         """Queue the goodbye: the exit mode (real autopilots; never a disarm) and a STATUSTEXT."""
+        self.finish_tick()
         if self._exit_done:
             return
         self._exit_done = True

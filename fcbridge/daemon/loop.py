@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -117,26 +117,34 @@ class ControllerDaemon:
         return self.core.faults(getattr(tc, "oversized_dropped", 0) + getattr(tc, "foreign_dropped", 0))
 
     def record_arrays(self) -> dict[str, np.ndarray]:
-        return self.record.arrays()
+        return self.core.record.arrays()
 
     # -- I/O --------------------------------------------------------------------------------------------
-    def _flush(self) -> None:
-        for frames in self.core.take_outgoing():
+    def _flush(self, received: Sequence[bytes] = (), received_at: float | None = None) -> None:
+        """Send what the core queued, then log: ``received`` (stamped ``received_at``) before what was
+        sent, so the tlog keeps cause before effect while the target is already on its way."""
+        sent = self.core.take_outgoing()
+        for frames in sent:
             self.link.send(b"".join(frames))
-            if self.tlog:
+        if self.tlog:
+            for f in received:
+                self.tlog.write(f, received_at)
+            for frames in sent:
                 for frame in frames:
                     self.tlog.write(frame)
 
     def process_datagram(self, data: bytes, connection: int | None = None) -> None:
         """Decode one datagram (on a TCP or serial link: the next chunk of the byte stream, from
-        ``connection``) and act on every valid message in it; bad input is dropped and counted."""
+        ``connection``) and act on every valid message in it; bad input is dropped and counted.
+
+        Order matters in lockstep, where the vehicle waits for the target: decode and tick, send, and
+        only then the tlog and the tick's record row (the vehicle steps meanwhile)."""
+        received_at = self.tlog.now() if self.tlog else None
         frames = self.core.receive(
             data, self.clock(), stream=getattr(self.link, "is_stream", False), connection=connection
         )
-        if self.tlog:
-            for f in frames:
-                self.tlog.write(f)
-        self._flush()
+        self._flush(frames, received_at)
+        self.core.finish_tick()
 
     def run(self) -> int:
         """Returns 0 on a completed run or stop(), 3 when no vehicle was heard, 4 when the link was lost."""

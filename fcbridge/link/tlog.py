@@ -64,6 +64,10 @@ class TlogWriter:
     def closed(self) -> bool:
         return self._file is None
 
+    def now(self) -> float:
+        """The stamping clock's time (Unix s): to stamp a frame with when it arrived, written later."""
+        return self._clock()
+
     def write(self, frame: bytes | bytearray, timestamp_s: float | None = None) -> None:
         """Append one raw MAVLink frame, stamped ``timestamp_s`` (Unix s) or the clock's now."""
         if self._file is None:
