@@ -50,5 +50,49 @@ def test_quick_bench_emits_json_with_every_key(tmp_path: Path) -> None:
     assert isinstance(doc["stage1_s"], float)
     assert set(doc["lockstep"]) >= {"kinematic_rtf", "jsbsim_rtf"}  # a value, or null with a note
     assert isinstance(doc["lockstep"]["kinematic_rtf"], float)
+    # the replayed daemon core sends exactly the run's targets: a deterministic lockstep tick cost
+    replay = doc["lockstep"]["kinematic_daemon_replay"]
+    assert replay["targets_identical"] is True and replay["daemon_replay_targets"] > 100
+    assert replay["daemon_cpu_ms_per_tick"] > 0
     for rate in ("100", "200"):
         assert set(doc["realtime"][rate]) >= {"achieved_hz", "miss_fraction", "latency_p50_ms", "latency_p99_ms"}
+
+
+@pytest.mark.loopback
+@pytest.mark.xdist_group("cpu_bound_loopback")
+@pytest.mark.timeout(200)
+def test_the_daemon_replay_tells_a_different_controller_from_the_one_flown(tmp_path: Path) -> None:
+    # the identity check can fail: replaying a kinematic run with another gain set sends other targets
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import bench
+    finally:
+        sys.path.remove(str(ROOT / "tools"))
+    run = tmp_path / "run"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fcbridge.cli",
+            "--sim",
+            "kinematic",
+            "--out",
+            str(run),
+            "--duration",
+            "2",
+            "--companion-port",
+            "0",
+            "--gcs",
+            "none",
+            "--no-plot",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=150,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    same = bench.bench_daemon_replay(run, "kinematic", [], repeats=1)
+    assert same["targets_identical"] is True and same["daemon_replay_targets"] >= 200
+    other = bench.bench_daemon_replay(run, "kinematic", ["--set", "controller.compensation=off"], repeats=1)
+    assert other["targets_identical"] is False

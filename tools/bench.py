@@ -21,7 +21,9 @@ ratios are comparable on a noisy machine (this one varies about 2× between pass
 * tick: estimator update + Controller.tick (stage 2 + PID) + encoding of the SET_ATTITUDE_TARGET
   and NZ_TGT frames with fcbridge.link's MavCodec, replaying the same trajectory's measurements.
 * stage1_s: the sound stage-1 design (bisection) of the config.
-* lockstep: ``fcbridge --sim kinematic|jsbsim`` as a subprocess, real_time_factor from summary.json.
+* lockstep: ``fcbridge --sim kinematic|jsbsim`` as a subprocess, real_time_factor from summary.json; then
+  the run's received frames replayed into a fresh DaemonCore (``*_daemon_replay``): the daemon's own CPU
+  per tick, best of 5, and whether the replay sends byte-identical targets (a lockstep run is deterministic).
 * realtime.<rate>: the vehicle (``python -m sim.serve --realtime``) and the daemon
   (``fcbridge daemon --engage``) as subprocesses with a UDP relay between them in this process.
   Latency = target received from the daemon − last message of its telemetry set (ATTITUDE,
@@ -333,9 +335,14 @@ def _env() -> dict[str, str]:
 
 
 def bench_lockstep(
-    plant: str, duration_s: float | None, cfg_args: list[str], timeout_s: float
+    plant: str,
+    duration_s: float | None,
+    cfg_args: list[str],
+    timeout_s: float,
+    replay: dict[str, Any] | None = None,
 ) -> tuple[float | None, str]:
-    """real_time_factor of `fcbridge --sim PLANT` over UDP in lockstep, or (None, why)."""
+    """real_time_factor of `fcbridge --sim PLANT` over UDP in lockstep, or (None, why). With ``replay`` (a
+    dict), the run's daemon.tlog is also replayed into a fresh DaemonCore (bench_daemon_replay) into it."""
     with tempfile.TemporaryDirectory(prefix=f"bench-{plant}-") as d:
         cmd = _py() + [
             "-m",
@@ -362,7 +369,70 @@ def bench_lockstep(
             tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
             return None, f"fcbridge --sim {plant} failed (exit {proc.returncode}): {tail[0][:200]}"
         rtf = json.loads(summary.read_text()).get("real_time_factor")
+        if replay is not None:
+            replay.update(bench_daemon_replay(Path(d), plant, cfg_args))
         return (float(rtf) if rtf is not None else None), ""
+
+
+def bench_daemon_replay(run_dir: Path, plant: str, cfg_args: list[str], repeats: int = 5) -> dict[str, Any]:
+    """The daemon's CPU per lockstep tick, without the vehicle or the sockets: the run's received frames
+    (daemon.tlog) fed to a fresh DaemonCore on the recorded times, best of ``repeats``.
+
+    A lockstep run is deterministic, so the replayed core must send byte-identical targets to the
+    recorded ones (``targets_identical``); that makes this a noise-free measure of the daemon's own work
+    (decode, estimator, controller, encode) per tick, apart from the two processes' interplay.
+    """
+    from fcbridge.daemon import DaemonCore, DaemonOptions
+    from fcbridge.link.tlog import read_tlog
+    from fcbridge.orchestrate.sim_entry import default_scenario
+
+    reader = MavCodec(255, 190)
+    received: list[tuple[float, bytes]] = []
+    recorded: list[bytes] = []
+    for ts, frame in read_tlog((run_dir / "daemon.tlog").read_bytes()):
+        for m in reader.decode(frame):
+            if m.get_srcComponent() != COMPANION_COMPONENT_ID:
+                received.append((ts, frame))
+            elif m.get_msgId() == MSG_ID_SET_ATTITUDE_TARGET:
+                recorded.append(bytes(m.get_payload()))
+    if not received or not recorded:
+        return {"daemon_replay_note": "no frames in the run's tlog"}
+    # the run's own configuration: the plant's scenario unless --config was given, and the overrides
+    cfg_path = cfg_args[cfg_args.index("--config") + 1] if "--config" in cfg_args else default_scenario(plant)
+    sets = [cfg_args[i + 1] for i, a in enumerate(cfg_args) if a == "--set"]
+    config = load_config(str(cfg_path) if cfg_path else None, sets)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    options = DaemonOptions(
+        auto_engage=True,
+        duration_s=float(summary.get("duration_s") or config.scenario.duration_s),
+        enforce_solve_budget=False,
+        link_timeout_s=3.0,
+    )
+    t0 = received[0][0]
+    best, sent = math.inf, []
+    for _ in range(repeats):
+        core = DaemonCore(config, options, wall_clock=lambda: 1.7e9)
+        sent, cpu = [], 0.0
+        for ts, frame in received:
+            c0 = time.perf_counter()
+            core.receive(frame, ts - t0)
+            core.poll(ts - t0)
+            out = core.take_outgoing()
+            core.finish_tick()
+            cpu += time.perf_counter() - c0
+            for frames in out:
+                for f in frames:
+                    sent += [
+                        bytes(m.get_payload()) for m in reader.decode(f) if m.get_msgId() == MSG_ID_SET_ATTITUDE_TARGET
+                    ]
+        best = min(best, cpu)
+    # the recorded run may have sent one more (its last, after the duration) than the replay
+    identical = sent == recorded[: len(sent)] and 0 <= len(recorded) - len(sent) <= 1
+    return {
+        "daemon_cpu_ms_per_tick": 1e3 * best / len(sent) if sent else None,
+        "daemon_replay_targets": len(sent),
+        "targets_identical": identical,
+    }
 
 
 def _engaged_heartbeat(msg: MAVLinkMessage) -> bool:
@@ -653,6 +723,13 @@ def table(doc: dict[str, Any]) -> str:
     lines.append(
         "lockstep real-time factor: " + ", ".join(f"{k} {_fmt(v, '×')}" for k, v in ls.items() if k.endswith("rtf"))
     )
+    for plant in ("kinematic", "jsbsim"):
+        r = ls.get(f"{plant}_daemon_replay") or {}
+        if r.get("daemon_cpu_ms_per_tick") is not None:
+            lines.append(
+                f"  {plant} daemon replay: {r['daemon_cpu_ms_per_tick']:.3f} ms CPU per tick over "
+                f"{r['daemon_replay_targets']} ticks, targets identical to the run's: {r['targets_identical']}"
+            )
     for note in doc.get("notes", []):
         lines.append(f"  note: {note}")
     lines.append("")
@@ -712,7 +789,9 @@ def main(argv: list[str] | None = None) -> int:
     tick_fast = bench_tick(config, rec, "fast")
 
     lockstep: dict[str, Any] = {}
-    lockstep["kinematic_rtf"], why = bench_lockstep("kinematic", lock_s, cfg_args, 300)
+    replay_k: dict[str, Any] = {}
+    lockstep["kinematic_rtf"], why = bench_lockstep("kinematic", lock_s, cfg_args, 300, replay=replay_k)
+    lockstep["kinematic_daemon_replay"] = replay_k
     if why:
         notes.append(why)
     lockstep["kinematic_fast_rtf"], why = bench_lockstep(
@@ -720,7 +799,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     if why:
         notes.append(why)
-    lockstep["jsbsim_rtf"], why = bench_lockstep("jsbsim", lock_s, cfg_args, 300)
+    replay_j: dict[str, Any] = {}
+    lockstep["jsbsim_rtf"], why = bench_lockstep("jsbsim", lock_s, cfg_args, 300, replay=replay_j)
+    lockstep["jsbsim_daemon_replay"] = replay_j
     if why:
         notes.append(f"jsbsim: {why}")
 
