@@ -156,6 +156,43 @@ def _next_magic(buf: bytearray, start: int) -> int:
     return min(found) if found else len(buf)
 
 
+_MAGIC_V1 = mavlink.PROTOCOL_MARKER_V1
+_MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
+_IFLAGS_UNKNOWN = 0xFF & ~mavlink.MAVLINK_IFLAG_SIGNED
+# frame size = header + payload length (byte 1) + CRC, and the signature block if signed (MAVLink 2)
+_FRAME_OVERHEAD_V1 = mavlink.HEADER_LEN_V1 + 2
+_FRAME_OVERHEAD_V2 = mavlink.HEADER_LEN_V2 + 2
+
+
+def _frame_ends(buf: bytearray) -> list[int] | None:
+    """The end offset of each frame if ``buf`` is exactly a run of frames, else None.
+
+    Frame sizes follow ``parse_char``: 8 + len (MAVLink 1), 12 + len (+ 13 when the signed flag is
+    set) for MAVLink 2, whatever the other header bytes say. Reads only the first three bytes of
+    each frame; None for a byte that is not a magic, or a last frame cut short.
+    """
+    n = len(buf)
+    ends = []
+    i = 0
+    while i < n:
+        if n - i < 3:
+            return None
+        magic = buf[i]
+        if magic == _MAGIC_V2:
+            size = _FRAME_OVERHEAD_V2 + buf[i + 1]
+            if buf[i + 2] & mavlink.MAVLINK_IFLAG_SIGNED:
+                size += mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+        elif magic == _MAGIC_V1:
+            size = _FRAME_OVERHEAD_V1 + buf[i + 1]
+        else:
+            return None
+        i += size
+        if i > n:
+            return None
+        ends.append(i)
+    return ends
+
+
 def _bad_data_reason(text: str) -> DropReason:
     for prefix, reason in _BAD_DATA_REASONS:
         if text.startswith(prefix):
@@ -260,15 +297,65 @@ class MavCodec:
         m.have_prefix_error = False
 
     def decode(self, datagram: bytes | bytearray | memoryview) -> list[MAVLinkMessage]:
-        """All valid messages in one datagram, in order; bad input is dropped and counted."""
-        data = bytes(datagram)
+        """All valid messages in one datagram, in order; bad input is dropped and counted.
+
+        A datagram that is exactly a run of frames (each starting with a magic byte, the sizes in
+        their headers adding up to its length) takes ``_decode_frames``; anything else takes
+        ``_decode_parsed``, pymavlink's ``parse_char``. Both give the same messages and counters.
+        """
+        buf = bytearray(datagram)
         self._datagrams_in += 1
-        self._bytes_in += len(data)
+        self._bytes_in += len(buf)
         out: list[MAVLinkMessage] = []
+        ends = _frame_ends(buf)
+        if ends is None:
+            self._decode_parsed(buf, out)
+        else:
+            self._decode_frames(buf, ends, out)
+        return out
+
+    def _decode_frames(self, buf: bytearray, ends: list[int], out: list[MAVLinkMessage]) -> None:
+        """Decode a datagram already cut into frames: ``parse_char``'s per-frame rules without its
+        byte-by-byte buffer bookkeeping (a third of the cost of a telemetry datagram).
+
+        Per frame, as ``parse_char`` with robust parsing: a MAVLink 2 header with unknown
+        incompat_flags is dropped whole (bad_header); ``MAVLink.decode`` raising MAVError drops the
+        frame with the reason of its message; any other exception ends the datagram (decode_error).
+        pymavlink's receive statistics advance as ``parse_char`` would advance them.
+        """
+        mav = self._mav
+        mav.total_bytes_received += len(buf)
+        start = 0
+        try:
+            for end in ends:
+                frame = buf[start:end]
+                start = end
+                if frame[0] == _MAGIC_V2 and frame[2] & _IFLAGS_UNKNOWN:
+                    reason = DropReason.BAD_HEADER
+                else:
+                    try:
+                        m = mav.decode(frame)
+                    except mavlink.MAVError as exc:
+                        reason = _bad_data_reason(str(exc.message))
+                    else:
+                        mav.total_packets_received += 1
+                        self._accept(m, out)
+                        continue
+                # parse_char returns these as a BAD_DATA message: received, and a receive error
+                mav.total_packets_received += 1
+                mav.total_receive_errors += 1
+                self._dropped[reason.value] += 1
+        except Exception as exc:  # noqa: BLE001 - pymavlink raises assorted types on hostile input
+            # parse_char lets these through: our slow path drops the rest of the datagram
+            _log.debug("decode error: %s", exc)
+            self._dropped[DropReason.DECODE_ERROR.value] += 1
+
+    def _decode_parsed(self, data: bytes | bytearray, out: list[MAVLinkMessage]) -> None:
+        """Decode any datagram with pymavlink's ``parse_char`` (garbage, cut frames, false starts)."""
         # A datagram is self-contained: never let a partial frame swallow the next datagram.
         self._reset_parser()
         mav = self._mav
-        chunk: bytes = data
+        chunk: bytes | bytearray = data
         try:
             while True:
                 m = mav.parse_char(chunk)
@@ -283,7 +370,6 @@ class MavCodec:
             self._dropped[DropReason.DECODE_ERROR.value] += 1
         finally:
             self._reset_parser()
-        return out
 
     # -- byte streams (TCP, serial) ------------------------------------------------------------------
     def decode_stream(
