@@ -499,7 +499,7 @@ class MavCodec:
         for name, is_array in fields:
             v = getattr(m, name)
             if is_array:
-                if not all(math.isfinite(x) for x in v):
+                if not all(map(math.isfinite, v)):
                     return False
             elif not math.isfinite(v):
                 return False

@@ -30,7 +30,7 @@ def quaternion_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> 
 
 def euler_from_quaternion(q: Sequence[float]) -> tuple[float, float, float]:
     """(φ, θ, ψ) of a unit quaternion (w, x, y, z); θ is clipped to [−π/2, π/2] at the poles."""
-    w, x, y, z = (float(c) for c in q)
+    w, x, y, z = map(float, q)
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

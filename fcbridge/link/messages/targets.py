@@ -155,7 +155,7 @@ def attitude_target_from_wire(
     if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
         raise WireValueError(name, "type_mask", mask, "ignores the attitude, so there is no roll target")
     q = [float(c) for c in msg.q]
-    if not all(math.isfinite(c) for c in q):
+    if not all(map(math.isfinite, q)):
         raise WireValueError(name, "q", q, "non-finite")
     norm = math.sqrt(sum(c * c for c in q))
     if abs(norm - 1.0) > _QUAT_NORM_TOL:
