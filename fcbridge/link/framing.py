@@ -1,6 +1,6 @@
 """A bytes-in/bytes-out MAVLink 2 codec for one endpoint: framing, signing, drop counters and the non-finite policy."""
 
-# A little over 400 lines: datagram and byte-stream decoding share one drop-and-count policy and the
+# About 500 lines: datagram and byte-stream decoding share one drop-and-count policy and the
 # signing state, which must not drift apart in two modules.
 
 from __future__ import annotations
@@ -316,12 +316,15 @@ class MavCodec:
 
     def _decode_frames(self, buf: bytearray, ends: list[int], out: list[MAVLinkMessage]) -> None:
         """Decode a datagram already cut into frames: ``parse_char``'s per-frame rules without its
-        byte-by-byte buffer bookkeeping (a third of the cost of a telemetry datagram).
+        byte-by-byte buffer bookkeeping (a fifth of the cost of a three-frame telemetry datagram).
 
         Per frame, as ``parse_char`` with robust parsing: a MAVLink 2 header with unknown
         incompat_flags is dropped whole (bad_header); ``MAVLink.decode`` raising MAVError drops the
         frame with the reason of its message; any other exception ends the datagram (decode_error).
-        pymavlink's receive statistics advance as ``parse_char`` would advance them.
+        pymavlink's receive statistics advance as ``parse_char`` would advance them. A frame that
+        fails is handled here rather than by re-running the datagram through ``parse_char``: the
+        frames before it would be decoded twice, and ``MAVLink.decode`` moves the signing state
+        (stream timestamps, counts), so a signed frame would be refused the second time.
         """
         mav = self._mav
         mav.total_bytes_received += len(buf)
