@@ -320,7 +320,7 @@ class Controller:
                 self._region, Ka, closed_loop_jacobian(L1, L2, Ka), L2, xi, self.certificate_tau_min, self._factors
             )
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
-        if not np.all(np.isfinite(step.u)):
+        if not np.isfinite(step.u).all():
             return self._hold("non_finite_command", t0)
         self._u = step.u
         return ControlTick(

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fcbridge.control import stage1
-from fcbridge.control.certificate import certified_decay_rate, symmetric
+from fcbridge.control.certificate import certified_decay_rate, max_eigvalsh, symmetric
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
 from fcbridge.control.stage2 import CompensationPolicy, RawStage2Solution, make_stage2_solver, paper_evp2, verified_rate
 from fcbridge.plant import FixedWingKinematic
@@ -179,3 +179,20 @@ def test_solver_exception_and_overrun_fall_back_and_are_counted():
     )
     r = pol.step(J, L2)
     assert pol.overruns == 1 and r.source != "solver"
+
+
+def test_max_eigvalsh_is_numpys_eigvalsh_bit_for_bit():
+    # the per-tick λ_max skips eigvalsh's wrapper: the same kernel, so the same bits, on any size
+    rng = np.random.default_rng(7)
+    for k in (1, 2, 4, 6):
+        for _ in range(200):
+            a = rng.normal(size=(k, k)) * 10.0 ** rng.integers(-6, 6)
+            s = 0.5 * (a + a.T)
+            got = max_eigvalsh(s)
+            assert type(got) is float
+            assert got == float(np.linalg.eigvalsh(s)[-1])
+
+
+def test_max_eigvalsh_raises_like_eigvalsh_when_the_kernel_fails():
+    with pytest.warns(RuntimeWarning), pytest.raises(np.linalg.LinAlgError):
+        max_eigvalsh(np.full((4, 4), np.nan))

@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numpy.linalg import _umath_linalg
+
+# the LAPACK kernel np.linalg.eigvalsh calls for one real matrix (lower triangle), without its ≈ 4 µs of
+# argument checks and errstate: on success the kernel clears the FP flags, so the result is the same bits
+_EIGVALSH_LO = _umath_linalg.eigvalsh_lo
 
 __all__ = [
     "symmetric",
@@ -11,6 +18,7 @@ __all__ = [
     "is_positive_definite",
     "inverse_cholesky_factor",
     "certified_decay_rate_factored",
+    "max_eigvalsh",
 ]
 
 
@@ -60,9 +68,20 @@ def inverse_cholesky_factor(P: np.ndarray) -> np.ndarray | None:
     return np.linalg.solve(L, np.eye(L.shape[0]))
 
 
+def max_eigvalsh(S: np.ndarray) -> float:
+    """λ_max of a finite symmetric float64 S : (k, k), exactly np.linalg.eigvalsh(S)[-1] (the same kernel).
+
+    A kernel that does not converge returns NaN; np.linalg.eigvalsh then raises its LinAlgError as before.
+    """
+    lam = float(_EIGVALSH_LO(S, signature="d->d")[-1])
+    if math.isnan(lam):
+        return float(np.linalg.eigvalsh(S)[-1])
+    return lam
+
+
 def certified_decay_rate_factored(M: np.ndarray, Li: np.ndarray) -> float:
     """certified_decay_rate with the factor of P precomputed: τ = −λ_max(L⁻¹ M L⁻ᵀ)."""
-    if not np.all(np.isfinite(M)):
+    if not np.isfinite(M).all():
         return float("-inf")
     S = Li @ M @ Li.T
-    return float(-np.linalg.eigvalsh(0.5 * (S + S.T))[-1])
+    return -max_eigvalsh(0.5 * (S + S.T))

@@ -59,7 +59,7 @@ class PidStep:
     @property
     def saturated(self) -> bool:
         """True when any limit was active this tick (the velocity-form model did not hold)."""
-        return bool(np.any(self.rate_limited) or np.any(self.value_limited))
+        return bool(self.rate_limited.any() or self.value_limited.any())
 
 
 def pid_step(
@@ -86,7 +86,7 @@ def pid_step(
         u_dot_raw = K[:, :n] @ e_dot + K[:, n:] @ e
         if Kd is not None and e_ddot is not None:
             u_dot_raw = u_dot_raw + Kd @ e_ddot
-    if not (np.all(np.isfinite(u_dot_raw)) and np.all(np.isfinite(u))):
+    if not (np.isfinite(u_dot_raw).all() and np.isfinite(u).all()):
         raise ValueError("non-finite PID input")
     u_dot = np.clip(u_dot_raw, limits.rate_min, limits.rate_max)
     rate_limited = u_dot != u_dot_raw

@@ -117,7 +117,7 @@ def value_margins(region: SaturationRegion) -> np.ndarray:
 def lyapunov_value(xi: np.ndarray, P: np.ndarray) -> float:
     """V(ξ) = ξᵀ P ξ (inf for a non-finite ξ)."""
     xi = np.asarray(xi, dtype=float)
-    if not np.all(np.isfinite(xi)):
+    if not np.isfinite(xi).all():
         return math.inf
     with np.errstate(over="ignore", invalid="ignore"):  # a huge ξ gives inf: outside every region
         v = float(xi @ P @ xi)

@@ -263,7 +263,7 @@ class RegionVerifier:
     operation for operation (the same bits).
     """
 
-    __slots__ = ("problem", "_GT", "_two_T", "_sqrt_c", "_box", "_k_bound", "_RT", "_n")
+    __slots__ = ("problem", "_GT", "_two_T", "_sqrt_c", "_box", "_k_bound", "_RT", "_n", "_shape")
 
     def __init__(self, problem: RegionStage2Problem) -> None:
         reg = problem.region
@@ -275,6 +275,7 @@ class RegionVerifier:
         self._k_bound = reg.k_max * (1.0 + 1e-12)
         self._RT = problem.P_inv_root.T
         self._n = problem.n_dist
+        self._shape = (problem.n_inputs, problem.n_state)
 
     def sector_terms(self, L2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(PL2, Q) with PL2 = P L2 : (N, m), Q = C(2T)⁻¹Cᵀ : (N, N), C = −PL2 + GᵀT: what a tick's solve and
@@ -290,10 +291,10 @@ class RegionVerifier:
         """
         pr = self.problem
         reg = pr.region
-        m, N = pr.n_inputs, pr.n_state
+        m = self._shape[0]
         dk = np.asarray(delta_k, dtype=float)
         # one test for the box and finiteness: a NaN fails every comparison
-        if dk.shape != (m, N) or not float(np.abs(dk).max()) <= self._box:
+        if dk.shape != self._shape or not float(np.abs(dk).max()) <= self._box:
             return float("-inf")
         Kt = pr.K + dk
         KG = Kt - reg.G
