@@ -45,7 +45,7 @@ def closed_loop_blocks(A: np.ndarray, B: np.ndarray, Kd: np.ndarray | None = Non
         inv_a, inv_b = sol[:, :n], sol[:, n:]
     L1 = np.zeros((2 * n, 2 * n))
     L1[:n, :n] = inv_a
-    L1[n:, :n] = np.eye(n)
+    L1[n:, :n].flat[:: n + 1] = 1.0  # the identity block, without building np.eye(n) every tick
     L2 = np.zeros((2 * n, m))
     L2[:n, :] = -inv_b
     return L1, L2

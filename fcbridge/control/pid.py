@@ -9,6 +9,7 @@ the limit as soon as u̇ changes sign. The per-tick flags say which limit was ac
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,7 +79,7 @@ def pid_step(
     u̇ ← clip(u̇, u̇_min, u̇_max);  u ← clip(u + dt u̇, u_min, u_max).
     Raises ValueError on non-finite inputs (the caller decides the fallback).
     """
-    if not (dt_s > 0.0 and np.isfinite(dt_s)):
+    if not (dt_s > 0.0 and math.isfinite(dt_s)):
         raise ValueError(f"dt_s must be finite and > 0, got {dt_s}")
     n = K.shape[1] // 2
     # u̇ = Kp ė + Ki e  (K ẽ with ẽ = (ė, e))
@@ -88,10 +89,11 @@ def pid_step(
             u_dot_raw = u_dot_raw + Kd @ e_ddot
     if not (np.isfinite(u_dot_raw).all() and np.isfinite(u).all()):
         raise ValueError("non-finite PID input")
-    u_dot = np.clip(u_dot_raw, limits.rate_min, limits.rate_max)
+    # ndarray.clip is what np.clip calls, without its dispatch (both arrays are fresh results here)
+    u_dot = u_dot_raw.clip(limits.rate_min, limits.rate_max)
     rate_limited = u_dot != u_dot_raw
     u_free = u + dt_s * u_dot
-    u_new = np.clip(u_free, limits.u_min, limits.u_max)
+    u_new = u_free.clip(limits.u_min, limits.u_max)
     value_limited = u_new != u_free
     # the rate actually realised when the value clipped
     u_dot = (u_new - u) / dt_s
