@@ -194,6 +194,7 @@ class Controller:
         self._fixed = fixed_delta_k
         self._angle = np.array(angle_states, dtype=bool)
         self._not_angle = ~self._angle
+        self._angle_index = tuple(int(i) for i in np.flatnonzero(self._angle))
         self.set_gains(gains)
         self.reference = np.asarray(reference, dtype=float)
         self._u: np.ndarray | None = None
@@ -282,7 +283,9 @@ class Controller:
         u = self._u
         # e = x_r − x (course wrapped), ė = −ẋ for constant references
         e = self.reference - x
-        e = np.where(self._angle, wrap_angle(e), e)
+        for i in self._angle_index:
+            # one float at a time: wrap_angle's scalar path is its array path bit for bit, at a fraction of the cost
+            e[i] = wrap_angle(float(e[i]))
         e_dot = -x_dot
         L1, L2 = closed_loop_blocks(self.plant.A(x, u), self.plant.B(x, u))
         K = self.gains.K
