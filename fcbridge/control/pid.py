@@ -9,6 +9,7 @@ the limit as soon as u̇ changes sign. The per-tick flags say which limit was ac
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,7 +60,7 @@ class PidStep:
     @property
     def saturated(self) -> bool:
         """True when any limit was active this tick (the velocity-form model did not hold)."""
-        return bool(np.any(self.rate_limited) or np.any(self.value_limited))
+        return bool(self.rate_limited.any() or self.value_limited.any())
 
 
 def pid_step(
@@ -78,7 +79,7 @@ def pid_step(
     u̇ ← clip(u̇, u̇_min, u̇_max);  u ← clip(u + dt u̇, u_min, u_max).
     Raises ValueError on non-finite inputs (the caller decides the fallback).
     """
-    if not (dt_s > 0.0 and np.isfinite(dt_s)):
+    if not (dt_s > 0.0 and math.isfinite(dt_s)):
         raise ValueError(f"dt_s must be finite and > 0, got {dt_s}")
     n = K.shape[1] // 2
     # u̇ = Kp ė + Ki e  (K ẽ with ẽ = (ė, e))
@@ -86,12 +87,13 @@ def pid_step(
         u_dot_raw = K[:, :n] @ e_dot + K[:, n:] @ e
         if Kd is not None and e_ddot is not None:
             u_dot_raw = u_dot_raw + Kd @ e_ddot
-    if not (np.all(np.isfinite(u_dot_raw)) and np.all(np.isfinite(u))):
+    if not (np.isfinite(u_dot_raw).all() and np.isfinite(u).all()):
         raise ValueError("non-finite PID input")
-    u_dot = np.clip(u_dot_raw, limits.rate_min, limits.rate_max)
+    # ndarray.clip is what np.clip calls, without its dispatch (both arrays are fresh results here)
+    u_dot = u_dot_raw.clip(limits.rate_min, limits.rate_max)
     rate_limited = u_dot != u_dot_raw
     u_free = u + dt_s * u_dot
-    u_new = np.clip(u_free, limits.u_min, limits.u_max)
+    u_new = u_free.clip(limits.u_min, limits.u_max)
     value_limited = u_new != u_free
     # the rate actually realised when the value clipped
     u_dot = (u_new - u) / dt_s
