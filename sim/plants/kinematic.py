@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,19 @@ def rk4_step(f, x: np.ndarray, dt_s: float) -> np.ndarray:
     k3 = f(x + 0.5 * dt_s * k2)
     k4 = f(x + dt_s * k3)
     return x + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def _rk4_step_floats(
+    f: Callable[[tuple[float, ...]], tuple[float, ...]], x: tuple[float, ...], dt_s: float
+) -> tuple[float, ...]:
+    """rk4_step on a tuple of floats: the same operations, element by element, in the same order."""
+    h = 0.5 * dt_s
+    k1 = f(x)
+    k2 = f(tuple(xi + h * ki for xi, ki in zip(x, k1)))
+    k3 = f(tuple(xi + h * ki for xi, ki in zip(x, k2)))
+    k4 = f(tuple(xi + dt_s * ki for xi, ki in zip(x, k3)))
+    w = dt_s / 6.0
+    return tuple(xi + w * (a + 2.0 * b + 2.0 * c + e) for xi, a, b, c, e in zip(x, k1, k2, k3, k4))
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,10 +78,12 @@ class KinematicAircraft:
         c = self._config
         self._rng = self._rng_given if self._rng_given is not None else np.random.default_rng(c.seed)
         self._t = 0.0
-        self._x = np.array([c.course0_rad, c.flight_path0_rad], dtype=float)
-        self._u = np.array([c.roll0_rad, c.load_factor0], dtype=float)
-        self._pos = np.array([0.0, 0.0, -c.altitude0_m])
-        self._rates = np.zeros(3)
+        # the state as Python floats (the float64 values an array would hold): scalar arithmetic on a
+        # five-state RK4 is the same IEEE operations as numpy's, without an array per operation
+        self._x = (float(c.course0_rad), float(c.flight_path0_rad))
+        self._u = (float(c.roll0_rad), float(c.load_factor0))
+        self._pos = (0.0, 0.0, float(-c.altitude0_m))
+        self._rates = (0.0, 0.0, 0.0)
         self._last_disturbance = np.zeros(2)
         self._state = self._make_state()
         return self._state
@@ -80,30 +96,43 @@ class KinematicAircraft:
         return self._last_disturbance.copy()
 
     def step(self, command: AttitudeCommand, dt_s: float) -> AircraftState:
-        """Advance by dt_s with the command held; returns the new state."""
+        """Advance by dt_s with the command held; returns the new state.
+
+        s = (χ, γ, north, east, down) takes one rk4_step of ṡ = (f(x, u) + d, V (cos γ cos χ, cos γ sin χ, −sin γ)),
+        computed on floats with the operations of rk4_step and FixedWingKinematic.f in their order (the same
+        doubles as the array form, which tests/test_kinematic_plant.py checks). u and d are held over the step,
+        so f's u-only terms k tan φ and n_z cos φ are computed once, not in each of the five evaluations.
+        """
         if not (dt_s > 0.0 and math.isfinite(dt_s)):
             raise ValueError(f"dt_s must be finite and > 0, got {dt_s}")
-        u_new = np.array([command.roll_rad, command.load_factor], dtype=float)
-        if not np.all(np.isfinite(u_new)):
+        phi, nz = float(command.roll_rad), float(command.load_factor)
+        if not (math.isfinite(phi) and math.isfinite(nz)):
             raise ValueError("non-finite attitude command")
         half = 0.5 * self._config.disturbance_level
         d = self._rng.uniform(-half, half, size=2) if half > 0.0 else np.zeros(2)
+        d_chi, d_gamma = d.tolist()
         V = self._config.airspeed_m_s
         model = self._model
+        # f(x, u) = [k tan φ, k (n_z cos φ − cos γ)], with numpy's tan and cos as FixedWingKinematic.f has them
+        k = model.gravity_m_s2 / model.airspeed_m_s
+        chi_dot = float(k * np.tan(phi)) + d_chi  # independent of the state: the same in every stage
+        nz_cos_phi = float(nz * np.cos(phi))
 
-        def dyn(s: np.ndarray) -> np.ndarray:
+        def gamma_dot(gamma: float) -> float:
+            return float(k * (nz_cos_phi - np.cos(gamma))) + d_gamma
+
+        def dyn(s: tuple[float, ...]) -> tuple[float, ...]:
             # s = (χ, γ, north, east, down)
-            xdot = model.f(s[:2], u_new) + d
-            cg = math.cos(s[1])
-            return np.array([xdot[0], xdot[1], V * cg * math.cos(s[0]), V * cg * math.sin(s[0]), -V * math.sin(s[1])])
+            chi, gamma = s[0], s[1]
+            v_cg = V * math.cos(gamma)
+            return (chi_dot, gamma_dot(gamma), v_cg * math.cos(chi), v_cg * math.sin(chi), -V * math.sin(gamma))
 
-        s = rk4_step(dyn, np.concatenate([self._x, self._pos]), dt_s)
-        xdot_end = model.f(s[:2], u_new) + d
-        roll_rate = (u_new[0] - self._u[0]) / dt_s
-        self._rates = np.array([roll_rate, xdot_end[1], xdot_end[0]])
+        s = _rk4_step_floats(dyn, self._x + self._pos, dt_s)
+        roll_rate = (phi - self._u[0]) / dt_s
+        self._rates = (roll_rate, gamma_dot(s[1]), chi_dot)
         self._x = s[:2]
         self._pos = s[2:]
-        self._u = u_new
+        self._u = (phi, nz)
         self._t += dt_s
         self._last_disturbance = d
         self._state = self._make_state()
@@ -111,26 +140,26 @@ class KinematicAircraft:
 
     def _make_state(self) -> AircraftState:
         V = self._config.airspeed_m_s
-        chi, gamma = float(self._x[0]), float(self._x[1])
+        chi, gamma = self._x
         cg = math.cos(gamma)
         vn, ve, vd = V * cg * math.cos(chi), V * cg * math.sin(chi), -V * math.sin(gamma)
         wrapped = wrap_angle(chi)
         return AircraftState(
             time_s=self._t,
-            roll_rad=float(self._u[0]),
+            roll_rad=self._u[0],
             pitch_rad=gamma,
             yaw_rad=wrapped,
-            roll_rate_rad_s=float(self._rates[0]),
-            pitch_rate_rad_s=float(self._rates[1]),
-            yaw_rate_rad_s=float(self._rates[2]),
-            north_m=float(self._pos[0]),
-            east_m=float(self._pos[1]),
-            down_m=float(self._pos[2]),
+            roll_rate_rad_s=self._rates[0],
+            pitch_rate_rad_s=self._rates[1],
+            yaw_rate_rad_s=self._rates[2],
+            north_m=self._pos[0],
+            east_m=self._pos[1],
+            down_m=self._pos[2],
             v_north_m_s=vn,
             v_east_m_s=ve,
             v_down_m_s=vd,
             airspeed_m_s=V,
-            load_factor=float(self._u[1]),
+            load_factor=self._u[1],
             course_rad=wrapped,
             flight_path_rad=gamma,
         )
