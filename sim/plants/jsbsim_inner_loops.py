@@ -25,7 +25,11 @@ __all__ = [
 
 def all_finite(*values: Any) -> bool:
     """True when every value is a real number (numpy scalars included) and finite."""
-    return all(is_number(v) and math.isfinite(float(v)) for v in values)
+    for v in values:
+        # a float (every JSBSim reading, twice per physics step) needs no type checks
+        if not (math.isfinite(v) if type(v) is float else is_number(v) and math.isfinite(float(v))):
+            return False
+    return True
 
 
 @dataclass(frozen=True, slots=True)

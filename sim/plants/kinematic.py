@@ -25,17 +25,22 @@ def rk4_step(f, x: np.ndarray, dt_s: float) -> np.ndarray:
     return x + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def _rk4_step_floats(
-    f: Callable[[tuple[float, ...]], tuple[float, ...]], x: tuple[float, ...], dt_s: float
+def _rk4_step_course_path(
+    rates: Callable[[float, float], tuple[float, ...]], s: tuple[float, ...], dt_s: float
 ) -> tuple[float, ...]:
-    """rk4_step on a tuple of floats: the same operations, element by element, in the same order."""
+    """rk4_step of s = (χ, γ, north, east, down) on floats, where ṡ = rates(χ, γ) depends on χ and γ only.
+
+    The same operations as rk4_step, element by element and in the same order; the stage values of the
+    position, which no rate depends on, are not formed.
+    """
     h = 0.5 * dt_s
-    k1 = f(x)
-    k2 = f(tuple(xi + h * ki for xi, ki in zip(x, k1)))
-    k3 = f(tuple(xi + h * ki for xi, ki in zip(x, k2)))
-    k4 = f(tuple(xi + dt_s * ki for xi, ki in zip(x, k3)))
+    chi, gamma = s[0], s[1]
+    k1 = rates(chi, gamma)
+    k2 = rates(chi + h * k1[0], gamma + h * k1[1])
+    k3 = rates(chi + h * k2[0], gamma + h * k2[1])
+    k4 = rates(chi + dt_s * k3[0], gamma + dt_s * k3[1])
     w = dt_s / 6.0
-    return tuple(xi + w * (a + 2.0 * b + 2.0 * c + e) for xi, a, b, c, e in zip(x, k1, k2, k3, k4))
+    return tuple([si + w * (a + 2.0 * b + 2.0 * c + d) for si, a, b, c, d in zip(s, k1, k2, k3, k4)])
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,13 +126,12 @@ class KinematicAircraft:
         def gamma_dot(gamma: float) -> float:
             return float(k * (nz_cos_phi - np.cos(gamma))) + d_gamma
 
-        def dyn(s: tuple[float, ...]) -> tuple[float, ...]:
-            # s = (χ, γ, north, east, down)
-            chi, gamma = s[0], s[1]
+        def rates(chi: float, gamma: float) -> tuple[float, ...]:
+            # ṡ for s = (χ, γ, north, east, down)
             v_cg = V * math.cos(gamma)
             return (chi_dot, gamma_dot(gamma), v_cg * math.cos(chi), v_cg * math.sin(chi), -V * math.sin(gamma))
 
-        s = _rk4_step_floats(dyn, self._x + self._pos, dt_s)
+        s = _rk4_step_course_path(rates, self._x + self._pos, dt_s)
         roll_rate = (phi - self._u[0]) / dt_s
         self._rates = (roll_rate, gamma_dot(s[1]), chi_dot)
         self._x = s[:2]

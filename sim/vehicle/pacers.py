@@ -38,21 +38,26 @@ class _Sender:
         self._endpoints = endpoints
 
     def __call__(self, out: Sequence[Outgoing]) -> None:
-        pending: dict[Link, list[bytes]] = {}
+        pending: dict[Link, list[bytes]] = {}  # per link, in the order links first appear
         size: dict[Link, int] = {}
         for o in out:
-            if size.get(o.link, 0) + len(o.frame) > _DATAGRAM_BYTES:
-                self._flush(o.link, pending, size)
-            pending.setdefault(o.link, []).append(o.frame)
-            size[o.link] = size.get(o.link, 0) + len(o.frame)
-        for link in list(pending):
-            self._flush(link, pending, size)
+            link, frame = o.link, o.frame
+            frames = pending.get(link)
+            if frames is None:
+                pending[link], size[link] = [frame], len(frame)
+            elif size[link] + len(frame) > _DATAGRAM_BYTES:
+                self._send(link, frames)
+                pending[link], size[link] = [frame], len(frame)
+            else:
+                frames.append(frame)
+                size[link] += len(frame)
+        for link, frames in pending.items():
+            self._send(link, frames)
 
-    def _flush(self, link: Link, pending: dict[Link, list[bytes]], size: dict[Link, int]) -> None:
+    def _send(self, link: Link, frames: list[bytes]) -> None:
         ep = self._endpoints.get(link)
-        if ep is not None and pending.get(link):
-            ep.send(b"".join(pending[link]))
-        pending[link], size[link] = [], 0
+        if ep is not None:
+            ep.send(b"".join(frames))
 
 
 @dataclass(slots=True)

@@ -187,6 +187,8 @@ class Telemetry:
         self._cfg = config
         self._personality = get_personality(config.autopilot)
         self._unix = wall_clock_unix
+        # the radius of the home's parallel, R cos(lat₀): east metres to longitude, computed once
+        self._parallel_radius_m = _EARTH_RADIUS_M * math.cos(math.radians(config.home_latitude_deg))
         self._rng = np.random.default_rng(config.noise.seed)
         self._sample = measure(state, config.noise, self._rng)
         self.parked = False
@@ -212,10 +214,7 @@ class Telemetry:
 
     def position(self, ms: int) -> MAVLinkMessage:
         m, c = self.sample, self._cfg
-        lat = c.home_latitude_deg + math.degrees(m.north_m / _EARTH_RADIUS_M)
-        lon = c.home_longitude_deg + math.degrees(
-            m.east_m / (_EARTH_RADIUS_M * math.cos(math.radians(c.home_latitude_deg)))
-        )
+        lat, lon = self._lat_lon(m)
         return global_position_to_wire(
             PositionTelemetry(
                 ms,
@@ -443,7 +442,5 @@ class Telemetry:
     def _lat_lon(self, m: Measured) -> tuple[float, float]:
         c = self._cfg
         lat = c.home_latitude_deg + math.degrees(m.north_m / _EARTH_RADIUS_M)
-        lon = c.home_longitude_deg + math.degrees(
-            m.east_m / (_EARTH_RADIUS_M * math.cos(math.radians(c.home_latitude_deg)))
-        )
+        lon = c.home_longitude_deg + math.degrees(m.east_m / self._parallel_radius_m)
         return lat, lon
