@@ -126,6 +126,7 @@ class JsbsimAircraft:
         self._log_bridge = _LogBridge()
         self._install_log_bridge()
         self._fdm = self._new_executive(root)
+        self._surface_nodes = self._command_nodes(self._fdm)
         self._flown = False  # stepped since the executive was built (a reset with turbulence then rebuilds it)
         self._warned_non_finite = False
         self.reset()
@@ -141,6 +142,17 @@ class JsbsimAircraft:
         fdm.disable_output()
         fdm.set_dt(1.0 / self._config.rate_hz)
         return fdm
+
+    @staticmethod
+    def _command_nodes(fdm: Any) -> tuple[Any, ...]:
+        """The property nodes of the four surface commands the inner loops write twice per JSBSim step.
+
+        Setting a node is what ``fdm[name] = value`` does after looking the name up in the property tree,
+        which costs ten times the write itself.
+        """
+        pm = fdm.get_property_manager()
+        props = (Props.AILERON_CMD, Props.ELEVATOR_CMD, Props.RUDDER_CMD, Props.THROTTLE_CMD)
+        return tuple(pm.get_node(p.name) for p in props)
 
     def _install_log_bridge(self) -> None:
         # JSBSim's logger is per thread (its default prints to stdout, where the vehicle says READY)
@@ -393,6 +405,7 @@ class JsbsimAircraft:
         self._install_log_bridge()
         if self._flown and self._config.turbulence != "none":
             self._fdm = self._new_executive(jsbsim.get_default_root_dir())
+            self._surface_nodes = self._command_nodes(self._fdm)
             self._flown = False
         self._trim = self._initialise()
         t = self._trim
@@ -446,7 +459,7 @@ class JsbsimAircraft:
         self._hold = AttitudeCommand(roll_c, nz_c, v_c)
         h = 1.0 / c.rate_hz
         gains = c.gains
-        fdm = self._fdm
+        fdm, nodes = self._fdm, self._surface_nodes
         for _ in range(n):
             # the nine readings as one flat tuple: checked once, then the measurement (no astuple deep copy)
             values = (
@@ -463,10 +476,11 @@ class JsbsimAircraft:
             if all_finite(*values):
                 m = LoopMeasurement(*values)
                 surfaces, self._integrators = inner_loops(gains, self._integrators, self._hold, m, h)
-                fdm[Props.AILERON_CMD.name] = surfaces.aileron
-                fdm[Props.ELEVATOR_CMD.name] = surfaces.elevator
-                fdm[Props.RUDDER_CMD.name] = surfaces.rudder
-                fdm[Props.THROTTLE_CMD.name] = surfaces.throttle
+                aileron, elevator, rudder, throttle = nodes
+                aileron.set_double_value(surfaces.aileron)
+                elevator.set_double_value(surfaces.elevator)
+                rudder.set_double_value(surfaces.rudder)
+                throttle.set_double_value(surfaces.throttle)
             elif not self._warned_non_finite:
                 # JSBSim diverged (never seen in the envelope); hold the surfaces rather than feed NaN back
                 self._warned_non_finite = True
