@@ -154,15 +154,13 @@ def attitude_target_from_wire(
     mask = int(msg.type_mask)
     if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
         raise WireValueError(name, "type_mask", mask, "ignores the attitude, so there is no roll target")
-    q = list(map(float, msg.q))
-    if not all(map(math.isfinite, q)):
+    q = [float(c) for c in msg.q]
+    if not all(math.isfinite(c) for c in q):
         raise WireValueError(name, "q", q, "non-finite")
-    q0, q1, q2, q3 = q
-    # the terms in sum()'s order (0 + q0² + q1² + ...): the same rounding without its generator
-    norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    norm = math.sqrt(sum(c * c for c in q))
     if abs(norm - 1.0) > _QUAT_NORM_TOL:
         raise WireValueError(name, "q", q, "not a unit quaternion")
-    roll, pitch, yaw = euler_from_quaternion((q0 / norm, q1 / norm, q2 / norm, q3 / norm))
+    roll, pitch, yaw = euler_from_quaternion([c / norm for c in q])
     load_factor: float | None = None
     rate: float | None = None
     if not mask & mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE:
