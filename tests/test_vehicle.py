@@ -307,6 +307,30 @@ def test_core_lockstep_ignores_targets_for_other_times():
     assert h.core.lockstep_ready
 
 
+def test_core_writes_its_frame_sink_after_the_lockstep_set_in_send_and_receive_order():
+    h = Harness(lockstep=True, gcs_url=None)
+    sunk: list[bytes] = []
+    h.core = VehicleCore(h.config, h.aircraft, wall_clock_unix=lambda: 1_700_000_000.0, frame_sink=sunk.append)
+    h.engage()
+    h.service()
+    before = len(sunk)
+    h.core.set_lockstep_active(True)
+    out = h.core.begin_lockstep_step(500, wall_s=h.wall_s)
+    assert len(sunk) == before  # nothing written before the set is sent
+    incoming = [
+        h.daemon.encode(named_value_float_to_wire(NamedValueFloat(500, "NZ_TGT", 1.1))),
+        h.daemon.encode(h.target(500, 0.1, 1.1, gamma=0.0)),
+    ]
+    h.core.receive(Link.COMPANION, b"".join(incoming), boot_s=0.5, wall_s=h.wall_s)
+    assert h.core.lockstep_ready and len(sunk) == before
+    # targets are inverted with the γ of the position just sent (decoded when first needed)
+    gpi = [m for lk, m in h.decode(out) if m.get_type() == "GLOBAL_POSITION_INT"][0]
+    assert h.core.reported_flight_path_rad == global_position_from_wire(gpi).flight_path_rad
+    h.core.step_physics(0.01, boot_s=0.5, wall_s=h.wall_s)
+    stream = h.core.service(boot_s=0.51, wall_s=h.wall_s)
+    assert sunk[before:] == [o.frame for o in out] + incoming + [o.frame for o in stream]
+
+
 def test_core_companion_link_loss_and_regain():
     h = Harness(companion_timeout_s=1.0)
     h.send(Link.COMPANION, h.daemon.mav.heartbeat_encode(18, 8, 0, 0, 4))

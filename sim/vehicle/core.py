@@ -402,12 +402,24 @@ class VehicleCore:
     # ---------------------------------------------------------------- public driver interface
 
     def service(self, *, boot_s: float, wall_s: float) -> list[Outgoing]:
-        """Periodic work: target timeouts, companion link loss, due stream messages."""
+        """Periodic work: target timeouts, companion link loss, due stream messages; then the bookkeeping
+        the frames already sent left for later (the tlog writes, the reported γ): see ``flush_log``."""
         self._set_clock(boot_s, wall_s)
         self._check_target_timeouts()
         self._check_companion()
         self._run_streams()
+        self.flush_log()
         return self._outbox.take()
+
+    def flush_log(self) -> None:
+        """Write every frame sent and received so far to the frame sink (the tlog), in order.
+
+        The other methods leave that to this one (``service`` and ``shutdown`` call it) so that a driver
+        sends first: in lockstep the daemon waits for the telemetry set. It also decodes the γ last reported
+        to the companion, which the next target needs.
+        """
+        self._telemetry.settle_reported()
+        self._outbox.flush_log()
 
     def step_physics(self, dt_s: float, *, boot_s: float, wall_s: float) -> list[Outgoing]:
         """Advance the aircraft by dt_s holding the command valid at boot_s (the step's start)."""
@@ -450,6 +462,7 @@ class VehicleCore:
     def shutdown(self, reason: str) -> list[Outgoing]:
         """Last words on both links: the ground station and the daemon learn the vehicle is going away."""
         self._outbox.statustext(_MSG.MAV_SEVERITY_WARNING, f"Vehicle stopping: {reason}"[:50])
+        self.flush_log()
         return self._outbox.take()
 
     def lockstep_timeout(self, *, boot_s: float, wall_s: float) -> list[Outgoing]:
@@ -477,11 +490,12 @@ class VehicleCore:
         """Decode one datagram (or, with ``stream``, the next chunk of a byte stream) from ``link``, route and
         handle its messages; ``connection`` numbers the stream's connection so a reconnect drops a partial frame."""
         self._set_clock(boot_s, wall_s)
-        sink = self._outbox.frame_sink
+        outbox = self._outbox
+        to_sink = outbox.frame_sink is not None
         codec = self._codecs[link]
         for msg in codec.decode_stream(datagram, connection=connection) if stream else codec.decode(datagram):
-            if sink is not None:
-                sink(bytes(msg.get_msgbuf()))
+            if to_sink:
+                outbox.log(bytes(msg.get_msgbuf()))
             if link is Link.COMPANION:
                 self._heard_companion()
             if self._router.route(link, msg):

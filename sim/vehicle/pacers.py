@@ -112,12 +112,14 @@ class LockstepPacer:
             clk.suspended = False
 
     def tick(self, wall: float) -> float | str:
-        """Send the set, step on its target, or time out; returns _STEPPED, _DURATION or the wall deadline."""
+        """Send the set, step on its target (and send the next set), or time out.
+
+        Returns _STEPPED (stepped, and the driver decides what follows), _DURATION or the wall deadline.
+        """
         core, clk, cfg = self._core, self._clk, self._cfg
         clk.boot_s = self._boot_ms / 1000.0
         if core.awaiting_time_boot_ms is None:
-            self._send(core.begin_lockstep_step(self._boot_ms, wall_s=wall))
-            self._wait_start = wall
+            self._begin(wall)
         elif core.lockstep_ready:
             dt = 1.0 / cfg.physics_rate_hz
             for k in range(cfg.physics_substeps):
@@ -125,7 +127,13 @@ class LockstepPacer:
             self._boot_ms += cfg.control_period_ms
             core.finish_lockstep_step(self._boot_ms)
             clk.boot_s = self._boot_ms / 1000.0
-            return _DURATION if self._done() else _STEPPED
+            if self._done():
+                return _DURATION
+            if not core.engaged:
+                return _STEPPED  # the driver pauses lockstep (follow)
+            # still engaged: the next set goes out now, without a turn of the driver's loop in between,
+            # since the daemon is waiting for it
+            self._begin(wall)
         elif wall - self._wait_start > cfg.lockstep_timeout_s:
             self._send(core.lockstep_timeout(boot_s=clk.boot_s, wall_s=wall))
             self.on, clk.suspended = False, True
@@ -133,6 +141,10 @@ class LockstepPacer:
             clk.next_phys = wall
             return math.inf
         return self._wait_start + cfg.lockstep_timeout_s
+
+    def _begin(self, wall: float) -> None:
+        self._send(self._core.begin_lockstep_step(self._boot_ms, wall_s=wall))
+        self._wait_start = wall
 
 
 class RealtimePacer:
@@ -302,6 +314,7 @@ def run_vehicle(
     restore = _install_stop_signals(stop_event, reason)
     tlog = TlogWriter(config.tlog_path, clock=wall_clock_unix) if config.tlog_path else None
     endpoints: dict[Link, Transport] = {}
+    core: VehicleCore | None = None
     try:
         ports = _open_endpoints(config, clock, endpoints)
         core = VehicleCore(config, aircraft, wall_clock_unix=wall_clock_unix, frame_sink=tlog.write if tlog else None)
@@ -320,6 +333,8 @@ def run_vehicle(
         for ep in endpoints.values():
             ep.close()
         if tlog is not None:
+            if core is not None:
+                core.flush_log()  # frames still queued when the run ended on an error
             tlog.close()
         for sig, old in restore:
             signal.signal(sig, old)

@@ -32,6 +32,10 @@ class Outbox:
 
     Links not open (no GCS link configured) swallow what is sent to them. ``wall_s`` is the wall time
     of the current input, which spaces repeated STATUSTEXT warnings.
+
+    The frames for ``frame_sink`` (the tlog: every frame sent and every valid frame received) are queued in
+    order and written by ``flush_log``, which the core calls once the frames are out: in lockstep the daemon
+    waits for the telemetry set, not for the tlog.
     """
 
     def __init__(
@@ -46,6 +50,7 @@ class Outbox:
         self.frame_sink = frame_sink
         self.links = tuple(Link) if config.gcs_url is not None else (Link.COMPANION,)
         self._out: list[Outgoing] = []
+        self._log: list[bytes] = []  # frames for frame_sink, in order, until flush_log
         self._last_text: dict[str, float] = {}
         self.wall_s = -math.inf
 
@@ -58,8 +63,22 @@ class Outbox:
             return
         frame = self._codecs[link].encode(msg)
         if self.frame_sink is not None:
-            self.frame_sink(frame)
+            self._log.append(frame)
         self._out.append(Outgoing(link, frame))
+
+    def log(self, frame: bytes) -> None:
+        """A frame received: queued for frame_sink behind the frames sent so far."""
+        if self.frame_sink is not None:
+            self._log.append(frame)
+
+    def flush_log(self) -> None:
+        """Write the queued frames to frame_sink, in the order they were sent or received."""
+        if self._log:
+            log, self._log = self._log, []
+            sink = self.frame_sink
+            if sink is not None:
+                for frame in log:
+                    sink(frame)
 
     def send_both(self, msg_factory: Callable[[], MAVLinkMessage]) -> None:
         for link in Link:

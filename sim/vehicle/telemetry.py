@@ -192,7 +192,8 @@ class Telemetry:
         self._rng = np.random.default_rng(config.noise.seed)
         self._sample = measure(state, config.noise, self._rng)
         self.parked = False
-        self.reported_gamma = self._sample.flight_path_rad
+        self._reported_gamma = self._sample.flight_path_rad
+        self._reported_position: MAVLinkMessage | None = None  # sent, γ not decoded yet
         self.throttle: float | None = None  # the throttle last commanded (0..1, angle personalities), for VFR_HUD
 
     @property
@@ -230,8 +231,24 @@ class Telemetry:
         )
 
     def note_reported_position(self, msg: MAVLinkMessage) -> None:
-        """This GLOBAL_POSITION_INT went to the companion: its decoded γ is what targets are inverted with."""
-        self.reported_gamma = global_position_from_wire(msg).flight_path_rad
+        """This GLOBAL_POSITION_INT went to the companion: its decoded γ is what targets are inverted with.
+
+        The decoding waits for the first read of reported_gamma (or settle_reported), so a lockstep set
+        goes out before it.
+        """
+        self._reported_position = msg
+
+    @property
+    def reported_gamma(self) -> float:
+        """γ of the GLOBAL_POSITION_INT last sent to the companion, as the daemon decodes it (rad)."""
+        self.settle_reported()
+        return self._reported_gamma
+
+    def settle_reported(self) -> None:
+        """Decode the γ of a GLOBAL_POSITION_INT noted since the last read."""
+        if self._reported_position is not None:
+            self._reported_gamma = global_position_from_wire(self._reported_position).flight_path_rad
+            self._reported_position = None
 
     def imu(self, ms: int) -> MAVLinkMessage:
         m = self.sample
