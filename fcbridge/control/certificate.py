@@ -5,11 +5,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.linalg import _umath_linalg
 
-# the LAPACK kernel np.linalg.eigvalsh calls for one real matrix (lower triangle), without its ≈ 4 µs of
-# argument checks and errstate: on success the kernel clears the FP flags, so the result is the same bits
-_EIGVALSH_LO = _umath_linalg.eigvalsh_lo
+try:
+    # the LAPACK kernel np.linalg.eigvalsh calls for one real matrix (lower triangle), without its ≈ 4 µs of
+    # argument checks and errstate: on success the kernel clears the FP flags, so the result is the same bits.
+    # It is numpy's private module: a numpy without it gets the public function (same values, slower).
+    from numpy.linalg import _umath_linalg
+
+    _EIGVALSH_LO = _umath_linalg.eigvalsh_lo
+except (ImportError, AttributeError):  # pragma: no cover - depends on the numpy release
+    _EIGVALSH_LO = None
 
 __all__ = [
     "symmetric",
@@ -73,6 +78,8 @@ def max_eigvalsh(S: np.ndarray) -> float:
 
     A kernel that does not converge returns NaN; np.linalg.eigvalsh then raises its LinAlgError as before.
     """
+    if _EIGVALSH_LO is None:
+        return float(np.linalg.eigvalsh(S)[-1])
     lam = float(_EIGVALSH_LO(S, signature="d->d")[-1])
     if math.isnan(lam):
         return float(np.linalg.eigvalsh(S)[-1])
