@@ -487,6 +487,46 @@ def test_transition_jacobian_matches_finite_differences() -> None:
         np.testing.assert_allclose(F, F_fd, rtol=1e-7, atol=1e-9)
 
 
+class _DelegatingModel:
+    """The fixed-wing model behind a type `transition` does not special-case: its array path."""
+
+    def __init__(self, model: FixedWingKinematic) -> None:
+        self._m = model
+
+    def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self._m.f(x, u)
+
+    def A(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self._m.A(x, u)
+
+
+def test_transition_scalar_path_is_bit_identical_to_the_array_path() -> None:
+    # the daemon's results depend on every bit (signed zeros included), so compare bytes, not values
+    rng = np.random.default_rng(7)
+    cases = [
+        (np.array([0.0, 0.0, 0.0, 0.0]), np.array([0.0, 1.0]), 0.01),
+        (np.array([-0.0, -0.0, -0.0, -0.0]), np.array([-0.0, 1.0]), 0.01),
+        (np.array([3.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0]), 0.5),
+        (np.array([0.1, 1.5707, 0.2, -0.3]), np.array([1.5, 3.0]), 0.02),
+        (np.array([0.1, 0.2, 0.0, math.nan]), np.array([0.1, 1.0]), 0.01),  # non-finite: the array path's NaNs
+        (np.array([0.1, 0.2, 0.0, 0.0]), np.array([math.inf, 1.0]), 0.01),
+        (np.array([0.1, 0.2, 0.0, 0.0]), np.array([0.1, 1.0]), 1e308),
+    ]
+    for _ in range(300):
+        s = np.array([rng.uniform(-4.0, 4.0), rng.uniform(-1.6, 1.6), *rng.uniform(-2.0, 2.0, 2)])
+        u = np.array([rng.uniform(-1.5, 1.5), rng.uniform(-1.0, 4.0)])
+        cases.append((s, u, float(rng.choice([0.01, 0.009999999999999787, rng.uniform(1e-4, 2.0)]))))
+    for airspeed in (25.0, 17.3):
+        fast_model = FixedWingKinematic(airspeed_m_s=airspeed)
+        array_model = _DelegatingModel(fast_model)
+        for s, u, dt in cases:
+            with np.errstate(all="ignore"):  # the non-finite cases warn on both paths
+                s_fast, F_fast = fp.transition(s, u, dt, fast_model)
+                s_array, F_array = fp.transition(s, u, dt, array_model)
+            assert s_fast.tobytes() == s_array.tobytes(), (s, u, dt)
+            assert F_fast.tobytes() == F_array.tobytes(), (s, u, dt)
+
+
 def test_transition_is_the_simulators_rk4_step() -> None:
     s = np.array([1.0, 0.3, 0.1, -0.05])
     u = np.array([0.4, 1.3])

@@ -14,6 +14,7 @@ from typing import Protocol
 import numpy as np
 
 from fcbridge.estimate.flight_path.config import EstimatorConfig
+from fcbridge.plant import FixedWingKinematic
 from fcbridge.units import wrap_angle
 
 __all__ = [
@@ -95,6 +96,17 @@ def transition(state: np.ndarray, u: np.ndarray, dt_s: float, model: FlightPathM
         ∂k_j/∂s = A(x_j) ∂x_j/∂s + [0 I],   ∂x_j/∂s = [I 0] + c_j h ∂k_{j−1}/∂s
         F = [[I 0] + h/6 (J₁ + 2J₂ + 2J₃ + J₄)], [0 I]]
     """
+    if type(model) is FixedWingKinematic:
+        fast = _transition_fixed_wing(state, u, float(dt_s), model)
+        if fast is not None:
+            return fast
+    return _transition_generic(state, u, dt_s, model)
+
+
+def _transition_generic(
+    state: np.ndarray, u: np.ndarray, dt_s: float, model: FlightPathModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """`transition` for any model, in arrays (the equations are in its docstring)."""
     s = np.asarray(state, dtype=float)
     x, d = s[:N_MEAS], s[N_MEAS:]
     h = float(dt_s)
@@ -121,6 +133,53 @@ def transition(state: np.ndarray, u: np.ndarray, dt_s: float, model: FlightPathM
     # F = [[I 0] + h/6 Σ w_j J_j], [0 I]]
     F[:N_MEAS] = _H + (h / 6.0) * J_sum
     F[N_MEAS:] = _SELECT_D
+    return s_next, F
+
+
+def _transition_fixed_wing(
+    state: np.ndarray, u: np.ndarray, h: float, model: FixedWingKinematic
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """`_transition_generic` for `FixedWingKinematic`, in scalars: the same IEEE operations, 4× cheaper.
+
+    The model's f = [k tan φ, k (n_z cos φ − cos γ)] and A = [[0, 0], [0, k sin γ]], k = g/V, so
+    with u held tan φ and n_z cos φ are evaluated once, and A(x_j) M_j + [0 I] has row 0 = [0 0 1 0]
+    and row 1 = a_j M_j[1] + [0 0 0 1]: each entry has one non-zero product, so the array code's
+    sums and matmul round exactly like these scalars (the ``+ 0.0`` keeps its signed zeros). A
+    non-finite result returns None and the caller takes the array path, whose NaN pattern differs.
+    tests/test_estimate_flight_path.py checks both paths agree bit for bit.
+    """
+    x0, x1, d0, d1 = (float(v) for v in state)
+    k = model.gravity_m_s2 / model.airspeed_m_s
+    phi, nz = u[0], u[1]
+    # k_χ = f_χ + d_χ is the same at every stage: χ̇ does not depend on x
+    kc = float(k * np.tan(phi)) + d0
+    nz_cos_phi = float(nz * np.cos(phi))
+    ks0 = ks1 = 0.0  # Σ w_j k_j
+    js10 = js11 = js12 = js13 = 0.0  # Σ w_j J_j, row 1 (row 0 sums to [0 0 6 0])
+    g_j, m0, m1, m2, m3 = x1, 0.0, 1.0, 0.0, 0.0  # stage 1: γ₁ = γ, M₁[1] = [0 1 0 0]
+    kg = j10 = j11 = j12 = j13 = 0.0
+    for c, w in _RK4:
+        if c:
+            ch = c * h
+            g_j = x1 + ch * kg
+            m0, m1, m2, m3 = 0.0 + ch * j10, 1.0 + ch * j11, 0.0 + ch * j12, 0.0 + ch * j13
+        kg = float(k * (nz_cos_phi - np.cos(g_j))) + d1
+        a = float(k * np.sin(g_j))
+        j10, j11, j12, j13 = a * m0 + 0.0, a * m1 + 0.0, a * m2 + 0.0, a * m3 + 1.0
+        ks0 += w * kc
+        ks1 += w * kg
+        js10 += w * j10
+        js11 += w * j11
+        js12 += w * j12
+        js13 += w * j13
+    h6 = h / 6.0
+    f10, f11, f12, f13 = 0.0 + h6 * js10, 1.0 + h6 * js11, 0.0 + h6 * js12, 0.0 + h6 * js13
+    x0n, x1n = x0 + h6 * ks0, x1 + h6 * ks1
+    f02 = 0.0 + h6 * 6.0
+    if not math.isfinite(x0n + x1n + d0 + d1 + f10 + f11 + f12 + f13 + f02):
+        return None
+    s_next = np.array([x0n, x1n, d0, d1])
+    F = np.array([[1.0, 0.0, f02, 0.0], [f10, f11, f12, f13], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
     return s_next, F
 
 
