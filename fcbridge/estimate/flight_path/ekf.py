@@ -38,6 +38,7 @@ N_MEAS = 2
 
 # H = [I₂ 0₂] : (2, 4), the measurement picks x out of s; [0₂ I₂] picks d.
 _H = np.hstack([np.eye(N_MEAS), np.zeros((N_MEAS, N_MEAS))])
+_H_T = _H.T  # made once: `update` would otherwise make this view twice per call
 _SELECT_D = np.hstack([np.zeros((N_MEAS, N_MEAS)), np.eye(N_MEAS)])
 _EYE4 = np.eye(N_STATE)
 # Patterns of Q: the x–x, x–d (both off-diagonal blocks) and d–d blocks, per channel.
@@ -46,7 +47,7 @@ _Q_DD = np.diag([0.0, 0.0, 1.0, 1.0])
 _Q_XD = np.zeros((N_STATE, N_STATE))
 _Q_XD[0, 2] = _Q_XD[2, 0] = _Q_XD[1, 3] = _Q_XD[3, 1] = 1.0
 _RK4 = ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0))  # (c_j, w_j)
-for _a in (_H, _SELECT_D, _EYE4, _Q_XX, _Q_DD, _Q_XD):
+for _a in (_H, _H_T, _SELECT_D, _EYE4, _Q_XX, _Q_DD, _Q_XD):
     _a.setflags(write=False)
 
 
@@ -185,7 +186,11 @@ def _transition_fixed_wing(
 
 def tidy_state(state: np.ndarray, config: EstimatorConfig) -> np.ndarray:
     """Wrap χ to (−π, π] and clip γ to |γ| ≤ π/2 − margin: s : (4,) → (4,), a copy."""
-    out = state.copy()
+    return _tidy_in_place(state.copy(), config)
+
+
+def _tidy_in_place(out: np.ndarray, config: EstimatorConfig) -> np.ndarray:
+    """`tidy_state` on an array the caller owns (a fresh result: copying it again would be waste)."""
     out[0] = wrap_angle(out[0])
     lim = 0.5 * math.pi - config.flight_path_margin_rad
     out[1] = min(max(out[1], -lim), lim)
@@ -200,22 +205,28 @@ def predict(
     model: FlightPathModel,
     config: EstimatorConfig,
     process_noise_scale: float = 1.0,
+    scaled_process_noise: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """EKF prediction over dt_s > 0 with the input u held.
 
     state s : (4,), covariance P : (4, 4), u : (2,); α = process_noise_scale ≥ 1 scales Q (see
     `adapt_process_noise_scale`). Returns (s⁻ : (4,), P⁻ : (4, 4)), χ wrapped, γ clipped.
+    scaled_process_noise, if given, is α Q = ``process_noise_scale * process_noise(dt_s, config)``
+    already evaluated (the estimator caches it while dt and α repeat); it replaces that product.
     Raises ValueError for dt_s ≤ 0 or non-finite (the stateful class screens dt first).
     """
     if not (math.isfinite(dt_s) and dt_s > 0.0):
         raise ValueError(f"dt_s must be finite and > 0, got {dt_s}")
+    if scaled_process_noise is None:
+        scaled_process_noise = process_noise_scale * process_noise(dt_s, config)
     # s⁻ = φ(s, u, dt);  F = ∂φ/∂s
     s_pred, F = transition(state, u, dt_s, model)
     # P⁻ = F P Fᵀ + α Q
-    P_pred = F @ covariance @ F.T + process_noise_scale * process_noise(dt_s, config)
+    P_pred = F @ covariance @ F.T + scaled_process_noise
     # P⁻ = (P⁻ + P⁻ᵀ)/2, symmetrised against rounding
     P_pred = 0.5 * (P_pred + P_pred.T)
-    return tidy_state(s_pred, config), P_pred
+    # s_pred is transition's own new array: tidy it without a copy
+    return _tidy_in_place(s_pred, config), P_pred
 
 
 @dataclass(frozen=True, slots=True)
@@ -240,21 +251,23 @@ def update(
     covariance: np.ndarray,
     z: np.ndarray,
     config: EstimatorConfig,
+    noise: np.ndarray | None = None,
 ) -> InnovationResult:
     """EKF measurement update with z = H s + v, H = [I 0], and a χ² innovation gate.
 
     state s⁻ : (4,), covariance P⁻ : (4, 4), z = (χ_m, γ_m) : (2,). The residual wraps χ, so a
     measurement at −π + ε updates an estimate at π − ε by 2ε, not by −2π + 2ε. The covariance
-    uses the Joseph form, which stays symmetric positive definite with R ≪ P.
+    uses the Joseph form, which stays symmetric positive definite with R ≪ P. noise, if given, is
+    R = ``measurement_noise(config)`` already evaluated (the estimator keeps it: config is frozen).
     """
-    H = _H
+    H, H_T = _H, _H_T
     # R = diag(σ_χ², σ_γ²)
-    R = measurement_noise(config)
+    R = measurement_noise(config) if noise is None else noise
     # y = z − H s⁻, with y_χ wrapped to (−π, π]
     y = np.asarray(z, dtype=float) - H @ state
     y[0] = wrap_angle(y[0])
     # S = H P⁻ Hᵀ + R
-    S = H @ covariance @ H.T + R
+    S = H @ covariance @ H_T + R
     # S⁻¹ in closed form (2×2, SPD): [[s₂₂, −s₁₂], [−s₂₁, s₁₁]] / det S
     det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
     if not (math.isfinite(det) and det > 0.0):
@@ -265,7 +278,7 @@ def update(
     if not (math.isfinite(nis) and nis <= config.gate_chi2):
         return InnovationResult(state.copy(), covariance.copy(), y, S, nis, False)
     # K = P⁻ Hᵀ S⁻¹ : (4, 2)
-    K = covariance @ H.T @ S_inv
+    K = covariance @ H_T @ S_inv
     # s = s⁻ + K y
     s_post = state + K @ y
     # P = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ   (Joseph form)

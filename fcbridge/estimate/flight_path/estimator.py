@@ -16,13 +16,17 @@ from fcbridge.estimate.flight_path.ekf import (
     FlightPathModel,
     adapt_process_noise_scale,
     initial_covariance,
+    measurement_noise,
     predict,
+    process_noise,
     tidy_state,
     update,
 )
 from fcbridge.estimate.flight_path.measurement import FlightPathMeasurement, measurement_problem
 
 __all__ = ["FlightPathEstimate", "FlightPathEstimator", "UpdateStatus"]
+
+_MAX_CACHED_DT = 64  # distinct dt values whose Q the estimator keeps
 
 
 class UpdateStatus(enum.Enum):
@@ -67,6 +71,11 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
 class FlightPathEstimator:
     """Stateful wrapper of `predict`/`update`: screens samples and dt, counts, re-initialises.
 
@@ -97,6 +106,10 @@ class FlightPathEstimator:
         self._gated = 0
         self._stale = 0
         self._resets = 0
+        # R depends on the frozen config only, Q on dt, of which a lockstep run has a dozen values
+        # (ms stamps): evaluate each once instead of on every sample (same expressions, same bits)
+        self._R = _read_only(measurement_noise(self._config))
+        self._Q_by_dt: dict[float, np.ndarray] = {}
         self._clear()
 
     def _clear(self) -> None:
@@ -182,10 +195,14 @@ class FlightPathEstimator:
             self._rejected += 1
             return self._held(UpdateStatus.REJECTED, valid=False)
 
-        u = m.input
-        if not (np.isfinite(u).all() and abs(u[0]) <= math.pi):
+        # the test of predict_to on u = (φ, n_z), on the sample's floats before building the array
+        if math.isfinite(m.roll_rad) and math.isfinite(m.load_factor) and abs(m.roll_rad) <= math.pi:
+            u = m.input
+        else:
             u = self._u
-        s_pred, P_pred = predict(self._s, self._P, u, dt, self._model, self._config, self._q_scale)
+        s_pred, P_pred = predict(
+            self._s, self._P, u, dt, self._model, self._config, self._q_scale, self._scaled_process_noise(dt)
+        )
         if not (np.isfinite(s_pred).all() and np.isfinite(P_pred).all()):
             # the model blew up (e.g. tan φ at |φ| → π/2): keep the last good state
             self._rejected += 1
@@ -196,7 +213,7 @@ class FlightPathEstimator:
             self._rejected += 1
             return self._publish(UpdateStatus.REJECTED, np.zeros(N_MEAS), 0.0)
 
-        result = update(self._s, self._P, m.state, self._config)
+        result = update(self._s, self._P, m.state, self._config, self._R)
         self._q_scale = adapt_process_noise_scale(self._q_scale, result.nis, dt, self._config)
         if not result.accepted:
             self._gated += 1
@@ -256,6 +273,15 @@ class FlightPathEstimator:
         return self._q_scale
 
     # -- internals ---------------------------------------------------------------------------
+
+    def _scaled_process_noise(self, dt: float) -> np.ndarray:
+        """α Q(dt), with Q(dt) = process_noise(dt) evaluated once per distinct dt."""
+        Q = self._Q_by_dt.get(dt)
+        if Q is None:
+            if len(self._Q_by_dt) >= _MAX_CACHED_DT:
+                self._Q_by_dt.clear()  # asynchronous telemetry: dt rarely repeats, keep the cache small
+            Q = self._Q_by_dt[dt] = _read_only(process_noise(dt, self._config))
+        return self._q_scale * Q
 
     def _initialise(self, m: FlightPathMeasurement, status: UpdateStatus) -> FlightPathEstimate:
         self._s = tidy_state(np.array([m.course_rad, m.flight_path_rad, 0.0, 0.0]), self._config)
