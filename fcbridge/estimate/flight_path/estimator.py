@@ -66,7 +66,7 @@ class FlightPathEstimate:
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
-    out = np.array(a, dtype=float, copy=True)
+    out = a.astype(float)  # always a copy (astype's default), and cheaper than np.array(a, copy=True)
     out.setflags(write=False)
     return out
 
@@ -295,17 +295,20 @@ class FlightPathEstimator:
         return self._publish(status, np.zeros(N_MEAS), 0.0)
 
     def _publish(self, status: UpdateStatus, innovation: np.ndarray, nis: float) -> FlightPathEstimate:
-        x, d = self._s[:N_MEAS], self._s[N_MEAS:]
-        # ẋ̂ = f(x̂, u) + d̂ (χ̂ wrapped is fine: f is 2π-periodic in χ)
+        # one read-only copy of s; x̂ and d̂ are read-only views of it
+        s = _frozen(self._s)
+        x, d = s[:N_MEAS], s[N_MEAS:]
+        # ẋ̂ = f(x̂, u) + d̂ (χ̂ wrapped is fine: f is 2π-periodic in χ); a new array, frozen in place
         rate = np.asarray(self._model.f(x, self._u), dtype=float) + d
-        if not np.isfinite(rate).all():
+        if not (math.isfinite(rate[0]) and math.isfinite(rate[1])):
             rate = d.copy()
+        rate.setflags(write=False)
         valid = self._initialised and (self._t - self._t_accepted) <= self._config.max_gap_s
         self._last = FlightPathEstimate(
             time_s=self._t,
-            state=_frozen(x),
-            rate=_frozen(rate),
-            disturbance=_frozen(d),
+            state=x,
+            rate=rate,
+            disturbance=d,
             covariance=_frozen(self._P),
             input=_frozen(self._u),
             valid=bool(valid),
