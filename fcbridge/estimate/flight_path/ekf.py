@@ -149,7 +149,7 @@ def _transition_fixed_wing(
     non-finite result returns None and the caller takes the array path, whose NaN pattern differs.
     tests/test_estimate_flight_path.py checks both paths agree bit for bit.
     """
-    x0, x1, d0, d1 = (float(v) for v in state)
+    x0, x1, d0, d1 = np.asarray(state, dtype=float).tolist()
     k = model.gravity_m_s2 / model.airspeed_m_s
     phi, nz = u[0], u[1]
     # k_χ = f_χ + d_χ is the same at every stage: χ̇ does not depend on x
@@ -180,7 +180,10 @@ def _transition_fixed_wing(
     if not math.isfinite(x0n + x1n + d0 + d1 + f10 + f11 + f12 + f13 + f02):
         return None
     s_next = np.array([x0n, x1n, d0, d1])
-    F = np.array([[1.0, 0.0, f02, 0.0], [f10, f11, f12, f13], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    # F = [[1 0 h 0], [f₁₀ f₁₁ f₁₂ f₁₃], [0 I]]: I₄ with two entries set is cheaper than a nested list
+    F = _EYE4.copy()
+    F[0, 2] = f02
+    F[1] = (f10, f11, f12, f13)
     return s_next, F
 
 
@@ -269,10 +272,11 @@ def update(
     # S = H P⁻ Hᵀ + R
     S = H @ covariance @ H_T + R
     # S⁻¹ in closed form (2×2, SPD): [[s₂₂, −s₁₂], [−s₂₁, s₁₁]] / det S
-    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    s00, s01, s10, s11 = S.ravel().tolist()  # floats: cheaper than four array look-ups each
+    det = s00 * s11 - s01 * s10
     if not (math.isfinite(det) and det > 0.0):
         return InnovationResult(state.copy(), covariance.copy(), y, S, math.inf, False)
-    S_inv = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
+    S_inv = np.array([[s11, -s01], [-s10, s00]]) / det
     # NIS = yᵀ S⁻¹ y
     nis = float(y @ S_inv @ y)
     if not (math.isfinite(nis) and nis <= config.gate_chi2):
