@@ -195,13 +195,14 @@ class FlightPathEstimator:
             self._rejected += 1
             return self._held(UpdateStatus.REJECTED, valid=False)
 
-        # the test of predict_to on u = (φ, n_z), on the sample's floats before building the array
+        # u = (φ, n_z) is usable when finite with |φ| ≤ π: tested on the sample's floats (cheaper than the array)
         if math.isfinite(m.roll_rad) and math.isfinite(m.load_factor) and abs(m.roll_rad) <= math.pi:
             u = m.input
         else:
             u = self._u
+        alpha_q = self._scaled_process_noise(dt)
         s_pred, P_pred = predict(
-            self._s, self._P, u, dt, self._model, self._config, self._q_scale, self._scaled_process_noise(dt)
+            self._s, self._P, u, dt, self._model, self._config, self._q_scale, scaled_process_noise=alpha_q
         )
         if not (np.isfinite(s_pred).all() and np.isfinite(P_pred).all()):
             # the model blew up (e.g. tan φ at |φ| → π/2): keep the last good state
