@@ -643,3 +643,18 @@ def test_predict_to_a_tick_between_samples_matches_the_update_path_and_leaves_th
     assert not est.predict_to(0.04 + est.config.max_gap_s + 0.01, u).valid
     # not after the last sample: the last estimate as it is
     assert np.allclose(est.predict_to(0.03, u).state, before.state)
+
+
+def test_measurement_problem_names_the_first_unusable_field() -> None:
+    measurement_problem = fp.measurement_problem
+    good = (0.5, 1.0, 0.1, 0.2, 1.0)
+    assert measurement_problem(FlightPathMeasurement(*good)) is None
+    fields = ("time_s", "course_rad", "flight_path_rad", "roll_rad", "load_factor")
+    for i, name in enumerate(fields):
+        for bad in (math.nan, math.inf, -math.inf):
+            args = list(good)
+            args[i] = bad
+            args[-1] = math.nan if i < len(fields) - 1 else args[-1]  # a later bad field is not the one named
+            assert measurement_problem(FlightPathMeasurement(*args)) == f"{name} is not finite"
+    assert measurement_problem(FlightPathMeasurement(0.5, 1.0, -0.5 * math.pi, 0.2, 1.0)) == "|flight_path_rad| ≥ π/2"
+    assert measurement_problem(FlightPathMeasurement(0.5, 1.0, 0.1, -3.5, 1.0)) == "angle outside [−π, π]"

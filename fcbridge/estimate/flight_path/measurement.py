@@ -9,6 +9,8 @@ import numpy as np
 
 __all__ = ["FlightPathMeasurement", "measurement_from_velocity", "measurement_problem"]
 
+_FIELDS = ("time_s", "course_rad", "flight_path_rad", "roll_rad", "load_factor")
+
 
 @dataclass(frozen=True, slots=True)
 class FlightPathMeasurement:
@@ -27,9 +29,14 @@ class FlightPathMeasurement:
     load_factor: float
 
     def __post_init__(self) -> None:
-        # coerce numpy scalars and ints once, so every later check is on plain floats
-        for name in ("time_s", "course_rad", "flight_path_rad", "roll_rad", "load_factor"):
-            object.__setattr__(self, name, float(getattr(self, name)))
+        # coerce numpy scalars and ints once, so every later check is on plain floats (unrolled:
+        # one sample per control tick)
+        set_field = object.__setattr__
+        set_field(self, "time_s", float(self.time_s))
+        set_field(self, "course_rad", float(self.course_rad))
+        set_field(self, "flight_path_rad", float(self.flight_path_rad))
+        set_field(self, "roll_rad", float(self.roll_rad))
+        set_field(self, "load_factor", float(self.load_factor))
 
     @property
     def state(self) -> np.ndarray:
@@ -77,9 +84,17 @@ def measurement_problem(measurement: FlightPathMeasurement) -> str | None:
     (not an angle from atan2 / ATTITUDE).
     """
     m = measurement
-    for name in ("time_s", "course_rad", "flight_path_rad", "roll_rad", "load_factor"):
-        if not math.isfinite(getattr(m, name)):
-            return f"{name} is not finite"
+    isfinite = math.isfinite
+    if not (
+        isfinite(m.time_s)
+        and isfinite(m.course_rad)
+        and isfinite(m.flight_path_rad)
+        and isfinite(m.roll_rad)
+        and isfinite(m.load_factor)
+    ):
+        for name in _FIELDS:  # name the first bad field
+            if not isfinite(getattr(m, name)):
+                return f"{name} is not finite"
     if abs(m.flight_path_rad) >= 0.5 * math.pi:
         return "|flight_path_rad| ≥ π/2"
     if abs(m.course_rad) > math.pi or abs(m.roll_rad) > math.pi:
