@@ -2,7 +2,8 @@
 
 Functions in the filterpy style: arrays in, arrays out, no state kept between calls; each line of
 linear algebra is preceded by the equation it implements. `FlightPathEstimator` is the stateful
-wrapper that screens samples and dt around them.
+wrapper that screens samples and dt around them. `transition` has a scalar twin for
+`FixedWingKinematic` (the daemon's model), bit-identical to the array code and ≈ 6× cheaper.
 """
 
 from __future__ import annotations
@@ -140,7 +141,7 @@ def _transition_generic(
 def _transition_fixed_wing(
     state: np.ndarray, u: np.ndarray, h: float, model: FixedWingKinematic
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """`_transition_generic` for `FixedWingKinematic`, in scalars: the same IEEE operations, 4× cheaper.
+    """`_transition_generic` for `FixedWingKinematic`, in scalars: the same IEEE operations, ≈ 6× cheaper.
 
     The model's f = [k tan φ, k (n_z cos φ − cos γ)] and A = [[0, 0], [0, k sin γ]], k = g/V, so
     with u held tan φ and n_z cos φ are evaluated once, and A(x_j) M_j + [0 I] has row 0 = [0 0 1 0]
@@ -180,7 +181,7 @@ def _transition_fixed_wing(
     if not math.isfinite(x0n + x1n + d0 + d1 + f10 + f11 + f12 + f13 + f02):
         return None
     s_next = np.array([x0n, x1n, d0, d1])
-    # F = [[1 0 h 0], [f₁₀ f₁₁ f₁₂ f₁₃], [0 I]]: I₄ with two entries set is cheaper than a nested list
+    # F = [[1 0 (h/6)·6 0], [f₁₀ f₁₁ f₁₂ f₁₃], [0 I]]: I₄ with two entries set is cheaper than a nested list
     F = _EYE4.copy()
     F[0, 2] = f02
     F[1] = (f10, f11, f12, f13)
