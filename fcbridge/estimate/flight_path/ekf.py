@@ -291,7 +291,7 @@ def update(
     P_post = I_KH @ covariance @ I_KH.T + K @ R @ K.T
     # P = (P + Pᵀ)/2, symmetrised against rounding
     P_post = 0.5 * (P_post + P_post.T)
-    return InnovationResult(tidy_state(s_post, config), P_post, y, S, nis, True)
+    return InnovationResult(_tidy_in_place(s_post, config), P_post, y, S, nis, True)  # s_post is new
 
 
 def adapt_process_noise_scale(scale: float, nis: float, dt_s: float, config: EstimatorConfig) -> float:
