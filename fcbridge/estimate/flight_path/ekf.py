@@ -2,7 +2,8 @@
 
 Functions in the filterpy style: arrays in, arrays out, no state kept between calls; each line of
 linear algebra is preceded by the equation it implements. `FlightPathEstimator` is the stateful
-wrapper that screens samples and dt around them.
+wrapper that screens samples and dt around them. `transition` has a scalar twin for
+`FixedWingKinematic` (the daemon's model), bit-identical to the array code and ≈ 6× cheaper.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from fcbridge.estimate.flight_path.config import EstimatorConfig
+from fcbridge.plant import FixedWingKinematic
 from fcbridge.units import wrap_angle
 
 __all__ = [
@@ -37,6 +39,7 @@ N_MEAS = 2
 
 # H = [I₂ 0₂] : (2, 4), the measurement picks x out of s; [0₂ I₂] picks d.
 _H = np.hstack([np.eye(N_MEAS), np.zeros((N_MEAS, N_MEAS))])
+_H_T = _H.T  # made once: `update` would otherwise make this view twice per call
 _SELECT_D = np.hstack([np.zeros((N_MEAS, N_MEAS)), np.eye(N_MEAS)])
 _EYE4 = np.eye(N_STATE)
 # Patterns of Q: the x–x, x–d (both off-diagonal blocks) and d–d blocks, per channel.
@@ -45,7 +48,7 @@ _Q_DD = np.diag([0.0, 0.0, 1.0, 1.0])
 _Q_XD = np.zeros((N_STATE, N_STATE))
 _Q_XD[0, 2] = _Q_XD[2, 0] = _Q_XD[1, 3] = _Q_XD[3, 1] = 1.0
 _RK4 = ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0))  # (c_j, w_j)
-for _a in (_H, _SELECT_D, _EYE4, _Q_XX, _Q_DD, _Q_XD):
+for _a in (_H, _H_T, _SELECT_D, _EYE4, _Q_XX, _Q_DD, _Q_XD):
     _a.setflags(write=False)
 
 
@@ -95,6 +98,17 @@ def transition(state: np.ndarray, u: np.ndarray, dt_s: float, model: FlightPathM
         ∂k_j/∂s = A(x_j) ∂x_j/∂s + [0 I],   ∂x_j/∂s = [I 0] + c_j h ∂k_{j−1}/∂s
         F = [[I 0] + h/6 (J₁ + 2J₂ + 2J₃ + J₄)], [0 I]]
     """
+    if type(model) is FixedWingKinematic:
+        fast = _transition_fixed_wing(state, u, float(dt_s), model)
+        if fast is not None:
+            return fast
+    return _transition_generic(state, u, dt_s, model)
+
+
+def _transition_generic(
+    state: np.ndarray, u: np.ndarray, dt_s: float, model: FlightPathModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """`transition` for any model, in arrays (the equations are in its docstring)."""
     s = np.asarray(state, dtype=float)
     x, d = s[:N_MEAS], s[N_MEAS:]
     h = float(dt_s)
@@ -124,9 +138,63 @@ def transition(state: np.ndarray, u: np.ndarray, dt_s: float, model: FlightPathM
     return s_next, F
 
 
+def _transition_fixed_wing(
+    state: np.ndarray, u: np.ndarray, h: float, model: FixedWingKinematic
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """`_transition_generic` for `FixedWingKinematic`, in scalars: the same IEEE operations, ≈ 6× cheaper.
+
+    The model's f = [k tan φ, k (n_z cos φ − cos γ)] and A = [[0, 0], [0, k sin γ]], k = g/V, so
+    with u held tan φ and n_z cos φ are evaluated once, and A(x_j) M_j + [0 I] has row 0 = [0 0 1 0]
+    and row 1 = a_j M_j[1] + [0 0 0 1]: each entry has one non-zero product, so the array code's
+    sums and matmul round exactly like these scalars (the ``+ 0.0`` keeps its signed zeros). A
+    non-finite result returns None and the caller takes the array path, whose NaN pattern differs.
+    tests/test_estimate_flight_path.py checks both paths agree bit for bit.
+    """
+    x0, x1, d0, d1 = np.asarray(state, dtype=float).tolist()
+    k = model.gravity_m_s2 / model.airspeed_m_s
+    phi, nz = u[0], u[1]
+    # k_χ = f_χ + d_χ is the same at every stage: χ̇ does not depend on x
+    kc = float(k * np.tan(phi)) + d0
+    nz_cos_phi = float(nz * np.cos(phi))
+    ks0 = ks1 = 0.0  # Σ w_j k_j
+    js10 = js11 = js12 = js13 = 0.0  # Σ w_j J_j, row 1 (row 0 sums to [0 0 6 0])
+    g_j, m0, m1, m2, m3 = x1, 0.0, 1.0, 0.0, 0.0  # stage 1: γ₁ = γ, M₁[1] = [0 1 0 0]
+    kg = j10 = j11 = j12 = j13 = 0.0
+    for c, w in _RK4:
+        if c:
+            ch = c * h
+            g_j = x1 + ch * kg
+            m0, m1, m2, m3 = 0.0 + ch * j10, 1.0 + ch * j11, 0.0 + ch * j12, 0.0 + ch * j13
+        kg = float(k * (nz_cos_phi - np.cos(g_j))) + d1
+        a = float(k * np.sin(g_j))
+        j10, j11, j12, j13 = a * m0 + 0.0, a * m1 + 0.0, a * m2 + 0.0, a * m3 + 1.0
+        ks0 += w * kc
+        ks1 += w * kg
+        js10 += w * j10
+        js11 += w * j11
+        js12 += w * j12
+        js13 += w * j13
+    h6 = h / 6.0
+    f10, f11, f12, f13 = 0.0 + h6 * js10, 1.0 + h6 * js11, 0.0 + h6 * js12, 0.0 + h6 * js13
+    x0n, x1n = x0 + h6 * ks0, x1 + h6 * ks1
+    f02 = 0.0 + h6 * 6.0
+    if not math.isfinite(x0n + x1n + d0 + d1 + f10 + f11 + f12 + f13 + f02):
+        return None
+    s_next = np.array([x0n, x1n, d0, d1])
+    # F = [[1 0 (h/6)·6 0], [f₁₀ f₁₁ f₁₂ f₁₃], [0 I]]: I₄ with two entries set is cheaper than a nested list
+    F = _EYE4.copy()
+    F[0, 2] = f02
+    F[1] = (f10, f11, f12, f13)
+    return s_next, F
+
+
 def tidy_state(state: np.ndarray, config: EstimatorConfig) -> np.ndarray:
     """Wrap χ to (−π, π] and clip γ to |γ| ≤ π/2 − margin: s : (4,) → (4,), a copy."""
-    out = state.copy()
+    return _tidy_in_place(state.copy(), config)
+
+
+def _tidy_in_place(out: np.ndarray, config: EstimatorConfig) -> np.ndarray:
+    """`tidy_state` on an array the caller owns (a fresh result: copying it again would be waste)."""
     out[0] = wrap_angle(out[0])
     lim = 0.5 * math.pi - config.flight_path_margin_rad
     out[1] = min(max(out[1], -lim), lim)
@@ -141,22 +209,28 @@ def predict(
     model: FlightPathModel,
     config: EstimatorConfig,
     process_noise_scale: float = 1.0,
+    scaled_process_noise: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """EKF prediction over dt_s > 0 with the input u held.
 
     state s : (4,), covariance P : (4, 4), u : (2,); α = process_noise_scale ≥ 1 scales Q (see
     `adapt_process_noise_scale`). Returns (s⁻ : (4,), P⁻ : (4, 4)), χ wrapped, γ clipped.
+    scaled_process_noise, if given, is α Q = ``process_noise_scale * process_noise(dt_s, config)``
+    already evaluated (the estimator caches it while dt and α repeat); it replaces that product.
     Raises ValueError for dt_s ≤ 0 or non-finite (the stateful class screens dt first).
     """
     if not (math.isfinite(dt_s) and dt_s > 0.0):
         raise ValueError(f"dt_s must be finite and > 0, got {dt_s}")
+    if scaled_process_noise is None:
+        scaled_process_noise = process_noise_scale * process_noise(dt_s, config)
     # s⁻ = φ(s, u, dt);  F = ∂φ/∂s
     s_pred, F = transition(state, u, dt_s, model)
     # P⁻ = F P Fᵀ + α Q
-    P_pred = F @ covariance @ F.T + process_noise_scale * process_noise(dt_s, config)
+    P_pred = F @ covariance @ F.T + scaled_process_noise
     # P⁻ = (P⁻ + P⁻ᵀ)/2, symmetrised against rounding
     P_pred = 0.5 * (P_pred + P_pred.T)
-    return tidy_state(s_pred, config), P_pred
+    # s_pred is transition's own new array: tidy it without a copy
+    return _tidy_in_place(s_pred, config), P_pred
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,32 +255,35 @@ def update(
     covariance: np.ndarray,
     z: np.ndarray,
     config: EstimatorConfig,
+    noise: np.ndarray | None = None,
 ) -> InnovationResult:
     """EKF measurement update with z = H s + v, H = [I 0], and a χ² innovation gate.
 
     state s⁻ : (4,), covariance P⁻ : (4, 4), z = (χ_m, γ_m) : (2,). The residual wraps χ, so a
     measurement at −π + ε updates an estimate at π − ε by 2ε, not by −2π + 2ε. The covariance
-    uses the Joseph form, which stays symmetric positive definite with R ≪ P.
+    uses the Joseph form, which stays symmetric positive definite with R ≪ P. noise, if given, is
+    R = ``measurement_noise(config)`` already evaluated (the estimator keeps it: config is frozen).
     """
-    H = _H
+    H, H_T = _H, _H_T
     # R = diag(σ_χ², σ_γ²)
-    R = measurement_noise(config)
+    R = measurement_noise(config) if noise is None else noise
     # y = z − H s⁻, with y_χ wrapped to (−π, π]
     y = np.asarray(z, dtype=float) - H @ state
     y[0] = wrap_angle(y[0])
     # S = H P⁻ Hᵀ + R
-    S = H @ covariance @ H.T + R
+    S = H @ covariance @ H_T + R
     # S⁻¹ in closed form (2×2, SPD): [[s₂₂, −s₁₂], [−s₂₁, s₁₁]] / det S
-    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    s00, s01, s10, s11 = S.ravel().tolist()  # floats: cheaper than four array look-ups each
+    det = s00 * s11 - s01 * s10
     if not (math.isfinite(det) and det > 0.0):
         return InnovationResult(state.copy(), covariance.copy(), y, S, math.inf, False)
-    S_inv = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
+    S_inv = np.array([[s11, -s01], [-s10, s00]]) / det
     # NIS = yᵀ S⁻¹ y
     nis = float(y @ S_inv @ y)
     if not (math.isfinite(nis) and nis <= config.gate_chi2):
         return InnovationResult(state.copy(), covariance.copy(), y, S, nis, False)
     # K = P⁻ Hᵀ S⁻¹ : (4, 2)
-    K = covariance @ H.T @ S_inv
+    K = covariance @ H_T @ S_inv
     # s = s⁻ + K y
     s_post = state + K @ y
     # P = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ   (Joseph form)
@@ -214,7 +291,7 @@ def update(
     P_post = I_KH @ covariance @ I_KH.T + K @ R @ K.T
     # P = (P + Pᵀ)/2, symmetrised against rounding
     P_post = 0.5 * (P_post + P_post.T)
-    return InnovationResult(tidy_state(s_post, config), P_post, y, S, nis, True)
+    return InnovationResult(_tidy_in_place(s_post, config), P_post, y, S, nis, True)  # s_post is new
 
 
 def adapt_process_noise_scale(scale: float, nis: float, dt_s: float, config: EstimatorConfig) -> float:
