@@ -145,21 +145,48 @@ def design_from_config(config: Config, method: str | None = None) -> stage1.Stag
     """Run the stage-1 design named by config.design.method (or `method`) at the plant's trim."""
     plant = plant_from_config(config)
     x0, u0 = plant.trim()
-    L1, L2 = closed_loop_blocks(plant.A(x0, u0), plant.B(x0, u0))
+    L1, L2 = (np.asarray(M, dtype=float) for M in closed_loop_blocks(plant.A(x0, u0), plant.B(x0, u0)))
     d = config.design
     s = stage1.SoundDesignSettings(
         k_max=d.k_max, kappa=d.kappa, alpha_max=d.alpha_max, bisection_steps=d.bisection_steps
     )
     method = method or d.method
+    if method not in ("sound", "hinf", "paper", "paper_hinf"):
+        raise ConfigError(f"design.method must be one of sound, hinf, paper, got {method!r}")
+    # only the inputs the method reads are in the key, so e.g. eps_p does not split the sound designs
+    extra = {"sound": (), "hinf": (d.hinf_alpha,), "paper": (d.eps_p,), "paper_hinf": (d.eps_p,)}[method]
+    settings = s if method in ("sound", "hinf") else None
+    res = _design_stage1_memo(method, L1.tobytes(), L1.shape, L2.tobytes(), L2.shape, settings, extra)
+    # copies: a caller that edits K or P in place must not edit the remembered design
+    return dataclasses.replace(
+        res,
+        **{f: getattr(res, f).copy() for f in ("K", "P", "eigenvalues") if getattr(res, f) is not None},
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def _design_stage1_memo(
+    method: str,
+    L1_bytes: bytes,
+    L1_shape: tuple[int, ...],
+    L2_bytes: bytes,
+    L2_shape: tuple[int, ...],
+    settings: stage1.SoundDesignSettings | None,
+    extra: tuple[float, ...],
+) -> stage1.Stage1Result:
+    """The stage-1 design for hashable inputs, remembered like _design_region_memo: it is a pure function of
+    (method, L1, L2, settings or ε_P / α) costing ≈ 0.2 s of SDPs (a 25-step bisection), asked for again by every
+    controller built from the same config (a sweep's variants, a daemon's parameter change, the tests).
+    A remembered result keeps the solve_time_s of the run that computed it."""
+    L1 = np.frombuffer(L1_bytes, dtype=float).reshape(L1_shape).copy()
+    L2 = np.frombuffer(L2_bytes, dtype=float).reshape(L2_shape).copy()
     if method == "sound":
-        return stage1.design_sound(L1, L2, s)
+        return stage1.design_sound(L1, L2, settings)
     if method == "hinf":
-        return stage1.design_sound_hinf(L1, L2, d.hinf_alpha, s)
+        return stage1.design_sound_hinf(L1, L2, extra[0], settings)
     if method == "paper":
-        return stage1.design_paper_evp1(L1, L2, d.eps_p)
-    if method == "paper_hinf":
-        return stage1.design_paper_evp1_hinf(L1, L2, d.eps_p)
-    raise ConfigError(f"design.method must be one of sound, hinf, paper, got {method!r}")
+        return stage1.design_paper_evp1(L1, L2, extra[0])
+    return stage1.design_paper_evp1_hinf(L1, L2, extra[0])
 
 
 def resolve_gains(config: Config, which: str | None = None) -> GainSet:
