@@ -24,7 +24,8 @@ NASTY_FLOATS = (math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e-45, 0.0, -0.0
 def _nasty(rng: np.random.Generator, typical: float) -> float:
     if rng.random() < 0.5:
         return float(NASTY_FLOATS[int(rng.integers(len(NASTY_FLOATS)))])
-    return float(np.clip(rng.normal(typical, 10 * abs(typical) + 1), -3.4e38, 3.4e38))
+    # min/max, not np.clip: the same value for a finite float, without numpy's per-call overhead on a scalar
+    return min(max(float(rng.normal(typical, 10 * abs(typical) + 1)), -3.4e38), 3.4e38)
 
 
 def _valid_frames(rng: np.random.Generator, codec: MavCodec, t_ms: int) -> list[bytes]:
