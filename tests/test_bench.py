@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from support.processes import fcbridge_run
+
 ROOT = Path(__file__).resolve().parents[1]
 STAGE2_METHODS = ("rebuild", "dpp", "clarabel_direct", "default", "fast")
 REGION_METHODS = ("rebuild", "dpp", "clarabel_direct", "fast")
@@ -69,29 +71,9 @@ def test_the_daemon_replay_tells_a_different_controller_from_the_one_flown(tmp_p
     finally:
         sys.path.remove(str(ROOT / "tools"))
     run = tmp_path / "run"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "fcbridge.cli",
-            "--sim",
-            "kinematic",
-            "--out",
-            str(run),
-            "--duration",
-            "2",
-            "--companion-port",
-            "0",
-            "--gcs",
-            "none",
-            "--no-plot",
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=150,
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = fcbridge_run(run, "--duration", "2", "--gcs", "none", cwd=ROOT)
+    _, err = proc.communicate(timeout=150)
+    assert proc.returncode == 0, err[-2000:]
     same = bench.bench_daemon_replay(run, "kinematic", [], repeats=1)
     assert same["targets_identical"] is True and same["daemon_replay_targets"] >= 200
     other = bench.bench_daemon_replay(run, "kinematic", ["--set", "controller.compensation=off"], repeats=1)
