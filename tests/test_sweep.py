@@ -1,7 +1,6 @@
 """sim.sweep: the Dask and local executors write identical tables, resume skips finished runs, a failing run
 becomes an error row, and a malformed sweep file fails with an error naming the file, key and value."""
 
-import csv
 import importlib.util
 import shutil
 from pathlib import Path
@@ -10,6 +9,7 @@ import pytest
 
 from fcbridge import cli
 from sim import sweep
+from support.sweep_files import read_table, write_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = (ROOT / "config" / "paper.toml").as_posix()
@@ -34,17 +34,6 @@ airspeed_m_s = [20.0, 30.0]
 """
 
 
-def _write(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
-    p = tmp_path / name
-    p.write_text(text, encoding="utf-8")
-    return p
-
-
-def _rows(out: Path) -> list[dict[str, str]]:
-    with (out / "results.csv").open(newline="", encoding="utf-8") as fh:
-        return list(csv.DictReader(fh))
-
-
 # the tests of the module-scoped local_sweep share one xdist worker, so the sweep runs once, not once per worker
 _ONE_SWEEP = pytest.mark.xdist_group("test_sweep_local_sweep")
 
@@ -52,7 +41,7 @@ _ONE_SWEEP = pytest.mark.xdist_group("test_sweep_local_sweep")
 @pytest.fixture(scope="module")
 def local_sweep(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sweep_local")
-    spec = sweep.load_sweep(_write(tmp, TINY))
+    spec = sweep.load_sweep(write_sweep(tmp, TINY))
     outcome = sweep.run_sweep(spec, tmp / "out", executor="local", workers=2, progress=False)
     return spec, outcome
 
@@ -61,7 +50,7 @@ def local_sweep(tmp_path_factory):
 @_ONE_SWEEP
 def test_local_sweep_writes_one_row_per_run_and_the_report(local_sweep):
     spec, outcome = local_sweep
-    rows = _rows(outcome.out_dir)
+    rows = read_table(outcome.out_dir / "results.csv")
     assert (outcome.total_runs, outcome.ran, outcome.errors) == (8, 8, 0)
     assert [int(r["run_index"]) for r in rows] == list(range(8))
     assert all(r["error"] == "" and float(r["e_chi_itae"]) > 0 for r in rows)
@@ -109,7 +98,7 @@ def test_table_from_another_sweep_is_refused(local_sweep, tmp_path):
     out = tmp_path / "foreign"
     shutil.copytree(local.out_dir, out)
     text = (out / "results.csv").read_text(encoding="utf-8")
-    first_id = _rows(out)[0]["run_id"]
+    first_id = read_table(out / "results.csv")[0]["run_id"]
     (out / "results.csv").write_text(text.replace(first_id, "0123456789abcdef"), encoding="utf-8")
     with pytest.raises(sweep.SweepConfigError, match="not in this sweep"):
         sweep.run_sweep(spec, out, progress=False)
@@ -121,10 +110,10 @@ def test_failing_run_becomes_an_error_row_not_a_crashed_sweep(tmp_path):
     text = TINY.replace(
         'variants = ["paper_K", "sound_K", "sound_K+online_dK", "decoupled_PID"]', 'variants = ["paper_K", "sound_K"]'
     ).replace("samples = 2", "samples = 1")
-    path = _write(tmp_path, text + "\n[set.design]\nk_max = 0.5\nkappa = 1.1\n")
+    path = write_sweep(tmp_path, text + "\n[set.design]\nk_max = 0.5\nkappa = 1.1\n")
     rc = sweep.main(["--config", str(path), "--out", str(tmp_path / "out"), "--workers", "1", "--no-progress"])
     assert rc == 0
-    rows = {r["variant"]: r for r in _rows(tmp_path / "out")}
+    rows = {r["variant"]: r for r in read_table(tmp_path / "out" / "results.csv")}
     assert rows["paper_K"]["error"] == "" and rows["paper_K"]["design.k_max"] == "0.5"
     assert rows["sound_K"]["error"].startswith("ConfigError: stage-1 design failed")
     assert rows["sound_K"]["e_chi_itae"] == "" and rows["sound_K"]["converged"] == ""
@@ -169,21 +158,21 @@ def test_failing_run_becomes_an_error_row_not_a_crashed_sweep(tmp_path):
 def test_sweep_file_errors_name_the_file_key_and_value(tmp_path, edit, message):
     old, new = edit
     assert old in TINY
-    path = _write(tmp_path, TINY.replace(old, new, 1))
+    path = write_sweep(tmp_path, TINY.replace(old, new, 1))
     with pytest.raises(sweep.SweepConfigError) as err:
         sweep.load_sweep(path)
     assert str(path) in str(err.value) and message in str(err.value)
 
 
 def test_cases_do_not_depend_on_key_order_or_sample_count(tmp_path):
-    a = sweep.plan_runs(sweep.load_sweep(_write(tmp_path, TINY, "a.toml")))
+    a = sweep.plan_runs(sweep.load_sweep(write_sweep(tmp_path, TINY, "a.toml")))
     reordered = TINY.replace(
         "course0_deg = [-90.0, 90.0]\nairspeed_m_s = [20.0, 30.0]",
         "airspeed_m_s = [20.0, 30.0]\ncourse0_deg = [-90.0, 90.0]",
     )
     assert reordered != TINY
-    b = sweep.plan_runs(sweep.load_sweep(_write(tmp_path, reordered, "b.toml")))
-    c = sweep.plan_runs(sweep.load_sweep(_write(tmp_path, TINY.replace("samples = 2", "samples = 3"), "c.toml")))
+    b = sweep.plan_runs(sweep.load_sweep(write_sweep(tmp_path, reordered, "b.toml")))
+    c = sweep.plan_runs(sweep.load_sweep(write_sweep(tmp_path, TINY.replace("samples = 2", "samples = 3"), "c.toml")))
     assert [r.run_id for r in a] == [r.run_id for r in b] == [r.run_id for r in c[:8]]
     assert len({r.run_id for r in c}) == 12
 
@@ -204,7 +193,7 @@ def test_sweep_and_reproduce_paper_compare_the_same_variants():
 
 @pytest.mark.loopback
 def test_cli_sweep_runs_the_engine_and_passes_its_config_error_exit_code(tmp_path, capfd):
-    path = _write(tmp_path, TINY.replace("samples = 2", "samples = 0"))
+    path = write_sweep(tmp_path, TINY.replace("samples = 2", "samples = 0"))
     assert cli.main(["sweep", "--config", str(path), "--out", str(tmp_path / "out")]) == 2
     assert "sweep.samples must be an integer in [1, 1e+06], got 0" in capfd.readouterr().err
 
@@ -215,11 +204,11 @@ def test_a_jsbsim_sweep_flies_the_registered_plant_from_its_own_scenario(tmp_pat
         f'[sweep]\nbase = "{(ROOT / "config" / "jsbsim.toml").as_posix()}"\nplant = "jsbsim"\nseed = 3\n'
         'variants = ["sound_K"]\n[set.scenario]\nduration_s = 2.0\n'
     )
-    spec = sweep.load_sweep(_write(tmp_path, text))
+    spec = sweep.load_sweep(write_sweep(tmp_path, text))
     row = sweep.run_one(sweep.plan_runs(spec)[0])
     assert row["error"] == "" and row["plant"] == "jsbsim"
     kin = sweep.run_one(
-        sweep.plan_runs(sweep.load_sweep(_write(tmp_path, text.replace('plant = "jsbsim"\n', ""), "kin.toml")))[0]
+        sweep.plan_runs(sweep.load_sweep(write_sweep(tmp_path, text.replace('plant = "jsbsim"\n', ""), "kin.toml")))[0]
     )
     # the same scenario, another plant: different dynamics, so different numbers
     assert kin["error"] == "" and kin["e_chi_itae"] != row["e_chi_itae"]

@@ -2,7 +2,6 @@
 same bytes on the local and the Dask executors and resumes without flying its calibration again, and the two
 calibrations compute what they claim (the time-mean of online ΔK; the least-ITAE PID inside the gain bound)."""
 
-import csv
 import json
 import shutil
 from pathlib import Path
@@ -14,6 +13,7 @@ from fcbridge.config import apply_overrides, config_from_dict
 from fcbridge.plant import GRAVITY_M_S2
 from sim import sweep
 from sim.sweep.seeds import CALIBRATION_TAG, case_seed
+from support.sweep_files import read_table, run_seed, write_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = (ROOT / "config" / "paper.toml").as_posix()
@@ -41,22 +41,6 @@ airspeed_m_s = [20.0, 30.0]
 """
 
 
-def _write(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
-    p = tmp_path / name
-    p.write_text(text, encoding="utf-8")
-    return p
-
-
-def _csv(path: Path) -> list[dict[str, str]]:
-    with path.open(newline="", encoding="utf-8") as fh:
-        return list(csv.DictReader(fh))
-
-
-def _seed(overrides: tuple[str, ...]) -> int:
-    (value,) = [o.split("=", 1)[1] for o in overrides if o.startswith("scenario.seed=")]
-    return int(value)
-
-
 def _any_calibration(spec: sweep.SweepSpec) -> dict[tuple[str, str], tuple[str, ...]]:
     """Stand-in calibrated overrides: the plan's cases and seeds do not depend on them."""
     return {(p.name, v.name): () for p in spec.parts for v in spec.calibrated_variants}
@@ -66,7 +50,7 @@ def _default_sweep_with_calibration(tmp_path: Path, table: str) -> Path:
     text = (ROOT / "config" / "sweep.toml").read_text(encoding="utf-8")
     text = text.replace('base = "paper.toml"', f'base = "{BASE}"')
     text = text.replace('"decoupled_PID"]', '"decoupled_PID", "sound_K+mean_dK", "tuned_decoupled_PID"]', 1)
-    return _write(tmp_path, text + "\n" + table, "default_cal.toml")
+    return write_sweep(tmp_path, text + "\n" + table, "default_cal.toml")
 
 
 @pytest.mark.parametrize(
@@ -75,9 +59,9 @@ def _default_sweep_with_calibration(tmp_path: Path, table: str) -> Path:
 )
 def test_calibration_cases_never_share_a_seed_with_the_evaluation_cases(tmp_path, table):
     spec = sweep.load_sweep(_default_sweep_with_calibration(tmp_path, table))
-    evaluation = {_seed(r.overrides) for r in sweep.plan_runs(spec, _any_calibration(spec))}
+    evaluation = {run_seed(r.overrides) for r in sweep.plan_runs(spec, _any_calibration(spec))}
     calibration = sweep.plan_calibration(spec)
-    cal_seeds = {_seed(c.run.overrides) for c in calibration}
+    cal_seeds = {run_seed(c.run.overrides) for c in calibration}
     assert len(evaluation) == spec.n_cases and len(cal_seeds) == spec.calibration.samples * 2
     assert not evaluation & cal_seeds
     # the same distributions: every calibration draw lies in the file's ranges, on the file's grid
@@ -93,7 +77,7 @@ def test_a_calibration_seed_chosen_to_replay_the_evaluation_stream_is_refused(tm
     hostile = CALIBRATION_TAG * 2**32 + 5
     assert case_seed(hostile, 0, 1) == case_seed(5, 0, 1, calibration=True)
     text = CAL.replace("seed = 7", f"seed = {hostile}").replace("seed = 11", "seed = 5")
-    path = _write(tmp_path, text)
+    path = write_sweep(tmp_path, text)
     with pytest.raises(sweep.SweepConfigError) as err:
         sweep.load_sweep(path)
     assert str(path) in str(err.value)
@@ -101,7 +85,9 @@ def test_a_calibration_seed_chosen_to_replay_the_evaluation_stream_is_refused(tm
         err.value
     )
     # one calibration seed further on, the streams part
-    assert sweep.load_sweep(_write(tmp_path, text.replace("seed = 5", "seed = 6"), "ok.toml")).calibration.seed == 6
+    assert (
+        sweep.load_sweep(write_sweep(tmp_path, text.replace("seed = 5", "seed = 6"), "ok.toml")).calibration.seed == 6
+    )
 
 
 @pytest.mark.parametrize(
@@ -122,7 +108,7 @@ def test_a_calibration_seed_chosen_to_replay_the_evaluation_stream_is_refused(tm
 def test_calibration_errors_name_the_file_and_the_key(tmp_path, edit, message):
     old, new = edit
     assert old in CAL
-    path = _write(tmp_path, CAL.replace(old, new, 1))
+    path = write_sweep(tmp_path, CAL.replace(old, new, 1))
     with pytest.raises(sweep.SweepConfigError) as err:
         sweep.load_sweep(path)
     assert str(path) in str(err.value) and message in str(err.value)
@@ -131,8 +117,8 @@ def test_calibration_errors_name_the_file_and_the_key(tmp_path, edit, message):
 
 
 def test_calibration_settings_enter_only_the_calibrated_variants_run_ids(tmp_path):
-    a = sweep.load_sweep(_write(tmp_path, CAL, "a.toml"))
-    b = sweep.load_sweep(_write(tmp_path, CAL.replace("seed = 11", "seed = 12"), "b.toml"))
+    a = sweep.load_sweep(write_sweep(tmp_path, CAL, "a.toml"))
+    b = sweep.load_sweep(write_sweep(tmp_path, CAL.replace("seed = 11", "seed = 12"), "b.toml"))
     ra, rb = sweep.plan_runs(a, _any_calibration(a)), sweep.plan_runs(b, _any_calibration(b))
     for x, y in zip(ra, rb):
         assert (x.run_id == y.run_id) == (x.variant.calibration is None)
@@ -152,7 +138,7 @@ _ONE_SWEEP = pytest.mark.xdist_group("test_sweep_calibration_calibrated")
 @pytest.fixture(scope="module")
 def calibrated(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sweep_cal")
-    spec = sweep.load_sweep(_write(tmp, CAL))
+    spec = sweep.load_sweep(write_sweep(tmp, CAL))
     outcome = sweep.run_sweep(spec, tmp / "out", executor="local", workers=2, progress=False)
     return spec, outcome
 
@@ -162,19 +148,19 @@ def calibrated(tmp_path_factory):
 def test_a_calibrated_sweep_flies_its_calibration_first_and_its_overrides_after(calibrated):
     spec, outcome = calibrated
     out = outcome.out_dir
-    cal_rows = _csv(out / "calibration.csv")
+    cal_rows = read_table(out / "calibration.csv")
     assert len(cal_rows) == 6 and all(r["error"] == "" for r in cal_rows)
     assert [r["calibrates"] for r in cal_rows] == ["sound_K+mean_dK"] * 2 + ["tuned_decoupled_PID"] * 4
     assert {r["variant"] for r in cal_rows} == {"sound_K+online_dK", "decoupled_PID"}
-    rows = _csv(out / "results.csv")
+    rows = read_table(out / "results.csv")
     assert (outcome.total_runs, outcome.errors) == (6, 0) and "part" not in rows[0]
     doc = json.loads((out / "calibration.json").read_text(encoding="utf-8"))
     main = doc["parts"]["main"]
     runs = sweep.plan_runs(spec, {("main", v): tuple(main[v]["overrides"]) for v in main})
     assert [r.run_id for r in runs] == [r["run_id"] for r in rows]
     # the evaluation cases are the plan's cases, whatever was calibrated
-    assert [_seed(r.overrides) for r in runs[:: len(spec.variants)]] == [
-        _seed(c.overrides) for c in sweep.plan_cases(spec)
+    assert [run_seed(r.overrides) for r in runs[:: len(spec.variants)]] == [
+        run_seed(c.overrides) for c in sweep.plan_cases(spec)
     ]
 
 
@@ -236,7 +222,7 @@ def test_the_tuned_pid_has_the_least_itae_on_the_calibration_cases_inside_the_ga
     entry = json.loads((outcome.out_dir / "calibration.json").read_text(encoding="utf-8"))["parts"]["main"][
         "tuned_decoupled_PID"
     ]
-    rows = [r for r in _csv(outcome.out_dir / "calibration.csv") if r["calibrates"] == "tuned_decoupled_PID"]
+    rows = [r for r in read_table(outcome.out_dir / "calibration.csv") if r["calibrates"] == "tuned_decoupled_PID"]
     itae: dict[str, float] = {}
     for r in rows:
         itae[r["trial"]] = itae.get(r["trial"], 0.0) + (float(r["e_chi_itae"]) + float(r["e_gamma_itae"]))
@@ -261,7 +247,7 @@ def test_the_tuned_pid_has_the_least_itae_on_the_calibration_cases_inside_the_ga
 def test_a_pid_candidate_beyond_the_gain_bound_at_the_largest_airspeed_is_not_flown(tmp_path):
     # K = (V/g)(2ζω_n I | ω_n² I): ω_n = 1, ζ = 0.75 stays inside ‖K‖₂ ≤ 5 at 20 m/s, not at 30 m/s
     spec = sweep.load_sweep(
-        _write(
+        write_sweep(
             tmp_path,
             CAL.replace("pid_omega_n = [0.85]", "pid_omega_n = [1.0]").replace("pid_zeta = [0.8]", "pid_zeta = [0.75]"),
         )

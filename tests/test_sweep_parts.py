@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from sim import sweep
+from support.sweep_files import run_seed, write_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = (ROOT / "config" / "paper.toml").as_posix()
@@ -43,19 +44,8 @@ roll_max_deg = 50.0
 """
 
 
-def _write(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
-    p = tmp_path / name
-    p.write_text(text, encoding="utf-8")
-    return p
-
-
-def _seed(overrides: tuple[str, ...]) -> int:
-    (value,) = [o.split("=", 1)[1] for o in overrides if o.startswith("scenario.seed=")]
-    return int(value)
-
-
 def test_each_part_plans_its_cases_on_top_of_the_files_tables(tmp_path):
-    spec = sweep.load_sweep(_write(tmp_path, PARTS))
+    spec = sweep.load_sweep(write_sweep(tmp_path, PARTS))
     assert spec.multipart and [(p.name, p.n_cases) for p in spec.parts] == [("slow", 2), ("fast", 2)]
     runs = sweep.plan_runs(spec)
     assert len(runs) == spec.n_runs == 8
@@ -72,7 +62,7 @@ def test_each_part_plans_its_cases_on_top_of_the_files_tables(tmp_path):
     assert all(20.0 <= i["airspeed_m_s"] <= 22.0 for i in inputs[:4])
     assert all(30.0 <= i["airspeed_m_s"] <= 32.0 for i in inputs[4:])
     # one seed stream: the first case of either part flies the same disturbance seed and χ0 draw
-    assert _seed(runs[0].overrides) == _seed(runs[4].overrides)
+    assert run_seed(runs[0].overrides) == run_seed(runs[4].overrides)
     assert inputs[0]["course0_deg"] == inputs[4]["course0_deg"]
     assert runs[0].plant == runs[4].plant == "kinematic"
 
@@ -81,8 +71,8 @@ def test_a_single_part_file_keeps_its_table_and_a_one_part_file_flies_the_same_c
     head = PARTS.split("[[part]]")[0]
     single = head.replace("course0_deg = [-90.0, 90.0]", "course0_deg = [-90.0, 90.0]\nairspeed_m_s = [20.0, 22.0]")
     one = PARTS.split('[[part]]\nname = "fast"')[0]
-    a = sweep.load_sweep(_write(tmp_path, single, "single.toml"))
-    b = sweep.load_sweep(_write(tmp_path, one, "one.toml"))
+    a = sweep.load_sweep(write_sweep(tmp_path, single, "single.toml"))
+    b = sweep.load_sweep(write_sweep(tmp_path, one, "one.toml"))
     assert not a.multipart and b.multipart and [p.name for p in a.parts] == ["main"]
     assert "part" not in sweep.table_columns(a) and "part" in sweep.table_columns(b)
     ra, rb = sweep.plan_runs(a), sweep.plan_runs(b)
@@ -94,7 +84,7 @@ def test_a_single_part_file_keeps_its_table_and_a_one_part_file_flies_the_same_c
 def test_two_identical_parts_still_have_distinct_run_ids(tmp_path):
     text = PARTS.replace('name = "fast"', 'name = "fast_copy"')
     text += text[text.index('[[part]]\nname = "fast_copy"') :].replace("fast_copy", "fast_again")
-    spec = sweep.load_sweep(_write(tmp_path, text))
+    spec = sweep.load_sweep(write_sweep(tmp_path, text))
     runs = sweep.plan_runs(spec)
     copy = [r for r in runs if r.part == "fast_copy"]
     again = [r for r in runs if r.part == "fast_again"]
@@ -107,7 +97,7 @@ def test_each_part_is_calibrated_on_cases_from_its_own_distributions(tmp_path):
     text = text.replace(
         "[set.scenario]", "[calibration]\nsamples = 2\npid_omega_n = [0.5]\npid_zeta = [0.9]\n\n[set.scenario]"
     )
-    spec = sweep.load_sweep(_write(tmp_path, text))
+    spec = sweep.load_sweep(write_sweep(tmp_path, text))
     cal = sweep.plan_calibration(spec)
     by_part: dict[str, list] = {}
     for c in cal:
@@ -117,9 +107,9 @@ def test_each_part_is_calibrated_on_cases_from_its_own_distributions(tmp_path):
     # fast: 2 grid points × 2 calibration samples × 2 candidates; slow: 1 × 2 × 2
     assert (len(by_part["slow"]), len(by_part["fast"])) == (4, 8)
     evaluation = {
-        _seed(r.overrides) for r in sweep.plan_runs(spec, {(p.name, "tuned_decoupled_PID"): () for p in spec.parts})
+        run_seed(r.overrides) for r in sweep.plan_runs(spec, {(p.name, "tuned_decoupled_PID"): () for p in spec.parts})
     }
-    assert not evaluation & {_seed(c.run.overrides) for c in cal}
+    assert not evaluation & {run_seed(c.run.overrides) for c in cal}
 
 
 @pytest.mark.parametrize(
@@ -147,7 +137,7 @@ def test_each_part_is_calibrated_on_cases_from_its_own_distributions(tmp_path):
 def test_part_errors_name_the_file_the_part_and_the_key(tmp_path, edit, message):
     old, new = edit
     assert old in PARTS
-    path = _write(tmp_path, PARTS.replace(old, new, 1))
+    path = write_sweep(tmp_path, PARTS.replace(old, new, 1))
     with pytest.raises(sweep.SweepConfigError) as err:
         sweep.load_sweep(path)
     assert str(path) in str(err.value) and message in str(err.value)
@@ -167,9 +157,9 @@ def test_the_evidence_sweep_file_is_valid_and_its_parts_pair_their_cases():
     assert {"sound_K", "sound_K+online_dK", "sound_K+mean_dK", "tuned_decoupled_PID", "lqr_PI"} <= set(names)
     runs = sweep.plan_runs(spec, {(p.name, v.name): () for p in spec.parts for v in spec.calibrated_variants})
     assert len({r.run_id for r in runs}) == len(runs) == spec.n_runs
-    seeds = {p.name: [_seed(r.overrides) for r in runs if r.part == p.name] for p in spec.parts}
+    seeds = {p.name: [run_seed(r.overrides) for r in runs if r.part == p.name] for p in spec.parts}
     assert seeds["kinematic"] == seeds["kinematic+autopilot"]
-    assert not set(seeds["kinematic"]) & {_seed(c.run.overrides) for c in sweep.plan_calibration(spec)}
+    assert not set(seeds["kinematic"]) & {run_seed(c.run.overrides) for c in sweep.plan_calibration(spec)}
 
 
 @pytest.mark.loopback
@@ -178,7 +168,7 @@ def test_a_multi_part_sweep_writes_one_table_with_the_part_column(tmp_path):
     text = text.replace("samples = 2\n", "samples = 1\n", 1).replace(
         "disturbance_level = [0.5, 1.0]", "disturbance_level = [1.0]"
     )
-    spec = sweep.load_sweep(_write(tmp_path, text))
+    spec = sweep.load_sweep(write_sweep(tmp_path, text))
     outcome = sweep.run_sweep(spec, tmp_path / "out", workers=2, progress=False)
     with (tmp_path / "out" / "results.csv").open(newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
