@@ -41,6 +41,16 @@ def run_dir(tmp_path: Path) -> Path:
     return out
 
 
+@pytest.fixture(scope="session")
+def matplotlib_agg() -> None:
+    """matplotlib on its file backend, its font cache built: on a new machine the first import runs `fc-list`
+    (a child process), which belongs to no test. Session-scoped, so set up before the in-process guard below."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.font_manager  # noqa: F401  (builds ~/.cache/matplotlib on first use)
+
+
 _real_socket_init = socket.socket.__init__
 
 

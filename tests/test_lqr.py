@@ -44,8 +44,10 @@ def test_riccati_solution_satisfies_the_care_and_is_positive_definite(k_max):
     res = lqr_design(cfg, plant_from_config(cfg))
     (L1, L2), _ = _blocks(cfg)
     S, R = res.S, res.R
-    residual = L1.T @ S + S @ L1 - S @ L2 @ np.linalg.inv(R) @ L2.T @ S + res.Q
-    assert np.max(np.abs(residual)) <= 1e-9
+    terms = (L1.T @ S, S @ L1, S @ L2 @ np.linalg.inv(R) @ L2.T @ S, res.Q)
+    residual = terms[0] + terms[1] - terms[2] + terms[3]
+    # relative to the terms' size: at k_max = 0.5 they reach ~700 and a 1e-9 absolute bound is round-off
+    assert np.max(np.abs(residual)) <= 1e-11 * max(np.max(np.abs(t)) for t in terms)
     assert np.allclose(S, S.T) and np.linalg.eigvalsh(S)[0] > 0
     # K = −R⁻¹ L2ᵀ S, the layout (Kp | Ki)
     np.testing.assert_allclose(res.K, -np.linalg.solve(R, L2.T @ S), rtol=1e-12, atol=1e-14)

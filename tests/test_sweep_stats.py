@@ -193,6 +193,7 @@ def _synthetic(v, c, m):
     return base + (4.0 if v == "paper_K" else 0.0)
 
 
+@pytest.mark.usefixtures("matplotlib_agg")
 def test_write_report_writes_the_paired_section_and_plot(tmp_path):
     out, md = _report(tmp_path, SWEEP, _synthetic, outs=("out", "again"))
     assert (out / "paired.png").stat().st_size > 5000
@@ -211,6 +212,7 @@ def test_write_report_writes_the_paired_section_and_plot(tmp_path):
         assert (tmp_path / "again" / name).read_bytes() == (out / name).read_bytes()
 
 
+@pytest.mark.usefixtures("matplotlib_agg")
 def test_report_says_so_when_the_reference_did_not_fly(tmp_path):
     text = SWEEP.replace('"sound_K", "sound_K+online_dK", ', "")
     out, md = _report(tmp_path, text, _synthetic)
@@ -218,6 +220,7 @@ def test_report_says_so_when_the_reference_did_not_fly(tmp_path):
     assert not (out / "paired.png").exists() and "`paired.png`" not in md
 
 
+@pytest.mark.usefixtures("matplotlib_agg")
 def test_report_of_a_sweep_with_parts_has_a_table_per_part_and_one_pooled(tmp_path):
     out, md = _report(tmp_path, SWEEP, _synthetic, part=lambda c: "kinematic" if c < 8 else "jsbsim_turbulent")
     section = md[md.index("## Paired against sound_K") : md.index("## Worst cases")]
