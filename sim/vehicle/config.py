@@ -321,8 +321,17 @@ class VehicleConfig:
 
 def vehicle_param_definitions(config: VehicleConfig) -> tuple[ParamDef, ...]:
     """The vehicle's parameters, defaults taken from the config."""
-    real, int32 = ParamType.REAL32, ParamType.INT32
-    defs = [
+    from sim.vehicle.personalities import get_personality
+
+    defs = [*_limit_param_definitions(config), *_stream_param_definitions(config)]
+    defs.extend(get_personality(config.autopilot).params(config))
+    return tuple(defs)
+
+
+def _limit_param_definitions(config: VehicleConfig) -> list[ParamDef]:
+    """The target limits and timeouts (ROLL_LIMIT_DEG, NZ_LIM_*, GUID_TIMEOUT, CMP_TIMEOUT)."""
+    real = ParamType.REAL32
+    return [
         # the config's bounds, so a value the loader accepts is one PARAM_SET accepts and the reverse
         ParamDef(
             "ROLL_LIMIT_DEG",
@@ -365,13 +374,18 @@ def vehicle_param_definitions(config: VehicleConfig) -> tuple[ParamDef, ...]:
             "s",
         ),
     ]
+
+
+def _stream_param_definitions(config: VehicleConfig) -> list[ParamDef]:
+    """The per-link stream rates, ArduPilot's SRn_* (GCS link first, then the companion's)."""
+    defs = []
     for link in (Link.GCS, Link.COMPANION):
         rates = config.rates_for(link)
         for group in STREAM_GROUPS:
             defs.append(
                 ParamDef(
                     LINK_PARAM_PREFIX[link] + group.suffix,
-                    int32,
+                    ParamType.INT32,
                     getattr(rates, group.attr),
                     0,
                     LINK_RATE_MAX[link],
@@ -379,7 +393,4 @@ def vehicle_param_definitions(config: VehicleConfig) -> tuple[ParamDef, ...]:
                     "Hz",
                 )
             )
-    from sim.vehicle.personalities import get_personality
-
-    defs.extend(get_personality(config.autopilot).params(config))
-    return tuple(defs)
+    return defs
