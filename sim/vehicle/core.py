@@ -32,6 +32,25 @@ _log = logging.getLogger(__name__)
 _MSG = mavlink
 
 
+def _link_codecs(config: VehicleConfig, wall_clock_unix: Callable[[], float]) -> dict[Link, MavCodec]:
+    """One MAVLink codec per link, all with the vehicle's ids and signing."""
+    return {
+        link: MavCodec(config.system_id, config.component_id, signing=config.signing, wall_clock=wall_clock_unix)
+        for link in Link
+    }
+
+
+def _vehicle_params(config: VehicleConfig) -> ParamTable:
+    """The parameter table, with the cross-check that keeps NZ_LIM_MIN < NZ_LIM_MAX."""
+    return ParamTable(
+        vehicle_param_definitions(config),
+        validators={
+            "NZ_LIM_MIN": lambda v, cur: None if v < cur["NZ_LIM_MAX"] else "must be < NZ_LIM_MAX",
+            "NZ_LIM_MAX": lambda v, cur: None if v > cur["NZ_LIM_MIN"] else "must be > NZ_LIM_MIN",
+        },
+    )
+
+
 class VehicleCore:
     """The vehicle's logic, synchronous and socket-free; every input carries its own times.
 
@@ -88,17 +107,8 @@ class VehicleCore:
         self._cfg = config
         self._p: Personality = get_personality(config.autopilot)
         self._aircraft = aircraft
-        self._codecs = {
-            link: MavCodec(config.system_id, config.component_id, signing=config.signing, wall_clock=wall_clock_unix)
-            for link in Link
-        }
-        self._params = ParamTable(
-            vehicle_param_definitions(config),
-            validators={
-                "NZ_LIM_MIN": lambda v, cur: None if v < cur["NZ_LIM_MAX"] else "must be < NZ_LIM_MAX",
-                "NZ_LIM_MAX": lambda v, cur: None if v > cur["NZ_LIM_MIN"] else "must be > NZ_LIM_MIN",
-            },
-        )
+        self._codecs = _link_codecs(config, wall_clock_unix)
+        self._params = _vehicle_params(config)
         self._n: dict[str, int] = {f.name: 0 for f in fields(VehicleCounters)}
         self._boot_s = 0.0
         state = aircraft.state()
