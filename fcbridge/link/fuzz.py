@@ -28,12 +28,19 @@ def _nasty(rng: np.random.Generator, typical: float) -> float:
     return min(max(float(rng.normal(typical, 10 * abs(typical) + 1)), -3.4e38), 3.4e38)
 
 
-def _valid_frames(rng: np.random.Generator, codec: MavCodec, t_ms: int) -> list[bytes]:
-    """Frames of the messages both sides parse, with fields that are often absurd."""
-    m = codec.mav
-    i32 = lambda: int(rng.integers(-(2**31), 2**31))  # noqa: E731
-    i16 = lambda: int(rng.integers(-(2**15), 2**15))  # noqa: E731
-    msgs = [
+def _i32(rng: np.random.Generator) -> int:
+    """A random int32 field value."""
+    return int(rng.integers(-(2**31), 2**31))
+
+
+def _i16(rng: np.random.Generator) -> int:
+    """A random int16 field value."""
+    return int(rng.integers(-(2**15), 2**15))
+
+
+def _telemetry_messages(rng: np.random.Generator, m: mavlink.MAVLink, t_ms: int) -> list:
+    """HEARTBEAT and the lockstep telemetry set (ATTITUDE, GLOBAL_POSITION_INT, SCALED_IMU)."""
+    return [
         m.heartbeat_encode(
             int(rng.integers(0, 40)),
             int(rng.integers(0, 20)),
@@ -51,9 +58,25 @@ def _valid_frames(rng: np.random.Generator, codec: MavCodec, t_ms: int) -> list[
             _nasty(rng, 0.1),
         ),
         m.global_position_int_encode(
-            t_ms, i32(), i32(), i32(), i32(), i16(), i16(), i16(), int(rng.integers(0, 65536))
+            t_ms,
+            _i32(rng),
+            _i32(rng),
+            _i32(rng),
+            _i32(rng),
+            _i16(rng),
+            _i16(rng),
+            _i16(rng),
+            int(rng.integers(0, 65536)),
         ),
-        m.scaled_imu_encode(t_ms, i16(), i16(), i16(), i16(), i16(), i16(), i16(), i16(), i16()),
+        m.scaled_imu_encode(
+            t_ms, _i16(rng), _i16(rng), _i16(rng), _i16(rng), _i16(rng), _i16(rng), _i16(rng), _i16(rng), _i16(rng)
+        ),
+    ]
+
+
+def _target_and_param_messages(rng: np.random.Generator, m: mavlink.MAVLink, t_ms: int) -> list:
+    """SET_ATTITUDE_TARGET and the parameter protocol (PARAM_SET, PARAM_REQUEST_READ / _LIST)."""
+    return [
         m.set_attitude_target_encode(
             t_ms,
             int(rng.integers(0, 256)),
@@ -75,6 +98,12 @@ def _valid_frames(rng: np.random.Generator, codec: MavCodec, t_ms: int) -> list[
         m.param_set_encode(1, COMPANION_COMPONENT_ID, b"FCB_KP11", _nasty(rng, 3.0), 9),
         m.param_request_read_encode(1, int(rng.integers(0, 256)), b"FCB_KI22", int(rng.integers(-5, 40))),
         m.param_request_list_encode(1, COMPANION_COMPONENT_ID),
+    ]
+
+
+def _command_messages(rng: np.random.Generator, m: mavlink.MAVLink, t_ms: int) -> list:
+    """Commands, mode and stream requests, the n_z target and a STATUSTEXT of random bytes."""
+    return [
         m.command_long_encode(
             1, int(rng.integers(0, 256)), int(rng.integers(0, 65536)), 0, *[_nasty(rng, 1.0) for _ in range(7)]
         ),
@@ -99,6 +128,18 @@ def _valid_frames(rng: np.random.Generator, codec: MavCodec, t_ms: int) -> list[
         m.mission_request_list_encode(1, 1, 0),
         m.statustext_encode(int(rng.integers(0, 8)), bytes(rng.integers(0, 256, size=50, dtype=np.uint8))),
     ]
+
+
+def _valid_frames(rng: np.random.Generator, codec: MavCodec, t_ms: int) -> list[bytes]:
+    """Frames of the messages both sides parse, with fields that are often absurd.
+
+    The random draws happen in list order (telemetry, target and parameters, commands), then one
+    source draw per frame: the same seed gives the same frames.
+    """
+    m = codec.mav
+    msgs = _telemetry_messages(rng, m, t_ms)
+    msgs += _target_and_param_messages(rng, m, t_ms)
+    msgs += _command_messages(rng, m, t_ms)
     out = []
     for msg in msgs:
         src = (int(rng.integers(0, 256)), int(rng.integers(0, 256))) if rng.random() < 0.2 else (1, 1)
