@@ -1,7 +1,9 @@
 """The controller daemon's protocol core: bytes and times in, MAVLink frames out, no socket and no clock inside.
 
-Module length: one class whose methods share the per-link state; the parts with state of their own
-(telemetry sync, engagement, streams, parameters, profiles, the record row) live in sibling modules.
+Module length: one class whose methods share the per-link state (the vehicle, the engagement and
+scenario clock, the link timers): the lockstep and the latest-sample tick paths both read and move all
+of it. The parts with state of their own (telemetry sync, engagement, streams, parameters, profiles,
+the record row) live in sibling modules.
 
 ``DaemonCore`` is MAVLink component 191 of the vehicle's system. Every entry point takes the daemon's
 clock time ``now`` (s) explicitly: ``receive(data, now)`` handles one datagram (or stream chunk),
@@ -112,12 +114,19 @@ class DaemonCore:
         # the last tick's record row, built by finish_tick() once its target is on the wire
         self._pending_row: tuple | None = None
         self.estimator = FlightPathEstimator(self.plant, EstimatorConfig())
-        ap = config.autopilot
         self._settings = autopilot_settings(config)
         self._out: list[tuple[bytes, ...]] = []
         self._now = 0.0
         self._start: float | None = None
-        # the vehicle: (system, component) once known, its profile once known
+        self._init_vehicle(options, config.autopilot.reboot_jump_s)
+        self._init_engagement()
+        self._init_link()
+        self._init_counters()
+        if options.autopilot != "auto":
+            self._set_profile(options.autopilot)
+
+    def _init_vehicle(self, options: DaemonOptions, reboot_jump_s: float) -> None:
+        """The vehicle: (system, component) once known, its profile once known, its telemetry."""
         self.target_system: int | None = options.system_id
         self.target_component = VEHICLE_COMPONENT
         self.profile: Profile | None = None
@@ -128,10 +137,12 @@ class DaemonCore:
         self._lockstep = False
         self.triplets = TripletSync()
         self.samples = LatestSamples()
-        self.boot_clock = BootClock(reboot_jump_s=ap.reboot_jump_s)
+        self.boot_clock = BootClock(reboot_jump_s=reboot_jump_s)
         self.streams: StreamSetup | None = None
         self._limits: dict[str, float] = {}
-        # engagement and the scenario clock
+
+    def _init_engagement(self) -> None:
+        """Engagement and the scenario clock."""
         self._engaged_boot_ms: int | None = None  # lockstep: start of the scenario clock (first engagement)
         self.engaged_at_s: float | None = None  # the daemon's clock at the first engagement
         self._active = False  # engaged now (False again after a link loss until re-engaged)
@@ -142,7 +153,9 @@ class DaemonCore:
         self._next_tick_s: float | None = None
         self._last_source = "solver"
         self._last_cert: str | None = None  # the certificate state last told to the ground station
-        # link
+
+    def _init_link(self) -> None:
+        """The link's timers and state (rate-limited STATUSTEXTs, last receive, loss, heartbeat)."""
         self._last_text: dict[str, float] = {}
         self._last_rx = -math.inf
         self._lost_at: float | None = None
@@ -150,7 +163,9 @@ class DaemonCore:
         self._last_report = -math.inf
         self._link_up = False
         self._exit_done = False
-        # counters
+
+    def _init_counters(self) -> None:
+        """The fault and traffic counters of summary.json."""
         self.link_losses = 0
         self.hold_ticks = 0
         self.invalid_estimates = 0
@@ -159,8 +174,6 @@ class DaemonCore:
         self.targets_sent = 0
         self.reboots = 0
         self.foreign_ignored = 0
-        if options.autopilot != "auto":
-            self._set_profile(options.autopilot)
 
     # -- what the loop and the run read --------------------------------------------------------------
     @property
