@@ -1,20 +1,30 @@
-"""A bytes-in/bytes-out MAVLink 2 codec for one endpoint: framing, signing, drop counters and the non-finite policy."""
+"""A bytes-in/bytes-out MAVLink 2 codec for one endpoint: framing, signing, drop counters and the non-finite policy.
 
-# About 500 lines: datagram and byte-stream decoding share one drop-and-count policy and the
-# signing state, which must not drift apart in two modules.
+``MavCodec`` decodes datagrams (a fast path for a datagram that is exactly a run of frames, pymavlink's
+``parse_char`` for anything else) and byte streams with one drop-and-count policy, stated in
+``fcbridge.link.drops``; the signing key it is given is ``fcbridge.link.signing.SigningConfig``. Those
+modules' names, and ``fcbridge.link.addressing``'s, are importable from here too.
+"""
 
 from __future__ import annotations
 
-import enum
-import hashlib
 import logging
 import math
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from types import MappingProxyType
 
-from fcbridge.link.constants import MSG_ID_SETUP_SIGNING, mavlink
+from fcbridge.link.addressing import MessageTarget, message_target
+from fcbridge.link.constants import mavlink
+from fcbridge.link.drops import (
+    _BAD_DATA_REASONS,
+    DEFAULT_NONFINITE_ALLOWED,
+    CodecCounters,
+    DropReason,
+    WireValueError,
+    _bad_data_reason,
+)
+from fcbridge.link.signing import SIGNING_EPOCH_UNIX_S, SigningConfig
 
 __all__ = [
     "MAVLinkMessage",
@@ -31,121 +41,6 @@ __all__ = [
 _log = logging.getLogger(__name__)
 
 MAVLinkMessage = mavlink.MAVLink_message
-
-_SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01, MAVLink 2 signing timestamps count 10 µs from it
-
-
-class DropReason(str, enum.Enum):
-    """Why an input frame (or a decoded value) was dropped."""
-
-    BAD_PREFIX = "bad_prefix"
-    BAD_CRC = "bad_crc"
-    BAD_LENGTH = "bad_length"
-    BAD_HEADER = "bad_header"
-    TRUNCATED = "truncated"
-    UNKNOWN_ID = "unknown_id"
-    NON_FINITE = "non_finite"
-    BAD_SIGNATURE = "bad_signature"
-    INVALID_VALUE = "invalid_value"
-    DECODE_ERROR = "decode_error"
-
-
-class WireValueError(ValueError):
-    """A frame decoded, but a field is outside its domain (non-finite, not a rotation, out of range)."""
-
-    def __init__(self, msg_type: str, field: str, value: object, why: str = "invalid") -> None:
-        super().__init__(f"{msg_type}.{field} {why}: {value!r}")
-        self.msg_type = msg_type
-        self.field = field
-        self.value = value
-        self.why = why
-
-
-@dataclass(frozen=True, slots=True)
-class CodecCounters:
-    """A snapshot of one codec's traffic; ``dropped`` maps DropReason values to counts."""
-
-    datagrams_received: int
-    frames_received: int
-    bytes_received: int
-    frames_sent: int
-    bytes_sent: int
-    dropped: Mapping[str, int]
-
-    @property
-    def dropped_total(self) -> int:
-        return sum(self.dropped.values())
-
-
-@dataclass(frozen=True, slots=True)
-class SigningConfig:
-    """MAVLink 2 signing: a 32-byte key; unsigned frames of ``reject_unsigned_ids`` are refused.
-
-    Defaults follow docs/design.md §6: SET_ATTITUDE_TARGET, COMMAND_LONG, COMMAND_INT, PARAM_SET and
-    SETUP_SIGNING must be signed; HEARTBEAT and telemetry may come unsigned. A frame with a bad
-    signature is treated as unsigned.
-    """
-
-    secret_key: bytes
-    link_id: int = 0
-    reject_unsigned_ids: frozenset[int] = frozenset(
-        {
-            mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
-            mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
-            mavlink.MAVLINK_MSG_ID_COMMAND_INT,
-            mavlink.MAVLINK_MSG_ID_PARAM_SET,
-            MSG_ID_SETUP_SIGNING,
-        }
-    )
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.secret_key, (bytes, bytearray)) or len(self.secret_key) != 32:
-            raise ValueError("signing secret_key must be 32 bytes")
-        if not 0 <= self.link_id <= 255:
-            raise ValueError(f"signing link_id must be in [0, 255], got {self.link_id}")
-
-    @staticmethod
-    def from_passphrase(passphrase: str, link_id: int = 0) -> SigningConfig:
-        """MAVProxy's key for a passphrase: sha256(passphrase)."""
-        return SigningConfig(hashlib.sha256(passphrase.encode("utf-8")).digest(), link_id)
-
-    @staticmethod
-    def from_passphrase_file(path: str, link_id: int = 0) -> SigningConfig:
-        """The key for the passphrase stored in a file (one line; surrounding whitespace ignored).
-
-        Raises ValueError with the reason (missing, unreadable, empty) so the CLI can exit cleanly.
-        """
-        try:
-            with open(path, encoding="utf-8") as fh:
-                text = fh.read().strip()
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ValueError(f"cannot read signing passphrase file {path}: {exc}") from exc
-        if not text:
-            raise ValueError(f"signing passphrase file {path} is empty")
-        return SigningConfig.from_passphrase(text, link_id)
-
-
-# Fields where MAVLink gives NaN a meaning ("no change", "use default"): passed through the codec, to
-# be validated by their consumer (command handlers, the parameter table). Every other float field of
-# every message must be finite or the frame is dropped and counted.
-DEFAULT_NONFINITE_ALLOWED: Mapping[str, frozenset[str]] = MappingProxyType(
-    {
-        "COMMAND_LONG": frozenset(f"param{i}" for i in range(1, 8)),
-        "COMMAND_INT": frozenset({"param1", "param2", "param3", "param4", "z"}),
-        "MISSION_ITEM": frozenset({"param1", "param2", "param3", "param4", "x", "y", "z"}),
-        "MISSION_ITEM_INT": frozenset({"param1", "param2", "param3", "param4", "z"}),
-        "PARAM_SET": frozenset({"param_value"}),
-        "PARAM_VALUE": frozenset({"param_value"}),
-    }
-)
-
-_BAD_DATA_REASONS: tuple[tuple[str, DropReason], ...] = (
-    ("Bad prefix", DropReason.BAD_PREFIX),
-    ("invalid MAVLink CRC", DropReason.BAD_CRC),
-    ("invalid MAVLink message length", DropReason.BAD_LENGTH),
-    ("invalid incompat_flags", DropReason.BAD_HEADER),
-    ("Invalid signature", DropReason.BAD_SIGNATURE),
-)
 
 
 def _next_magic(buf: bytearray, start: int) -> int:
@@ -191,13 +86,6 @@ def _frame_ends(buf: bytearray) -> list[int] | None:
             return None
         ends.append(i)
     return ends
-
-
-def _bad_data_reason(text: str) -> DropReason:
-    for prefix, reason in _BAD_DATA_REASONS:
-        if text.startswith(prefix):
-            return reason
-    return DropReason.DECODE_ERROR
 
 
 class MavCodec:
@@ -262,7 +150,7 @@ class MavCodec:
         return self._mav
 
     def _signing_timestamp_now(self) -> int:
-        return int(max(0.0, self._wall_clock() - _SIGNING_EPOCH_UNIX_S) * 1e5)
+        return int(max(0.0, self._wall_clock() - SIGNING_EPOCH_UNIX_S) * 1e5)
 
     def encode(self, msg: MAVLinkMessage) -> bytes:
         """Pack ``msg`` as one MAVLink 2 frame from this endpoint (sequence number advances)."""
@@ -507,22 +395,3 @@ class MavCodec:
             elif not math.isfinite(v):
                 return False
         return True
-
-
-@dataclass(frozen=True, slots=True)
-class MessageTarget:
-    """Where a message is addressed; 0 means broadcast for either id."""
-
-    system_id: int
-    component_id: int
-
-
-def message_target(msg: MAVLinkMessage) -> MessageTarget | None:
-    """The (target_system, target_component) of a message, or None if it has no target fields.
-
-    Messages that carry only ``target_system`` (SET_MODE) are addressed to every component (0).
-    """
-    ts = getattr(msg, "target_system", None)
-    if ts is None:
-        return None
-    return MessageTarget(int(ts), int(getattr(msg, "target_component", 0)))
