@@ -1,0 +1,67 @@
+"""How the vehicle is flown: [autopilot] (the daemon on a real autopilot) and [actuation] (the offline loop's plant input)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from fcbridge.config.checks import check_bounds
+from fcbridge.validation import need_choice
+
+__all__ = ["AutopilotConfig", "ACTUATION_MODES", "ActuationConfig"]
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotConfig:
+    """How the daemon flies a real autopilot (ArduPlane, PX4): telemetry streams, staleness, the pitch loop.
+
+    telemetry_rate_hz: rate requested for ATTITUDE, GLOBAL_POSITION_INT and the IMU message;
+    min_telemetry_rate_hz: a measured rate below this is warned about (STATUSTEXT and log);
+    stale_after_s: attitude or velocity older than this on the daemon's clock → the daemon holds;
+    reboot_jump_s: a time_boot_ms step back larger than this is an autopilot reboot;
+    thrust: PX4's normalised thrust in [0, 1]; offboard_lead_s: targets streamed before OFFBOARD;
+    pitch_min_deg / pitch_max_deg: pitch target limits when the autopilot does not report its own;
+    flight_path_gain, incidence_time_constant_s, max_lead_deg: the n_z → pitch outer loop
+    (fcbridge.daemon.profiles.pitch_loop); pitch_time_constant_s: the autopilot's pitch attitude time
+    constant (PTCH2SRV_TCONST / FW_P_TC) its rate feed-forward assumes, 0 = none; exit_mode: custom mode set on exit, −1 = the mode the
+    vehicle had before engaging. The bounds (fcbridge.validation) keep every combination valid: the
+    slowest rate asked for still gives two samples within the shortest stale_after_s.
+    """
+
+    telemetry_rate_hz: float = 25.0
+    min_telemetry_rate_hz: float = 10.0
+    stale_after_s: float = 0.3
+    reboot_jump_s: float = 1.0
+    thrust: float = 0.5
+    offboard_lead_s: float = 1.0
+    pitch_min_deg: float = -15.0
+    pitch_max_deg: float = 20.0
+    flight_path_gain: float = 2.0
+    incidence_time_constant_s: float = 1.0
+    max_lead_deg: float = 5.0
+    pitch_time_constant_s: float = 0.5
+    exit_mode: int = -1
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "autopilot")
+
+
+#: how the offline closed loop's plant takes the controller's (φ_cmd, n_cmd)
+ACTUATION_MODES = ("direct", "ardupilot")
+
+
+@dataclass(frozen=True, slots=True)
+class ActuationConfig:
+    """How the offline closed loop (and so the sweeps) actuates its plant, on either plant.
+
+    mode: "direct" flies (φ_cmd, n_cmd) as commanded (the paper's u); "ardupilot" flies them as the
+    loopback's ardupilot personality does: the daemon's n_z → θ outer loop ([autopilot]), then ArduPlane's
+    first-order pitch attitude loop. pitch_time_constant_s: that loop's τ (PTCH2SRV_TCONST, 0.5 s; also the
+    simulated vehicle's, in the parameter's range 0.2–1 s).
+    """
+
+    mode: str = "direct"
+    pitch_time_constant_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        need_choice("actuation.mode", self.mode, ACTUATION_MODES)
+        check_bounds(self, "actuation")
