@@ -15,10 +15,16 @@ from fcbridge.control.certificate import (
     certified_decay_rate_factored,
     inverse_cholesky_factor,
 )
+from fcbridge.control.certificate_flags import (  # CertificateFlags, certificate_flags: re-exported
+    CertificateFlags,
+    RegionFactors,
+    certificate_flags,
+    flags_from_verified_rate,
+)
 from fcbridge.control.faults import FaultInjectingSolver
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
 from fcbridge.control.pid import CommandLimits, pid_step
-from fcbridge.control.region import SaturationRegion, lyapunov_value
+from fcbridge.control.region import SaturationRegion
 from fcbridge.control.stage2 import CompensationPolicy, VerifiedFallbackPolicy, make_stage2_solver
 from fcbridge.control.stage2_region import RegionCompensationPolicy, make_region_stage2_solver, region_stage2_problem
 from fcbridge.gains import GainSet, paper_delta_k
@@ -38,89 +44,6 @@ __all__ = [
     "build_controller",
     "region_fits_config",
 ]
-
-
-@dataclass(frozen=True, slots=True)
-class CertificateFlags:
-    """The saturation-aware certificate at one tick, for the gain K + ΔK actually applied.
-
-    xi : (2n,) ξ̂ = (−f(x̂, u), ê) from the estimate; v_lyap = ξ̂ᵀPξ̂; sector_tau: the largest τ with the
-    sector LMI S(J(x̂, u), τ) ⪯ 0 for K + ΔK (−inf without a region); lmi_ok: sector_tau ≥ τ_min, every
-    inclusion margin ≥ 0 and ‖K + ΔK‖₂ ≤ k_max; in_region: ξ̂ᵀPξ̂ ≤ c; certified = lmi_ok and in_region.
-    """
-
-    xi: np.ndarray
-    v_lyap: float
-    sector_tau: float
-    lmi_ok: bool
-    in_region: bool
-
-    @property
-    def certified(self) -> bool:
-        return self.lmi_ok and self.in_region
-
-
-class _RegionFactors:
-    """What the per-tick check needs from a region, factored once per gain set: L⁻¹ (P = LLᵀ), P⁻¹, GᵀT."""
-
-    __slots__ = ("region", "Li", "P_inv", "GT")
-
-    def __init__(self, region: SaturationRegion) -> None:
-        self.region = region
-        self.Li = inverse_cholesky_factor(region.P)
-        self.P_inv = np.linalg.inv(region.P)
-        self.GT = region.G.T * region.T  # Gᵀ diag(T)
-
-
-def certificate_flags(
-    region: SaturationRegion | None,
-    K_applied: np.ndarray,
-    J: np.ndarray,
-    L2: np.ndarray,
-    xi: np.ndarray,
-    tau_min: float,
-    factors: _RegionFactors | None = None,
-) -> CertificateFlags:
-    """The per-tick flags of CertificateFlags, computed with numpy from the region alone (no policy trusted).
-
-    J = L1 + L2 (K + ΔK) : (2n, 2n) at the current (x̂, u); L2 : (2n, m); K_applied = K + ΔK : (m, 2n).
-    The sector rate is region.sector_decay_rate's Schur form, τ = −λ_max(L⁻¹(JᵀP + PJ + C(2T)⁻¹Cᵀ)L⁻ᵀ), with the
-    factors of P computed once (`factors`) instead of every tick.
-    """
-    if region is None:
-        return CertificateFlags(xi, math.inf, float("-inf"), False, False)
-    if factors is None or factors.region is not region:
-        factors = _RegionFactors(region)
-    P = region.P
-    if factors.Li is None or not np.all(np.isfinite(J)):
-        tau = float("-inf")
-    else:
-        C = -P @ L2 + factors.GT
-        M = J.T @ P + P @ J + (C / (2.0 * region.T)) @ C.T
-        tau = certified_decay_rate_factored(0.5 * (M + M.T), factors.Li)
-    # ‖K + ΔK‖₂ = λ_max((K + ΔK)(K + ΔK)ᵀ)^½ (an m×m eigenproblem, m = 2)
-    k_ok = float(np.sqrt(max(np.linalg.eigvalsh(K_applied @ K_applied.T)[-1], 0.0))) <= region.k_max * (1 + 1e-9)
-    KG = K_applied - region.G
-    n = region.d_bar.shape[0]
-    margins = (
-        region.rate_limits
-        - math.sqrt(region.level) * np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", KG, factors.P_inv, KG), 0.0))
-        - np.abs(KG[:, :n]) @ region.d_bar
-    )
-    lmi_ok = bool(tau >= tau_min and k_ok and np.all(margins >= 0.0))
-    v = lyapunov_value(xi, P)
-    return CertificateFlags(xi, v, float(tau), lmi_ok, bool(v <= region.level))
-
-
-def _flags_from_verified_rate(region: SaturationRegion, xi: np.ndarray, tau: float, tau_min: float) -> CertificateFlags:
-    """CertificateFlags from a finite rate of RegionVerifier.rate for the gain applied, at this J and L2.
-
-    That rate is finite only when the inclusion rows, ‖K + ΔK‖₂ ≤ k_max(1 + 1e-12) and the box held, and it
-    is the same sector rate certificate_flags computes (J formed as (L1 + L2K) + L2ΔK instead of
-    L1 + L2(K + ΔK): equal up to rounding), so only τ ≥ τ_min and the level remain to be checked.
-    """
-    v = lyapunov_value(xi, region.P)
-    return CertificateFlags(xi, v, tau, tau >= tau_min, v <= region.level)
 
 
 @dataclass(frozen=True, slots=True)
@@ -204,7 +127,7 @@ class Controller:
         self.gains = gains
         self._P_factor = inverse_cholesky_factor(gains.P)
         self._region = gains.region
-        self._factors = _RegionFactors(gains.region) if gains.region is not None else None
+        self._factors = RegionFactors(gains.region) if gains.region is not None else None
         self.certificate_tau_min = self._tau_min_fraction * gains.region.beta if gains.region is not None else math.inf
         # the region policy's verified rate is the sector rate of exactly the gain flown only while the policy
         # was built for this K and region (set_gains with a new K keeps the old policy until it is rebuilt)
@@ -290,34 +213,13 @@ class Controller:
         L1, L2 = closed_loop_blocks(self.plant.A(x, u), self.plant.B(x, u))
         K = self.gains.K
         J = closed_loop_jacobian(L1, L2, K)
-        P = self.gains.P
-        solve_time = 0.0
-        if self.compensation == "online":
-            res = self._policy.step(J, L2)
-            dK, tau, verified, status, source, solve_time = (
-                res.delta_k,
-                res.tau,
-                res.verified,
-                res.status,
-                res.source,
-                res.solve_time_s,
-            )
-        else:
-            dK = self._fixed if self.compensation == "fixed" else np.zeros((m, 2 * n))
-            Jd = J + L2 @ dK
-            tau = (
-                certified_decay_rate_factored(Jd.T @ P + P @ Jd, self._P_factor)
-                if self._P_factor is not None
-                else float("-inf")
-            )
-            verified = tau >= self._tau_min
-            status, source = "fixed", self.compensation
+        dK, tau, verified, status, source, solve_time = self._compensate(J, L2, n, m)
         Ka = K + dK
         # ξ̂ = (−f(x̂, u), ê): the certificate state at the estimate, with u the command being held
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
         if self._share_rate and math.isfinite(tau):
             # the verifier has just checked this very gain at this state: reuse its rate, rows and norm
-            flags = _flags_from_verified_rate(self._region, xi, float(tau), self.certificate_tau_min)
+            flags = flags_from_verified_rate(self._region, xi, float(tau), self.certificate_tau_min)
         else:
             flags = certificate_flags(
                 self._region, Ka, closed_loop_jacobian(L1, L2, Ka), L2, xi, self.certificate_tau_min, self._factors
@@ -344,6 +246,27 @@ class Controller:
             flags,
             step.rate_limited | step.value_limited,
         )
+
+    def _compensate(
+        self, J: np.ndarray, L2: np.ndarray, n: int, m: int
+    ) -> tuple[np.ndarray, float, bool, str, str, float]:
+        """This tick's ΔK and its stage-2 rate: (ΔK, τ, verified, status, source, solve time).
+
+        Online: the policy's answer. Fixed or off: the constant (or zero) ΔK with its frozen rate for V = ẽᵀPẽ,
+        τ = −λ_max(L⁻¹(J_dᵀP + PJ_d)L⁻ᵀ), J_d = J + L2ΔK, P = LLᵀ (−inf when P has no factor).
+        """
+        if self.compensation == "online":
+            res = self._policy.step(J, L2)
+            return res.delta_k, res.tau, res.verified, res.status, res.source, res.solve_time_s
+        dK = self._fixed if self.compensation == "fixed" else np.zeros((m, 2 * n))
+        P = self.gains.P
+        Jd = J + L2 @ dK
+        tau = (
+            certified_decay_rate_factored(Jd.T @ P + P @ Jd, self._P_factor)
+            if self._P_factor is not None
+            else float("-inf")
+        )
+        return dK, tau, tau >= self._tau_min, "fixed", self.compensation, 0.0
 
 
 def build_controller(
