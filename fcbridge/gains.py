@@ -26,6 +26,7 @@ from fcbridge.control.jacobian import (
     join_gains,
 )
 from fcbridge.control.region import SaturationRegion
+from fcbridge.control.region_json import region_from_json, region_to_json  # re-exported: the gains file's region
 from fcbridge.plant import FixedWingKinematic, PlantModel
 from fcbridge.units import wrap_angle
 
@@ -377,69 +378,3 @@ def with_region(gains: GainSet, config: Config) -> GainSet:
         return dataclasses.replace(gains, region=None, region_vertices=None)
     region = res.region if res.check_ok else None
     return dataclasses.replace(gains, region=region, region_vertices=res.vertices if region is not None else None)
-
-
-_VERTEX_KEYS = ("sin_gamma", "sec2_phi", "nz_sin_phi", "cos_phi", "airspeed_m_s")
-
-
-def region_to_json(region: SaturationRegion, vertices: np.ndarray) -> dict:
-    """The region as JSON: enough to re-check every LMI with numpy and the plant equations alone."""
-    return {
-        "P": region.P.tolist(),
-        "level": region.level,
-        "beta": region.beta,
-        "T": region.T.tolist(),
-        "G": region.G.tolist(),
-        "rate_limits": region.rate_limits.tolist(),
-        "value_constraints": {"rows": region.value_rows.tolist(), "bounds": region.value_bounds.tolist()},
-        "vertices": [dict(zip(_VERTEX_KEYS, map(float, v))) for v in vertices],
-        "iss": {
-            "d_bar": region.d_bar.tolist(),
-            "mu": region.mu,
-            "level": region.iss_level,
-            "inside": region.iss_inside,
-        },
-        "k_max": region.k_max,
-    }
-
-
-def region_from_json(doc: dict, K: np.ndarray, where: str) -> tuple[SaturationRegion, np.ndarray]:
-    """Parse a region written by region_to_json and re-check it for K at every stored vertex (never trust it)."""
-    try:
-        vc, iss = doc["value_constraints"], doc["iss"]
-        region = SaturationRegion(
-            P=np.array(doc["P"], dtype=float),
-            level=float(doc["level"]),
-            beta=float(doc["beta"]),
-            T=np.array(doc["T"], dtype=float),
-            G=np.array(doc["G"], dtype=float),
-            rate_limits=np.array(doc["rate_limits"], dtype=float),
-            value_rows=np.array(vc["rows"], dtype=float).reshape(-1, K.shape[1]),
-            value_bounds=np.array(vc["bounds"], dtype=float),
-            d_bar=np.array(iss["d_bar"], dtype=float),
-            mu=float(iss["mu"]),
-            k_max=float(doc["k_max"]),
-        )
-        vertices = np.array([[float(v[k]) for k in _VERTEX_KEYS] for v in doc["vertices"]], dtype=float)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ConfigError(f"{where}: region malformed: {exc}") from exc
-    m, N = K.shape
-    shapes_ok = (
-        region.P.shape == (N, N)
-        and region.T.shape == (m,)
-        and region.G.shape == (m, N)
-        and region.rate_limits.shape == (m,)
-        and vertices.ndim == 2
-        and vertices.shape[0] > 0
-        and region.value_bounds.shape == (region.value_rows.shape[0],)
-        and region.level > 0
-    )
-    if not shapes_ok or not is_positive_definite(region.P):
-        raise ConfigError(f"{where}: region has the wrong shapes or a P that is not positive definite")
-    ok, worst = region_design.region_checks(region, K, vertices, region.beta)
-    if not ok:
-        raise ConfigError(
-            f"{where}: the stored region does not re-check for K (worst vertex eigenvalue {worst:.3e}, "
-            "or an inclusion/value margin < 0)"
-        )
-    return region, vertices
