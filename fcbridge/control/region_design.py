@@ -23,25 +23,14 @@ The decay rate: β* is bisected as in the GEVP (the largest β for which any reg
 a tiny one always does when the sector LMIs are feasible), and the region is designed at β = f β*
 (f = beta_fraction from config): the region vanishes as β → β*, so rate is traded for size.
 
-Envelope: A = [[0, 0], [0, (g/V) sin γ]], B = (g/V)[[sec²φ, 0], [−n_z sin φ, cos φ]] are affine in
-p = (sin γ, sec²φ, n_z sin φ, cos φ) for fixed V, so the box of p over |φ| ≤ φ_max, |γ| ≤ γ_max,
-n_z ∈ [n_min, n_max], times V ∈ [V_min, V_max], has J and L2 in the convex hull of its corners; the LMIs,
-affine in (J, L2), then hold on the whole envelope. The value rows keep E inside that envelope:
-|ξ₀| ≤ (g/V) tan φ_max is exactly |φ| ≤ φ_max (ξ₀ = −χ̇ = −(g/V) tan φ); |ξ₁| ≤ (g/V) min(n_max cos φ_max − 1,
-cos γ_max − max(n_min, 0)) is sufficient (conservative) for n_z ∈ [n_min, n_max]; |ξ₃| ≤ γ_max − |γ_ref| keeps γ
-in range (ξ₃ = e_γ = γ_ref − γ).
+Envelope (fcbridge.control.envelope): the LMIs are imposed at the corners of a box containing every (J, L2) the
+flight envelope can produce, so they hold on the whole envelope; value rows keep E inside it.
 
-ISS (docs/design.md §8): with P, T, G fixed, for β' ∈ (0, β]
-
-    [[Q(β'), R], [Rᵀ, −β'μ I]] ⪯ 0,  Q = [[JᵀP + PJ + β'P, −PL2 + GᵀT], [·, −2T]],  R = [[−PJD], [−TGD]]
-
-at every vertex gives V̇ ≤ −β'(V − μ|d|²), so limsup V ≤ μ‖d̄‖². By the Schur complement the least μ is
-max_v λ_max(Rᵀ(−Q)⁻¹R)/β', minimised over a grid of β'.
+ISS (fcbridge.control.region_iss): the gain μ with limsup V ≤ μ‖d̄‖² for the designed P, T, G.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 import warnings
@@ -50,13 +39,21 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
-from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
+from fcbridge.control.envelope import (  # re-exported: the envelope the region covers
+    GRAVITY_M_S2,
+    EnvelopeSpec,
+    envelope_vertices,
+    value_constraints,
+    vertex_blocks,
+)
+from fcbridge.control.jacobian import closed_loop_jacobian
 from fcbridge.control.region import (
     SaturationRegion,
     inclusion_margins,
     sector_lmi,
     value_margins,
 )
+from fcbridge.control.region_iss import iss_gain  # re-exported
 
 __all__ = [
     "EnvelopeSpec",
@@ -72,35 +69,6 @@ __all__ = [
 ]
 
 _SOLVER = "CLARABEL"
-GRAVITY_M_S2 = 9.81
-# grid of β'/β tried for the ISS gain μ (a scalar search: μ(β') is cheap to evaluate)
-_ISS_GRID = np.linspace(0.05, 1.0, 39)
-
-
-@dataclass(frozen=True, slots=True)
-class EnvelopeSpec:
-    """The flight envelope the region must cover: |φ| ≤ roll_max_rad, |γ| ≤ flight_path_max_rad,
-    n_z ∈ [load_factor_min, load_factor_max], V ∈ [airspeed_min_m_s, airspeed_max_m_s];
-    gamma_ref_rad the flight-path reference (ξ₃ = γ_ref − γ)."""
-
-    roll_max_rad: float
-    flight_path_max_rad: float
-    load_factor_min: float
-    load_factor_max: float
-    airspeed_min_m_s: float
-    airspeed_max_m_s: float
-    gamma_ref_rad: float = 0.0
-    gravity_m_s2: float = GRAVITY_M_S2
-
-    def __post_init__(self) -> None:
-        if not (0 < self.roll_max_rad < math.pi / 2 and 0 < self.flight_path_max_rad < math.pi / 2):
-            raise ValueError("envelope: roll_max_rad and flight_path_max_rad must lie in (0, π/2)")
-        if not (self.load_factor_min < 1 < self.load_factor_max):
-            raise ValueError("envelope: load_factor_min < 1 < load_factor_max is required (trim n_z = 1)")
-        if not (0 < self.airspeed_min_m_s <= self.airspeed_max_m_s):
-            raise ValueError("envelope: 0 < airspeed_min_m_s ≤ airspeed_max_m_s is required")
-        if abs(self.gamma_ref_rad) >= self.flight_path_max_rad:
-            raise ValueError("envelope: the flight-path reference must lie inside the γ range")
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,49 +126,6 @@ class RegionDesign:
         return self.region is not None and self.v_start <= self.region.level
 
 
-def envelope_vertices(env: EnvelopeSpec) -> np.ndarray:
-    """Corners of the box of p = (sin γ, sec²φ, n_z sin φ, cos φ) × V : (v, 5), duplicates removed."""
-    s_g = math.sin(env.flight_path_max_rad)
-    sec2 = 1.0 / math.cos(env.roll_max_rad) ** 2
-    nz_abs = max(abs(env.load_factor_min), abs(env.load_factor_max))
-    nzs = nz_abs * math.sin(env.roll_max_rad)
-    cmin = math.cos(env.roll_max_rad)
-    speeds = sorted({env.airspeed_min_m_s, env.airspeed_max_m_s})
-    rows = [
-        (a, b, c, d, v)
-        for a, b, c, d, v in itertools.product((-s_g, s_g), (1.0, sec2), (-nzs, nzs), (cmin, 1.0), speeds)
-    ]
-    return np.array(rows, dtype=float)
-
-
-def vertex_blocks(vertex: np.ndarray, gravity_m_s2: float = GRAVITY_M_S2) -> tuple[np.ndarray, np.ndarray]:
-    """(L1, L2) at a vertex (sin γ, sec²φ, n_z sin φ, cos φ, V) from the plant equations' A and B."""
-    sg, sec2, nzs, cphi, v = (float(x) for x in vertex)
-    k = gravity_m_s2 / v
-    A = np.array([[0.0, 0.0], [0.0, k * sg]])
-    B = np.array([[k * sec2, 0.0], [-k * nzs, k * cphi]])
-    return closed_loop_blocks(A, B)
-
-
-def value_constraints(env: EnvelopeSpec) -> tuple[np.ndarray, np.ndarray]:
-    """Rows h : (3, 4) and bounds b : (3,) of |h ξ| ≤ b keeping E inside the envelope (module docstring).
-
-    Uses the slowest airspeed of the envelope where the bound scales with g/V (the tightest).
-    """
-    k = env.gravity_m_s2 / env.airspeed_max_m_s
-    roll = k * math.tan(env.roll_max_rad)
-    nz = k * min(
-        env.load_factor_max * math.cos(env.roll_max_rad) - 1.0,
-        math.cos(env.flight_path_max_rad) - max(env.load_factor_min, 0.0),
-    )
-    if nz <= 0:
-        raise ValueError("envelope: no n_z margin (n_max cos φ_max ≤ 1 or cos γ_max ≤ n_min)")
-    gamma = env.flight_path_max_rad - abs(env.gamma_ref_rad)
-    H = np.zeros((3, 4))
-    H[0, 0] = H[1, 1] = H[2, 3] = 1.0
-    return H, np.array([roll, nz, gamma])
-
-
 def _disturbance_share(K: np.ndarray, G: np.ndarray, d_bar: np.ndarray) -> np.ndarray:
     """d̄ᵀ|((K − G)D)ᵢ| : (m,), the rate command a bounded disturbance can add."""
     n = d_bar.shape[0]
@@ -226,36 +151,6 @@ def level_for(
     norms = np.sqrt(np.einsum("ij,ji->i", rows, np.linalg.solve(P, rows.T)))
     with np.errstate(divide="ignore"):
         return float(np.min((bounds / np.maximum(norms, 1e-300)) ** 2))
-
-
-def _iss_mu_at(
-    J: np.ndarray, L2: np.ndarray, P: np.ndarray, T: np.ndarray, G: np.ndarray, beta: float, n: int
-) -> float:
-    """λ_max(Rᵀ(−Q)⁻¹R)/β at one vertex (inf when Q is not negative definite)."""
-    N = P.shape[0]
-    Q = sector_lmi(J, L2, P, T, G, beta)
-    D = np.vstack([np.eye(n), np.zeros((N - n, n))])
-    R = np.vstack([-P @ J @ D, -(T[:, None] * G) @ D])
-    try:
-        Lc = np.linalg.cholesky(-Q)
-    except np.linalg.LinAlgError:
-        return math.inf
-    Z = np.linalg.solve(Lc, R)
-    return float(np.linalg.eigvalsh(Z.T @ Z)[-1] / beta)
-
-
-def iss_gain(
-    blocks: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray, P: np.ndarray, T: np.ndarray, G: np.ndarray, beta: float
-) -> tuple[float, float]:
-    """(μ, β'): the least ISS gain over the β' grid, with limsup V ≤ μ‖d̄‖² at every vertex."""
-    n = K.shape[1] // 2
-    best = (math.inf, beta)
-    for frac in _ISS_GRID:
-        b = frac * beta
-        mu = max(_iss_mu_at(closed_loop_jacobian(L1, L2, K), L2, P, T, G, b, n) for L1, L2 in blocks)
-        if mu < best[0]:
-            best = (mu, b)
-    return best
 
 
 def region_checks(
@@ -379,6 +274,53 @@ def _d_bar_scale_max(K: np.ndarray, region: SaturationRegion) -> float:
     return lo
 
 
+def _disturbance_pass(
+    prob: _RegionProblem,
+    K: np.ndarray,
+    region: SaturationRegion,
+    beta_iss: float,
+    blocks: list[tuple[np.ndarray, np.ndarray]],
+    H: np.ndarray,
+    b: np.ndarray,
+    settings: RegionDesignSettings,
+    beta: float,
+    xi0: np.ndarray,
+) -> tuple[SaturationRegion, float]:
+    """The second pass: rows ρᵢ = rᵢ − d̄ᵀ|((K − G)D)ᵢ| for the first pass's G, kept if it gives the larger
+    c / ξ₀ᵀPξ₀ (the level is recomputed exactly anyway); else the first (region, β') unchanged."""
+    rho = settings.rate_limits - _disturbance_share(K, region.G, settings.d_bar)
+    if np.all(rho > 0) and np.any(settings.d_bar > 0):
+        sol2 = prob.solve(beta, rho)
+        if sol2 is not None:
+            region2, beta_iss2 = _finish(K, *sol2[:3], blocks, H, b, settings, beta)
+            if region2.level / max(float(xi0 @ region2.P @ xi0), 1e-300) > region.level / max(
+                float(xi0 @ region.P @ xi0), 1e-300
+            ):
+                region, beta_iss = region2, beta_iss2
+    return region, beta_iss
+
+
+def _infeasible(
+    status: str, vertices: np.ndarray, beta_star: float, xi0: np.ndarray, t0: float, notes: tuple[str, ...]
+) -> RegionDesign:
+    """The RegionDesign of an SDP that found no region: nothing certified, start scale 0, μ and λ_max infinite."""
+    return RegionDesign(
+        status,
+        None,
+        vertices,
+        beta_star,
+        xi0,
+        0.0,
+        math.inf,
+        0.0,
+        0.0,
+        False,
+        math.inf,
+        time.perf_counter() - t0,
+        notes,
+    )
+
+
 def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettings, xi0: np.ndarray) -> RegionDesign:
     """Design P, T, G, c for the fixed gain K over the envelope (module docstring); every result re-checked."""
     t0 = time.perf_counter()
@@ -391,26 +333,11 @@ def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettin
     r = settings.rate_limits
     notes: list[str] = []
     if prob.solve(0.0, r) is None:
-        return RegionDesign(
-            "infeasible_at_beta_0",
-            None,
-            vertices,
-            0.0,
-            xi0,
-            0.0,
-            math.inf,
-            0.0,
-            0.0,
-            False,
-            math.inf,
-            time.perf_counter() - t0,
-            (
-                (
-                    "no common P, T, G makes the sector LMI hold at every envelope vertex for this K; "
-                    "shrink the envelope ([certificate] section)"
-                ),
-            ),
+        note = (
+            "no common P, T, G makes the sector LMI hold at every envelope vertex for this K; "
+            "shrink the envelope ([certificate] section)"
         )
+        return _infeasible("infeasible_at_beta_0", vertices, 0.0, xi0, t0, (note,))
     # V̇ ≤ −βV at a vertex needs β ≤ −2 max Re λ(J_v) (ψ = 0 is allowed): an upper end for the bisection
     abscissa = max(float(np.max(np.linalg.eigvals(closed_loop_jacobian(L1, L2, K)).real)) for L1, L2 in blocks)
     lo, hi = 0.0, min(settings.beta_max, max(-2.0 * abscissa, 0.0))
@@ -425,32 +352,9 @@ def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettin
     )
     sol = prob.solve(beta, r)
     if sol is None:
-        return RegionDesign(
-            "infeasible_at_design_beta",
-            None,
-            vertices,
-            beta_star,
-            xi0,
-            0.0,
-            math.inf,
-            0.0,
-            0.0,
-            False,
-            math.inf,
-            time.perf_counter() - t0,
-            tuple(notes),
-        )
+        return _infeasible("infeasible_at_design_beta", vertices, beta_star, xi0, t0, tuple(notes))
     region, beta_iss = _finish(K, *sol[:3], blocks, H, b, settings, beta)
-    # second pass: the rows less the disturbance's share for this G (the level is recomputed exactly anyway)
-    rho = r - _disturbance_share(K, region.G, settings.d_bar)
-    if np.all(rho > 0) and np.any(settings.d_bar > 0):
-        sol2 = prob.solve(beta, rho)
-        if sol2 is not None:
-            region2, beta_iss2 = _finish(K, *sol2[:3], blocks, H, b, settings, beta)
-            if region2.level / max(float(xi0 @ region2.P @ xi0), 1e-300) > region.level / max(
-                float(xi0 @ region.P @ xi0), 1e-300
-            ):
-                region, beta_iss = region2, beta_iss2
+    region, beta_iss = _disturbance_pass(prob, K, region, beta_iss, blocks, H, b, settings, beta, xi0)
     v_start = float(xi0 @ region.P @ xi0)
     alpha = math.sqrt(region.level / v_start) if v_start > 0 else math.inf
     ok, worst = region_checks(region, K, vertices, beta, env.gravity_m_s2)

@@ -1,0 +1,53 @@
+"""The ISS gain of a stage-1 region: how far a bounded disturbance can push the state out along V = ξᵀPξ.
+
+ISS (docs/design.md §8): with P, T, G fixed, for β' ∈ (0, β]
+
+    [[Q(β'), R], [Rᵀ, −β'μ I]] ⪯ 0,  Q = [[JᵀP + PJ + β'P, −PL2 + GᵀT], [·, −2T]],  R = [[−PJD], [−TGD]]
+
+at every vertex gives V̇ ≤ −β'(V − μ|d|²), so limsup V ≤ μ‖d̄‖². By the Schur complement the least μ is
+max_v λ_max(Rᵀ(−Q)⁻¹R)/β', minimised over a grid of β'.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fcbridge.control.jacobian import closed_loop_jacobian
+from fcbridge.control.region import sector_lmi
+
+__all__ = ["iss_gain"]
+
+# grid of β'/β tried for the ISS gain μ (a scalar search: μ(β') is cheap to evaluate)
+_ISS_GRID = np.linspace(0.05, 1.0, 39)
+
+
+def _iss_mu_at(
+    J: np.ndarray, L2: np.ndarray, P: np.ndarray, T: np.ndarray, G: np.ndarray, beta: float, n: int
+) -> float:
+    """λ_max(Rᵀ(−Q)⁻¹R)/β at one vertex (inf when Q is not negative definite)."""
+    N = P.shape[0]
+    Q = sector_lmi(J, L2, P, T, G, beta)
+    D = np.vstack([np.eye(n), np.zeros((N - n, n))])
+    R = np.vstack([-P @ J @ D, -(T[:, None] * G) @ D])
+    try:
+        Lc = np.linalg.cholesky(-Q)
+    except np.linalg.LinAlgError:
+        return math.inf
+    Z = np.linalg.solve(Lc, R)
+    return float(np.linalg.eigvalsh(Z.T @ Z)[-1] / beta)
+
+
+def iss_gain(
+    blocks: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray, P: np.ndarray, T: np.ndarray, G: np.ndarray, beta: float
+) -> tuple[float, float]:
+    """(μ, β'): the least ISS gain over the β' grid, with limsup V ≤ μ‖d̄‖² at every vertex."""
+    n = K.shape[1] // 2
+    best = (math.inf, beta)
+    for frac in _ISS_GRID:
+        b = frac * beta
+        mu = max(_iss_mu_at(closed_loop_jacobian(L1, L2, K), L2, P, T, G, b, n) for L1, L2 in blocks)
+        if mu < best[0]:
+            best = (mu, b)
+    return best
