@@ -35,6 +35,7 @@ minimum-energy gain as ρ → ∞ and the bound can be out of reach: that raises
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,6 +112,54 @@ def _validate(L1: np.ndarray, L2: np.ndarray, Q: np.ndarray, R0: np.ndarray, k_m
         raise ValueError(f"k_max must be finite and > 0, got {k_max}")
 
 
+def _bracket_decades(
+    gain: Callable[[float], tuple[np.ndarray, np.ndarray, float]], k_max: float, k_norm0: float
+) -> tuple[float, float, float, tuple[np.ndarray, np.ndarray, float]]:
+    """(lo, f_lo, hi, gain(hi)): log ρ stepped by decades from 0 (where ‖K‖₂ = k_norm0 > k_max) to the first hi
+    with ‖K(hi)‖₂ ≤ k_max; lo is the last end that broke the bound, f = ‖K‖₂ − k_max there."""
+    lo, f_lo = 0.0, k_norm0 - k_max
+    for decade in range(1, _MAX_DECADES + 1):
+        hi = decade * math.log(10.0)
+        K, S, k_norm = gain(hi)
+        if k_norm <= k_max:
+            return lo, f_lo, hi, (K, S, k_norm)
+        lo, f_lo = hi, k_norm - k_max
+    raise ValueError(f"no effort weight up to 1e{_MAX_DECADES} × R brings ‖K‖₂ to k_max = {k_max}")
+
+
+def _regula_falsi(
+    gain: Callable[[float], tuple[np.ndarray, np.ndarray, float]],
+    k_max: float,
+    rel_tol: float,
+    lo: float,
+    f_lo: float,
+    hi: float,
+    at_hi: tuple[np.ndarray, np.ndarray, float],
+) -> tuple[float, np.ndarray, np.ndarray, float]:
+    """(hi, K, S, ‖K‖₂): the bracket [lo breaks the bound, hi meets it] narrowed by Illinois regula falsi,
+    mid = hi − f_hi (hi − lo)/(f_hi − f_lo), until k_max (1 − rel_tol) ≤ ‖K(hi)‖₂; K always from the end hi."""
+    K, S, k_norm = at_hi
+    f_hi, side = k_norm - k_max, 0
+    for _ in range(_MAX_ITER):
+        if k_norm >= k_max * (1.0 - rel_tol) or hi - lo <= 1e-14 * max(1.0, hi):
+            break
+        mid = hi - f_hi * (hi - lo) / (f_hi - f_lo)
+        if not lo < mid < hi:  # rounding at a tiny bracket: fall back to its middle
+            mid = 0.5 * (lo + hi)
+        Km, Sm, nm = gain(mid)
+        if nm <= k_max:
+            hi, f_hi, K, S, k_norm = mid, nm - k_max, Km, Sm, nm
+            if side == -1:  # the same end moved twice: halve the other's weight (Illinois)
+                f_lo *= 0.5
+            side = -1
+        else:
+            lo, f_lo = mid, nm - k_max
+            if side == 1:
+                f_hi *= 0.5
+            side = 1
+    return hi, K, S, k_norm
+
+
 def lqr_pi(
     L1: np.ndarray, L2: np.ndarray, Q: np.ndarray, R0: np.ndarray, k_max: float, rel_tol: float = 1e-10
 ) -> LqrResult:
@@ -131,35 +180,10 @@ def lqr_pi(
         return K, S, float(np.linalg.norm(K, 2))
 
     K, S, k_norm = gain(0.0)
-    lo = hi = 0.0
+    hi = 0.0
     if k_norm > k_max:
-        f_lo = k_norm - k_max
-        for decade in range(1, _MAX_DECADES + 1):
-            hi = decade * math.log(10.0)
-            K, S, k_norm = gain(hi)
-            if k_norm <= k_max:
-                break
-            lo, f_lo = hi, k_norm - k_max
-        else:
-            raise ValueError(f"no effort weight up to 1e{_MAX_DECADES} × R brings ‖K‖₂ to k_max = {k_max}")
-        f_hi, side = k_norm - k_max, 0
-        for _ in range(_MAX_ITER):
-            if k_norm >= k_max * (1.0 - rel_tol) or hi - lo <= 1e-14 * max(1.0, hi):
-                break
-            mid = hi - f_hi * (hi - lo) / (f_hi - f_lo)
-            if not lo < mid < hi:  # rounding at a tiny bracket: fall back to its middle
-                mid = 0.5 * (lo + hi)
-            Km, Sm, nm = gain(mid)
-            if nm <= k_max:
-                hi, f_hi, K, S, k_norm = mid, nm - k_max, Km, Sm, nm
-                if side == -1:  # the same end moved twice: halve the other's weight (Illinois)
-                    f_lo *= 0.5
-                side = -1
-            else:
-                lo, f_lo = mid, nm - k_max
-                if side == 1:
-                    f_hi *= 0.5
-                side = 1
+        lo, f_lo, hi, (K, S, k_norm) = _bracket_decades(gain, k_max, k_norm)
+        hi, K, S, k_norm = _regula_falsi(gain, k_max, rel_tol, lo, f_lo, hi, (K, S, k_norm))
     rho = math.exp(hi)
     R = rho * R0
     J = L1 + L2 @ K

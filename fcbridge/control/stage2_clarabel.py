@@ -248,7 +248,6 @@ class ClarabelStage2Solver:
         self._rho = float(rho)
         self._tau_max = float(tau_max)
         n_dk = m * N
-        n_var = n_dk + 1
         n_box = 2 * n_dk + 1
         n_svec = N * (N + 1) // 2
 
@@ -270,17 +269,29 @@ class ClarabelStage2Solver:
         self._b = np.concatenate([np.full(2 * n_dk, self._delta), [self._tau_max], np.zeros(n_svec)])
         self._psd_rows = slice(n_box, n_box + n_svec)
 
+        H0, G0 = self._nominal_data(H_nominal, G_nominal)
+        self._fill(H0, G0)
+        self._solver = self._build_solver(indices, indptr, n_box, n_svec, clarabel_settings)
+        self._zero_dk = np.zeros((m, N))
+        self._zero_dk.flags.writeable = False
+
+    def _nominal_data(self, H_nominal: Any, G_nominal: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(H0, G0) the problem is built with: the given pair, checked, or H = −P, G = P·I_(N×m)."""
         if (H_nominal is None) != (G_nominal is None):
             raise ValueError("give both H_nominal and G_nominal, or neither")
         if H_nominal is None:
-            H0 = -P
-            G0 = P @ np.eye(N, m)
-        else:
-            H0, G0, why = self._check_data(H_nominal, G_nominal)
-            if why:
-                raise ValueError(f"nominal data invalid: {why}")
-        self._fill(H0, G0)
+            return -self._P, self._P @ np.eye(self._N, self._m)
+        H0, G0, why = self._check_data(H_nominal, G_nominal)
+        if why:
+            raise ValueError(f"nominal data invalid: {why}")
+        return H0, G0
 
+    def _build_solver(
+        self, indices: list[int], indptr: list[int], n_box: int, n_svec: int, clarabel_settings: Any
+    ) -> Any:
+        """The Clarabel solver of the module docstring: A (pattern fixed, current values), P_c, q, cones, b."""
+        n_dk = self._m * self._N
+        n_var = n_dk + 1
         A = sp.csc_matrix(
             (self._A_data.copy(), np.array(indices, dtype=np.int64), np.array(indptr, dtype=np.int64)),
             shape=(n_box + n_svec, n_var),
@@ -292,12 +303,11 @@ class ClarabelStage2Solver:
             Pc = sp.csc_matrix((n_var, n_var))
         q = np.zeros(n_var)
         q[-1] = -1.0  # maximise τ ⇔ minimise −τ
-        cones = [clarabel.NonnegativeConeT(n_box), clarabel.PSDTriangleConeT(N)]
-        self._solver = clarabel.DefaultSolver(Pc, q, A, self._b.copy(), cones, clarabel_settings)
-        if not self._solver.is_data_update_allowed():
+        cones = [clarabel.NonnegativeConeT(n_box), clarabel.PSDTriangleConeT(self._N)]
+        solver = clarabel.DefaultSolver(Pc, q, A, self._b.copy(), cones, clarabel_settings)
+        if not solver.is_data_update_allowed():
             raise ValueError("Clarabel does not allow data updates with these settings")
-        self._zero_dk = np.zeros((m, N))
-        self._zero_dk.flags.writeable = False
+        return solver
 
     @property
     def n_state(self) -> int:

@@ -154,6 +154,41 @@ def start_point(problem: RegionStage2Problem) -> np.ndarray:
     return x0
 
 
+def _data_parts(pr: RegionStage2Problem) -> list[np.ndarray]:
+    """The blocks of the compiled solver's data buffer, in its order: A, b, the cones' Z and z0, the sector LMI's
+    F0 = −Hs (zeros here, filled per tick) and coefficients (ΔK's filled per tick, τ's −P, w's 0), the norm LMI's
+    F0 and F."""
+    N, nk = pr.n_state, pr.n_inputs * pr.n_state
+    A, b = pr.linear_rows()
+    cones = pr.cone_rows()
+    F0s, Fs = pr.spectral_lmi()
+    Fsec = np.zeros((pr.n_vars, N, N))
+    Fsec[nk] = -pr.region.P
+    return [
+        A.ravel(),
+        b,
+        np.concatenate([Z.ravel() for Z, _ in cones]),
+        np.concatenate([z0 for _, z0 in cones]),
+        np.zeros(N * N),
+        Fsec.ravel(),
+        F0s.ravel(),
+        Fs.ravel(),
+    ]
+
+
+def _gain_map(m: int, N: int) -> np.ndarray:
+    """The constant map vec_r(PL2) → −vec(F_ij) : (mN·N², Nm), F_ij[r, c] = g_i[r] δ_jc + δ_jr g_i[c],
+    g_i[r] = PL2[r, i]: the ΔK coefficients of the sector LMI as one matrix product per tick."""
+    Mmap = np.zeros((m * N * N * N, N * m))
+    for i in range(m):
+        for j in range(N):
+            base = (i * N + j) * N * N
+            for r in range(N):
+                Mmap[base + r * N + j, r * m + i] -= 1.0
+                Mmap[base + j * N + r, r * m + i] -= 1.0
+    return Mmap
+
+
 class FastRegionStage2Solver(RegionStage2Solver):
     """Region backend "fast": the compiled barrier method, Clarabel direct for what it cannot finish.
 
@@ -174,26 +209,12 @@ class FastRegionStage2Solver(RegionStage2Solver):
         lib = native if native is not None else load_region_native()
         m, N = pr.n_inputs, pr.n_state
         nk, nv = m * N, pr.n_vars
-        A, b = pr.linear_rows()
-        cones = pr.cone_rows()
-        F0s, Fs = pr.spectral_lmi()
-        d = N + 1
-        self._dims = np.array([nv, nk, A.shape[0], m, d, N, m + N], dtype=np.intc)
+        parts = _data_parts(pr)
+        n_linear = parts[1].size  # b: one bound per row of A x ≤ b
+        self._dims = np.array([nv, nk, n_linear, m, N + 1, N, m + N], dtype=np.intc)
         size = int(lib.data_size(self._dims.ctypes.data))
         if size < 0:
             raise FastSolverUnavailable(f"problem sizes {self._dims.tolist()} exceed the compiled solver's limits")
-        Fsec = np.zeros((nv, N, N))
-        Fsec[nk] = -pr.region.P
-        parts = [
-            A.ravel(),
-            b,
-            np.concatenate([Z.ravel() for Z, _ in cones]),
-            np.concatenate([z0 for _, z0 in cones]),
-            np.zeros(N * N),
-            Fsec.ravel(),
-            F0s.ravel(),
-            Fs.ravel(),
-        ]
         self._data = np.ascontiguousarray(np.concatenate(parts))
         if self._data.size != size:
             raise FastSolverUnavailable(
@@ -203,15 +224,7 @@ class FastRegionStage2Solver(RegionStage2Solver):
         off = sum(p.size for p in parts[:4])
         self._h_view = self._data[off : off + N * N]  # F0 of LMI 0 = −Hs
         self._g_view = self._data[off + N * N : off + N * N + nk * N * N]  # ΔK coefficients of LMI 0
-        # constant map vec_r(PL2) → −vec(F_ij), F_ij[r, c] = g_i[r] δ_jc + δ_jr g_i[c], g_i[r] = PL2[r, i]
-        Mmap = np.zeros((nk * N * N, N * m))
-        for i in range(m):
-            for j in range(N):
-                base = (i * N + j) * N * N
-                for r in range(N):
-                    Mmap[base + r * N + j, r * m + i] -= 1.0
-                    Mmap[base + j * N + r, r * m + i] -= 1.0
-        self._Mmap = Mmap
+        self._Mmap = _gain_map(m, N)
         s = settings or FastRegionSettings()
         opts = [pr.rho, s.t0, s.mu, s.gap_tol, s.newton_tol, float(s.max_newton), float(nk), s.loose_tol, s.stage_tol]
         if len(opts) != lib.n_options:
