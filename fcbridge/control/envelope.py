@@ -18,10 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from fcbridge.control.jacobian import closed_loop_blocks
+from fcbridge.units import GRAVITY_M_S2  # re-exported: fcbridge.units owns g
 
 __all__ = ["GRAVITY_M_S2", "EnvelopeSpec", "envelope_vertices", "value_constraints", "vertex_blocks"]
-
-GRAVITY_M_S2 = 9.81
 
 
 @dataclass(frozen=True, slots=True)
