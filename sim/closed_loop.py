@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from fcbridge.config import Config
-from fcbridge.controller import Controller, build_controller
+from fcbridge.controller import Controller, ControlTick, build_controller
 from fcbridge.estimate import EstimatorConfig, FlightPathEstimator, measurement_from_velocity
 from fcbridge.gains import GainSet, plant_from_config, resolve_gains
 from fcbridge.plant import FixedWingKinematic
@@ -58,6 +58,77 @@ def _measure(state: AircraftState):
     )
 
 
+class _TickLog:
+    """The per-tick arrays of a run being flown, filled in place: the aircraft's state at every tick
+    (n_ticks + 1 rows) and what the controller did at every tick (n_ticks rows)."""
+
+    def __init__(self, n_ticks: int) -> None:
+        self.t = np.zeros(n_ticks + 1)
+        self.x = np.zeros((n_ticks + 1, 2))
+        self.u = np.zeros((n_ticks + 1, 2))
+        self.airspeed_m_s = np.zeros(n_ticks + 1)
+        self.tau = np.full(n_ticks, -np.inf)
+        self.dk_norm = np.zeros(n_ticks)
+        self.delta_k = np.zeros((n_ticks, 2, 4))
+        self.certified = np.zeros(n_ticks, dtype=bool)
+        self.saturated = np.zeros(n_ticks, dtype=bool)
+        self.fallback = np.zeros(n_ticks, dtype=bool)
+        self.solve_ms = np.zeros(n_ticks)
+        self.tick_ms = np.zeros(n_ticks)
+        self.hold_ticks = 0
+        self.xi = np.full((n_ticks, 4), np.nan)
+        self.v_lyap = np.full(n_ticks, np.inf)
+        self.lmi_ok = np.zeros(n_ticks, dtype=bool)
+        self.in_region = np.zeros(n_ticks, dtype=bool)
+        self.saturated_channels = np.zeros((n_ticks, 2), dtype=bool)
+
+    def record_state(self, i: int, state: AircraftState) -> None:
+        """Row i of x, u and the airspeed (t is the step's to set: t[0] stays 0)."""
+        self.x[i] = [state.course_rad, state.flight_path_rad]
+        self.u[i] = [state.roll_rad, state.load_factor]
+        self.airspeed_m_s[i] = state.airspeed_m_s
+
+    def record_tick(self, k: int, tk: ControlTick) -> None:
+        """Row k of the controller's arrays, from its tick result."""
+        self.hold_ticks += 0 if tk.ok else 1
+        self.tau[k], self.certified[k], self.saturated[k] = tk.tau, tk.certified, tk.saturated
+        self.fallback[k] = tk.source not in ("solver", "off", "fixed")
+        self.delta_k[k] = tk.delta_k
+        self.dk_norm[k] = float(np.linalg.norm(tk.delta_k))
+        self.solve_ms[k], self.tick_ms[k] = 1e3 * tk.solve_time_s, 1e3 * tk.tick_time_s
+        if tk.flags is not None:
+            self.xi[k], self.v_lyap[k] = tk.flags.xi, tk.flags.v_lyap
+            self.lmi_ok[k], self.in_region[k] = tk.flags.lmi_ok, tk.flags.in_region
+        if tk.saturated_channels is not None:
+            self.saturated_channels[k] = tk.saturated_channels
+
+    def finish(self, e: np.ndarray, e_dot: np.ndarray, wall_s: float) -> ClosedLoopRecord:
+        """The finished run, with its errors and the loop's wall time."""
+        return ClosedLoopRecord(
+            t=self.t,
+            x=self.x,
+            u=self.u,
+            e=e,
+            e_dot=e_dot,
+            tau=self.tau,
+            delta_k=self.delta_k,
+            dk_norm=self.dk_norm,
+            certified=self.certified,
+            saturated=self.saturated,
+            fallback=self.fallback,
+            solve_ms=self.solve_ms,
+            tick_ms=self.tick_ms,
+            hold_ticks=self.hold_ticks,
+            wall_s=wall_s,
+            airspeed_m_s=self.airspeed_m_s,
+            xi=self.xi,
+            v_lyap=self.v_lyap,
+            lmi_ok=self.lmi_ok,
+            in_region=self.in_region,
+            saturated_channels=self.saturated_channels,
+        )
+
+
 def run_closed_loop(
     config: Config,
     controller: Controller,
@@ -81,52 +152,20 @@ def run_closed_loop(
     state = aircraft.state()
     controller.reset(np.array([state.roll_rad, state.load_factor]))
     ref = controller.reference
-    ts = np.zeros(n_ticks + 1)
-    xs = np.zeros((n_ticks + 1, 2))
-    us = np.zeros((n_ticks + 1, 2))
-    vs = np.zeros(n_ticks + 1)
-    tau = np.full(n_ticks, -np.inf)
-    dkn = np.zeros(n_ticks)
-    dks = np.zeros((n_ticks, 2, 4))
-    cert = np.zeros(n_ticks, dtype=bool)
-    sat = np.zeros(n_ticks, dtype=bool)
-    fb = np.zeros(n_ticks, dtype=bool)
-    solve_ms = np.zeros(n_ticks)
-    tick_ms = np.zeros(n_ticks)
-    holds = 0
-    xis = np.full((n_ticks, 4), np.nan)
-    vl = np.full(n_ticks, np.inf)
-    lmi = np.zeros(n_ticks, dtype=bool)
-    inr = np.zeros(n_ticks, dtype=bool)
-    satc = np.zeros((n_ticks, 2), dtype=bool)
-    xs[0] = [state.course_rad, state.flight_path_rad]
-    us[0] = [state.roll_rad, state.load_factor]
-    vs[0] = state.airspeed_m_s
+    log = _TickLog(n_ticks)
+    log.record_state(0, state)
     estimate = est.update(_measure(state))
     w0 = time.perf_counter()
     for k in range(n_ticks):
         tk = controller.tick(estimate.state, estimate.rate, dt)
-        holds += 0 if tk.ok else 1
-        tau[k], cert[k], sat[k] = tk.tau, tk.certified, tk.saturated
-        fb[k] = tk.source not in ("solver", "off", "fixed")
-        dks[k] = tk.delta_k
-        dkn[k] = float(np.linalg.norm(tk.delta_k))
-        solve_ms[k], tick_ms[k] = 1e3 * tk.solve_time_s, 1e3 * tk.tick_time_s
-        if tk.flags is not None:
-            xis[k], vl[k], lmi[k], inr[k] = tk.flags.xi, tk.flags.v_lyap, tk.flags.lmi_ok, tk.flags.in_region
-        if tk.saturated_channels is not None:
-            satc[k] = tk.saturated_channels
+        log.record_tick(k, tk)
         state = aircraft.step(AttitudeCommand(float(tk.u[0]), float(tk.u[1]), sc.airspeed_m_s), dt)
         estimate = est.update(_measure(state))
-        ts[k + 1] = state.time_s
-        xs[k + 1] = [state.course_rad, state.flight_path_rad]
-        us[k + 1] = [state.roll_rad, state.load_factor]
-        vs[k + 1] = state.airspeed_m_s
+        log.t[k + 1] = state.time_s
+        log.record_state(k + 1, state)
     wall = time.perf_counter() - w0
-    e, e_dot = _errors(model, ref, xs, us)
-    return ClosedLoopRecord(
-        ts, xs, us, e, e_dot, tau, dks, dkn, cert, sat, fb, solve_ms, tick_ms, holds, wall, vs, xis, vl, lmi, inr, satc
-    )
+    e, e_dot = _errors(model, ref, log.x, log.u)
+    return log.finish(e, e_dot, wall)
 
 
 def _errors(
