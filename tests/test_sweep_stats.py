@@ -159,9 +159,9 @@ def test_absent_reference_gives_no_stats():
     assert not comp.reference_present and comp.stats == ()
 
 
-def _report(tmp_path, text, value, outs=("out",), part=None):
+def _report(tmp_path, text, value, outs=("out",), part=None, plots=True):
     """write_report of synthetic rows (value(variant, case, metric)) into each of outs; the first summary.md.
-    part(case) → the case's `part` cell, as a multi-part sweep's table has it."""
+    part(case) → the case's `part` cell, as a multi-part sweep's table has it; plots: write_report's."""
     path = tmp_path / "sweep.toml"
     path.write_text(text, encoding="utf-8")
     spec = sweep.load_sweep(path)
@@ -179,7 +179,8 @@ def _report(tmp_path, text, value, outs=("out",), part=None):
     for name in outs:
         out = tmp_path / name
         out.mkdir()
-        sweep.write_report(out, spec, rows, sweep.SweepOutcome(out, len(rows), len(rows), 0, 0, 1.0), n_resamples=300)
+        outcome = sweep.SweepOutcome(out, len(rows), len(rows), 0, 0, 1.0)
+        sweep.write_report(out, spec, rows, outcome, n_resamples=300, plots=plots)
     return tmp_path / outs[0], (tmp_path / outs[0] / "summary.md").read_text(encoding="utf-8")
 
 
@@ -233,3 +234,18 @@ def test_report_of_a_sweep_with_parts_has_a_table_per_part_and_one_pooled(tmp_pa
     assert "| sound_K+online_dK | ITAE e_χ | 12 | -0.5 [-0.5, -0.5] |" in tables[2]
     assert "| sound_K+online_dK | jsbsim_turbulent | 4 | 12.5 pp [12.5, 12.5] |" in section
     assert (out / "paired.png").stat().st_size > 5000
+
+
+@pytest.mark.usefixtures("matplotlib_agg")
+def test_report_without_plots_has_the_same_tables_and_no_png(tmp_path):
+    out, md = _report(tmp_path, SWEEP, _synthetic, outs=("plotted",))
+    bare, bare_md = _report(tmp_path, SWEEP, _synthetic, outs=("bare",), plots=False)
+    assert sorted(p.name for p in out.iterdir()) == ["boxplots.png", "cdfs.png", "paired.png", "summary.md"]
+    assert sorted(p.name for p in bare.iterdir()) == ["summary.md"]
+    # every section but the file list is the plotted report's, byte for byte
+    head, files = md.split("## Files and timing")
+    bare_head, bare_files = bare_md.split("## Files and timing")
+    assert bare_head == head and "| sound_K+online_dK | ITAE e_χ | 12 | -0.5 [-0.5, -0.5] |" in bare_head
+    assert "`results.csv` (one row per run), `boxplots.png`, `cdfs.png`, `paired.png`. This invocation" in files
+    assert "`results.csv` (one row per run). This invocation" in bare_files
+    assert not any(f"`{png}`" in bare_md for png in ("boxplots.png", "cdfs.png", "paired.png"))

@@ -157,10 +157,11 @@ def run_sweep(
     workers: int = 2,
     scheduler: str | None = None,
     progress: bool = True,
+    plots: bool = True,
 ) -> SweepOutcome:
     """Calibrate the calibrated variants (calibration.csv, calibration.json), then run every planned run not
     already in out_dir/results.csv, streaming rows as they finish; then rewrite the table in plan order and
-    write the report. Raises SweepConfigError for a foreign table."""
+    write the report (plots=False: summary.md without its PNGs). Raises SweepConfigError for a foreign table."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with _Executor(executor, workers, scheduler) as ex:
@@ -175,5 +176,5 @@ def run_sweep(
         errors=sum(1 for r in ordered if r["error"]),
         wall_s=wall,
     )
-    write_report(out, spec, ordered, outcome, executor=executor, workers=workers, scheduler=scheduler)
+    write_report(out, spec, ordered, outcome, executor=executor, workers=workers, scheduler=scheduler, plots=plots)
     return outcome
