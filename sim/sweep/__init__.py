@@ -1,7 +1,7 @@
 """Monte Carlo sweeps: many (case, variant) closed-loop runs on a process pool or a Dask cluster, one CSV table, a report."""
 
 #     python -m sim.sweep --config config/sweep.toml [--executor local|dask] [--scheduler tcp://HOST:PORT]
-#                         [--workers N] [--out DIR] [--no-progress]
+#                         [--workers N] [--out DIR] [--no-progress] [--no-plot]
 #
 # The sweep file (its schema is spelled out in config/sweep.toml) names a base scenario, fixed
 # overrides [set], a grid [grid] and seeded uniform ranges [random] over config keys, the controller

@@ -9,8 +9,9 @@ from pathlib import Path
 
 from fcbridge.validation import ConfigError
 from sim.sweep.calibrate import CalibrationError
+from sim.sweep.report import SweepOutcome
 from sim.sweep.run import run_sweep
-from sim.sweep.spec import load_sweep
+from sim.sweep.spec import SweepSpec, load_sweep
 
 __all__ = ["main"]
 
@@ -20,7 +21,8 @@ def _package_doc() -> str:
     return (sys.modules[__package__].__doc__ or "").splitlines()[0]
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
+    """The options `python -m sim.sweep` takes (fcbridge sweep passes its own on)."""
     ap = argparse.ArgumentParser(prog="python -m sim.sweep", description=_package_doc())
     ap.add_argument("--config", default="config/sweep.toml", help="sweep file (default config/sweep.toml)")
     ap.add_argument(
@@ -42,25 +44,41 @@ def main(argv: list[str] | None = None) -> int:
         help="output folder; rerun with the same one to resume (default runs/sweep-<sweep file name>)",
     )
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
-    if args.scheduler:
-        if "://" not in args.scheduler:
-            print(
-                f"sim.sweep: --scheduler must be an address like tcp://HOST:8786, got {args.scheduler!r}",
-                file=sys.stderr,
-            )
-            return 2
-        if args.executor == "local":
-            args.executor = "dask"
-    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    ap.add_argument("--no-plot", action="store_true", help="no PNG plots: summary.md and results.csv only")
+    return ap
+
+
+def _argument_error(args: argparse.Namespace, workers: int) -> str | None:
+    """What is wrong with --scheduler or the worker count (None: nothing)."""
+    if args.scheduler and "://" not in args.scheduler:
+        return f"sim.sweep: --scheduler must be an address like tcp://HOST:8786, got {args.scheduler!r}"
     if not 1 <= workers <= 1024:
-        print(f"sim.sweep: --workers must be in [1, 1024], got {workers}", file=sys.stderr)
+        return f"sim.sweep: --workers must be in [1, 1024], got {workers}"
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the sweep the arguments name. Exit code 0 on success, 2 for a bad sweep file or argument, 1 when
+    the Dask scheduler cannot be reached or a calibration has no value, 130 on Ctrl-C."""
+    args = _parser().parse_args(argv)
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    error = _argument_error(args, workers)
+    if error is not None:
+        print(error, file=sys.stderr)
         return 2
+    if args.scheduler and args.executor == "local":
+        args.executor = "dask"  # --scheduler implies the Dask executor
     try:
         spec = load_sweep(args.config)
         out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.config).stem}"
         outcome = run_sweep(
-            spec, out, executor=args.executor, workers=workers, scheduler=args.scheduler, progress=not args.no_progress
+            spec,
+            out,
+            executor=args.executor,
+            workers=workers,
+            scheduler=args.scheduler,
+            progress=not args.no_progress,
+            plots=not args.no_plot,
         )
     except ConfigError as exc:
         print(f"sim.sweep: ConfigError: {exc}", file=sys.stderr)
@@ -74,15 +92,21 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 130
+    _print_done(spec, out, outcome, plots=not args.no_plot)
+    return 0
+
+
+def _print_done(spec: SweepSpec, out: Path, outcome: SweepOutcome, *, plots: bool) -> None:
+    """The closing lines on stderr: what the sweep ran, and the files it wrote (the PNGs only when plotted)."""
     print(
         f"sweep: {outcome.total_runs} runs ({outcome.ran} run now, {outcome.resumed} already done), "
         f"{outcome.errors} with errors, {outcome.wall_s:.1f} s",
         file=sys.stderr,
     )
     cal = f"{out / 'calibration.csv'}, {out / 'calibration.json'}, " if spec.calibrated_variants else ""
+    pngs = f", {out / 'boxplots.png'}, {out / 'cdfs.png'}" if plots else ""
     print(
-        f"wrote {cal}{out / 'results.csv'}, {out / 'summary.md'}, {out / 'boxplots.png'}, {out / 'cdfs.png'}"
-        + (f", {out / 'paired.png'}" if (out / "paired.png").exists() else ""),
+        f"wrote {cal}{out / 'results.csv'}, {out / 'summary.md'}{pngs}"
+        + (f", {out / 'paired.png'}" if plots and (out / "paired.png").exists() else ""),
         file=sys.stderr,
     )
-    return 0
