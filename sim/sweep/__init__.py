@@ -21,12 +21,13 @@
 # calibrated overrides (calibration.json) join the evaluation runs' overrides, and so their run ids.
 # A file with [[part]] holds several studies (e.g. kinematic and JSBSim); results.csv then has a part column.
 #
-# The modules, in the order a sweep meets them: ``spec`` (the sweep file → SweepSpec), ``seeds`` (the
-# case seed streams), ``plan`` (cases, RunSpec, the table's columns), ``calibrate`` (the calibration runs
-# and the overrides they yield), ``executors`` (run_one, the local pool and Dask), ``table`` (results.csv
-# cells, resume, the atomic rewrite), ``report`` (summary.md; its paired statistics come from ``stats``),
-# ``plots`` (boxplots.png, cdfs.png, paired.png; ``columns`` holds what both read of results.csv), ``run``
-# (run_sweep, which ties them together) and ``cli`` (main; ``__main__`` runs it).
+# The modules, in the order a sweep meets them: ``spec`` (the sweep file → SweepSpec, the types of
+# ``spec_types`` and the base digest of ``digest``), ``seeds`` (the case seed streams), ``plan`` (cases,
+# RunSpec, the table's columns), ``calibrate`` (the calibration runs and the overrides they yield),
+# ``executors`` (run_one, the local pool and Dask), ``table`` (results.csv cells, resume, the atomic rewrite),
+# ``report`` (summary.md; its paired statistics come from ``stats``), ``plots`` (boxplots.png, cdfs.png,
+# paired.png; ``columns`` holds what both read of results.csv), ``run`` (run_sweep, which ties them together)
+# and ``cli`` (main; ``__main__`` runs it).
 
 from sim.closed_loop import VARIANTS, Variant
 from sim.sweep.calibrate import CalibrationError, CalibrationRun, plan_calibration

@@ -1,24 +1,27 @@
-"""The sweep file: sim/sweep TOML read and checked against the scenario config's own validation into a SweepSpec."""
+"""The sweep file: sim/sweep TOML read and checked against the scenario config's own validation into a SweepSpec.
+
+The types it reads into (SweepSpec, SweepPart, CalibrationSpec, SweepConfigError) are sim.sweep.spec_types',
+re-exported here; the base digest the run ids hash is sim.sweep.digest's."""
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import re
 import tomllib
 import typing
 from collections.abc import Iterable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fcbridge.config import Config, apply_overrides, config_from_dict, config_to_toml
+from fcbridge.config import Config, apply_overrides, config_from_dict
 from fcbridge.validation import Bound, ConfigError, bound_of, need, need_choice, need_in_range, need_int
 from sim.closed_loop import VARIANTS, Variant
 from sim.plants.registry import plant_names
+from sim.sweep.digest import base_digest
 from sim.sweep.seeds import case_seed, drawn
+from sim.sweep.spec_types import SINGLE_PART, CalibrationSpec, SweepConfigError, SweepPart, SweepSpec
 
 __all__ = [
     "SweepConfigError",
@@ -30,10 +33,6 @@ __all__ = [
     "SweepSpec",
     "load_sweep",
 ]
-
-
-class SweepConfigError(ConfigError):
-    """The sweep file (or the --out folder it would resume) is malformed."""
 
 
 DEFAULT_VARIANTS = ("paper_K", "paper_K+paper_dK_fixed", "sound_K", "sound_K+online_dK", "decoupled_PID")
@@ -48,111 +47,6 @@ _PART_KEYS = ("name", "base", "plant", "samples", "set", "grid", "random")
 _TABLES = ("sweep", "set", "grid", "random", "calibration", "part")
 _CASE_TABLES = ("set", "grid", "random")
 _MAX_RUNS = 1_000_000
-SINGLE_PART = "main"  # the part name of a file without [[part]] (no part column, no part in the run ids)
-
-# The config keys the base digest (and so every run id) was first computed over. A key added to Config
-# later enters the digest only when it differs from its default: a new key at its default flies as before,
-# so adding one keeps every existing sweep's run ids, and its resume.
-_FORMAT1_KEYS = frozenset(
-    f"{section}.{key}"
-    for section, keys in {
-        "scenario": "duration_s dt_s seed airspeed_m_s course0_deg flight_path0_deg roll0_deg load_factor0 "
-        "course_ref_deg flight_path_ref_deg disturbance_level",
-        "limits": "roll_max_deg load_factor_min load_factor_max roll_rate_max_deg_s load_factor_rate_max_per_s",
-        "design": "method k_max kappa alpha_max bisection_steps hinf_alpha eps_p eps_q",
-        "compensation": "delta rho tau_min backend solve_budget_ms fault_rate fault_kinds fault_seed",
-        "controller": "gains compensation gains_file",
-        "paper": "kp ki delta_kp delta_ki",
-        "baseline": "zeta omega_n",
-        "certificate": "roll_max_deg flight_path_max_deg load_factor_min load_factor_max airspeed_min_m_s "
-        "airspeed_max_m_s d_bar_rad_s beta_fraction tau_min_fraction bisection_steps",
-        "autopilot": "telemetry_rate_hz min_telemetry_rate_hz stale_after_s reboot_jump_s thrust offboard_lead_s "
-        "pitch_min_deg pitch_max_deg flight_path_gain incidence_time_constant_s max_lead_deg exit_mode",
-    }.items()
-    for key in keys.split()
-)
-_FORMAT1_SECTIONS = frozenset(k.split(".")[0] for k in _FORMAT1_KEYS)
-
-
-@dataclass(frozen=True, slots=True)
-class CalibrationSpec:
-    """[calibration]: the seed and the cases per grid point of every part's calibration stream, and the
-    (ω_n, ζ) grid tuned_decoupled_PID searches."""
-
-    seed: int
-    samples: int
-    pid_omega_n: tuple[float, ...]
-    pid_zeta: tuple[float, ...]
-
-
-@dataclass(frozen=True, slots=True)
-class SweepPart:
-    """One study of a sweep file (a [[part]], or the whole file without them): its base scenario, plant,
-    samples and case tables. fixed : [(key, value)], grid : [(key, values)], random : [(key, low, high)]."""
-
-    name: str
-    base_path: Path | None
-    base_data: dict[str, Any]
-    base_digest: str
-    samples: int
-    plant: str
-    fixed: tuple[tuple[str, Any], ...]
-    grid: tuple[tuple[str, tuple[Any, ...]], ...]
-    random: tuple[tuple[str, float, float], ...]
-
-    @property
-    def swept_keys(self) -> tuple[str, ...]:
-        return tuple(k for k, _ in self.grid) + tuple(k for k, _, _ in self.random)
-
-    @property
-    def n_grid(self) -> int:
-        return math.prod(len(v) for _, v in self.grid)
-
-    @property
-    def n_cases(self) -> int:
-        return self.n_grid * self.samples
-
-
-@dataclass(frozen=True, slots=True)
-class SweepSpec:
-    """A validated sweep file. Keys are dotted config paths ("scenario.roll0_deg");
-    fixed : [(key, value)], grid : [(key, values)], random : [(key, low, high)], all in file order.
-
-    parts: the studies the file holds, each flown by every variant (one part named "main" without [[part]];
-    with [[part]] the top-level base, plant, samples and tables are the file's shared defaults);
-    calibration: the [calibration] table (None without one)."""
-
-    path: Path
-    base_path: Path | None
-    base_data: dict[str, Any]
-    base_digest: str
-    seed: int
-    samples: int
-    plant: str
-    variants: tuple[Variant, ...]
-    converged_deg: float
-    fixed: tuple[tuple[str, Any], ...]
-    grid: tuple[tuple[str, tuple[Any, ...]], ...]
-    random: tuple[tuple[str, float, float], ...]
-    parts: tuple[SweepPart, ...]
-    multipart: bool = False
-    calibration: CalibrationSpec | None = None
-
-    @property
-    def swept_keys(self) -> tuple[str, ...]:
-        return tuple(dict.fromkeys(k for part in self.parts for k in part.swept_keys))
-
-    @property
-    def n_cases(self) -> int:
-        return sum(part.n_cases for part in self.parts)
-
-    @property
-    def n_runs(self) -> int:
-        return self.n_cases * len(self.variants)
-
-    @property
-    def calibrated_variants(self) -> tuple[Variant, ...]:
-        return tuple(v for v in self.variants if v.calibration is not None)
 
 
 def _toml_literal(v: Any) -> str:
@@ -224,29 +118,6 @@ def _check_values(
             config_from_dict(apply_overrides(base_data, fixed + [f"{key}={_toml_literal(v)}"]))
         except ConfigError as exc:
             raise SweepConfigError(f"{where}: {label} = {v!r} is not a valid {key}: {exc}") from exc
-
-
-def base_digest(config: Config) -> str:
-    """The digest of a base scenario that run ids hash: its effective TOML (config_to_toml), with a key added
-    after format 1 left out where it is at its default, and a section added after it where all its keys are."""
-    default = Config()
-    blocks: list[tuple[str, list[str], int]] = []  # (section, lines, key lines kept)
-    for line in config_to_toml(config).split("\n"):
-        if line.startswith("[") and line.endswith("]"):
-            blocks.append((line[1:-1], [line], 0))
-            continue
-        section, lines, kept = blocks[-1]
-        if " = " in line:
-            key = line.split(" = ", 1)[0]
-            if f"{section}.{key}" not in _FORMAT1_KEYS and getattr(getattr(config, section), key) == getattr(
-                getattr(default, section), key
-            ):
-                continue
-            kept += 1
-        lines.append(line)
-        blocks[-1] = (section, lines, kept)
-    text = "\n".join(line for section, lines, kept in blocks if kept or section in _FORMAT1_SECTIONS for line in lines)
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def load_sweep(path: str | Path) -> SweepSpec:
