@@ -1,7 +1,7 @@
 """Monte Carlo sweeps: many (case, variant) closed-loop runs on a process pool or a Dask cluster, one CSV table, a report."""
 
 #     python -m sim.sweep --config config/sweep.toml [--executor local|dask] [--scheduler tcp://HOST:PORT]
-#                         [--workers N] [--out DIR] [--no-progress]
+#                         [--workers N] [--out DIR] [--no-progress] [--no-plot]
 #
 # The sweep file (its schema is spelled out in config/sweep.toml) names a base scenario, fixed
 # overrides [set], a grid [grid] and seeded uniform ranges [random] over config keys, the controller
@@ -21,11 +21,13 @@
 # calibrated overrides (calibration.json) join the evaluation runs' overrides, and so their run ids.
 # A file with [[part]] holds several studies (e.g. kinematic and JSBSim); results.csv then has a part column.
 #
-# The modules, in the order a sweep meets them: ``spec`` (the sweep file → SweepSpec), ``seeds`` (the
-# case seed streams), ``plan`` (cases, RunSpec, the table's columns), ``calibrate`` (the calibration runs
-# and the overrides they yield), ``executors`` (run_one, the local pool and Dask), ``table`` (results.csv
-# cells, resume, the atomic rewrite), ``report`` (summary.md, boxplots.png, cdfs.png), ``run`` (run_sweep,
-# which ties them together) and ``cli`` (main; ``__main__`` runs it).
+# The modules, in the order a sweep meets them: ``spec`` (the sweep file → SweepSpec, the types of
+# ``spec_types`` and the base digest of ``digest``), ``seeds`` (the case seed streams), ``plan`` (cases,
+# RunSpec, the table's columns), ``calibrate`` (the calibration runs and the overrides they yield),
+# ``executors`` (run_one, the local pool and Dask), ``table`` (results.csv cells, resume, the atomic rewrite),
+# ``report`` (summary.md; its paired statistics come from ``stats``), ``plots`` (boxplots.png, cdfs.png,
+# paired.png; ``columns`` holds what both read of results.csv), ``run`` (run_sweep, which ties them together)
+# and ``cli`` (main; ``__main__`` runs it).
 
 from sim.closed_loop import VARIANTS, Variant
 from sim.sweep.calibrate import CalibrationError, CalibrationRun, plan_calibration
