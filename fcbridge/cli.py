@@ -201,6 +201,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         cmd += ["--out", args.out]
     if args.no_progress:
         cmd.append("--no-progress")
+    if args.no_plot:
+        cmd.append("--no-plot")
     return call_module(SWEEP, *cmd)
 
 

@@ -181,6 +181,7 @@ def _add_sweep_command(sub: argparse._SubParsersAction) -> None:
     swp.add_argument("--workers", type=int, default=None, help="worker processes (default: the CPU count)")
     swp.add_argument("--out", default=None, help="output folder; rerun with the same one to resume")
     swp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    swp.add_argument("--no-plot", action="store_true", help="no PNG plots: results.csv and summary.md only")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -56,3 +56,32 @@ def test_sim_entry_modules_exist_and_the_plant_table_is_sims():
         # `python -m NAME` runs NAME.py, or NAME/__main__.py for a package (sim.sweep)
         assert path.with_suffix(".py").is_file() or (path / "__main__.py").is_file(), module
     assert sim_entry.sim_package_dir().resolve() == (ROOT / "sim").resolve()
+
+
+MODULE_LINES, FUNCTION_LINES = 400, 60
+
+
+def _product_modules():
+    for folder in ("fcbridge", "sim"):
+        yield from sorted((ROOT / folder).rglob("*.py"))
+
+
+def test_a_long_module_says_why_at_its_top():
+    # issue #13: no module over ≈ 400 lines without the reason in its docstring ("Module length: …")
+    for path in _product_modules():
+        text = path.read_text(encoding="utf-8")
+        if text.count("\n") > MODULE_LINES:
+            doc = ast.get_docstring(ast.parse(text)) or ""
+            assert "Module length:" in doc, f"{path.relative_to(ROOT)}: {text.count(chr(10))} lines and no reason"
+
+
+def test_no_function_is_longer_than_sixty_lines():
+    # counted from the `def` line to the last line, docstring included
+    long = []
+    for path in _product_modules():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > FUNCTION_LINES:
+                    long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({n} lines)")
+    assert not long, long

@@ -220,3 +220,14 @@ def test_every_planned_run_of_the_default_sweep_is_a_config_the_loader_accepts()
     runs = sweep.plan_runs(sweep.load_sweep(ROOT / "config" / "sweep.toml"))
     for run in runs[:: max(1, len(runs) // 100)]:
         config_from_dict(apply_overrides(run.base_data, run.overrides))
+
+
+@pytest.mark.loopback
+def test_cli_sweep_no_plot_writes_the_table_and_summary_but_no_png(tmp_path):
+    text = TINY.replace('"paper_K", "sound_K", "sound_K+online_dK", "decoupled_PID"', '"sound_K"')
+    path = write_sweep(tmp_path, text.replace("samples = 2", "samples = 1"))
+    out = tmp_path / "out"
+    argv = ["sweep", "--config", str(path), "--out", str(out), "--workers", "1", "--no-progress", "--no-plot"]
+    assert cli.main(argv) == 0
+    assert read_table(out / "results.csv") and "## Failures" in (out / "summary.md").read_text(encoding="utf-8")
+    assert not list(out.glob("*.png"))
