@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from fcbridge.controller import Controller
 from support.processes import stop_quietly
 
 
@@ -51,14 +52,23 @@ def matplotlib_agg() -> None:
     import matplotlib.font_manager  # noqa: F401  (builds ~/.cache/matplotlib on first use)
 
 
+pytest_plugins = ["pytester"]  # test_support runs the guard below in a pytest of its own
+
 _real_socket_init = socket.socket.__init__
 
 
+# A whole closed-loop flight is an integration test, whether it runs over loopback or in process: more than
+# this many control ticks (5 s at the default 100 Hz) in one test puts it in the `loopback` tier.
+UNIT_TEST_MAX_TICKS = 500
+
+
 @pytest.fixture(autouse=True)
-def _unit_tests_stay_in_process(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+def _unit_tests_stay_in_process(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     # `pytest -m "not loopback"` must be fast unit tests only: a test that starts a child process or opens an
-    # IP socket without the loopback marker fails at once and says so (local socket pairs stay allowed)
+    # IP socket without the loopback marker fails at once and says so (local socket pairs stay allowed); one
+    # that flies a whole closed loop fails at its teardown
     if request.node.get_closest_marker("loopback") is not None:
+        yield
         return
     name = request.node.nodeid
 
@@ -73,6 +83,18 @@ def _unit_tests_stay_in_process(request: pytest.FixtureRequest, monkeypatch: pyt
     def process_start(self: multiprocessing.process.BaseProcess) -> None:
         raise AssertionError(f"{name} starts a worker process: mark it `loopback`")
 
+    ticks = 0
+    real_tick = Controller.tick
+
+    def tick(self: Controller, *args: Any, **kwargs: Any) -> Any:
+        nonlocal ticks
+        ticks += 1
+        return real_tick(self, *args, **kwargs)
+
     monkeypatch.setattr(subprocess.Popen, "__init__", popen)
     monkeypatch.setattr(multiprocessing.process.BaseProcess, "start", process_start)
     monkeypatch.setattr(socket.socket, "__init__", sock)
+    monkeypatch.setattr(Controller, "tick", tick)
+    yield
+    # counted here, not raised in the tick: the daemon core would take an exception there for a failed tick
+    assert ticks <= UNIT_TEST_MAX_TICKS, f"{name} flies a whole closed loop ({ticks} control ticks): mark it `loopback`"

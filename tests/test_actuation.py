@@ -153,7 +153,7 @@ def _converged(flown, within_deg: float = 2.0) -> bool:
     return bool(np.all(np.degrees(np.abs(e).mean(axis=0)) < within_deg))
 
 
-@pytest.mark.slow
+@pytest.mark.loopback
 def test_the_kinematic_closed_loop_converges_through_ardupilot_actuation():
     direct = fly(load_config(None), VARIANTS["sound_K+online_dK"])
     flown = fly(load_config(None, ["actuation.mode=ardupilot"]), VARIANTS["sound_K+online_dK"])
@@ -163,14 +163,15 @@ def test_the_kinematic_closed_loop_converges_through_ardupilot_actuation():
     assert flown.metrics["e_chi"]["itae"] == pytest.approx(direct.metrics["e_chi"]["itae"], rel=0.02)
 
 
-@pytest.mark.slow
 @pytest.mark.jsbsim
+@pytest.mark.loopback
 def test_the_jsbsim_closed_loop_converges_through_ardupilot_actuation():
     cfg = load_config(ROOT / "config" / "jsbsim.toml", ["actuation.mode=ardupilot"])
     flown = fly(cfg, VARIANTS["sound_K+online_dK"], plant="jsbsim")
     assert flown.record.hold_ticks == 0 and _converged(flown, within_deg=0.5)
 
 
+@pytest.mark.loopback
 def test_a_sweep_grid_over_actuation_flies_both_modes(tmp_path):
     text = (
         f'[sweep]\nbase = "{(ROOT / "config" / "paper.toml").as_posix()}"\nseed = 5\nsamples = 1\n'

@@ -9,7 +9,7 @@ import pytest
 
 from support.core_pair import fly_cores, held_max_deg
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+pytestmark = [pytest.mark.loopback, pytest.mark.timeout(300)]  # whole flights: the integration tier
 
 # (autopilot, seed, airspeed m/s, disturbance level L). Seed 2 is the worst γ of seeds 1–3 and 12345 (0.84°
 # at every airspeed with the defaults; 1.2–1.3° before the rate feed-forward and k_γ = 2). Not here: seed 1

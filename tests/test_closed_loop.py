@@ -34,6 +34,7 @@ def paper_off():
     return _run(comp="off")
 
 
+@pytest.mark.loopback
 def test_the_sound_gain_meets_the_response_threshold_the_papers_gains_miss(paper_off):
     rec, _ = paper_off
     assert rec.hold_ticks == 0 and _meets_itae(rec)
@@ -60,6 +61,7 @@ def test_every_certified_tick_has_xi_in_e_and_the_sector_lmi_with_the_applied_ga
         assert np.linalg.eigvalsh(0.5 * (S + S.T))[-1] <= 1e-9
 
 
+@pytest.mark.loopback
 def test_v_never_rises_on_certified_ticks_without_disturbance():
     rec, _ = _run(["scenario.disturbance_level=0"], comp="off")
     both = rec.certified[:-1] & rec.certified[1:]
@@ -68,6 +70,7 @@ def test_v_never_rises_on_certified_ticks_without_disturbance():
     assert np.all(V[1:][both] <= V[:-1][both])
 
 
+@pytest.mark.loopback
 def test_v_rises_on_certified_ticks_only_below_the_iss_level():
     # a disturbance small enough that the design reports μ‖d̄‖² ≤ c (paper L = 0.5 is far beyond it)
     rec, g = _run(["scenario.disturbance_level=0.002"], comp="off")
@@ -79,6 +82,7 @@ def test_v_rises_on_certified_ticks_only_below_the_iss_level():
     assert np.all(V[:-1][rises] <= g.region.iss_level)
 
 
+@pytest.mark.loopback
 def test_inside_the_iss_envelope_a_run_once_certified_stays_certified_over_four_seeds():
     # The seed only redraws the |d| ≤ 0.001 rad/s disturbance: measured, every seed certifies at tick 575 and
     # is under the ISS level from tick 593 on, so four seeds over 10 s (4 s of tail past the 200-tick window)
@@ -101,6 +105,7 @@ def test_inside_the_iss_envelope_a_run_once_certified_stays_certified_over_four_
         assert np.all(rec.v_lyap[-200:] <= g.region.iss_level)
 
 
+@pytest.mark.loopback
 def test_online_compensation_lowers_gamma_overshoot_against_the_same_k(paper_off):
     off, _ = paper_off
     online, _ = _run(comp="online")
@@ -114,6 +119,7 @@ def test_online_compensation_lowers_gamma_overshoot_against_the_same_k(paper_off
     assert online.lmi_ok.mean() >= off.lmi_ok.mean()
 
 
+@pytest.mark.loopback
 def test_same_seed_is_bit_reproducible_and_other_seed_differs(paper_off):
     # the disturbance is drawn tick by tick, so a 5 s flight of the same seed is the first 5 s of the 20 s one
     a, _ = paper_off
@@ -136,6 +142,7 @@ def test_same_seed_is_bit_reproducible_and_other_seed_differs(paper_off):
         (["scenario.course_ref_deg=170", "scenario.course0_deg=-170", "scenario.flight_path_ref_deg=5"], True),
     ],
 )
+@pytest.mark.loopback
 def test_other_scenarios_settle_and_are_certified_exactly_where_a_region_exists(overrides, region_exists):
     # measured at 30 s: every |e| is under 0.05 from 7.7 s on and certified from tick 700, so 15 s leaves a
     # settled tail longer than the 500 ticks checked below
@@ -205,6 +212,7 @@ def _recheck_certified(rec, K, region, airspeed, gamma_ref, tau_min):
     return n
 
 
+@pytest.mark.loopback
 def test_on_the_default_sweep_every_certified_tick_rechecks_independently():
     from pathlib import Path
 

@@ -74,6 +74,7 @@ def test_engagement_time_is_read_from_the_injected_clock_not_perf_counter():
 
 
 # -- asynchronous telemetry ----------------------------------------------------------------------------
+@pytest.mark.loopback
 def test_an_ardupilot_like_peer_is_detected_asked_for_streams_and_flown_to_the_references():
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False))
     s = run_session(_core(), peer, 17.0)
@@ -99,6 +100,7 @@ def test_an_ardupilot_like_peer_is_detected_asked_for_streams_and_flown_to_the_r
     _held_within(s, 5.0, 2.0, 1.0)
 
 
+@pytest.mark.loopback
 def test_the_control_tick_runs_at_the_configured_rate_on_the_daemons_clock():
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False))
     core = _core()
@@ -109,12 +111,14 @@ def test_the_control_tick_runs_at_the_configured_rate_on_the_daemons_clock():
     assert core.record.count > 400
 
 
+@pytest.mark.loopback
 def test_with_a_fifth_of_the_telemetry_lost_it_still_converges():
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False, telemetry_loss=0.2, seed=3))
     s = run_session(_core(), peer, 17.0)
     _held_within(s, 5.0, 2.0, 1.0)
 
 
+@pytest.mark.loopback
 def test_a_px4_like_peer_gets_the_setpoint_stream_before_offboard_and_attitude_with_thrust():
     peer = ScriptedAutopilot(PeerConfig(autopilot="px4", armed=False, initial_mode=3 << 16))
     s = run_session(_core(_config("autopilot.thrust=0.6")), peer, 16.0)
@@ -130,6 +134,7 @@ def test_a_px4_like_peer_gets_the_setpoint_stream_before_offboard_and_attitude_w
     _held_within(s, 5.0, 2.0, 1.0)
 
 
+@pytest.mark.loopback
 def test_stale_telemetry_holds_says_so_and_resumes_bumpless():
     def silence(peer, now):
         peer.cfg.telemetry_loss = 1.0
@@ -149,6 +154,7 @@ def test_stale_telemetry_holds_says_so_and_resumes_bumpless():
     _held_within(s, 5.0, 2.0, 1.0)
 
 
+@pytest.mark.loopback
 def test_after_a_link_loss_the_daemon_waits_for_the_vehicle_and_re_engages_bumpless():
     def cut(peer, now):
         peer.silent = True
@@ -164,6 +170,7 @@ def test_after_a_link_loss_the_daemon_waits_for_the_vehicle_and_re_engages_bumpl
     _held_within(s, 5.0, 2.0, 1.0)
 
 
+@pytest.mark.loopback
 def test_an_autopilot_reboot_is_detected_and_the_streams_are_requested_again():
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False))
     s = run_session(_core(), peer, 14.0, events={8.0: lambda p, now: p.reboot(now)})
@@ -174,6 +181,7 @@ def test_an_autopilot_reboot_is_detected_and_the_streams_are_requested_again():
     assert min(s.core.streams.rates(peer.t).values()) > 20.0
 
 
+@pytest.mark.loopback
 def test_time_boot_ms_wrapping_around_mid_flight_is_flown_through():
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False, boot_ms0=(1 << 32) - 6_000))
     s = run_session(_core(), peer, 17.0)
@@ -182,6 +190,7 @@ def test_time_boot_ms_wrapping_around_mid_flight_is_flown_through():
 
 
 # -- stream set-up -------------------------------------------------------------------------------------
+@pytest.mark.loopback
 def test_a_refused_set_message_interval_falls_back_to_request_data_stream():
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False, refuse_set_message_interval=True))
     s = run_session(_core(), peer, 8.0)
@@ -195,6 +204,7 @@ def test_a_refused_set_message_interval_falls_back_to_request_data_stream():
     assert min(s.core.streams.rates(peer.t).values()) > 20.0
 
 
+@pytest.mark.loopback
 def test_rates_below_what_the_controller_needs_are_warned_about():
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False, ignore_rate_requests=True))
     s = run_session(_core(), peer, 9.0)
@@ -253,6 +263,7 @@ class _Gcs:
         return []
 
 
+@pytest.mark.loopback
 def test_on_a_shared_link_the_first_autopilot_is_flown_and_other_vehicles_are_ignored():
     ours = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False, system_id=3, seed=5))
     # another vehicle heard later, at other angles, with its own telemetry on the same link
@@ -270,6 +281,7 @@ def test_on_a_shared_link_the_first_autopilot_is_flown_and_other_vehicles_are_ig
     _held_within(s, 5.0, 2.0, 1.0)
 
 
+@pytest.mark.loopback
 def test_an_explicit_target_system_is_flown_even_when_another_speaks_first():
     first = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False, system_id=3, seed=5))
     wanted = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False, system_id=7, seed=6))

@@ -268,8 +268,8 @@ def test_course_flight_path_and_ned_velocity_are_consistent(level):
 # ---- the project's controller flying it -------------------------------------------------------------------------
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("compensation", ["online", "off"])
+@pytest.mark.loopback
 def test_controller_converges_from_the_documented_scenario(compensation):
     """Measured: online ΔK |χ| < 2° from 5.2 s, |γ| < 1° from 6.3 s, |V − 25| ≤ 0.62 m/s; fixed K 5.7 s, 7.2 s,
     0.82 m/s. The assertion leaves margin: both must hold from 12 s to the end of the 20 s run."""

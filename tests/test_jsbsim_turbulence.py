@@ -194,7 +194,7 @@ def test_config_builds_the_plant_with_the_scenario_seed():
 
 
 @pytest.mark.jsbsim
-@pytest.mark.slow
+@pytest.mark.loopback
 def test_offline_closed_loop_in_turbulence_is_reproducible_and_seed_dependent():
     variant = VARIANTS["sound_K+online_dK"]
 

@@ -128,6 +128,7 @@ def test_controller_gains_lqr_resolves_to_a_lyapunov_judged_gain_set():
     assert np.linalg.norm(gs.K, 2) <= cfg.design.k_max
 
 
+@pytest.mark.loopback
 def test_paper_scenario_flown_with_lqr_gains_converges():
     cfg = load_config(None)
     flown = fly(cfg, Variant("lqr_PI", "lqr", "off"))

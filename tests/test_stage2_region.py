@@ -257,6 +257,7 @@ def test_overrun_and_invalid_input_never_fly_an_unverified_gain():
     assert inner.solve(bad, L2).status == "invalid_input"
 
 
+@pytest.mark.loopback
 def test_region_policy_flies_the_paper_scenario_inside_the_rows_and_the_norm_bound():
     from fcbridge.control.stage2_region import make_region_stage2_solver
     from fcbridge.controller import Controller, limits_from_config

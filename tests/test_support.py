@@ -5,6 +5,7 @@ import os
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -66,3 +67,40 @@ def test_udp_ports_of_and_pids_with_arg_see_this_process():
     finally:
         p.kill()
         p.wait(5)
+
+
+@pytest.mark.loopback
+def test_an_unmarked_test_that_flies_a_whole_closed_loop_fails_and_says_to_mark_it(pytester):
+    # the guard of tests/conftest.py in a session of its own (a child pytest): 500 ticks pass, 501 fail
+    tests = Path(__file__).resolve().parent
+    pytester.makeini(f"[pytest]\npythonpath = {tests} {tests.parent}\nmarkers =\n    loopback: integration\n")
+    pytester.makeconftest((tests / "conftest.py").read_text(encoding="utf-8"))
+    pytester.makepyfile(
+        test_inner="""
+        import numpy as np
+        import pytest
+        from fcbridge.config import load_config
+        from fcbridge.controller import build_controller
+        from fcbridge.gains import resolve_gains
+        from fcbridge.gains import plant_from_config
+
+        def _fly(n):
+            cfg = load_config(None)
+            ctl = build_controller(cfg, resolve_gains(cfg), plant_from_config(cfg), "off")
+            for _ in range(n):
+                ctl.tick(np.zeros(2), np.zeros(2), 0.01)
+
+        def test_short():
+            _fly(500)
+
+        def test_long():
+            _fly(501)
+
+        @pytest.mark.loopback
+        def test_long_marked():
+            _fly(501)
+        """
+    )
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-p", "no:xdist", "-p", "no:randomly")
+    result.assert_outcomes(passed=3, errors=1)
+    result.stdout.fnmatch_lines(["*test_long flies a whole closed loop (501 control ticks): mark it `loopback`*"])
