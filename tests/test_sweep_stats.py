@@ -195,7 +195,7 @@ def _synthetic(v, c, m):
 
 
 @pytest.mark.usefixtures("matplotlib_agg")
-def test_write_report_writes_the_paired_section_and_plot(tmp_path):
+def test_write_report_writes_the_paired_section_and_plot_and_without_plots_the_same_tables(tmp_path):
     out, md = _report(tmp_path, SWEEP, _synthetic, outs=("out", "again"))
     assert (out / "paired.png").stat().st_size > 5000
     heads = [line for line in md.splitlines() if line.startswith("## ")]
@@ -211,6 +211,16 @@ def test_write_report_writes_the_paired_section_and_plot(tmp_path):
     # the same rows give the same bytes
     for name in ("summary.md", "paired.png"):
         assert (tmp_path / "again" / name).read_bytes() == (out / name).read_bytes()
+    # plots=False: no PNG, and every section but the file list is the plotted report's, byte for byte
+    bare, bare_md = _report(tmp_path, SWEEP, _synthetic, outs=("bare",), plots=False)
+    assert sorted(p.name for p in out.iterdir()) == ["boxplots.png", "cdfs.png", "paired.png", "summary.md"]
+    assert sorted(p.name for p in bare.iterdir()) == ["summary.md"]
+    head, files = md.split("## Files and timing")
+    bare_head, bare_files = bare_md.split("## Files and timing")
+    assert bare_head == head
+    assert "`results.csv` (one row per run), `boxplots.png`, `cdfs.png`, `paired.png`. This invocation" in files
+    assert "`results.csv` (one row per run). This invocation" in bare_files
+    assert not any(f"`{png}`" in bare_md for png in ("boxplots.png", "cdfs.png", "paired.png"))
 
 
 @pytest.mark.usefixtures("matplotlib_agg")
@@ -234,18 +244,3 @@ def test_report_of_a_sweep_with_parts_has_a_table_per_part_and_one_pooled(tmp_pa
     assert "| sound_K+online_dK | ITAE e_χ | 12 | -0.5 [-0.5, -0.5] |" in tables[2]
     assert "| sound_K+online_dK | jsbsim_turbulent | 4 | 12.5 pp [12.5, 12.5] |" in section
     assert (out / "paired.png").stat().st_size > 5000
-
-
-@pytest.mark.usefixtures("matplotlib_agg")
-def test_report_without_plots_has_the_same_tables_and_no_png(tmp_path):
-    out, md = _report(tmp_path, SWEEP, _synthetic, outs=("plotted",))
-    bare, bare_md = _report(tmp_path, SWEEP, _synthetic, outs=("bare",), plots=False)
-    assert sorted(p.name for p in out.iterdir()) == ["boxplots.png", "cdfs.png", "paired.png", "summary.md"]
-    assert sorted(p.name for p in bare.iterdir()) == ["summary.md"]
-    # every section but the file list is the plotted report's, byte for byte
-    head, files = md.split("## Files and timing")
-    bare_head, bare_files = bare_md.split("## Files and timing")
-    assert bare_head == head and "| sound_K+online_dK | ITAE e_χ | 12 | -0.5 [-0.5, -0.5] |" in bare_head
-    assert "`results.csv` (one row per run), `boxplots.png`, `cdfs.png`, `paired.png`. This invocation" in files
-    assert "`results.csv` (one row per run). This invocation" in bare_files
-    assert not any(f"`{png}`" in bare_md for png in ("boxplots.png", "cdfs.png", "paired.png"))
