@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from fcbridge.control.jacobian import closed_loop_jacobian
-from fcbridge.control.region import sector_lmi
+from fcbridge.control.certificate import symmetric
 
 __all__ = ["iss_gain"]
 
@@ -23,20 +23,30 @@ __all__ = ["iss_gain"]
 _ISS_GRID = np.linspace(0.05, 1.0, 39)
 
 
-def _iss_mu_at(
-    J: np.ndarray, L2: np.ndarray, P: np.ndarray, T: np.ndarray, G: np.ndarray, beta: float, n: int
-) -> float:
-    """λ_max(Rᵀ(−Q)⁻¹R)/β at one vertex (inf when Q is not negative definite)."""
-    N = P.shape[0]
-    Q = sector_lmi(J, L2, P, T, G, beta)
-    D = np.vstack([np.eye(n), np.zeros((N - n, n))])
-    R = np.vstack([-P @ J @ D, -(T[:, None] * G) @ D])
-    try:
-        Lc = np.linalg.cholesky(-Q)
-    except np.linalg.LinAlgError:
-        return math.inf
-    Z = np.linalg.solve(Lc, R)
-    return float(np.linalg.eigvalsh(Z.T @ Z)[-1] / beta)
+class _Vertex:
+    """What the ISS test needs of one vertex and does not depend on β': JᵀP + PJ, C = −P L2 + GᵀT, 2T, R."""
+
+    __slots__ = ("JP", "C", "Td2", "R")
+
+    def __init__(self, J: np.ndarray, L2: np.ndarray, P: np.ndarray, T: np.ndarray, G: np.ndarray, n: int) -> None:
+        # the operations of sector_lmi, in its order, so that Q(β') below has the same bits
+        Td = np.diag(np.asarray(T, dtype=float))
+        self.C = -P @ L2 + G.T @ Td
+        self.JP = J.T @ P + P @ J
+        self.Td2 = -2.0 * Td
+        N = P.shape[0]
+        D = np.vstack([np.eye(n), np.zeros((N - n, n))])
+        self.R = np.vstack([-P @ J @ D, -(T[:, None] * G) @ D])
+
+    def mu(self, P: np.ndarray, beta: float) -> float:
+        """λ_max(Rᵀ(−Q)⁻¹R)/β' (inf when Q is not negative definite), Q = sector_lmi(J, L2, P, T, G, β')."""
+        Q = symmetric(np.block([[self.JP + beta * P, self.C], [self.C.T, self.Td2]]))
+        try:
+            Lc = np.linalg.cholesky(-Q)
+        except np.linalg.LinAlgError:
+            return math.inf
+        Z = np.linalg.solve(Lc, self.R)
+        return float(np.linalg.eigvalsh(Z.T @ Z)[-1] / beta)
 
 
 def iss_gain(
@@ -44,10 +54,11 @@ def iss_gain(
 ) -> tuple[float, float]:
     """(μ, β'): the least ISS gain over the β' grid, with limsup V ≤ μ‖d̄‖² at every vertex."""
     n = K.shape[1] // 2
+    vertices = [_Vertex(closed_loop_jacobian(L1, L2, K), L2, P, T, G, n) for L1, L2 in blocks]
     best = (math.inf, beta)
     for frac in _ISS_GRID:
         b = frac * beta
-        mu = max(_iss_mu_at(closed_loop_jacobian(L1, L2, K), L2, P, T, G, b, n) for L1, L2 in blocks)
+        mu = max(v.mu(P, b) for v in vertices)
         if mu < best[0]:
             best = (mu, b)
     return best

@@ -130,7 +130,38 @@ def _command_messages(rng: np.random.Generator, m: mavlink.MAVLink, t_ms: int) -
     ]
 
 
-def _valid_frames(rng: np.random.Generator, codec: MavCodec, t_ms: int) -> list[bytes]:
+class _Frames:
+    """The frames of one `_valid_frames` call, packed only when picked (most are not).
+
+    A frame's bytes are those `codec.encode` would have given in list order: frame i carries sequence
+    number seq₀ + i and its drawn source ids; the codec's sequence number moves past all of them at once.
+    """
+
+    __slots__ = ("_mav", "_msgs", "_sources", "_seq0", "_packed")
+
+    def __init__(self, codec: MavCodec, msgs: list, sources: list[tuple[int, int]]) -> None:
+        self._mav = codec.mav
+        self._msgs, self._sources = msgs, sources
+        self._seq0 = self._mav.seq
+        self._mav.seq = (self._seq0 + len(msgs)) % 256
+        self._packed: dict[int, bytes] = {}
+
+    def __len__(self) -> int:
+        return len(self._msgs)
+
+    def __getitem__(self, i: int) -> bytes:
+        frame = self._packed.get(i)
+        if frame is None:
+            mav = self._mav
+            kept = mav.seq, mav.srcSystem, mav.srcComponent
+            mav.seq = (self._seq0 + i) % 256
+            mav.srcSystem, mav.srcComponent = self._sources[i]
+            frame = self._packed[i] = bytes(self._msgs[i].pack(mav))
+            mav.seq, mav.srcSystem, mav.srcComponent = kept
+        return frame
+
+
+def _valid_frames(rng: np.random.Generator, codec: MavCodec, t_ms: int) -> _Frames:
     """Frames of the messages both sides parse, with fields that are often absurd.
 
     The random draws happen in list order (telemetry, target and parameters, commands), then one
@@ -140,13 +171,8 @@ def _valid_frames(rng: np.random.Generator, codec: MavCodec, t_ms: int) -> list[
     msgs = _telemetry_messages(rng, m, t_ms)
     msgs += _target_and_param_messages(rng, m, t_ms)
     msgs += _command_messages(rng, m, t_ms)
-    out = []
-    for msg in msgs:
-        src = (int(rng.integers(0, 256)), int(rng.integers(0, 256))) if rng.random() < 0.2 else (1, 1)
-        codec.mav.srcSystem, codec.mav.srcComponent = src
-        out.append(codec.encode(msg))
-    codec.mav.srcSystem, codec.mav.srcComponent = 1, 1
-    return out
+    sources = [(int(rng.integers(0, 256)), int(rng.integers(0, 256))) if rng.random() < 0.2 else (1, 1) for _ in msgs]
+    return _Frames(codec, msgs, sources)
 
 
 def hostile_datagrams(seed: int, count: int) -> Iterator[bytes]:
