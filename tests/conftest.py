@@ -3,16 +3,25 @@
 from __future__ import annotations
 
 import multiprocessing.process
+import os
 import socket
 import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from fcbridge.controller import Controller
-from support.processes import stop_quietly
+# The suite imports the project in each xdist worker and in hundreds of child processes (the vehicle, the
+# daemon, the sweep's workers); compiled from source every time (PYTHONDONTWRITEBYTECODE, as some container
+# images set it) that costs seconds per process. Bytecode goes to __pycache__/ (gitignored); set before the
+# project's imports below, and for the children through the environment they inherit.
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+
+from fcbridge.controller import Controller  # noqa: E402
+from support.processes import stop_quietly  # noqa: E402
 
 
 @pytest.fixture
