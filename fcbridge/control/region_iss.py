@@ -14,8 +14,8 @@ import math
 
 import numpy as np
 
-from fcbridge.control.jacobian import closed_loop_jacobian
 from fcbridge.control.certificate import symmetric
+from fcbridge.control.jacobian import closed_loop_jacobian
 
 __all__ = ["iss_gain"]
 
