@@ -1,7 +1,7 @@
 """The `fcbridge` command line: design, config, run, daemon, sim, sweep; the only place that parses argv and sets exit codes.
 
 The parser (every flag and its help text) is `fcbridge.cli_parser`, the design report
-`fcbridge.cli_design_report`; this module runs each subcommand and maps its outcome to an exit code.
+`fcbridge.cli_design_report` (which returns the text); this module runs each subcommand and maps its outcome to an exit code.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from fcbridge.cli_design_report import design_json, print_design, region_json
+from fcbridge.cli_design_report import design_json, design_lines, region_json
 from fcbridge.cli_parser import build_parser
 from fcbridge.config import ConfigError, config_to_toml, load_config
 from fcbridge.orchestrate.options import RunOptions
@@ -76,7 +76,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
             doc["region"] = {"level": None, "reason": no_region}
         print(json.dumps(doc, indent=2))
     else:
-        print_design(res, rd, no_region, gains_path)
+        print("\n".join(design_lines(res, rd, no_region, gains_path)))
     if res.K is None:
         return EXIT_FAIL
     return EXIT_OK if (res.certificate_ok or res.mode == "paper") else EXIT_FAIL

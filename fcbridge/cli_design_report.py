@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["design_json", "region_json", "region_lines", "print_design"]
+__all__ = ["design_json", "region_json", "region_lines", "design_lines"]
 
 
 def design_json(res, gains_path: str | None) -> dict:
@@ -96,32 +96,28 @@ def region_lines(rd) -> list[str]:
     return lines
 
 
-def print_design(res, rd, no_region: str | None, gains_path: str | None) -> None:
-    """The human-readable report of `fcbridge design` (stage 1, its check, the region)."""
-    np.set_printoptions(precision=4, suppress=True)
-    print(f"stage 1: {res.mode} {res.method}  status: {res.status}  ({res.solve_time_s:.2f} s)")
-    if res.K is not None:
-        n = res.K.shape[1] // 2
-        print("Kp =\n", res.K[:, :n], "\nKi =\n", res.K[:, n:], sep="")
-    if res.P is not None:
-        print("P =\n", res.P, sep="")
-    if res.mode == "sound":
-        print(f"certified decay rate α = {res.alpha:.6f}")
-    else:
-        print(f"λ = {res.lam}")
+def design_lines(res, rd, no_region: str | None, gains_path: str | None) -> list[str]:
+    """The human-readable report of `fcbridge design` (stage 1, its check, the region), one line per entry."""
+    with np.printoptions(precision=4, suppress=True):
+        lines = [f"stage 1: {res.mode} {res.method}  status: {res.status}  ({res.solve_time_s:.2f} s)"]
+        if res.K is not None:
+            n = res.K.shape[1] // 2
+            lines.append(f"Kp =\n{res.K[:, :n]}\nKi =\n{res.K[:, n:]}")
+        if res.P is not None:
+            lines.append(f"P =\n{res.P}")
+    lines.append(f"certified decay rate α = {res.alpha:.6f}" if res.mode == "sound" else f"λ = {res.lam}")
     if res.hinf_bound is not None:
-        print(f"H∞ bound = {res.hinf_bound:.6f}")
-    print(
+        lines.append(f"H∞ bound = {res.hinf_bound:.6f}")
+    lines.append(
         f"independent certificate check: {'OK' if res.certificate_ok else 'FAILED'} "
         f"(max eigenvalue {res.certificate_max_eig})"
     )
     if res.eigenvalues is not None:
-        print("eig J_K(trim):", ", ".join(f"{z.real:.4f}{z.imag:+.4f}j" for z in res.eigenvalues))
-    for note in res.notes:
-        print(" -", note)
+        lines.append("eig J_K(trim): " + ", ".join(f"{z.real:.4f}{z.imag:+.4f}j" for z in res.eigenvalues))
+    lines += [f" - {note}" for note in res.notes]
     if rd is not None:
-        for line in region_lines(rd):
-            print(line)
+        lines += region_lines(rd)
     elif no_region is not None:
-        print(no_region)
-    print(f"gains written to {gains_path}" if gains_path else "no gains file written")
+        lines.append(no_region)
+    lines.append(f"gains written to {gains_path}" if gains_path else "no gains file written")
+    return lines

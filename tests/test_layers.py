@@ -85,3 +85,16 @@ def test_no_function_is_longer_than_sixty_lines():
                 if n > FUNCTION_LINES:
                     long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({n} lines)")
     assert not long, long
+
+
+def test_only_the_command_line_prints():
+    # library modules log or return text; fcbridge/cli.py is the one place that writes to stdout
+    for path in (ROOT / "fcbridge").rglob("*.py"):
+        if path == ROOT / "fcbridge" / "cli.py":
+            continue
+        calls = [
+            n.lineno
+            for n in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+            if isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id == "print"
+        ]
+        assert not calls, f"{path.relative_to(ROOT)} prints at lines {calls}"
