@@ -124,6 +124,7 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
     import signal
 
     from fcbridge.daemon import ControllerDaemon, DaemonOptions
+    from fcbridge.daemon.phase import ExitReason
 
     holder: list = []
     stop_early: list[bool] = []
@@ -161,14 +162,14 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
     if stop_early:
         daemon.close()
         return EXIT_OK
-    rc = daemon.run()
-    if rc == 3:
+    reason = daemon.run()
+    if reason is ExitReason.NO_VEHICLE:
         print(
             f"fcbridge daemon: no MAVLink traffic from the vehicle at {args.connect} within "
             f"{args.heartbeat_wait:g} s (is it running, and is the URL right?)",
             file=sys.stderr,
         )
-    return EXIT_OK if rc == 0 else EXIT_FAIL
+    return EXIT_OK if reason in (ExitReason.COMPLETED, ExitReason.STOPPED) else EXIT_FAIL
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:

@@ -13,6 +13,7 @@ from pathlib import Path
 from fcbridge.config import Config
 from fcbridge.daemon import ControllerDaemon, DaemonOptions
 from fcbridge.daemon.loop import open_link
+from fcbridge.daemon.phase import ExitReason
 from fcbridge.link.transports import Datagram, Transport, TransportCounters
 from fcbridge.orchestrate.defaults import READY_TIMEOUT_S, RUNS_DIR, companion_connect_url, companion_listen_url
 from fcbridge.orchestrate.options import RunOptions
@@ -33,6 +34,8 @@ class RunError(RuntimeError):
 
 _log = logging.getLogger(__name__)
 _EXIT_USAGE = 2  # the vehicle's status for a refused option or configuration, before READY
+# summary.json's daemon_exit for each way a daemon session ends: 0 flown or stopped, 3 no vehicle, 4 link lost
+DAEMON_EXIT_CODES = {ExitReason.COMPLETED: 0, ExitReason.STOPPED: 0, ExitReason.NO_VEHICLE: 3, ExitReason.LINK_LOST: 4}
 
 
 class _LinkAfterReady:
@@ -203,7 +206,7 @@ def _fly(daemon: ControllerDaemon, stop_now: bool) -> tuple[int, float]:
         daemon.close()
         rc = 0
     else:
-        rc = daemon.run()
+        rc = DAEMON_EXIT_CODES[daemon.run()]
     return rc, time.perf_counter() - (daemon.engaged_wall_s or t0)
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from fcbridge.daemon.phase import ExitReason
 from support.core_pair import fly_cores, held_max_deg
 
 pytestmark = [pytest.mark.loopback, pytest.mark.timeout(300)]  # whole flights: the integration tier
@@ -32,7 +33,7 @@ def test_the_daemon_core_flies_the_autopilot_to_the_references_and_holds_them(au
         [f"scenario.seed={seed}", f"scenario.airspeed_m_s={airspeed}", f"scenario.disturbance_level={level}"],
         duration_s=40.0,
     )
-    assert flight.engaged and flight.exit_code == 0
+    assert flight.engaged and flight.exit_reason is ExitReason.COMPLETED
     assert flight.t_s[-1] - flight.t_s[0] > 35.0
     # it did fly the turn back from 60°
     assert np.degrees(np.abs(flight.course_rad)).max() > 30.0

@@ -164,7 +164,7 @@ def test_after_a_link_loss_the_daemon_waits_for_the_vehicle_and_re_engages_bumpl
 
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False))
     s = run_session(_core(), peer, 20.0, events={8.0: cut, 10.0: restore})
-    assert s.exit_code is None and s.core.link_losses == 1
+    assert s.exit_reason is None and s.core.link_losses == 1
     after = [txt for t, txt in s.texts if t > 1010.0]
     assert "FCB: link to vehicle up" in after and any("re-engaged" in txt for txt in after)
     _held_within(s, 5.0, 2.0, 1.0)
@@ -185,7 +185,7 @@ def test_an_autopilot_reboot_is_detected_and_the_streams_are_requested_again():
 def test_time_boot_ms_wrapping_around_mid_flight_is_flown_through():
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False, boot_ms0=(1 << 32) - 6_000))
     s = run_session(_core(), peer, 17.0)
-    assert s.core.boot_clock.wraps == 1 and s.core.reboots == 0
+    assert s.core.source.boot_clock.wraps == 1 and s.core.reboots == 0
     _held_within(s, 5.0, 2.0, 1.0)
 
 

@@ -87,4 +87,5 @@ class Engagement:
         mode = self.exit_mode if self.exit_mode >= 0 else self.mode_before
         if mode is None or self.custom_mode is None or mode == self.custom_mode:
             return None
-        return (self.profile.restore_mode_command(target_system, target_component, mode), self.profile.mode_name(mode))
+        cmd = self.profile.restore_mode_command(target_system, target_component, mode)
+        return None if cmd is None else (cmd, self.profile.mode_name(mode))

@@ -1,27 +1,36 @@
-"""The daemon's ground-station parameters: the FCB_* table, PARAM_* handling, and gain certification on change.
+"""The daemon's ground-station parameters: the FCB_* table, PARAM_* handling, and the checks a gain change passes.
 
-`_param_defs`, `_apply_params` and `_rebuild_controller` are today's daemon.py functions moved here with
-their logic unchanged (fixes to them port one to one); `GcsParams` owns what they touch: the config, the
-gains, the controller flown and the parameter table. It sends through the callables it is given, so it
-never sees a socket or a clock.
+`GcsParams` owns the parameter table only. It changes the controller flown through the narrow
+`ControllerHost` interface (try a gain matrix, apply a `ControlSettings`) and sends through the
+callables it is given, so it never sees a socket, a clock, the config or the plant.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.config import Config, ConfigError
-from fcbridge.controller import Controller, build_controller
-from fcbridge.gains import GainSet, _gainset, plant_from_config, resolve_gains
+from fcbridge.gains import GainSet
+from fcbridge.link.constants import COMPANION_COMPONENT_ID
+from fcbridge.link.messages.housekeeping import command_ack_to_wire
 from fcbridge.link.params import ParamDef, ParamTable, ParamType
 from fcbridge.validation import GAIN_ENTRY, MODE_INDEX, RATE_HZ, bound_of
 
-__all__ = ["MODE_COMPENSATION", "MODE_INDEX_OF", "MODE_NAMES", "PARAM_REQUESTS", "GcsParams"]
+__all__ = [
+    "MODE_COMPENSATION",
+    "MODE_INDEX_OF",
+    "MODE_NAMES",
+    "PARAM_REQUESTS",
+    "ControlSettings",
+    "ControllerHost",
+    "GcsParams",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -33,9 +42,30 @@ MODE_INDEX_OF = {"online": 0, "off": 1, "paper_fixed": 3}
 PARAM_REQUESTS = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
 
 
-class _BudgetOption(Protocol):
+@dataclass(frozen=True, slots=True)
+class ControlSettings:
+    """What the FCB_* parameters set, as the table stores them (float32 values); ``mode`` a MODE_NAMES value,
+    ``redesign``: FCB_KMAX changed, so the configured stage-1 design is run again."""
+
+    mode: str
+    roll_max_deg: float
+    load_factor_min: float
+    load_factor_max: float
+    delta: float
+    rho: float
+    k_max: float
+    redesign: bool = False
+
+
+class ControllerHost(Protocol):
+    """The controller flown, as the parameter table sees it."""
+
     @property
-    def enforce_solve_budget(self) -> bool: ...
+    def gain_matrix(self) -> np.ndarray: ...
+
+    def try_gains(self, K: np.ndarray) -> str | None: ...
+
+    def apply(self, settings: ControlSettings) -> str: ...
 
 
 def _mode_index(config: Config) -> int:
@@ -107,30 +137,38 @@ def _param_defs(config: Config, gains: GainSet) -> list[ParamDef]:
 
 
 class GcsParams:
-    """The controller the daemon flies and the FCB_* parameters a ground station changes it with.
+    """The FCB_* parameters a ground station changes the controller flown with.
 
-    ``status(severity, text, key)`` sends a (rate-limited) STATUSTEXT, ``send(msg)`` one message; both
-    belong to the daemon core. ``controller`` and ``gains`` are replaced when a change is applied.
+    ``host`` is that controller; ``status(severity, text, key)`` sends a (rate-limited) STATUSTEXT,
+    ``send(msg)`` one message; both belong to the daemon core.
     """
 
     def __init__(
-        self, config: Config, options: _BudgetOption, *, status: Callable[..., None], send: Callable[[Any], None]
+        self,
+        config: Config,
+        gains: GainSet,
+        host: ControllerHost,
+        *,
+        status: Callable[..., None],
+        send: Callable[[Any], None],
     ) -> None:
-        self.config, self.options = config, options
+        self.host = host
         self._status, self._send = status, send
-        self.plant = plant_from_config(config)
-        self.gains = resolve_gains(config)
-        self.controller: Controller = build_controller(
-            config, self.gains, self.plant, enforce_budget=options.enforce_solve_budget
-        )
-        self._fault_base = {
-            "solver_fallbacks": 0,
-            "solver_exceptions": 0,
-            "deadline_overruns": 0,
-            "verification_rejects": 0,
-        }
         # gain changes are certified as a whole matrix in _apply_params (a per-value validator cannot)
-        self.params = ParamTable(_param_defs(config, self.gains))
+        self.params = ParamTable(_param_defs(config, gains))
+
+    def handle_request(self, msg: Any, name: str, src_sys: int, src_comp: int) -> None:
+        """A request to component 191: the parameter protocol (or broadcast), and COMMAND_LONG, which it
+        answers UNSUPPORTED (it takes no commands)."""
+        if name == "COMMAND_LONG":
+            if msg.target_component == COMPANION_COMPONENT_ID:
+                ack = command_ack_to_wire(
+                    msg.command, mavlink.MAV_RESULT_UNSUPPORTED, target_system=src_sys, target_component=src_comp
+                )
+                self._send(ack)
+            return
+        if getattr(msg, "target_component", COMPANION_COMPONENT_ID) in (COMPANION_COMPONENT_ID, 0):
+            self.handle(msg, name)
 
     def handle(self, msg: Any, name: str) -> None:
         """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET addressed to component 191 (or broadcast)."""
@@ -158,87 +196,46 @@ class GcsParams:
         if changed_names & {n for n in v if n.startswith("FCB_K") and n != "FCB_KMAX"}:
             K = self._gain_matrix(v)
             k_norm = float(np.linalg.norm(K, 2))
-            reason = None
             if k_norm > v["FCB_KMAX"] * (1 + 1e-6):
                 # outside the envelope stage 1 designs in: ‖K‖₂ ≤ k_max bounds |u̇| for the expected errors
-                reason = f"|K|={k_norm:.2f} > FCB_KMAX {v['FCB_KMAX']:g}"
+                reason: str | None = f"|K|={k_norm:.2f} > FCB_KMAX {v['FCB_KMAX']:g}"
             else:
-                try:
-                    gs = _gainset(K, None, self.plant, "ground station")
-                    if not gs.certificate_ok:
-                        reason = "K not certified stable at trim"
-                except Exception as exc:  # noqa: BLE001 - any failure means: keep the certified gains
-                    reason = f"K not certified ({type(exc).__name__})"
+                reason = self.host.try_gains(K)
             if reason is not None:
-                self._status(4, f"FCB: gain rejected: {reason}", key="gain_rejected")
-                names = sorted(n for n in changed_names if n.startswith(("FCB_KP", "FCB_KI")))
-                for i in (1, 2):
-                    for j in (1, 2):
-                        self.params.set(f"FCB_KP{i}{j}".encode(), float(self.gains.K[i - 1, j - 1]))
-                        self.params.set(f"FCB_KI{i}{j}".encode(), float(self.gains.K[i - 1, 2 + j - 1]))
-                for n in names:  # tell the ground station what is actually stored
-                    self._send(self.params.param_value_message(n))
+                self._reject_gains(reason, changed_names)
                 return
-            self.gains = gs
-            self.controller.set_gains(gs)
-            self._rebuild_controller()
+            self._rebuild()
             self._status(6, "FCB: new gains applied, no region: uncertified")
         if changed_names & {"FCB_MODE", "FCB_DELTA", "FCB_RHO", "FCB_ROLL_MAX", "FCB_NZ_MIN", "FCB_NZ_MAX", "FCB_KMAX"}:
-            self._rebuild_controller(redesign="FCB_KMAX" in changed_names)
+            self._rebuild(redesign="FCB_KMAX" in changed_names)
 
-    def _rebuild_controller(self, redesign: bool = False) -> None:
+    def _reject_gains(self, reason: str, changed_names: set[str]) -> None:
+        """Put the gains flown back in the table and tell the ground station what is actually stored."""
+        self._status(4, f"FCB: gain rejected: {reason}", key="gain_rejected")
+        K = self.host.gain_matrix
+        for i in (1, 2):
+            for j in (1, 2):
+                self.params.set(f"FCB_KP{i}{j}".encode(), float(K[i - 1, j - 1]))
+                self.params.set(f"FCB_KI{i}{j}".encode(), float(K[i - 1, 2 + j - 1]))
+        for n in sorted(n for n in changed_names if n.startswith(("FCB_KP", "FCB_KI"))):
+            self._send(self.params.param_value_message(n))
+
+    def settings(self, redesign: bool = False) -> ControlSettings:
+        """The table's values as a ControlSettings."""
         v = self.params.values()
-        cfg = self.config
+        return ControlSettings(
+            mode=MODE_NAMES.get(int(v["FCB_MODE"]), "sound"),
+            roll_max_deg=v["FCB_ROLL_MAX"],
+            load_factor_min=v["FCB_NZ_MIN"],
+            load_factor_max=v["FCB_NZ_MAX"],
+            delta=v["FCB_DELTA"],
+            rho=v["FCB_RHO"],
+            k_max=v["FCB_KMAX"],
+            redesign=redesign,
+        )
 
-        def pick(name: str, current: float) -> float:
-            # the table stores float32: a parameter nobody moved keeps the config's exact value, and a moved
-            # one reads as the shortest decimal of its float32 (0.01, not 0.0099999998 below the 0.01 bound)
-            stored = np.float32(v[name])
-            return current if stored == np.float32(current) else float(str(stored))
-
-        mode = MODE_NAMES.get(int(v["FCB_MODE"]), "sound")
+    def _rebuild(self, redesign: bool = False) -> None:
         try:
-            # replace on the existing sections: every field without a parameter is kept as configured
-            cfg = cfg.replace(
-                limits=dataclasses.replace(
-                    cfg.limits,
-                    roll_max_deg=pick("FCB_ROLL_MAX", cfg.limits.roll_max_deg),
-                    load_factor_min=pick("FCB_NZ_MIN", cfg.limits.load_factor_min),
-                    load_factor_max=pick("FCB_NZ_MAX", cfg.limits.load_factor_max),
-                ),
-                compensation=dataclasses.replace(
-                    cfg.compensation,
-                    delta=pick("FCB_DELTA", cfg.compensation.delta),
-                    rho=pick("FCB_RHO", cfg.compensation.rho),
-                ),
-                design=dataclasses.replace(cfg.design, k_max=pick("FCB_KMAX", cfg.design.k_max)),
-            )
-            # k_max bounds the sound and the LQR designs: redesign the configured kind, never switch kinds
-            if redesign and cfg.controller.gains in ("design", "lqr"):
-                self.gains = resolve_gains(cfg, cfg.controller.gains)
-            gains = resolve_gains(cfg, "paper") if mode == "paper" else self.gains
-            u = self.controller.command
-            self._fault_base = self._solver_faults()
-            self.controller = build_controller(
-                cfg, gains, self.plant, MODE_COMPENSATION[mode], enforce_budget=self.options.enforce_solve_budget
-            )
-            if u is not None:
-                self.controller.reset(u)
-            self.config = cfg
-            self._status(6, f"FCB: controller mode {mode}, kmax {cfg.design.k_max:g}, delta {cfg.compensation.delta:g}")
+            self._status(6, self.host.apply(self.settings(redesign)))
         except Exception as exc:  # noqa: BLE001 - keep flying the last certified controller
             self._status(4, f"FCB: parameter change not applied: {exc}"[:50])
-
-    def _solver_faults(self) -> dict[str, int]:
-        pol = self.controller.policy
-        base = dict(self._fault_base)
-        if pol is not None:
-            base["solver_fallbacks"] += pol.fallbacks
-            base["solver_exceptions"] += pol.exceptions
-            base["deadline_overruns"] += pol.overruns
-            base["verification_rejects"] += pol.rejected
-        return base
-
-    def solver_faults(self) -> dict[str, int]:
-        """Stage-2 fault counters summed over every controller flown in this session."""
-        return self._solver_faults()

@@ -17,6 +17,7 @@ from fcbridge.config import Config
 from fcbridge.controller import Controller
 from fcbridge.daemon.core import DaemonCore
 from fcbridge.daemon.options import DaemonOptions
+from fcbridge.daemon.phase import ExitReason
 from fcbridge.gains import GainSet
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.params import ParamTable
@@ -81,19 +82,19 @@ class ControllerDaemon:
 
     @property
     def params(self) -> ParamTable:
-        return self.core.params
+        return self.core.gcs.params
 
     @property
     def controller(self) -> Controller:
-        return self.core.controller
+        return self.core.flown.controller
 
     @property
     def plant(self) -> FixedWingKinematic:
-        return self.core.plant
+        return self.core.flown.plant
 
     @property
     def gains(self) -> GainSet:
-        return self.core.gains
+        return self.core.flown.gains
 
     @property
     def targets_sent(self) -> int:
@@ -146,15 +147,15 @@ class ControllerDaemon:
         self._flush(frames, received_at)
         self.core.finish_tick()
 
-    def run(self) -> int:
-        """Returns 0 on a completed run or stop(), 3 when no vehicle was heard, 4 when the link was lost."""
+    def run(self) -> ExitReason:
+        """Fly until the core says the session is over, or stop(); returns why it ended."""
         try:
             while not self._stop:
                 now = self.clock()
-                rc = self.core.poll(now)
+                reason = self.core.poll(now)
                 self._flush()
-                if rc is not None:
-                    return rc
+                if reason is not None:
+                    return reason
                 timeout = min(0.05, max(0.0, self.core.next_wakeup(now) - self.clock()))
                 dg = self.link.recv(timeout_s=timeout)
                 budget = _RECV_BUDGET
@@ -162,7 +163,7 @@ class ControllerDaemon:
                     self.process_datagram(dg.data, dg.connection)
                     budget -= 1
                     dg = self.link.recv(timeout_s=0.0) if budget else None
-            return 0
+            return ExitReason.STOPPED
         finally:
             self.close()
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from fcbridge.config import Config, load_config
 from fcbridge.daemon import DaemonCore, DaemonOptions
+from fcbridge.daemon.phase import ExitReason
 from sim.plants.registry import build_aircraft
 from sim.vehicle import Link, VehicleConfig, VehicleCore
 
@@ -29,12 +30,12 @@ ACCEPTANCE_START = ("scenario.course0_deg=60", "scenario.flight_path0_deg=8", "s
 
 @dataclass(frozen=True)
 class CoreFlight:
-    """The aircraft's true (t_s, χ, γ) after every physics step once armed, and the daemon's exit code."""
+    """The aircraft's true (t_s, χ, γ) after every physics step once armed, and why the daemon's session ended."""
 
     t_s: np.ndarray
     course_rad: np.ndarray
     flight_path_rad: np.ndarray
-    exit_code: int | None
+    exit_reason: ExitReason | None
     engaged: bool
     config: Config
 

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from fcbridge.daemon.phase import ExitReason
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.geometry import euler_from_quaternion
 
@@ -271,7 +272,7 @@ class Session:
     peer: ScriptedAutopilot
     core: Any
     texts: list[tuple[float, str]]
-    exit_code: int | None
+    exit_reason: ExitReason | None
     daemon_frames: list[tuple[float, Any]]
 
 

@@ -28,6 +28,7 @@ from fcbridge.daemon.profiles.base import (
     TargetInputs,
     set_mode_command,
 )
+from fcbridge.daemon.profiles.limits import LimitReader
 from fcbridge.daemon.profiles.pitch_loop import PitchLoop, PitchLoopConfig
 from fcbridge.link.constants import PlaneMode
 from fcbridge.link.geometry import quaternion_from_euler
@@ -87,12 +88,17 @@ class ArduPilotProfile:
     lockstep = False
     imu_message_id = mavlink.MAVLINK_MSG_ID_RAW_IMU  # SITL's IMU0 arrives as RAW_IMU (milli-g)
     streams_first_s = 0.0
-    limit_params = tuple(LIMIT_PARAMS)
+    parameter_names = tuple(LIMIT_PARAMS)
 
     def __init__(self, settings: AutopilotSettings | None = None) -> None:
         self.settings = settings or AutopilotSettings()
         self._pitch = PitchLoop(pitch_loop_config(self.settings), airspeed_m_s=25.0)
         self.roll_max_rad = math.radians(self.settings.roll_max_deg)
+        self._limits = LimitReader(LIMIT_PARAMS, self.settings.roll_max_deg)
+
+    def on_parameter(self, name: str, value: float) -> list[str]:
+        """The autopilot's roll and pitch limits as it reports them; warnings for the ground station."""
+        return self._limits.read(name, value, self.set_limits)
 
     def in_engaged_mode(self, custom_mode: int) -> bool:
         return custom_mode == PlaneMode.GUIDED

@@ -93,6 +93,10 @@ class Profile(Protocol):
     ``lockstep``: the peer stamps a telemetry set with one time and steps on targets (fcbridge only).
     ``imu_message_id``: the IMU message requested at link-up. ``streams_first_s``: how long the
     target stream must have run before the mode switch (PX4 refuses OFFBOARD otherwise).
+    ``parameter_names``: the autopilot parameters read at link-up; ``on_parameter`` takes each value the
+    autopilot reports and returns the warnings to tell the ground station.
+    ``restore_mode_command``: the command leaving the vehicle in a mode on exit, or None when the
+    profile never commands a mode on exit (fcbridge's simulator).
     """
 
     name: str
@@ -100,19 +104,18 @@ class Profile(Protocol):
     lockstep: bool
     imu_message_id: int
     streams_first_s: float
+    parameter_names: tuple[str, ...]
 
     def in_engaged_mode(self, custom_mode: int) -> bool: ...
 
     def mode_command(self, target_system: int, target_component: int) -> Any: ...
 
-    def restore_mode_command(self, target_system: int, target_component: int, custom_mode: int) -> Any: ...
+    def restore_mode_command(self, target_system: int, target_component: int, custom_mode: int) -> Any | None: ...
 
     def mode_name(self, custom_mode: int) -> str: ...
 
     def reset(self, pitch_rad: float, flight_path_rad: float) -> None: ...
 
-    def set_limits(
-        self, roll_max_rad: float | None, pitch_min_rad: float | None, pitch_max_rad: float | None
-    ) -> None: ...
+    def on_parameter(self, name: str, value: float) -> list[str]: ...
 
     def targets(self, inputs: TargetInputs) -> list[Any]: ...

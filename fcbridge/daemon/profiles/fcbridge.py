@@ -31,6 +31,7 @@ class FcbridgeProfile:
     lockstep = True
     imu_message_id = 26  # SCALED_IMU
     streams_first_s = 0.0
+    parameter_names: tuple[str, ...] = ()
 
     def __init__(self, settings: AutopilotSettings | None = None) -> None:
         self.settings = settings or AutopilotSettings()
@@ -41,8 +42,9 @@ class FcbridgeProfile:
     def mode_command(self, target_system: int, target_component: int) -> Any:
         return set_mode_command(target_system, target_component, int(PlaneMode.GUIDED))
 
-    def restore_mode_command(self, target_system: int, target_component: int, custom_mode: int) -> Any:
-        return set_mode_command(target_system, target_component, custom_mode)
+    def restore_mode_command(self, target_system: int, target_component: int, custom_mode: int) -> Any | None:
+        """None: the simulator's session ends with the daemon, so no mode is commanded on exit."""
+        return None
 
     def mode_name(self, custom_mode: int) -> str:
         try:
@@ -53,8 +55,9 @@ class FcbridgeProfile:
     def reset(self, pitch_rad: float, flight_path_rad: float) -> None:
         """Nothing to reset: the load factor goes on the wire as it is."""
 
-    def set_limits(self, roll_max_rad: float | None, pitch_min_rad: float | None, pitch_max_rad: float | None) -> None:
-        """The simulator applies the daemon's own limits."""
+    def on_parameter(self, name: str, value: float) -> list[str]:
+        """No autopilot parameters are read: the simulator applies the daemon's own limits."""
+        return []
 
     def targets(self, inputs: TargetInputs) -> list[Any]:
         i = inputs

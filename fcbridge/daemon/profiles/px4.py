@@ -52,7 +52,7 @@ class Px4Profile:
     engaged_mode_name = "OFFBOARD"
     lockstep = False
     imu_message_id = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU  # m/s²
-    limit_params: tuple[str, ...] = ()
+    parameter_names: tuple[str, ...] = ()
 
     def __init__(self, settings: AutopilotSettings | None = None) -> None:
         self.settings = settings or AutopilotSettings()
@@ -80,6 +80,9 @@ class Px4Profile:
     def set_limits(self, roll_max_rad: float | None, pitch_min_rad: float | None, pitch_max_rad: float | None) -> None:
         if roll_max_rad is not None:
             self.roll_max_rad = min(math.radians(self.settings.roll_max_deg), roll_max_rad)
+
+    def on_parameter(self, name: str, value: float) -> list[str]:
+        return []
 
     def targets(self, inputs: TargetInputs) -> list[Any]:
         i = inputs

@@ -1,0 +1,182 @@
+"""The daemon's one control path: a tick from either tick source becomes a tracked, an engaging or a flown tick.
+
+Not engaged (or engaged on samples older than the engagement), the integrator tracks the measured
+(φ, n_z) so the hand-over is bumpless, and the held command goes on the wire; at engagement the
+estimator restarts and, at the first one, the scenario clock starts; engaged, the controller ticks on
+the estimate with the period actually elapsed, and its target goes on the wire and its row in the record.
+An invalid estimate sends nothing: the vehicle's own target timeout takes over.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from fcbridge.daemon.engagement import Engagement
+from fcbridge.daemon.flown_controller import FlownController
+from fcbridge.daemon.outbox import Outbox
+from fcbridge.daemon.phase import Event, Phase, PhaseState
+from fcbridge.daemon.profiles import Profile
+from fcbridge.daemon.tick_record import record_row
+from fcbridge.daemon.tick_reports import TickReports
+from fcbridge.daemon.tick_source import LatestSource, LockstepSource, Tick, TickSource
+from fcbridge.estimate import EstimatorConfig, FlightPathEstimator
+from fcbridge.summary import TickRecorder
+
+__all__ = ["ControlPath"]
+
+
+class ControlPath:
+    """Ticks for the core: ``session`` the shared phase, ``ids()`` the target's (system, component),
+    ``duration_s`` the scenario to fly (0: until stopped)."""
+
+    def __init__(
+        self,
+        flown: FlownController,
+        outbox: Outbox,
+        session: PhaseState,
+        recorder: TickRecorder,
+        *,
+        ids: Callable[[], tuple[int, int]],
+        report_hz: float,
+        duration_s: float,
+        reboot_jump_s: float,
+    ) -> None:
+        self.flown, self.outbox, self.session, self.ids = flown, outbox, session, ids
+        self.reports = TickReports(outbox, report_hz)
+        self.recorder = recorder
+        self.duration_s = duration_s
+        self._pending_row: tuple | None = None  # the last tick's row, built by finish_tick()
+        self.estimator = FlightPathEstimator(flown.plant, EstimatorConfig())
+        self.source: TickSource = LatestSource(reboot_jump_s)
+        self.profile: Profile | None = None
+        self.engagement: Engagement | None = None
+        self.engaged_at_s: float | None = None  # the daemon's clock at the first engagement
+        # when the vehicle last became armed and in mode: (re-)engagement waits for telemetry newer than this
+        self.engaged_since_s = -math.inf
+        self._last_stamp: float | None = None  # the last control tick's stamp (for its dt)
+        self.hold_ticks = self.invalid_estimates = self.stale_holds = self.targets_sent = 0
+
+    def use(self, profile: Profile, engagement: Engagement, *, lockstep: bool) -> None:
+        """The profile is known: fly it, on lockstep sets or on the latest samples."""
+        self.profile, self.engagement = profile, engagement
+        if lockstep:
+            self.source = LockstepSource()
+
+    @property
+    def engaged(self) -> bool:
+        return self.engagement is not None and self.engagement.engaged
+
+    def finish_tick(self) -> None:
+        """The last control tick's record row (see DaemonCore.finish_tick)."""
+        row, self._pending_row = self._pending_row, None
+        if row is not None:
+            self.recorder.append(record_row(*row))
+
+    def send_target(self, tick: Tick, u: np.ndarray, dt_s: float | None = None) -> None:
+        if not np.isfinite(u).all() or self.profile is None:
+            return  # never put a non-finite target on the wire
+        dt = dt_s or self.flown.config.scenario.dt_s
+        try:
+            msgs = self.profile.targets(tick.target_inputs(u, self.flown.plant.airspeed_m_s, dt, *self.ids()))
+        except ValueError:
+            return
+        # one datagram with every frame: half the syscalls (and wake-ups) per tick of the exchange
+        self.outbox.send_many(msgs)
+        self.targets_sent += 1
+        if self.engagement is not None:
+            self.engagement.note_target_sent(self.outbox.now)
+
+    def tick(self, tick: Tick) -> None:
+        """One control tick from either source: track while not engaged, engage bumplessly, fly."""
+        if self.done():
+            return  # the scenario is flown: record exactly duration / dt ticks
+        self.session.fire(Event.TELEMETRY)
+        flying = self.session.phase is Phase.ENGAGED
+        if not self.engaged or (not flying and not tick.fresh):
+            self.track_measured(tick.measured_input)
+            self.send_target(tick, self.flown.controller.command)
+            return
+        try:
+            est = self.source.estimate(self.estimator, tick, restart=not flying)
+        except ValueError:
+            return
+        if not flying:
+            self._engage_now(tick)
+        if not est.valid:
+            self.invalid_estimates += 1
+            self.outbox.status(4, "FCB: no valid estimate: no target sent", key="estimate")
+            return
+        dt = self.flown.config.scenario.dt_s
+        per_s = self.source.per_second
+        if self._last_stamp is not None and 0.5 * dt <= (tick.stamp - self._last_stamp) / per_s <= 2.0 * dt:
+            dt = (tick.stamp - self._last_stamp) / per_s  # the period actually elapsed
+        self._last_stamp = tick.stamp
+        origin = self.source.origin if self.source.origin is not None else tick.stamp
+        self._control(tick, (tick.stamp - origin) / per_s, est, dt)
+
+    def track_measured(self, u_meas: np.ndarray) -> None:
+        """Not engaged: track the measured input until the vehicle hands over (again); no integrator
+        runs meanwhile, so nothing winds up during a link loss."""
+        if self.session.phase is Phase.ENGAGED:
+            mode = "GUIDED" if self.profile is None else self.profile.engaged_mode_name
+            self.outbox.status(4, f"FCB: vehicle not in {mode}/armed: controller holding")
+            self.session.fire(Event.DISENGAGE)
+        self.flown.controller.reset(u_meas)
+
+    def _engage_now(self, tick: Tick) -> None:
+        first = self.source.origin is None
+        if first:
+            self.source.origin = tick.stamp
+            self.engaged_at_s = self.outbox.now
+        self.session.fire(Event.ENGAGE)
+        self._last_stamp = None
+        self.flown.controller.reset(tick.measured_input)
+        if self.profile is not None:
+            self.profile.reset(tick.attitude.pitch_rad, tick.position.flight_path_rad)
+        self.outbox.status(6, "FCB: engaged, controller running" if first else "FCB: re-engaged, resuming bumpless")
+
+    def _control(self, tick: Tick, t: float, est: Any, dt: float) -> None:
+        """One controller tick on the estimate, its target on the wire, its row in the record."""
+        controller = self.flown.controller
+        tk = controller.tick(est.state, est.rate, dt)
+        if not tk.ok:
+            self.hold_ticks += 1
+        self.reports.states(tk, controller.region is not None)
+        self.send_target(tick, tk.u, dt)
+        self.finish_tick()  # a row still pending (the driver did not call finish_tick) keeps its order
+        pos = tick.position
+        self._pending_row = (t, est.state, tk, controller.reference.copy(), pos.course_rad, pos.flight_path_rad)
+        self.reports.values(tk, controller, tick.boot_ms)
+
+    def tick_latest(self, now: float, stale_after_s: float) -> None:
+        """One control tick at ``now`` on the daemon's clock (asynchronous telemetry)."""
+        src = self.source
+        if not isinstance(src, LatestSource):
+            return
+        tick = src.tick(now, self.engaged_since_s)
+        if tick is None or self.done():
+            return
+        stale = src.stale(now, stale_after_s)
+        if stale is not None:
+            if self.engaged or self.session.phase is Phase.ENGAGED:
+                self.stale_holds += 1
+                self.outbox.status(4, f"FCB: {stale} stale: holding", key="stale")
+            # resume from the measurement once fresh again (bumpless, like a re-engagement)
+            self.session.fire(Event.STALE)
+            return
+        self.tick(tick)
+
+    def done(self) -> bool:
+        """The scenario is flown: duration / dt ticks recorded, or the tick source's clock has covered the
+        duration since the first engagement."""
+        d = self.duration_s
+        if d <= 0:
+            return False
+        n = round(d / self.flown.config.scenario.dt_s)
+        if self.recorder.count + (self._pending_row is not None) >= n:
+            return True
+        return self.source.covered(d, self.outbox.now)
