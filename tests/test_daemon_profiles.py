@@ -78,10 +78,12 @@ def _fly_first_order_pitch_loop(cfg: PitchLoopConfig, n_cmd, seconds: float, tau
 
 
 def test_with_the_rate_feed_forward_a_first_order_pitch_loop_flies_the_commanded_climb_without_lag():
+    # τ_p = τ of the 0.5 s first-order loop, k_γ = 2: the feed-forward removes the lag it causes
     climb = 1.0 + 0.1 * 25.0 / GRAVITY_M_S2  # n that asks γ̇ = 0.1 rad/s
-    with_ff = _fly_first_order_pitch_loop(PitchLoopConfig(), lambda t, _g: climb if t < 1.0 else 1.0, 3.0)
+    matched = PitchLoopConfig(flight_path_gain=2.0, pitch_time_constant_s=0.5)
+    with_ff = _fly_first_order_pitch_loop(matched, lambda t, _g: climb if t < 1.0 else 1.0, 3.0)
     without = _fly_first_order_pitch_loop(
-        PitchLoopConfig(pitch_time_constant_s=0.0), lambda t, _g: climb if t < 1.0 else 1.0, 3.0
+        PitchLoopConfig(flight_path_gain=2.0, pitch_time_constant_s=0.0), lambda t, _g: climb if t < 1.0 else 1.0, 3.0
     )
     # γ − γ_c over the climb: the lag τ γ̇ / (1 + k_γ) without the feed-forward, (almost) none with it
     lag_with = np.abs(with_ff[:, 1] - with_ff[:, 2]).max()
@@ -90,7 +92,7 @@ def test_with_the_rate_feed_forward_a_first_order_pitch_loop_flies_the_commanded
     assert lag_with < 0.1 * lag_without
 
 
-def test_the_defaults_reject_a_disturbance_on_the_flight_path_better_than_k_gamma_1_without_feed_forward():
+def test_the_feed_forward_rejects_a_disturbance_on_a_first_order_pitch_loop_better_than_k_gamma_1_alone():
     # the controller's γ channel as a PI on −γ (the stage-1 gains at 25 m/s) and white d ~ U(−0.25, 0.25) rad/s
     rng = np.random.default_rng(7)
     d = rng.uniform(-0.25, 0.25, size=6000)
@@ -106,10 +108,11 @@ def test_the_defaults_reject_a_disturbance_on_the_flight_path_better_than_k_gamm
         return n_cmd
 
     spread = {}
-    for name, cfg in (("defaults", PitchLoopConfig()), ("before", PitchLoopConfig(1.0, pitch_time_constant_s=0.0))):
+    matched = PitchLoopConfig(flight_path_gain=2.0, pitch_time_constant_s=0.5)
+    for name, cfg in (("defaults", matched), ("before", PitchLoopConfig(1.0, pitch_time_constant_s=0.0))):
         run = _fly_first_order_pitch_loop(cfg, pi_controller(), 60.0, d=lambda k: d[k])
         spread[name] = float(np.std(run[run[:, 0] > 10.0, 1]))
-    # the linear analysis in the module docstring: σ_γ 0.24° against 0.33°
+    # on a 0.5 s first-order loop without delay: σ_γ 0.24° against 0.33° (linear analysis)
     assert spread["defaults"] < 0.8 * spread["before"]
 
 
@@ -135,13 +138,14 @@ def _wire(msgs):
     return [m for f in msgs for m in rx.decode(codec.encode(f))]
 
 
-def test_ardupilot_targets_carry_roll_and_pitch_angles_and_ignore_rates_and_thrust():
+def test_ardupilot_targets_force_roll_and_pitch_only_and_ignore_rates_and_thrust():
     p = make_profile("ardupilot", AutopilotSettings())
     p.reset(0.08, 0.02)
     (m,) = _wire(p.targets(_inputs()))
-    assert m.get_type() == "SET_ATTITUDE_TARGET" and m.type_mask == 0b1000111
+    # attitude-ignore with the roll and pitch rate bits clear: ArduPlane forces those two angles, not yaw
+    assert m.get_type() == "SET_ATTITUDE_TARGET" and m.type_mask == 0b11000100
     roll, pitch, yaw = euler_from_quaternion(m.q)
-    assert roll == pytest.approx(0.3, abs=1e-6) and yaw == pytest.approx(1.0, abs=1e-6)
+    assert roll == pytest.approx(0.3, abs=1e-6) and yaw == pytest.approx(0.0, abs=1e-6)  # never the heading
     assert pitch > 0.08  # 1.2 g at 0.25 rad of bank climbs: the pitch target rises
     assert (m.target_system, m.target_component, m.time_boot_ms) == (3, 1, 1234)
 

@@ -1,19 +1,20 @@
 """ArduPlane in GUIDED: roll and pitch angles in SET_ATTITUDE_TARGET's q, thrust ignored, the load factor through a pitch outer loop.
 
-What ArduPlane does with it (ArduPlane/GCS_Mavlink.cpp handle_set_attitude_target, Attitude.cpp
-calc_nav_roll / calc_nav_pitch; docs/design.md §9): in GUIDED it takes roll, pitch and yaw from q as forced
-angles for 3 s after the last message, clipped to its roll and pitch limits, and ignores body rates;
-with type_mask bit 6 set it ignores thrust and TECS keeps the airspeed. After 3 s without a target its
-own navigation takes over again. The daemon streams at the control rate (far inside 3 s), never
+What ArduPlane does with it (ArduPlane/GCS_Mavlink.cpp handle_set_attitude_target, mode_guided.cpp /
+Attitude.cpp calc_nav_roll / calc_nav_pitch / calc_nav_yaw_coordinated; read in 4.1, 4.5, 4.6 and
+master): in GUIDED it takes the angles the type_mask selects from q as forced angles for 3 s after the
+last message, clipped to its roll and pitch limits, and ignores body rates; with type_mask bit 6 set it
+ignores thrust and TECS keeps the throttle. The mask here forces roll and pitch only
+(TYPE_MASK_ANGLES_ONLY): a forced yaw would go onto the rudder as an angle. After 3 s without a target
+its own navigation takes over again. The daemon streams at the control rate (far inside 3 s), never
 disarms, and on exit puts the vehicle back in a configured mode (default: the one it was in).
 Roll and pitch limits: the autopilot's LIM_ROLL_CD / LIM_PITCH_MAX / LIM_PITCH_MIN (centidegrees; 4.5+:
 ROLL_LIMIT_DEG / PTCH_LIM_MAX_DEG / PTCH_LIM_MIN_DEG in degrees) when it answers, else the config's.
 
 Not modelled here (nor by the scripted peer the tests fly): TECS keeps changing throttle underneath the
-pitch target, so the airspeed the controller assumes constant varies; stall prevention narrows the
-roll limit at low airspeed; a geofence, a failsafe or the pilot's mode switch ends GUIDED at any time
-(the daemon then sees the mode in the HEARTBEAT and holds); yaw from q is not flown (the rudder only
-coordinates the turn).
+pitch target toward the altitude where GUIDED was entered, so the airspeed the controller assumes
+constant varies; stall prevention narrows the roll limit at low airspeed; a geofence, a failsafe or the
+pilot's mode switch ends GUIDED at any time (the daemon then sees the mode in the HEARTBEAT and holds).
 """
 
 from __future__ import annotations
@@ -34,13 +35,20 @@ from fcbridge.link.geometry import quaternion_from_euler
 
 __all__ = ["LIMIT_PARAMS", "TYPE_MASK_ANGLES_ONLY", "ArduPilotProfile"]
 
-# ignore the three body rates (bits 0–2) and thrust (bit 6): q carries roll and pitch, TECS holds speed
+# Which angles ArduPlane forces (GCS_Mavlink.cpp handle_set_attitude_target, the same logic read in 4.1 —
+# the SITL's 8c959c4e —, 4.5, 4.6 and master): it inverts type_mask and keeps bits 0–2 and 7; with
+# ATTITUDE_IGNORE (bit 7) clear and all three rate bits set it forces roll, pitch *and* yaw; with bit 7
+# set, each rate bit left clear forces that one angle. A forced yaw goes straight onto the rudder
+# (Attitude.cpp calc_nav_yaw_coordinated: commanded_rudder = forced_rpy_cd.z, the angle in centidegrees,
+# for 3 s), so the mask forces roll and pitch only: bit 7, bit 2 (yaw), bit 6 (thrust: TECS keeps the
+# throttle). Yaw stays with ArduPlane's yaw controller and its turn coordination (KFF_RDDRMIX), checked on
+# the 4.1 SITL: the rudder within 50 µs of trim. q also carries ψ = 0, so a version that took all three
+# angles would centre the rudder rather than put the heading on it.
 TYPE_MASK_ANGLES_ONLY = (
-    mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-    | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-    | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+    mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
     | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
-)  # = 71
+    | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+)  # = 196
 # parameter name → (which limit, scale to degrees)
 LIMIT_PARAMS = {
     "LIM_ROLL_CD": ("roll", 0.01),
@@ -124,7 +132,7 @@ class ArduPilotProfile:
     def targets(self, inputs: TargetInputs) -> list[Any]:
         i = inputs
         roll = min(max(i.roll_cmd_rad, -self.roll_max_rad), self.roll_max_rad)
-        q = quaternion_from_euler(roll, self.pitch_target(i), i.yaw_rad)
+        q = quaternion_from_euler(roll, self.pitch_target(i), 0.0)
         return [
             mavlink.MAVLink_set_attitude_target_message(
                 int(i.time_boot_ms) & 0xFFFFFFFF,

@@ -11,38 +11,44 @@ ignore a pitch rate, so n_z,cmd must become θ_cmd. The loop is closed on the me
 with φ, θ, γ measured. At engagement γ_c = γ and α̂ = θ − γ, so θ_cmd = θ (bumpless). The clip on
 γ_c − γ bounds the windup when the autopilot cannot follow (pitch limit, stall protection).
 
-Design (linear, about level flight, α̂ settled). The autopilot's pitch attitude loop is first order,
-θ̇ = (θ_cmd − θ)/τ with τ = PTCH2SRV_TCONST / FW_P_TC (0.5 s by default), and the disturbance enters
-γ̇ (docs/design.md §1), so with θ − γ = α̂:  γ̇ = (θ_cmd − α̂ − γ)/τ + d. Substituting θ_cmd:
+The pitch response it is designed on (identified on ArduPlane 4.1 SITL, the stock SITL plane at its
+trim airspeed of 22 m/s in GUIDED, pitch-target steps of ±5° and +10° with roll 0, ATTITUDE and
+GLOBAL_POSITION_INT at 25 Hz): θ follows θ_cmd as
 
-    γ̇ = (τ_p/τ) γ̇_cmd + ((1 + k_γ)/τ) (γ_c − γ) + d
+    θ = 0.81 e^{−0.28 s} / (0.09 s + 1) θ_cmd − 0.4°        (rms fit error 0.8°; peak |θ̇| 27 °/s)
 
-- The rate feed-forward τ_p γ̇_cmd with τ_p = τ (``pitch_time_constant_s``) is the pitch lead a first-order
-  loop needs to fly γ̇_cmd at once: with it, γ = γ_c + e exactly, γ_c = γ̇_cmd / s, and the controller sees
-  γ = u/s, the direct n_z path its certificate assumes, instead of the lag (1+k_γ)/(τ s + 1 + k_γ). It
-  also keeps γ_c − γ near zero during a manoeuvre, so the Δγ_max clip (which with k_γ = 1 and no
-  feed-forward capped what the autopilot flies at n_z ≈ 1 + (1 + k_γ) Δγ_max V/(g τ) ≈ 1.9 g at 25 m/s)
-  is left for real saturation.
-- e = γ − γ_c obeys ė = −((1 + k_γ)/τ) e + d: a fast loop on the disturbance of its own, in series
-  with the controller's. With the controller's γ-channel u = −(k_p + k_i/s) γ the disturbance reaches γ
-  through  s / ((s + (1 + k_γ)/τ) (s + k_p + k_i/s)),  so for white d the variance falls as the sum
-  (1 + k_γ)/τ + k_p grows (direct n_z path: k_p alone). With the stage-1 gains (k_p = 3.77 g/V,
-  k_i = 2.49 g/V) and L = 0.5 the predicted σ_γ at 25 m/s is 0.48° for the direct n_z path, 0.33° for
-  k_γ = 1 without feed-forward (before: 1.03° max over 5 s measured on loopback) and 0.24° with k_γ = 2
-  and the feed-forward (the defaults).
-- Stability: the loop broken at the measured γ is  L(s) = G(s) [k_γ + C(s) ((1 + k_γ)/s + τ_p)] e^{−s T_m},
-  C = k_p + k_i/s, G = 1/(τ s + 1), T_m ≈ 25 ms for 25 Hz position telemetry. With the defaults
-  (τ = τ_p = 0.5 s) the crossover is 4.7–5.9 rad/s over V = 18–35 m/s, phase margin ≥ 79°, gain margin
-  ≥ 20 dB; with a real ArduPlane's extra lag as a first-order 0.1 s lag: PM ≥ 51°, GM ≥ 16 dB; as a
-  pure 0.1 s delay: PM ≥ 44°, GM ≥ 6 dB (the worst at 18 m/s, where k_p is largest). k_γ = 3 would cut
-  σ_γ by another 10 % but leaves 31° / 3.8 dB with the delay, so k_γ = 2.
-- The feed-forward assumes τ: an autopilot with τ = 0.8 s at τ_p = 0.5 s keeps ≥ 47° / 9.9 dB (delay);
-  one with τ = 0.3 s raises the crossover to 8–10 rad/s and needs a smaller k_γ if it also has the delay
-  (the k_γ loop crosses over near k_γ/τ): set ``pitch_time_constant_s`` to the autopilot's parameter and
-  scale k_γ with it. τ_p = 0 turns the feed-forward off (the loop before issue #10's fix).
-- Integral action on γ_c − γ was not added: for white d it leaves the variance of e unchanged
-  (τ s / (τ s² + (1 + k_γ) s + k_I) has the same H₂ norm as τ / (τ s + 1 + k_γ)) and costs phase; the
-  controller's own integrator already removes a steady γ error, and α̂ a steady incidence.
+the delay including the telemetry's age, and γ follows θ within the same sample (θ − γ moves by
+< 1° over a step), so the α̂ path is slow next to it. ArduPlane's pitch controller leaves ≈ 20 % of a
+step as a steady error; the controller's integrator takes it out. This is not the first-order
+θ̇ = (θ_cmd − θ)/PTCH2SRV_TCONST (0.5 s) a reading of the parameters suggests: faster, with a delay.
+
+Design (linear, about level flight, α̂ settled). With G(s) the θ_cmd → γ response above,
+
+    γ = G(s) (γ_c + k_γ (γ_c − γ) + τ_p γ̇_cmd) + (the α̂ error and the disturbance)
+
+and the loop broken at the measured γ, with the controller's γ-channel C = k_p + k_i/s
+(stage-1 gains k_p = 3.77 g/V, k_i = 2.49 g/V) and T_m ≈ 25 ms for 25 Hz position telemetry:
+
+    L(s) = G(s) [k_γ + C(s) ((1 + k_γ)/s + τ_p)] e^{−s T_m}
+
+- k_γ = 0.25, τ_p = 0.1 s (``ARDUPLANE_FLIGHT_PATH_GAIN``, ``ARDUPLANE_LEAD_S``; set them with
+  autopilot.flight_path_gain and autopilot.pitch_time_constant_s): crossover 1.1–2.2 rad/s over V = 17–35 m/s, phase margin
+  ≥ 47°, gain margin ≥ 7.6 dB (worst at 17 m/s, where k_p is largest); with the delay 0.1 s longer
+  still ≥ 34° / 5.3 dB; on a first-order 0.5 s pitch loop without delay (the loopback personalities)
+  ≥ 43° / 36 dB.
+- A proportional path k_γ alone crosses over where the delay has eaten the phase: k_γ = 1 leaves
+  2.7 dB, k_γ = 2 with τ_p = 0.5 (a design on the assumed 0.5 s first-order loop) is unstable on the
+  identified response (L crosses −180° at ≈ 13 rad/s with |L| ≈ 1.3). Flown on the SITL, that design
+  (the config's defaults, kept for the first-order pitch loops of PX4 and the loopback personalities)
+  held γ in a ±6° limit cycle of ≈ 2.5 s, θ between −10° and +5°; k_γ = 0.25, τ_p = 0.1 s converge
+  to |γ| < 0.2°.
+- τ_p γ̇_cmd is the pitch lead a lag τ_p needs to fly γ̇_cmd at once; above 0.2 s it costs gain
+  margin on the delay faster than it buys phase, so it is set near the identified lag, not to
+  PTCH2SRV_TCONST. The controller sees γ ≈ u/s (its certificate's direct n_z path) below crossover.
+- Integral action on γ_c − γ was not added: the controller's own integrator removes a steady γ
+  error (including the autopilot's steady pitch error), and α̂ a steady incidence.
+- Another autopilot or airframe: identify its step response the same way (tests/support/sitl.py
+  flies the steps on a SITL) and recompute L; scale k_γ down if its delay is longer.
 
 What the certificate does not cover: the certificate is for the (χ, γ) loop with n_z realised as
 commanded. This loop, the autopilot's pitch attitude controller behind it and the incidence dynamics
@@ -57,7 +63,11 @@ from dataclasses import dataclass
 
 from fcbridge.units import GRAVITY_M_S2
 
-__all__ = ["PitchLoop", "PitchLoopConfig"]
+__all__ = ["ARDUPLANE_FLIGHT_PATH_GAIN", "ARDUPLANE_LEAD_S", "PitchLoop", "PitchLoopConfig"]
+
+# the outer loop designed on ArduPlane 4.1 SITL's identified pitch response (module docstring)
+ARDUPLANE_FLIGHT_PATH_GAIN = 0.25
+ARDUPLANE_LEAD_S = 0.1
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,135 @@
+"""The daemon on a real ArduPlane SITL (ArduPilot's own flight code): the `sitl` tier.
+
+Skipped unless FCB_ARDUPLANE_SITL names a SITL build (tests/support/sitl.py says how); CI's .ci/run sets it.
+Each test takes off by script on SERIAL0 at 5× speed, returns the SITL to real time and flies
+`fcbridge daemon --autopilot ardupilot --engage` on SERIAL1 from the climb-out.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fcbridge.daemon.profiles.pitch_loop import ARDUPLANE_FLIGHT_PATH_GAIN, ARDUPLANE_LEAD_S
+from support.sitl import MANUAL_MODES, PLANE_MODES, ArduPlaneSitl, course_deg, daemon_argv, flight_path_deg
+
+pytestmark = [pytest.mark.loopback, pytest.mark.sitl, pytest.mark.timeout(240)]
+
+GUIDED = PLANE_MODES["GUIDED"]
+RUDDER_TRIM_US = 1500  # SERVO4_TRIM of the stock SITL plane
+AIRSPEED_MIN_M_S = 10.0  # ARSPD_FBW_MIN of the stock SITL plane.parm
+# east, at TRIM_ARSPD_CM; the outer loop designed on the SITL's identified pitch response
+DAEMON_SETS = (
+    "scenario.course_ref_deg=90",
+    "scenario.airspeed_m_s=22",
+    f"autopilot.flight_path_gain={ARDUPLANE_FLIGHT_PATH_GAIN}",
+    f"autopilot.pitch_time_constant_s={ARDUPLANE_LEAD_S}",
+)
+
+
+@pytest.fixture
+def sitl(tmp_path: Path, mavutil: Any, request: pytest.FixtureRequest) -> Iterator[ArduPlaneSitl]:
+    params = getattr(request, "param", None) or {}
+    s = ArduPlaneSitl(tmp_path, mavutil, params=params)
+    try:
+        s.take_off(altitude_m=60.0)
+        s.set_speedup(1)
+        s.gcs.mav.request_data_stream_send(1, 1, 0, 10, 1)
+        s.start_recording()
+        yield s
+    finally:
+        s.close()
+
+
+def start_daemon(sitl: ArduPlaneSitl, duration_s: float, tmp_path: Path) -> subprocess.Popen:
+    log = (tmp_path / "daemon.log").open("w")
+    return subprocess.Popen(
+        daemon_argv(sitl.daemon_url, duration_s, *DAEMON_SETS),
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+
+
+def stop(p: subprocess.Popen, timeout: float) -> int:
+    try:
+        return p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait(5)
+        raise AssertionError("the daemon did not end by itself") from None
+
+
+def wait_mode(sitl: ArduPlaneSitl, mode: int, timeout: float) -> float:
+    deadline = time.monotonic() + timeout
+    while sitl.mode() != mode:
+        assert time.monotonic() < deadline, f"mode {mode} not within {timeout} s (mode {sitl.mode()})"
+        time.sleep(0.05)
+    return time.monotonic()
+
+
+def amplitude(values: list[float]) -> float:
+    return (max(values) - min(values)) / 2.0 if values else math.inf
+
+
+def test_course_change_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) -> None:
+    """90° course change from the climb-out: χ and γ converge, no γ oscillation, rudder centred, airspeed kept."""
+    duration = 30.0
+    d = start_daemon(sitl, duration, tmp_path)
+    try:
+        t_engaged = wait_mode(sitl, GUIDED, 20.0)
+        assert stop(d, duration + 20.0) == 0, (tmp_path / "daemon.log").read_text()[-3000:]
+    finally:
+        if d.poll() is None:
+            d.kill()
+    t_end = time.monotonic()
+    time.sleep(1.0)
+    log = (tmp_path / "daemon.log").read_text()
+    gpi = [(t, m) for t, m in sitl.record.since("GLOBAL_POSITION_INT", t_engaged) if t <= t_end - 0.5]
+    last5 = [m for t, m in gpi if t >= t_end - 5.5]
+    chi = [course_deg(m) for m in last5]
+    gamma = [flight_path_deg(m) for m in last5]
+    assert last5, log[-2000:]
+    assert max(abs((c - 90.0 + 180.0) % 360.0 - 180.0) for c in chi) <= 3.0, f"χ over the last 5 s: {chi}"
+    assert max(abs(g) for g in gamma) <= 1.0, f"γ over the last 5 s: {gamma}"
+    after = [flight_path_deg(m) for t, m in gpi if t >= t_engaged + 15.0]
+    assert amplitude(after) <= 1.0, f"γ oscillates after convergence: amplitude {amplitude(after):.2f}°"
+    rudder = [m.servo4_raw for t, m in sitl.record.since("SERVO_OUTPUT_RAW", t_end - 5.5) if t <= t_end - 0.5]
+    assert rudder and max(abs(r - RUDDER_TRIM_US) for r in rudder) <= 50, f"rudder {min(rudder)}..{max(rudder)} µs"
+    airspeed = [m.airspeed for t, m in sitl.record.since("VFR_HUD", t_engaged) if t <= t_end]
+    assert min(airspeed) >= AIRSPEED_MIN_M_S + 3.0, f"airspeed down to {min(airspeed):.1f} m/s"
+    assert sitl.mode() not in MANUAL_MODES, f"left in mode {sitl.mode()}"
+
+
+# FS_SHORT_ACTN / FS_LONG_ACTN 1: CIRCLE, then RTL, also from GUIDED (0 would keep flying GUIDED)
+@pytest.mark.parametrize("sitl", [{"THR_FAILSAFE": 1, "FS_SHORT_ACTN": 1, "FS_LONG_ACTN": 1}], indirect=True)
+def test_rc_failsafe_wins_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) -> None:
+    """SIM_RC_FAIL mid-flight: ArduPlane's failsafe takes the mode and the daemon never takes it back."""
+    d = start_daemon(sitl, 0.0, tmp_path)
+    try:
+        wait_mode(sitl, GUIDED, 20.0)
+        time.sleep(4.0)
+        sitl.set_param("SIM_RC_FAIL", 1)
+        deadline = time.monotonic() + 10.0
+        while sitl.mode() == GUIDED:
+            assert time.monotonic() < deadline, "ArduPlane's RC failsafe did not leave GUIDED"
+            time.sleep(0.05)
+        t_failsafe = time.monotonic()
+        time.sleep(6.0)
+        d.terminate()
+        stop(d, 10.0)
+        time.sleep(2.0)
+    finally:
+        if d.poll() is None:
+            d.kill()
+    modes = [int(m.custom_mode) for t, m in sitl.record.since("HEARTBEAT", t_failsafe)]
+    # ArduPlane's own RC failsafe: CIRCLE (short), then RTL; any other mode came from the daemon
+    failsafe_modes = {PLANE_MODES["CIRCLE"], PLANE_MODES["RTL"]}
+    assert set(modes) <= failsafe_modes, f"a mode command after the failsafe: modes {sorted(set(modes))}"
