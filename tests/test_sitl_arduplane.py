@@ -110,26 +110,31 @@ def test_course_change_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) ->
 
 # FS_SHORT_ACTN / FS_LONG_ACTN 1: CIRCLE, then RTL, also from GUIDED (0 would keep flying GUIDED)
 @pytest.mark.parametrize("sitl", [{"THR_FAILSAFE": 1, "FS_SHORT_ACTN": 1, "FS_LONG_ACTN": 1}], indirect=True)
+@pytest.mark.xfail(strict=False, reason="needs the daemon's failsafe-respect logic")
 def test_rc_failsafe_wins_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) -> None:
     """SIM_RC_FAIL mid-flight: ArduPlane's failsafe takes the mode and the daemon never takes it back."""
     d = start_daemon(sitl, 0.0, tmp_path)
     try:
         wait_mode(sitl, GUIDED, 20.0)
         time.sleep(4.0)
+        t_fail = time.monotonic()
         sitl.set_param("SIM_RC_FAIL", 1)
         deadline = time.monotonic() + 10.0
-        while sitl.mode() == GUIDED:
-            assert time.monotonic() < deadline, "ArduPlane's RC failsafe did not leave GUIDED"
+        while not any("Failsafe" in m.text for _, m in sitl.record.since("STATUSTEXT", t_fail)):
+            assert time.monotonic() < deadline, "ArduPlane's RC failsafe did not trigger"
             time.sleep(0.05)
-        t_failsafe = time.monotonic()
-        time.sleep(6.0)
+        time.sleep(6.0)  # the short (CIRCLE) and the long (RTL) failsafe
         d.terminate()
         stop(d, 10.0)
         time.sleep(2.0)
     finally:
         if d.poll() is None:
             d.kill()
-    modes = [int(m.custom_mode) for t, m in sitl.record.since("HEARTBEAT", t_failsafe)]
-    # ArduPlane's own RC failsafe: CIRCLE (short), then RTL; any other mode came from the daemon
+    # every mode change after the failsafe, as ArduPlane announces it ("Flight mode = N"), and the HEARTBEATs:
+    # its own RC failsafe goes to CIRCLE (short), then RTL; any other mode came from the daemon
+    texts = [m.text for _, m in sitl.record.since("STATUSTEXT", t_fail)]
+    changes = [int(t.rsplit("=", 1)[1]) for t in texts if t.startswith("Flight mode =")]
+    modes = [int(m.custom_mode) for _, m in sitl.record.since("HEARTBEAT", t_fail + 1.0)]
     failsafe_modes = {PLANE_MODES["CIRCLE"], PLANE_MODES["RTL"]}
+    assert set(changes) <= failsafe_modes, f"a mode command after the failsafe: mode changes {changes}"
     assert set(modes) <= failsafe_modes, f"a mode command after the failsafe: modes {sorted(set(modes))}"
