@@ -33,7 +33,7 @@ from fcbridge.daemon.profiles.pitch_loop import PitchLoop, PitchLoopConfig
 from fcbridge.link.constants import PlaneMode
 from fcbridge.link.geometry import quaternion_from_euler
 
-__all__ = ["LIMIT_PARAMS", "TYPE_MASK_ANGLES_ONLY", "ArduPilotProfile"]
+__all__ = ["LIMIT_PARAMS", "REPOSITION_PERIOD_S", "TYPE_MASK_ANGLES_ONLY", "ArduPilotProfile", "reposition_here"]
 
 # Which angles ArduPlane forces (GCS_Mavlink.cpp handle_set_attitude_target, the same logic read in 4.1 —
 # the SITL's 8c959c4e —, 4.5, 4.6 and master): it inverts type_mask and keeps bits 0–2 and 7; with
@@ -49,6 +49,14 @@ TYPE_MASK_ANGLES_ONLY = (
     | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
     | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
 )  # = 196
+# TECS's height demand in GUIDED is the guided waypoint's altitude (ModeGuided::_enter: where GUIDED was
+# entered): with the pitch forced and the thrust ignored it cuts the throttle in any climb above it (on the
+# 4.1 SITL, +4° of pitch for 12 s: 24 → 12 m/s). MAV_CMD_DO_REPOSITION (COMMAND_INT) in GUIDED sets the
+# guided waypoint and the target altitude to the position sent (4.1 handle_command_int_do_reposition →
+# set_guided_WP → set_target_altitude_current; 4.5+ ModeGuided::handle_guided_request): sent at this
+# period with the aircraft's own position, TECS holds the airspeed instead (the same climb: 20–22 m/s).
+# MAV_CMD_GUIDED_CHANGE_ALTITUDE is honoured from 4.3 only (rate-limited, OFFBOARD_GUIDED builds).
+REPOSITION_PERIOD_S = 0.5
 # parameter name → (which limit, scale to degrees)
 LIMIT_PARAMS = {
     "LIM_ROLL_CD": ("roll", 0.01),
@@ -76,6 +84,38 @@ _MODE_NAMES = {
 }
 
 
+def reposition_here(
+    target_system: int, target_component: int, lat_e7: int, lon_e7: int, altitude_amsl_m: float
+) -> Any | None:
+    """MAV_CMD_DO_REPOSITION to the aircraft's own position (GLOBAL_POSITION_INT lat/lon, alt AMSL), or
+    None for a position that is not one. param2 = 0: no MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, so outside
+    GUIDED ArduPlane refuses it and it never changes a mode; param1 −1: the default speed."""
+    if not (
+        isinstance(lat_e7, int)
+        and isinstance(lon_e7, int)
+        and abs(lat_e7) <= 900_000_000
+        and abs(lon_e7) <= 1_800_000_000
+        and (lat_e7, lon_e7) != (0, 0)
+        and math.isfinite(altitude_amsl_m)
+    ):
+        return None
+    return mavlink.MAVLink_command_int_message(
+        target_system,
+        target_component,
+        mavlink.MAV_FRAME_GLOBAL,
+        mavlink.MAV_CMD_DO_REPOSITION,
+        0,
+        0,
+        -1.0,
+        0.0,
+        0.0,
+        0.0,
+        lat_e7,
+        lon_e7,
+        float(altitude_amsl_m),
+    )
+
+
 def pitch_loop_config(s: AutopilotSettings) -> PitchLoopConfig:
     return PitchLoopConfig(
         flight_path_gain=s.flight_path_gain,
@@ -101,6 +141,7 @@ class ArduPilotProfile:
         self.settings = settings or AutopilotSettings()
         self._pitch = PitchLoop(pitch_loop_config(self.settings), airspeed_m_s=25.0)
         self.roll_max_rad = math.radians(self.settings.roll_max_deg)
+        self._last_reposition_s: float | None = None
 
     def in_engaged_mode(self, custom_mode: int) -> bool:
         return custom_mode == PlaneMode.GUIDED
@@ -124,6 +165,29 @@ class ArduPilotProfile:
         lo = pitch_min_rad if pitch_min_rad is not None else -math.pi / 2
         hi = pitch_max_rad if pitch_max_rad is not None else math.pi / 2
         self._pitch.set_pitch_limits(lo, hi)
+
+    def energy_commands(
+        self,
+        now_s: float,
+        target_system: int,
+        target_component: int,
+        latitude_deg: float,
+        longitude_deg: float,
+        altitude_msl_m: float,
+    ) -> list[Any]:
+        """Every REPOSITION_PERIOD_S of the daemon's clock (call it with each engaged tick's measured
+        position, PositionTelemetry's fields): the guided waypoint moved to the aircraft, TECS's height
+        demand with it, so TECS holds the airspeed under the forced pitch; else nothing."""
+        if self._last_reposition_s is not None and 0.0 <= now_s - self._last_reposition_s < REPOSITION_PERIOD_S:
+            return []
+        if not (math.isfinite(latitude_deg) and math.isfinite(longitude_deg)):
+            return []
+        lat_e7, lon_e7 = round(latitude_deg * 1e7), round(longitude_deg * 1e7)
+        msg = reposition_here(target_system, target_component, lat_e7, lon_e7, altitude_msl_m)
+        if msg is None:
+            return []
+        self._last_reposition_s = now_s
+        return [msg]
 
     def pitch_target(self, i: TargetInputs) -> float:
         self._pitch.set_airspeed(i.airspeed_m_s)
