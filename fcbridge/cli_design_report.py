@@ -12,7 +12,6 @@ __all__ = ["design_json", "region_json", "region_lines", "design_lines"]
 
 def design_json(res, gains_path: str | None) -> dict:
     """The JSON object of `fcbridge design --json` without its `region` (stage 1 and its check)."""
-    from fcbridge.control.stage1 import Stage1Result  # noqa: F401  (type only)
 
     ev = [] if res.eigenvalues is None else [[float(z.real), float(z.imag)] for z in res.eigenvalues]
     doc = {
@@ -41,7 +40,7 @@ def design_json(res, gains_path: str | None) -> dict:
 
 def region_json(rd, config) -> dict:
     """The `region` object of `fcbridge design --json` (sound mode): the certificate and what it reaches."""
-    from fcbridge.gains import region_to_json
+    from fcbridge.control.region.json_form import region_to_json
 
     doc: dict = {
         "status": rd.status,

@@ -15,35 +15,27 @@ from fcbridge.control.certificate import (
     certified_decay_rate_factored,
     inverse_cholesky_factor,
 )
-from fcbridge.control.certificate_flags import (  # CertificateFlags, certificate_flags: re-exported
+from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
+from fcbridge.control.pid import CommandLimits, pid_step
+from fcbridge.control.region.certificate import SaturationRegion
+from fcbridge.control.region.flags import (
     CertificateFlags,
     RegionFactors,
     certificate_flags,
     flags_from_verified_rate,
 )
-from fcbridge.control.faults import FaultInjectingSolver
-from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
-from fcbridge.control.pid import CommandLimits, pid_step
-from fcbridge.control.region import SaturationRegion
-from fcbridge.control.stage2 import CompensationPolicy, VerifiedFallbackPolicy, make_stage2_solver
-from fcbridge.control.stage2_region import RegionCompensationPolicy, make_region_stage2_solver, region_stage2_problem
+from fcbridge.control.stage2.backends.cvxpy_backend import RegionCompensationPolicy, make_region_stage2_solver
+from fcbridge.control.stage2.faults import FaultInjectingSolver
+from fcbridge.control.stage2.policy import CompensationPolicy, VerifiedFallbackPolicy, make_stage2_solver
+from fcbridge.control.stage2.problems.region import region_stage2_problem
 from fcbridge.gains import GainSet, paper_delta_k
 from fcbridge.plant import PlantModel
-from fcbridge.units import wrap_angle  # re-exported: fcbridge.units owns the one angle wrap
+from fcbridge.units import wrap_angle
 
 # an estimated angular rate beyond this is a broken estimate, not an aircraft (rad/s)
 _MAX_STATE_RATE_RAD_S = 100.0
 
-__all__ = [
-    "ControlTick",
-    "Controller",
-    "CertificateFlags",
-    "certificate_flags",
-    "limits_from_config",
-    "wrap_angle",
-    "build_controller",
-    "region_fits_config",
-]
+__all__ = ["ControlTick", "Controller", "limits_from_config", "build_controller", "region_fits_config"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -346,7 +338,7 @@ def _configured_delta_k(config: Config, plant: PlantModel) -> np.ndarray:
 def region_fits_config(region: SaturationRegion, config: Config) -> bool:
     """Whether a region designed elsewhere still holds under this config's limits: its rate limits no larger
     than the configured ones and its value bounds no looser than this envelope's (limits may have changed)."""
-    from fcbridge.control.region_design import value_constraints
+    from fcbridge.control.region.envelope import value_constraints
     from fcbridge.gains import envelope_from_config
 
     lim = config.limits

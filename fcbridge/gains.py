@@ -14,7 +14,7 @@ import numpy as np
 import scipy.linalg
 
 from fcbridge.config import BaselineConfig, Config, ConfigError, PaperGainsConfig
-from fcbridge.control import lqr, region_design, stage1
+from fcbridge.control import lqr
 from fcbridge.control.certificate import (
     certified_decay_rate,
     is_positive_definite,
@@ -25,8 +25,13 @@ from fcbridge.control.jacobian import (
     closed_loop_jacobian,
     join_gains,
 )
-from fcbridge.control.region import SaturationRegion
-from fcbridge.control.region_json import region_from_json, region_to_json  # re-exported: the gains file's region
+from fcbridge.control.region import design as region_design
+from fcbridge.control.region.certificate import SaturationRegion
+from fcbridge.control.region.envelope import EnvelopeSpec, envelope_vertices
+from fcbridge.control.region.json_form import region_from_json, region_to_json
+from fcbridge.control.stage1 import sound as stage1
+from fcbridge.control.stage1.paper import design_paper_evp1, design_paper_evp1_hinf
+from fcbridge.control.stage1.result import Stage1Result
 from fcbridge.plant import FixedWingKinematic, PlantModel
 from fcbridge.units import wrap_angle
 
@@ -47,8 +52,6 @@ __all__ = [
     "region_settings_from_config",
     "start_xi",
     "design_region_from_config",
-    "region_to_json",
-    "region_from_json",
     "with_region",
 ]
 
@@ -142,7 +145,7 @@ def lqr_design(config: Config, plant: PlantModel) -> lqr.LqrResult:
         raise ConfigError(f"lqr design failed: {exc}") from exc
 
 
-def design_from_config(config: Config, method: str | None = None) -> stage1.Stage1Result:
+def design_from_config(config: Config, method: str | None = None) -> Stage1Result:
     """Run the stage-1 design named by config.design.method (or `method`) at the plant's trim."""
     plant = plant_from_config(config)
     x0, u0 = plant.trim()
@@ -174,7 +177,7 @@ def _design_stage1_memo(
     L2_shape: tuple[int, ...],
     settings: stage1.SoundDesignSettings | None,
     extra: tuple[float, ...],
-) -> stage1.Stage1Result:
+) -> Stage1Result:
     """The stage-1 design for hashable inputs, remembered like _design_region_memo: it is a pure function of
     (method, L1, L2, settings or ε_P / α) costing ≈ 0.2 s of SDPs (a 25-step bisection), asked for again by every
     controller built from the same config (a sweep's variants, a daemon's parameter change, the tests).
@@ -186,8 +189,8 @@ def _design_stage1_memo(
     if method == "hinf":
         return stage1.design_sound_hinf(L1, L2, extra[0], settings)
     if method == "paper":
-        return stage1.design_paper_evp1(L1, L2, extra[0])
-    return stage1.design_paper_evp1_hinf(L1, L2, extra[0])
+        return design_paper_evp1(L1, L2, extra[0])
+    return design_paper_evp1_hinf(L1, L2, extra[0])
 
 
 def resolve_gains(config: Config, which: str | None = None) -> GainSet:
@@ -197,7 +200,7 @@ def resolve_gains(config: Config, which: str | None = None) -> GainSet:
     if gs.region is not None:
         # a file's region must also hold on this config's envelope (its own vertices could cover less)
         try:
-            vertices = region_design.envelope_vertices(envelope_from_config(config))
+            vertices = envelope_vertices(envelope_from_config(config))
             ok, _ = region_design.region_checks(gs.region, gs.K, vertices, gs.region.beta)
         except ValueError as exc:  # ConfigError too: this config's envelope admits no region
             _log.warning("gains file region not usable here: %s", exc)
@@ -276,7 +279,7 @@ def load_gains(path: str | Path, plant: PlantModel) -> GainSet:
     return gs
 
 
-def envelope_from_config(config: Config) -> region_design.EnvelopeSpec:
+def envelope_from_config(config: Config) -> EnvelopeSpec:
     """The envelope of [certificate] with its derived defaults, kept inside [limits] (module docstring of
     region_design: outside the limits a value clip would act inside E, which the certificate does not model)."""
     c, lim, sc = config.certificate, config.limits, config.scenario
@@ -292,7 +295,7 @@ def envelope_from_config(config: Config) -> region_design.EnvelopeSpec:
     v_lo = c.airspeed_min_m_s or sc.airspeed_m_s
     v_hi = c.airspeed_max_m_s or max(sc.airspeed_m_s, v_lo)
     try:
-        return region_design.EnvelopeSpec(
+        return EnvelopeSpec(
             math.radians(roll),
             math.radians(gamma),
             max(c.load_factor_min, lim.load_factor_min),
@@ -350,7 +353,7 @@ def design_region_from_config(config: Config, K: np.ndarray) -> region_design.Re
 
 @functools.lru_cache(maxsize=64)
 def _design_region_memo(
-    K_bytes: bytes, K_shape: tuple[int, ...], env: region_design.EnvelopeSpec, settings_key: tuple, xi0_bytes: bytes
+    K_bytes: bytes, K_shape: tuple[int, ...], env: EnvelopeSpec, settings_key: tuple, xi0_bytes: bytes
 ) -> region_design.RegionDesign:
     """design_region for hashable inputs, remembered: the region is a pure function of (K, envelope,
     settings, ξ₀) and costs ≈ 1 s of SDPs, while a process may ask for the same one many times (a sweep's

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from fcbridge.control.metrics import final_abs_error, itae, overshoot_and_peak_time
-from fcbridge.control.region import SaturationRegion
+from fcbridge.control.region.certificate import SaturationRegion
 
 __all__ = [
     "summarise",

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from fcbridge.config import Config
-from fcbridge.controller import build_controller, wrap_angle
+from fcbridge.controller import build_controller
 from fcbridge.gains import plant_from_config, resolve_gains
+from fcbridge.units import wrap_angle
 
 
 @pytest.fixture(scope="module")

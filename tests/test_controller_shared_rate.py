@@ -10,14 +10,11 @@ import pytest
 
 from fcbridge.config import Config
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
-from fcbridge.control.stage2_region import (
-    RegionVerifier,
-    check_region_gain,
-    region_stage2_problem,
-    region_verified_rate,
-)
-from fcbridge.control.stage2_region_fast import FastRegionStage2Solver, load_region_native
-from fcbridge.controller import build_controller, certificate_flags
+from fcbridge.control.region.flags import certificate_flags
+from fcbridge.control.stage2.backends.native_region import FastRegionStage2Solver, load_region_native
+from fcbridge.control.stage2.problems.region import region_stage2_problem
+from fcbridge.control.stage2.verifier import RegionVerifier, check_region_gain, region_verified_rate
+from fcbridge.controller import build_controller
 from fcbridge.gains import plant_from_config, resolve_gains
 
 

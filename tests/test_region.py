@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from fcbridge.control.region import (
+from fcbridge.control.region.certificate import (
     SaturationRegion,
     inclusion_margins,
     lyapunov_value,

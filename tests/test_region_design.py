@@ -6,21 +6,14 @@ import numpy as np
 import pytest
 
 from fcbridge.control.jacobian import closed_loop_jacobian, join_gains
-from fcbridge.control.region import (
+from fcbridge.control.region.certificate import (
     inclusion_margins,
     lyapunov_value,
     sector_decay_rate,
     value_margins,
 )
-from fcbridge.control.region_design import (
-    EnvelopeSpec,
-    RegionDesignSettings,
-    design_region,
-    envelope_vertices,
-    level_for,
-    value_constraints,
-    vertex_blocks,
-)
+from fcbridge.control.region.design import RegionDesignSettings, design_region, level_for
+from fcbridge.control.region.envelope import EnvelopeSpec, envelope_vertices, value_constraints, vertex_blocks
 from fcbridge.plant import FixedWingKinematic
 
 K_SOUND = join_gains(3.774 * np.eye(2), 2.490 * np.eye(2))

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from fcbridge.config import load_config
-from fcbridge.control import stage1
 from fcbridge.control.certificate import lyapunov_residual_max_eig
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
+from fcbridge.control.stage1 import paper
+from fcbridge.control.stage1 import sound as stage1
 from fcbridge.gains import design_from_config
 from fcbridge.plant import FixedWingKinematic
 
@@ -31,16 +32,16 @@ def test_lower_right_block_is_zero_for_every_k(trim_blocks):
         LK = L1 + L1.T + L2 @ K + K.T @ L2.T
         np.testing.assert_array_equal(LK[2:, 2:], 0.0)
         assert np.linalg.eigvalsh(LK)[-1] >= -1e-12
-    assert stage1.zero_block_reason(L1, L2) is not None
+    assert paper.zero_block_reason(L1, L2) is not None
 
 
 def test_zero_block_reason_absent_when_structure_differs():
     rng = np.random.default_rng(1)
-    assert stage1.zero_block_reason(rng.normal(size=(4, 4)), rng.normal(size=(4, 2))) is None
+    assert paper.zero_block_reason(rng.normal(size=(4, 4)), rng.normal(size=(4, 2))) is None
 
 
 def test_paper_evp1_gives_no_negative_lambda_and_ki_is_b_inverse(trim_blocks):
-    res = stage1.design_paper_evp1(*trim_blocks)
+    res = paper.design_paper_evp1(*trim_blocks)
     assert res.lam >= -1e-6
     assert not res.certificate_ok
     assert any("identically zero" in n for n in res.notes)
@@ -49,7 +50,7 @@ def test_paper_evp1_gives_no_negative_lambda_and_ki_is_b_inverse(trim_blocks):
 
 
 def test_paper_evp1_hinf_is_reported_infeasible_or_violated(trim_blocks):
-    res = stage1.design_paper_evp1_hinf(*trim_blocks)
+    res = paper.design_paper_evp1_hinf(*trim_blocks)
     assert not res.certificate_ok
     assert res.status.startswith("infeasible") or res.status.endswith("violated")
 

@@ -7,10 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fcbridge.control import stage1
 from fcbridge.control.certificate import certified_decay_rate, max_eigvalsh, symmetric
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
-from fcbridge.control.stage2 import CompensationPolicy, RawStage2Solution, make_stage2_solver, paper_evp2, verified_rate
+from fcbridge.control.stage1 import sound as stage1
+from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
+from fcbridge.control.stage2.policy import CompensationPolicy, make_stage2_solver, paper_evp2, verified_rate
 from fcbridge.plant import FixedWingKinematic
 
 PLANT = FixedWingKinematic()
@@ -164,7 +165,7 @@ def test_paper_evp2_lower_bound_and_unbounded_minimiser_are_reported():
 
 
 def test_solver_exception_and_overrun_fall_back_and_are_counted():
-    from fcbridge.control.faults import FaultInjectingSolver
+    from fcbridge.control.stage2.faults import FaultInjectingSolver
 
     J, L2 = _state_data(np.array([0.3, 0.2]), np.array([0.4, 1.2]))
     inner = make_stage2_solver("clarabel", SOUND.P, 2, DELTA, 1e-3)

@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 
 from fcbridge.config import config_from_dict
-from fcbridge.control import stage1
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
-from fcbridge.control.stage2 import CompensationPolicy, make_stage2_solver, verified_rate
-from fcbridge.control.stage2_clarabel import ClarabelStage2Solver, RawStage2Solution
-from fcbridge.control.stage2_fast import (
+from fcbridge.control.stage1 import sound as stage1
+from fcbridge.control.stage2.backends.clarabel_backend import ClarabelStage2Solver, RawStage2Solution
+from fcbridge.control.stage2.backends.native import (
     MAX_N,
     FastSettings,
     FastSolverFallbackWarning,
@@ -22,6 +21,7 @@ from fcbridge.control.stage2_fast import (
     load_native,
     make_fast_stage2_solver,
 )
+from fcbridge.control.stage2.policy import CompensationPolicy, make_stage2_solver, verified_rate
 from fcbridge.plant import FixedWingKinematic
 
 PLANT = FixedWingKinematic()

@@ -6,23 +6,22 @@ import numpy as np
 import pytest
 
 from fcbridge.config import load_config
-from fcbridge.control.faults import FaultInjectingSolver
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
-from fcbridge.control.region import (
+from fcbridge.control.region.certificate import (
     SaturationRegion,
     inclusion_margins,
     sector_decay_rate,
     sector_lmi,
 )
-from fcbridge.control.stage2_clarabel import RawStage2Solution
-from fcbridge.control.stage2_region import (
+from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
+from fcbridge.control.stage2.backends.cvxpy_backend import (
     CvxpyRegionStage2Solver,
     RebuiltRegionStage2Solver,
     RegionCompensationPolicy,
-    check_region_gain,
-    region_stage2_problem,
-    region_verified_rate,
 )
+from fcbridge.control.stage2.faults import FaultInjectingSolver
+from fcbridge.control.stage2.problems.region import region_stage2_problem
+from fcbridge.control.stage2.verifier import check_region_gain, region_verified_rate
 from fcbridge.gains import plant_from_config, resolve_gains
 from support.regions import hand_region
 
@@ -259,7 +258,7 @@ def test_overrun_and_invalid_input_never_fly_an_unverified_gain():
 
 @pytest.mark.loopback
 def test_region_policy_flies_the_paper_scenario_inside_the_rows_and_the_norm_bound():
-    from fcbridge.control.stage2_region import make_region_stage2_solver
+    from fcbridge.control.stage2.backends.cvxpy_backend import make_region_stage2_solver
     from fcbridge.controller import Controller, limits_from_config
     from sim.closed_loop import run_closed_loop
 

@@ -7,15 +7,13 @@ import pytest
 
 from fcbridge.config import load_config
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
-from fcbridge.control.stage2_region import (
-    CvxpyRegionStage2Solver,
-    check_region_gain,
-    region_stage2_problem,
-)
-from fcbridge.control.stage2_region_clarabel import (
+from fcbridge.control.stage2.backends.clarabel_region import (
     ClarabelRegionStage2Solver,
     svec_maps,
 )
+from fcbridge.control.stage2.backends.cvxpy_backend import CvxpyRegionStage2Solver
+from fcbridge.control.stage2.problems.region import region_stage2_problem
+from fcbridge.control.stage2.verifier import check_region_gain
 from fcbridge.gains import plant_from_config, resolve_gains
 from support.regions import hand_region
 

@@ -62,7 +62,7 @@ def test_first_certified_is_when_every_later_tick_is_certified():
 
 
 def test_the_summary_reports_the_strict_fractions_and_the_region_levels():
-    from fcbridge.control.region import SaturationRegion
+    from fcbridge.control.region.certificate import SaturationRegion
 
     rec = TickRecorder()
     flags = [(True, True), (False, True), (True, False), (True, True)]

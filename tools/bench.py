@@ -60,18 +60,23 @@ import numpy as np  # noqa: E402
 
 from fcbridge.config import Config, load_config  # noqa: E402
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian  # noqa: E402
-from fcbridge.control.region import SaturationRegion  # noqa: E402
-from fcbridge.control.stage2 import CompensationPolicy, CvxpyStage2Solver, RebuiltStage2Solver, make_stage2_solver  # noqa: E402
-from fcbridge.control.stage2_clarabel import ClarabelStage2Solver  # noqa: E402
-from fcbridge.control.stage2_fast import FastStage2Solver, make_fast_stage2_solver  # noqa: E402
-from fcbridge.control.stage2_region import (  # noqa: E402
+from fcbridge.control.region.certificate import SaturationRegion  # noqa: E402
+from fcbridge.control.stage2.backends.clarabel_backend import ClarabelStage2Solver  # noqa: E402
+from fcbridge.control.stage2.backends.clarabel_region import ClarabelRegionStage2Solver  # noqa: E402
+from fcbridge.control.stage2.backends.cvxpy_backend import (
     CvxpyRegionStage2Solver,
     RebuiltRegionStage2Solver,
     RegionCompensationPolicy,
-    region_stage2_problem,
 )
-from fcbridge.control.stage2_region_clarabel import ClarabelRegionStage2Solver  # noqa: E402
-from fcbridge.control.stage2_region_fast import FastRegionStage2Solver, make_fast_region_solver  # noqa: E402
+from fcbridge.control.stage2.backends.native import FastStage2Solver, make_fast_stage2_solver  # noqa: E402
+from fcbridge.control.stage2.backends.native_region import FastRegionStage2Solver, make_fast_region_solver  # noqa: E402
+from fcbridge.control.stage2.policy import (  # noqa: E402
+    CompensationPolicy,
+    CvxpyStage2Solver,
+    RebuiltStage2Solver,
+    make_stage2_solver,
+)
+from fcbridge.control.stage2.problems.region import region_stage2_problem
 from fcbridge.controller import build_controller  # noqa: E402
 from fcbridge.estimate import EstimatorConfig, FlightPathEstimator, measurement_from_velocity  # noqa: E402
 from fcbridge.gains import design_from_config, plant_from_config, resolve_gains  # noqa: E402

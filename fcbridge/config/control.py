@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 
 from fcbridge.config.checks import check_bounds, is_plain_finite
-from fcbridge.control.faults import FAULT_KINDS
+from fcbridge.control.stage2.faults import FAULT_KINDS
 from fcbridge.validation import is_number, need, need_choice, need_finite, need_subset
 
 __all__ = [

@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from fcbridge.config import Config
-from fcbridge.control.region import SaturationRegion
+from fcbridge.control.region.certificate import SaturationRegion
 from fcbridge.gains import GainSet
 
 __all__ = ["hand_region"]

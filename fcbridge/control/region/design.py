@@ -39,34 +39,18 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
-from fcbridge.control.envelope import (  # re-exported: the envelope the region covers
-    GRAVITY_M_S2,
-    EnvelopeSpec,
-    envelope_vertices,
-    value_constraints,
-    vertex_blocks,
-)
 from fcbridge.control.jacobian import closed_loop_jacobian
-from fcbridge.control.region import (
+from fcbridge.control.region.certificate import (
     SaturationRegion,
     inclusion_margins,
     sector_lmi,
     value_margins,
 )
-from fcbridge.control.region_iss import iss_gain  # re-exported
+from fcbridge.control.region.envelope import EnvelopeSpec, envelope_vertices, value_constraints, vertex_blocks
+from fcbridge.control.region.iss import iss_gain
+from fcbridge.units import GRAVITY_M_S2
 
-__all__ = [
-    "EnvelopeSpec",
-    "RegionDesign",
-    "RegionDesignSettings",
-    "design_region",
-    "envelope_vertices",
-    "iss_gain",
-    "level_for",
-    "region_checks",
-    "value_constraints",
-    "vertex_blocks",
-]
+__all__ = ["RegionDesign", "RegionDesignSettings", "design_region", "level_for", "region_checks"]
 
 _SOLVER = "CLARABEL"
 

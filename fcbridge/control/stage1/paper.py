@@ -16,7 +16,7 @@ import numpy as np
 
 from fcbridge.control.certificate import symmetric
 from fcbridge.control.jacobian import closed_loop_jacobian
-from fcbridge.control.stage1_result import (
+from fcbridge.control.stage1.result import (
     CERT_TOL,
     SOLVER,
     STRICT_MARGIN,

@@ -25,12 +25,7 @@ import numpy as np
 
 from fcbridge.control.certificate import is_positive_definite, lyapunov_residual_max_eig, symmetric
 from fcbridge.control.jacobian import closed_loop_jacobian
-from fcbridge.control.stage1_paper import (  # re-exported: the paper-faithful EVPs
-    design_paper_evp1,
-    design_paper_evp1_hinf,
-    zero_block_reason,
-)
-from fcbridge.control.stage1_result import (  # Stage1Result, symmetric_expr: re-exported
+from fcbridge.control.stage1.result import (
     CERT_TOL,
     SOLVER,
     Stage1Result,
@@ -38,16 +33,7 @@ from fcbridge.control.stage1_result import (  # Stage1Result, symmetric_expr: re
     symmetric_expr,
 )
 
-__all__ = [
-    "Stage1Result",
-    "SoundDesignSettings",
-    "design_paper_evp1",
-    "design_paper_evp1_hinf",
-    "design_sound",
-    "design_sound_hinf",
-    "sound_feasible",
-    "zero_block_reason",
-]
+__all__ = ["SoundDesignSettings", "design_sound", "design_sound_hinf", "sound_feasible"]
 
 
 @dataclass(frozen=True, slots=True)

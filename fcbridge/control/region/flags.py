@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fcbridge.control.certificate import certified_decay_rate_factored, inverse_cholesky_factor
-from fcbridge.control.region import SaturationRegion, lyapunov_value
+from fcbridge.control.region.certificate import SaturationRegion, lyapunov_value
 
 __all__ = ["CertificateFlags", "RegionFactors", "certificate_flags", "flags_from_verified_rate"]
 

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from fcbridge.control.stage2_clarabel import RawStage2Solution
+    from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
 
 __all__ = ["FAULT_KINDS", "FaultInjectingSolver", "InjectedSolverError"]
 
@@ -59,7 +59,7 @@ class FaultInjectingSolver:
     def solve(self, H: np.ndarray, G: np.ndarray) -> RawStage2Solution:
         """The inner solve, or with probability `rate` an injected fault; (H, G) may also be (J, L2)."""
         # imported here, not at the top: the config imports FAULT_KINDS and must not load the solver stack
-        from fcbridge.control.stage2_clarabel import RawStage2Solution
+        from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
 
         if self._rng.random() >= self._rate:
             return self._inner.solve(H, G)

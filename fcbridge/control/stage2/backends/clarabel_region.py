@@ -24,12 +24,9 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from fcbridge.control.stage2_clarabel import _STATUS_MAP, RawStage2Solution
-from fcbridge.control.stage2_region import (
-    RegionStage2Problem,
-    RegionStage2Solver,
-    _valid,
-)
+from fcbridge.control.stage2.backends.clarabel_backend import _STATUS_MAP, RawStage2Solution
+from fcbridge.control.stage2.backends.cvxpy_backend import RegionStage2Solver, _valid
+from fcbridge.control.stage2.problems.region import RegionStage2Problem
 
 __all__ = ["ClarabelRegionStage2Solver", "svec_maps"]
 

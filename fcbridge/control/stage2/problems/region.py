@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fcbridge.control.region import SaturationRegion
+from fcbridge.control.region.certificate import SaturationRegion
 
 __all__ = ["CONSTRAINT_TIGHTENING", "RegionStage2Problem", "region_stage2_problem"]
 

@@ -35,18 +35,15 @@ from pathlib import Path
 
 import numpy as np
 
-from fcbridge.control.stage2_clarabel import RawStage2Solution
-from fcbridge.control.stage2_fast import (
+from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
+from fcbridge.control.stage2.backends.clarabel_region import ClarabelRegionStage2Solver
+from fcbridge.control.stage2.backends.cvxpy_backend import RegionStage2Solver, _valid
+from fcbridge.control.stage2.backends.native import (
     FastSolverFallbackWarning,
     FastSolverUnavailable,
     resolve_failed_native,
 )
-from fcbridge.control.stage2_region import (
-    RegionStage2Problem,
-    RegionStage2Solver,
-    _valid,
-)
-from fcbridge.control.stage2_region_clarabel import ClarabelRegionStage2Solver
+from fcbridge.control.stage2.problems.region import RegionStage2Problem
 
 __all__ = [
     "FastRegionSettings",

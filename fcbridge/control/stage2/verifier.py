@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from fcbridge.control.certificate import certified_decay_rate_factored
-from fcbridge.control.region import inclusion_margins, sector_decay_rate
-from fcbridge.control.stage2_region_problem import RegionStage2Problem
+from fcbridge.control.region.certificate import inclusion_margins, sector_decay_rate
+from fcbridge.control.stage2.problems.region import RegionStage2Problem
 
 __all__ = ["RegionGainCheck", "RegionVerifier", "check_region_gain", "region_verified_rate"]
 

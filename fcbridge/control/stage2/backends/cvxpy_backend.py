@@ -33,33 +33,21 @@ import warnings
 import cvxpy as cp
 import numpy as np
 
-from fcbridge.control.stage2 import Stage2Result, VerifiedFallbackPolicy
-from fcbridge.control.stage2_clarabel import RawStage2Solution
-from fcbridge.control.stage2_region_problem import (  # re-exported: the problem data
-    CONSTRAINT_TIGHTENING,
+from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
+from fcbridge.control.stage2.policy import Stage2Result, VerifiedFallbackPolicy
+from fcbridge.control.stage2.problems.region import (
     RegionStage2Problem,
-    region_stage2_problem,
 )
-from fcbridge.control.stage2_region_verifier import (  # re-exported: the numpy verification
-    RegionGainCheck,
+from fcbridge.control.stage2.verifier import (
     RegionVerifier,
-    check_region_gain,
-    region_verified_rate,
 )
 
 __all__ = [
-    "CONSTRAINT_TIGHTENING",
     "CvxpyRegionStage2Solver",
     "RebuiltRegionStage2Solver",
     "RegionCompensationPolicy",
-    "RegionGainCheck",
-    "RegionStage2Problem",
     "RegionStage2Solver",
-    "RegionVerifier",
-    "check_region_gain",
     "make_region_stage2_solver",
-    "region_stage2_problem",
-    "region_verified_rate",
 ]
 
 
@@ -157,11 +145,11 @@ def make_region_stage2_solver(backend: str, problem: RegionStage2Problem) -> Reg
     """The region backend named like compensation.backend: "fast" (compiled, falls back to Clarabel),
     "clarabel" (direct), "cvxpy" (DPP) or "rebuild"."""
     if backend == "fast":
-        from fcbridge.control.stage2_region_fast import make_fast_region_solver
+        from fcbridge.control.stage2.backends.native_region import make_fast_region_solver
 
         return make_fast_region_solver(problem)
     if backend == "clarabel":
-        from fcbridge.control.stage2_region_clarabel import ClarabelRegionStage2Solver
+        from fcbridge.control.stage2.backends.clarabel_region import ClarabelRegionStage2Solver
 
         return ClarabelRegionStage2Solver(problem)
     if backend == "cvxpy":

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from fcbridge.control.jacobian import closed_loop_blocks
-from fcbridge.units import GRAVITY_M_S2  # re-exported: fcbridge.units owns g
+from fcbridge.units import GRAVITY_M_S2
 
-__all__ = ["GRAVITY_M_S2", "EnvelopeSpec", "envelope_vertices", "value_constraints", "vertex_blocks"]
+__all__ = ["EnvelopeSpec", "envelope_vertices", "value_constraints", "vertex_blocks"]
 
 
 @dataclass(frozen=True, slots=True)

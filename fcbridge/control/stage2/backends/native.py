@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from fcbridge.control.stage2_clarabel import ClarabelStage2Solver, RawStage2Solution
+from fcbridge.control.stage2.backends.clarabel_backend import ClarabelStage2Solver, RawStage2Solution
 
 __all__ = [
     "FastStage2Solver",

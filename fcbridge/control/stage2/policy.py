@@ -36,14 +36,12 @@ from fcbridge.control.certificate import (
     inverse_cholesky_factor,
     symmetric,
 )
-from fcbridge.control.stage2_clarabel import ClarabelStage2Solver, RawStage2Solution
+from fcbridge.control.stage2.backends.clarabel_backend import ClarabelStage2Solver, RawStage2Solution
 
 __all__ = [
     "Stage2Solver",
     "CvxpyStage2Solver",
     "RebuiltStage2Solver",
-    "ClarabelStage2Solver",
-    "RawStage2Solution",
     "Stage2Result",
     "CompensationPolicy",
     "VerifiedFallbackPolicy",
@@ -158,7 +156,7 @@ def make_stage2_solver(backend: str, P: np.ndarray, n_inputs: int, delta: float,
     if backend == "clarabel":
         return ClarabelStage2Solver(P, n_inputs, delta, rho)
     if backend == "fast":
-        from fcbridge.control.stage2_fast import make_fast_stage2_solver
+        from fcbridge.control.stage2.backends.native import make_fast_stage2_solver
 
         return make_fast_stage2_solver(P, n_inputs, delta, rho)
     if backend == "cvxpy":

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from fcbridge.control import region_design
 from fcbridge.control.certificate import is_positive_definite
-from fcbridge.control.region import SaturationRegion
+from fcbridge.control.region import design as region_design
+from fcbridge.control.region.certificate import SaturationRegion
 from fcbridge.validation import ConfigError
 
 __all__ = ["VERTEX_KEYS", "region_from_json", "region_to_json"]

@@ -1,0 +1,1 @@
+"""Stage 2: the online gain compensation ΔK, its problems, verifier, policy and backends."""

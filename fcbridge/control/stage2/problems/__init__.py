@@ -1,0 +1,1 @@
+"""The stage-2 problems as typed objects, one module per objective."""
