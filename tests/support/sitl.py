@@ -39,7 +39,7 @@ HOME = "-35.363261,149.165230,584,0"
 SKIP_REASON = (
     f"no ArduPlane SITL: set {ENV_BINARY} to a SITL build of ArduPlane (the gzipped binary, or "
     "build/sitl/bin/arduplane of an ArduPilot checkout after `./waf configure --board sitl && ./waf plane`); "
-    f"{ENV_PARM} may name its parameter file (default: plane.parm beside it, else ArduPilot's "
+    f"{ENV_PARM} names its parameter file (default: plane.parm beside it; in an ArduPilot checkout "
     "Tools/autotest/default_params/plane.parm)"
 )
 # for a scripted flight: no arming checks, MAVLink 2 on SERIAL1, a climb-out to 80 m, no GCS failsafe
