@@ -49,8 +49,8 @@ __all__ = [
 @dataclass(frozen=True, slots=True)
 class ControlTick:
     """What one tick decided. u : (m,) command for the next period; e, e_dot : (n,);
-    delta_k : (m, 2n) applied; tau: the stage-2 (frozen, unsaturated) rate of K + ΔK at this state as today
-    (−inf if none); verified: that rate ≥ compensation.tau_min (the policy's acceptance, not a certificate);
+    delta_k : (m, 2n) applied; tau: the stage-2 (frozen-time, unsaturated) rate of K + ΔK at this
+    state (−inf if none); verified: that rate ≥ compensation.tau_min (the policy's acceptance, not a certificate);
     certified: the strict flag, the saturation-aware certificate holds for the gain applied (flags);
     saturated_channels : (m,) a rate or value limit was active per input; status/source from stage 2."""
 

@@ -68,7 +68,7 @@ RECORD_COLUMNS = (
 BOOL_COLUMNS = ("certified", "saturated", "fallback", "lmi_ok", "in_region", "sat_roll", "sat_load_factor")
 _BOOL_COLUMNS = BOOL_COLUMNS
 
-# what the flags prove, for summaries and plots (README "What is certified" says it at length)
+# what the flags prove, for summaries and plots (docs/certificate.md says it at length)
 CERTIFICATE_SCOPE = (
     "certified = the sector LMI with the applied gain holds at the estimated state and ξ̂ lies in E "
     "(kinematic point-mass model, continuous time, estimate taken as exact)"

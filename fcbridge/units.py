@@ -9,7 +9,7 @@ import numpy as np
 __all__ = ["GRAVITY_M_S2", "STANDARD_GRAVITY_M_S2", "wrap_angle"]
 
 #: g of the model every controller is designed and flown on: the paper's g = 9.81 m/s² (Sec. 4).
-#: Today's numbers (gains, certificates, summary.json) depend on this exact value.
+#: The numbers (gains, certificates, summary.json) depend on this exact value.
 GRAVITY_M_S2 = 9.81
 
 #: Standard gravity g₀ = 9.80665 m/s² (ISO 80000-3), the unit JSBSim reports accelerations in ("g").

@@ -43,7 +43,7 @@ def test_quick_bench_emits_json_with_every_key(tmp_path: Path) -> None:
             assert isinstance(r[key], float)
         assert 0.0 <= r["verified_fraction"] <= 1.0
     assert set(doc["ratios_region"]) >= {"rebuild_over_fast", "dpp_over_fast", "clarabel_direct_over_fast"}
-    assert isinstance(doc["region_fast_over_old_fast_p50"], float)
+    assert isinstance(doc["region_fast_over_frozen_fast_p50"], float)
     # every backend solved the same problems: the compiled and Clarabel answers agree with cvxpy's
     assert doc["tau_agreement_region"] <= 1e-5
     assert doc["region_states"] >= 50

@@ -1,4 +1,4 @@
-"""Benchmark of issue 5: stage-2 backends, the whole control tick, stage 1, lockstep and real-time runs.
+"""Benchmark: stage-2 backends, the whole control tick, stage 1, lockstep and real-time runs.
 
     python tools/bench.py [--quick | --long] [--json PATH]
 
@@ -708,7 +708,7 @@ def table(doc: dict[str, Any]) -> str:
     lines.append(
         "ratios (p50): "
         + ", ".join(f"{k} {v:.1f}×" for k, v in doc["ratios_region"].items())
-        + f"; region fast over old fast {doc['region_fast_over_old_fast_p50']:.1f}×"
+        + f"; region fast over frozen-time fast {doc['region_fast_over_frozen_fast_p50']:.1f}×"
     )
     lines.append(
         f"τ agreement (max relative |Δτ| vs dpp): {doc['tau_agreement_region']:.2e}; region: {doc['region_source']}"
@@ -822,7 +822,7 @@ def main(argv: list[str] | None = None) -> int:
         "fast_native_failures": s2["fast_native_failures"],
         "trajectory_s": float(rec.t[-1]),
         **s2r,
-        "region_fast_over_old_fast_p50": s2r["stage2_region"]["fast"]["p50_ms"] / p50["fast"],
+        "region_fast_over_frozen_fast_p50": s2r["stage2_region"]["fast"]["p50_ms"] / p50["fast"],
         "tick": tick,
         "tick_fast": tick_fast,
         "stage1_s": stage1_s,
