@@ -1,8 +1,8 @@
 """ArduPlane in GUIDED: roll and pitch angles in SET_ATTITUDE_TARGET's q, thrust ignored, the load factor through a pitch outer loop.
 
 What ArduPlane does with it (ArduPlane/GCS_Mavlink.cpp handle_set_attitude_target, mode_guided.cpp /
-Attitude.cpp calc_nav_roll / calc_nav_pitch / calc_nav_yaw_coordinated; read in 4.1, 4.5, 4.6 and
-master): in GUIDED it takes the angles the type_mask selects from q as forced angles for 3 s after the
+Attitude.cpp calc_nav_roll / calc_nav_pitch / calc_nav_yaw_coordinated; read from 4.1 to 4.5+, flown on the
+4.1 SITL): in GUIDED it takes the angles the type_mask selects from q as forced angles for 3 s after the
 last message, clipped to its roll and pitch limits, and ignores body rates; with type_mask bit 6 set it
 ignores thrust and TECS keeps the throttle. The mask here forces roll and pitch only
 (TYPE_MASK_ANGLES_ONLY): a forced yaw would go onto the rudder as an angle. After 3 s without a target
@@ -35,8 +35,8 @@ from fcbridge.link.geometry import quaternion_from_euler
 
 __all__ = ["LIMIT_PARAMS", "REPOSITION_PERIOD_S", "TYPE_MASK_ANGLES_ONLY", "ArduPilotProfile", "reposition_here"]
 
-# Which angles ArduPlane forces (GCS_Mavlink.cpp handle_set_attitude_target, the same logic read in 4.1 —
-# the SITL's 8c959c4e —, 4.5, 4.6 and master): it inverts type_mask and keeps bits 0–2 and 7; with
+# Which angles ArduPlane forces (GCS_Mavlink.cpp / GCS_MAVLink_Plane.cpp handle_set_attitude_target: the same
+# logic in every version read, from 3.x through 4.1 — the SITL's 8c959c4e — to 4.5+ with OFFBOARD_GUIDED): it inverts type_mask and keeps bits 0–2 and 7; with
 # ATTITUDE_IGNORE (bit 7) clear and all three rate bits set it forces roll, pitch *and* yaw; with bit 7
 # set, each rate bit left clear forces that one angle. A forced yaw goes straight onto the rudder
 # (Attitude.cpp calc_nav_yaw_coordinated: commanded_rudder = forced_rpy_cd.z, the angle in centidegrees,
