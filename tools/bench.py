@@ -1,4 +1,4 @@
-"""Benchmark of issue 5: stage-2 backends, the whole control tick, stage 1, lockstep and real-time runs.
+"""Benchmark: stage-2 backends, the whole control tick, stage 1, lockstep and real-time runs.
 
     python tools/bench.py [--quick | --long] [--json PATH]
 
@@ -60,18 +60,23 @@ import numpy as np  # noqa: E402
 
 from fcbridge.config import Config, load_config  # noqa: E402
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian  # noqa: E402
-from fcbridge.control.region import SaturationRegion  # noqa: E402
-from fcbridge.control.stage2 import CompensationPolicy, CvxpyStage2Solver, RebuiltStage2Solver, make_stage2_solver  # noqa: E402
-from fcbridge.control.stage2_clarabel import ClarabelStage2Solver  # noqa: E402
-from fcbridge.control.stage2_fast import FastStage2Solver, make_fast_stage2_solver  # noqa: E402
-from fcbridge.control.stage2_region import (  # noqa: E402
+from fcbridge.control.region.certificate import SaturationRegion  # noqa: E402
+from fcbridge.control.stage2.backends.clarabel_backend import ClarabelStage2Solver  # noqa: E402
+from fcbridge.control.stage2.backends.clarabel_region import ClarabelRegionStage2Solver  # noqa: E402
+from fcbridge.control.stage2.backends.cvxpy_backend import (
     CvxpyRegionStage2Solver,
     RebuiltRegionStage2Solver,
     RegionCompensationPolicy,
-    region_stage2_problem,
 )
-from fcbridge.control.stage2_region_clarabel import ClarabelRegionStage2Solver  # noqa: E402
-from fcbridge.control.stage2_region_fast import FastRegionStage2Solver, make_fast_region_solver  # noqa: E402
+from fcbridge.control.stage2.backends.native import FastStage2Solver, make_fast_stage2_solver  # noqa: E402
+from fcbridge.control.stage2.backends.native_region import FastRegionStage2Solver, make_fast_region_solver  # noqa: E402
+from fcbridge.control.stage2.policy import (  # noqa: E402
+    CompensationPolicy,
+    CvxpyStage2Solver,
+    RebuiltStage2Solver,
+    make_stage2_solver,
+)
+from fcbridge.control.stage2.problems.region import region_stage2_problem
 from fcbridge.controller import build_controller  # noqa: E402
 from fcbridge.estimate import EstimatorConfig, FlightPathEstimator, measurement_from_velocity  # noqa: E402
 from fcbridge.gains import design_from_config, plant_from_config, resolve_gains  # noqa: E402
@@ -708,7 +713,7 @@ def table(doc: dict[str, Any]) -> str:
     lines.append(
         "ratios (p50): "
         + ", ".join(f"{k} {v:.1f}×" for k, v in doc["ratios_region"].items())
-        + f"; region fast over old fast {doc['region_fast_over_old_fast_p50']:.1f}×"
+        + f"; region fast over frozen-time fast {doc['region_fast_over_frozen_fast_p50']:.1f}×"
     )
     lines.append(
         f"τ agreement (max relative |Δτ| vs dpp): {doc['tau_agreement_region']:.2e}; region: {doc['region_source']}"
@@ -822,7 +827,7 @@ def main(argv: list[str] | None = None) -> int:
         "fast_native_failures": s2["fast_native_failures"],
         "trajectory_s": float(rec.t[-1]),
         **s2r,
-        "region_fast_over_old_fast_p50": s2r["stage2_region"]["fast"]["p50_ms"] / p50["fast"],
+        "region_fast_over_frozen_fast_p50": s2r["stage2_region"]["fast"]["p50_ms"] / p50["fast"],
         "tick": tick,
         "tick_fast": tick_fast,
         "stage1_s": stage1_s,
