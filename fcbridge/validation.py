@@ -252,6 +252,7 @@ CONFIG_BOUNDS: Mapping[str, Bound] = MappingProxyType(
         "autopilot.max_lead_deg": Bound(0.1, 30.0, unit="deg"),
         "autopilot.pitch_time_constant_s": Bound(0.0, 2.0, unit="s", doc="τ the rate feed-forward assumes; 0 = off"),
         "autopilot.exit_mode": Bound(-1, 2**32 - 1, doc="-1: the mode before engaging"),
+        "autopilot.hold_s": Bound(0.1, 30.0, unit="s", doc="wings level on stale telemetry before the safe mode"),
         # the offline plant's autopilot: PTCH2SRV_TCONST's own range (sim/vehicle/personalities/ardupilot.py)
         "actuation.pitch_time_constant_s": Bound(0.2, 1.0, unit="s", doc="pitch attitude loop time constant"),
     }

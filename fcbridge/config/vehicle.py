@@ -7,7 +7,12 @@ from dataclasses import dataclass
 from fcbridge.config.checks import check_bounds
 from fcbridge.validation import need_choice
 
-__all__ = ["AutopilotConfig", "ACTUATION_MODES", "ActuationConfig"]
+__all__ = ["AutopilotConfig", "ACTUATION_MODES", "ActuationConfig", "ENGAGE_POLICIES", "SAFE_MODES"]
+
+#: who may put the vehicle in the engaged mode for the daemon to fly: only the daemon itself, or anyone
+ENGAGE_POLICIES = ("daemon", "any")
+#: the autopilot mode the daemon commands after a stale-telemetry hold (ArduPlane LOITER / RTL, PX4 Hold / RTL)
+SAFE_MODES = ("loiter", "rtl")
 
 
 @dataclass(frozen=True, slots=True)
@@ -23,7 +28,11 @@ class AutopilotConfig:
     flight_path_gain, incidence_time_constant_s, max_lead_deg: the n_z → pitch outer loop
     (fcbridge.daemon.profiles.pitch_loop); pitch_time_constant_s: the autopilot's pitch attitude time
     constant (PTCH2SRV_TCONST / FW_P_TC) its rate feed-forward assumes, 0 = none; exit_mode: custom mode set on exit, −1 = the mode the
-    vehicle had before engaging. The bounds (fcbridge.validation) keep every combination valid: the
+    vehicle had before engaging (never a manual mode: the safe mode instead); engage_on: "daemon" = only a
+    mode the daemon set itself is flown, and once the vehicle leaves it (a failsafe, the pilot, a ground
+    station) the daemon holds for the rest of the session, "any" = whoever selects the mode hands over;
+    hold_s: on stale telemetry, wings level at trim pitch for this long (kept under the autopilot's guided
+    timeout), then safe_mode ("loiter" or "rtl") is commanded. The bounds (fcbridge.validation) keep every combination valid: the
     slowest rate asked for still gives two samples within the shortest stale_after_s.
     """
 
@@ -40,9 +49,14 @@ class AutopilotConfig:
     max_lead_deg: float = 5.0
     pitch_time_constant_s: float = 0.5
     exit_mode: int = -1
+    engage_on: str = "daemon"
+    hold_s: float = 2.0
+    safe_mode: str = "loiter"
 
     def __post_init__(self) -> None:
         check_bounds(self, "autopilot")
+        need_choice("autopilot.engage_on", self.engage_on, ENGAGE_POLICIES)
+        need_choice("autopilot.safe_mode", self.safe_mode, SAFE_MODES)
 
 
 #: how the offline closed loop's plant takes the controller's (φ_cmd, n_cmd)

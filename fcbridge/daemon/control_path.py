@@ -98,7 +98,8 @@ class ControlPath:
         flying = self.session.phase is Phase.ENGAGED
         if not self.engaged or (not flying and not tick.fresh):
             self.track_measured(tick.measured_input)
-            self.send_target(tick, self.flown.controller.command)
+            if self.engagement is None or not self.engagement.released:
+                self.send_target(tick, self.flown.controller.command)  # released: nothing to interfere with
             return
         try:
             est = self.source.estimate(self.estimator, tick, restart=not flying)

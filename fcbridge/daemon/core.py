@@ -163,8 +163,13 @@ class DaemonCore:
     # -- profile and target -------------------------------------------------------------------------
     def _set_profile(self, name: str) -> None:
         self.profile = make_profile(name, self._settings)
+        ap = self.config.autopilot
         self.engagement = Engagement(
-            self.profile, auto_engage=self.options.auto_engage, exit_mode=self.config.autopilot.exit_mode
+            self.profile,
+            auto_engage=self.options.auto_engage,
+            exit_mode=ap.exit_mode,
+            engage_on=ap.engage_on,
+            safe_mode=ap.safe_mode,
         )
         t = self.options.telemetry
         self.path.use(self.profile, self.engagement, lockstep=self.profile.lockstep if t == "auto" else t == "lockstep")
@@ -240,11 +245,11 @@ class DaemonCore:
         self, eng: Engagement, msg: Any, name: str, from_vehicle: bool, now: float, src_sys: int, src_comp: int
     ) -> None:
         """One message of the vehicle's system once the profile is known."""
-        was_engaged = eng.engaged
+        was_engaged, was_released = eng.engaged, eng.released
         if name == "HEARTBEAT" and from_vehicle:
-            eng.on_heartbeat(msg)
+            eng.on_heartbeat(msg, now)
         elif name == "COMMAND_ACK" and from_vehicle:
-            eng.on_ack(msg)
+            eng.on_ack(msg, now)
             if self.streams is not None:
                 self.outbox.send_each(self.streams.on_ack(msg, *self._ids()))
         elif name in TELEMETRY_MESSAGES and from_vehicle:
@@ -255,6 +260,9 @@ class DaemonCore:
             self.gcs.handle_request(msg, name, src_sys, src_comp)
         if eng.engaged and not was_engaged:
             self.path.engaged_since_s = now
+        if eng.released and not was_released:
+            mode = self.profile.mode_name(eng.custom_mode) if self.profile and eng.custom_mode is not None else "?"
+            self._status(4, f"FCB: vehicle in {mode}: released, no mode cmds")
 
     def _on_telemetry(self, msg: Any, name: str, now: float) -> None:
         try:
@@ -288,7 +296,7 @@ class DaemonCore:
         pid = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
         if self.profile is not None and math.isfinite(msg.param_value):
             name, value = pid.rstrip("\x00"), float(msg.param_value)
-            for text in self.profile.on_parameter(name, value):
+            for text in self.profile.on_parameter(name, value) + self.profile.safety.on_parameter(name, value):
                 self._status(4, text, key=text)
 
     def _on_link_ready(self) -> None:
@@ -306,8 +314,10 @@ class DaemonCore:
             self.streams = StreamSetup(wanted, ap.min_telemetry_rate_hz)
         ts, tc = self._ids()
         self.outbox.send_each(self.streams.start(self.outbox.now, ts, tc))
-        for pid in self.profile.parameter_names:
+        for pid in (*self.profile.parameter_names, *self.profile.safety.parameter_names):
             self.outbox.send(mavlink.MAVLink_param_request_read_message(ts, tc, pid.encode(), -1))
+        if self.engagement is not None:
+            self.engagement.on_link_up(self.outbox.now)
 
     # -- periodic work --------------------------------------------------------------------------------
     def next_wakeup(self, now: float) -> float:

@@ -63,6 +63,8 @@ class PeerConfig:
     armed: bool = True
     # like our simulated vehicle: attitude reported level (φ = θ = 0) until armed, when the scenario starts
     parked_until_armed: bool = False
+    # more parameters it answers PARAM_REQUEST_READ for (name → value), beside LIM_ROLL_CD
+    params: dict[str, float] = field(default_factory=lambda: {"FENCE_ACTION": 0.0})
 
 
 @dataclass
@@ -150,6 +152,12 @@ class ScriptedAutopilot:
             elif kind == "PARAM_REQUEST_READ":
                 pid = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode().rstrip("\x00")
                 self.log.append((now, "param_read", pid))
+                if pid in self.cfg.params:
+                    out.append(
+                        mavlink.MAVLink_param_value_message(
+                            pid.encode(), float(self.cfg.params[pid]), mavlink.MAV_PARAM_TYPE_REAL32, 1, 0
+                        )
+                    )
                 if pid == "LIM_ROLL_CD":
                     out.append(
                         mavlink.MAVLink_param_value_message(

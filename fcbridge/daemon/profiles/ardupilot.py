@@ -31,6 +31,7 @@ from fcbridge.daemon.profiles.base import (
 )
 from fcbridge.daemon.profiles.limits import LimitReader
 from fcbridge.daemon.profiles.pitch_loop import PitchLoop, PitchLoopConfig
+from fcbridge.daemon.profiles.safety import ArduPlaneSafety
 from fcbridge.link.constants import PlaneMode
 from fcbridge.link.geometry import quaternion_from_euler
 
@@ -144,6 +145,7 @@ class ArduPilotProfile:
         self.roll_max_rad = math.radians(self.settings.roll_max_deg)
         self._last_reposition_s: float | None = None
         self._limits = LimitReader(LIMIT_PARAMS, self.settings.roll_max_deg)
+        self.safety = ArduPlaneSafety()
 
     def on_parameter(self, name: str, value: float) -> list[str]:
         """The autopilot's roll and pitch limits as it reports them; warnings for the ground station."""

@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.config import Config
 
-__all__ = ["AutopilotSettings", "Profile", "TargetInputs", "autopilot_settings", "set_mode_command"]
+__all__ = ["AutopilotSettings", "Profile", "Safety", "TargetInputs", "autopilot_settings", "set_mode_command"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +86,27 @@ def set_mode_command(target_system: int, target_component: int, custom_mode: int
     )
 
 
+class Safety(Protocol):
+    """An autopilot's own safety logic as the daemon must respect it (fcbridge.daemon.profiles.safety).
+
+    ``refusal``: why the daemon must not engage (from a parameter read), else None; ``checked``: the
+    parameters that decide it are in; ``parameter_wait_s``: how long engagement waits for them otherwise; ``guided_timeout_s``: how long the
+    autopilot flies a forced target without a new one (None: no such limit).
+    """
+
+    parameter_names: tuple[str, ...]
+    parameter_wait_s: float
+    refusal: str | None
+    checked: bool
+    guided_timeout_s: float | None
+
+    def on_parameter(self, name: str, value: float) -> list[str]: ...
+
+    def is_manual(self, custom_mode: int) -> bool: ...
+
+    def safe_mode(self, which: str) -> int: ...
+
+
 class Profile(Protocol):
     """An autopilot as seen by the daemon: its engaged mode, its IMU message, how targets are sent.
 
@@ -95,6 +116,7 @@ class Profile(Protocol):
     target stream must have run before the mode switch (PX4 refuses OFFBOARD otherwise).
     ``parameter_names``: the autopilot parameters read at link-up; ``on_parameter`` takes each value the
     autopilot reports and returns the warnings to tell the ground station.
+    ``safety``: the autopilot's pilot and safe modes and the parameters read before engaging (`Safety`).
     ``restore_mode_command``: the command leaving the vehicle in a mode on exit, or None when the
     profile never commands a mode on exit (fcbridge's simulator).
     """
@@ -117,5 +139,8 @@ class Profile(Protocol):
     def reset(self, pitch_rad: float, flight_path_rad: float) -> None: ...
 
     def on_parameter(self, name: str, value: float) -> list[str]: ...
+
+    @property
+    def safety(self) -> Safety: ...
 
     def targets(self, inputs: TargetInputs) -> list[Any]: ...

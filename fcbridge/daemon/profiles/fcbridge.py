@@ -9,6 +9,7 @@ from fcbridge.daemon.profiles.base import (
     TargetInputs,
     set_mode_command,
 )
+from fcbridge.daemon.profiles.safety import SimulatorSafety
 from fcbridge.link.constants import NZ_TARGET_NAME, PlaneMode
 from fcbridge.link.messages.housekeeping import (
     NamedValueFloat,
@@ -35,6 +36,7 @@ class FcbridgeProfile:
 
     def __init__(self, settings: AutopilotSettings | None = None) -> None:
         self.settings = settings or AutopilotSettings()
+        self.safety = SimulatorSafety()
 
     def in_engaged_mode(self, custom_mode: int) -> bool:
         return custom_mode == PlaneMode.GUIDED

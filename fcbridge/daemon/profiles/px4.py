@@ -27,6 +27,7 @@ from fcbridge.daemon.profiles.base import (
     set_mode_command,
 )
 from fcbridge.daemon.profiles.pitch_loop import PitchLoop
+from fcbridge.daemon.profiles.safety import Px4Safety
 from fcbridge.link.geometry import quaternion_from_euler
 
 __all__ = ["PX4_OFFBOARD_MAIN_MODE", "TYPE_MASK_ATTITUDE_THRUST", "Px4Profile"]
@@ -56,6 +57,7 @@ class Px4Profile:
 
     def __init__(self, settings: AutopilotSettings | None = None) -> None:
         self.settings = settings or AutopilotSettings()
+        self.safety = Px4Safety()
         self.streams_first_s = self.settings.offboard_lead_s
         self._pitch = PitchLoop(pitch_loop_config(self.settings), airspeed_m_s=25.0)
         self.roll_max_rad = math.radians(self.settings.roll_max_deg)

@@ -1,0 +1,94 @@
+"""What each autopilot's own safety logic means for the daemon: its pilot modes, its safe modes, the parameters that
+must be read before engaging (ArduPlane's FENCE_ACTION and GUID_TIMEOUT).
+
+A profile carries one of these as ``profile.safety``. Values read from the sources:
+
+- ArduPlane custom modes (ArduPlane/mode.h): MANUAL 0, STABILIZE 2, TRAINING 3, ACRO 4 are flown by the
+  pilot's sticks; RTL 11, LOITER 12 fly themselves. ``FENCE_ACTION`` (libraries/AC_Fence/AC_Fence.h,
+  ``AC_Fence::Action``): 6 GUIDED and 7 GUIDED_THROTTLE_PASS recover from a breach *in GUIDED*, the
+  daemon's own mode, so the daemon refuses to engage where either is set. ``GUID_TIMEOUT`` (master, s):
+  how long a forced attitude lasts without a new target (3 s hard-coded up to 4.6).
+- PX4 main modes (custom_mode bits 16–23, sub mode bits 24–31): MANUAL 1, ACRO 5, STABILIZED 7 are the
+  pilot's; Hold is AUTO (4) / LOITER (3), RTL is AUTO (4) / RTL (5).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+__all__ = ["ARDUPLANE_FENCE_GUIDED", "ArduPlaneSafety", "Px4Safety", "SimulatorSafety"]
+
+_log = logging.getLogger(__name__)
+
+ARDUPLANE_FENCE_GUIDED = {6: "Guided", 7: "GuidedThrottlePass"}
+_ARDUPLANE_MANUAL = frozenset({0, 2, 3, 4})
+_ARDUPLANE_SAFE = {"loiter": 12, "rtl": 11}
+_ARDUPLANE_GUIDED_TIMEOUT_S = 3.0
+
+
+class ArduPlaneSafety:
+    """ArduPlane: engaging waits for FENCE_ACTION (``checked``; at most ``parameter_wait_s``); GUID_TIMEOUT where it exists."""
+
+    parameter_names = ("FENCE_ACTION", "GUID_TIMEOUT")
+    parameter_wait_s = 1.5
+
+    def __init__(self) -> None:
+        self.refusal: str | None = None
+        self.checked = False  # FENCE_ACTION answered
+        self.guided_timeout_s: float | None = _ARDUPLANE_GUIDED_TIMEOUT_S
+
+    def on_parameter(self, name: str, value: float) -> list[str]:
+        if not math.isfinite(value):
+            return []
+        if name == "FENCE_ACTION":
+            self.checked = True
+            action = ARDUPLANE_FENCE_GUIDED.get(int(value))
+            if action is None:
+                self.refusal = None
+                return []
+            _log.warning("FENCE_ACTION = %d (%s): a fence breach would recover in GUIDED; not engaging", value, action)
+            self.refusal = f"FCB: FENCE_ACTION={int(value)} guided: not engaging"
+            return [self.refusal]
+        if name == "GUID_TIMEOUT" and value > 0:
+            self.guided_timeout_s = float(value)
+            _log.info("autopilot GUID_TIMEOUT = %g s", value)
+        return []
+
+    def is_manual(self, custom_mode: int) -> bool:
+        return custom_mode in _ARDUPLANE_MANUAL
+
+    def safe_mode(self, which: str) -> int:
+        return _ARDUPLANE_SAFE[which]
+
+
+class SimulatorSafety(ArduPlaneSafety):
+    """fcbridge's simulator speaks ArduPlane's modes and has no fence or guided timeout to read."""
+
+    parameter_names: tuple[str, ...] = ()
+    parameter_wait_s = 0.0
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.checked = True
+
+
+class Px4Safety:
+    """PX4: no parameter blocks engagement (the OFFBOARD preconditions are warnings); Hold or RTL as the safe mode."""
+
+    parameter_names: tuple[str, ...] = ()
+    parameter_wait_s = 0.0
+
+    def __init__(self) -> None:
+        self.refusal: str | None = None
+        self.checked = True
+        self.guided_timeout_s: float | None = None
+
+    def on_parameter(self, name: str, value: float) -> list[str]:
+        return []
+
+    def is_manual(self, custom_mode: int) -> bool:
+        return (int(custom_mode) >> 16) & 0xFF in (1, 5, 7)
+
+    def safe_mode(self, which: str) -> int:
+        return (4 << 16) | ((3 if which == "loiter" else 5) << 24)

@@ -1,0 +1,113 @@
+"""Tests for fcbridge.daemon.engagement against scripted autopilots: the autopilot's own failsafes win over the daemon.
+
+An autopilot that leaves the engaged mode by its own (or anyone else's) hand gets no mode command from
+the daemon afterwards, neither a re-engagement nor on exit; a mode the daemon did not set is never an
+engagement; ArduPlane's guided fence recovery forbids engaging; the exit never goes to a manual mode.
+"""
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from fcbridge.config import ConfigError, load_config
+from fcbridge.daemon import DaemonCore, DaemonOptions
+from support.mavlink_peer import PeerConfig, ScriptedAutopilot, run_session
+
+pytestmark = pytest.mark.loopback  # the sessions fly more than a unit test's ticks
+
+WALL = 1.7e9
+RTL = {"ardupilot": 11, "px4": (4 << 16) | (5 << 24)}
+START = {"ardupilot": 5, "px4": 3 << 16}  # FBWA / POSCTL
+
+
+def _core(*sets: str, **opts) -> DaemonCore:
+    o = {"autopilot": "auto", "system_id": None, "auto_engage": True, "enforce_solve_budget": False}
+    o.update(opts)
+    return DaemonCore(load_config(None, list(sets)), DaemonOptions(**o), wall_clock=lambda: WALL)
+
+
+def _mode_commands(peer, after: float = -1.0) -> list[float]:
+    return [t for t, k, d in peer.log if k == "command" and d[0] == mavlink.MAV_CMD_DO_SET_MODE and t > after]
+
+
+def _shutdown_into(core, peer) -> None:
+    core.shutdown()
+    for frames in core.take_outgoing():
+        peer.receive(b"".join(frames), peer.t or 0.0)
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_an_autopilot_failsafe_to_rtl_gets_no_mode_command_afterwards_nor_on_exit(autopilot):
+    peer = ScriptedAutopilot(PeerConfig(autopilot=autopilot, armed=True, initial_mode=START[autopilot]))
+    core = _core()
+    failsafe_at: list[float] = []
+
+    def failsafe(p, now):
+        p.mode = RTL[autopilot]
+        failsafe_at.append(now)
+
+    s = run_session(core, peer, 12.0, events={7.0: failsafe})
+    assert core.engaged_at_s is not None and failsafe_at  # it flew, then the failsafe struck
+    assert _mode_commands(peer, after=failsafe_at[0]) == []
+    assert peer.mode == RTL[autopilot]
+    assert any("released" in txt for _, txt in s.texts), s.texts[-5:]
+    _shutdown_into(core, peer)
+    assert _mode_commands(peer, after=failsafe_at[0]) == [] and peer.mode == RTL[autopilot]
+
+
+def test_a_guided_the_daemon_did_not_set_is_not_an_engagement():
+    # a fence recovery (or a ground station) puts the aircraft in GUIDED; the daemon was not asked to engage
+    peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=True, initial_mode=5))
+    core = _core(auto_engage=False)
+    s = run_session(core, peer, 8.0, events={3.0: lambda p, now: setattr(p, "mode", 15)})
+    assert peer.mode == 15 and core.engaged_at_s is None
+    assert not any("engaged" in txt for _, txt in s.texts)
+    assert _mode_commands(peer) == []
+
+
+def test_engage_on_any_lets_a_pilots_guided_hand_over():
+    peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=True, initial_mode=5))
+    core = _core("autopilot.engage_on=any", auto_engage=False)
+    run_session(core, peer, 8.0, events={3.0: lambda p, now: setattr(p, "mode", 15)})
+    assert core.engaged_at_s is not None and _mode_commands(peer) == []
+
+
+@pytest.mark.parametrize("action, refused", [(6, True), (7, True), (1, False), (0, False)])
+def test_a_guided_fence_recovery_forbids_engaging_with_a_clear_message(action, refused):
+    peer = ScriptedAutopilot(
+        PeerConfig(autopilot="ardupilot", armed=True, initial_mode=5, params={"FENCE_ACTION": action})
+    )
+    core = _core()
+    s = run_session(core, peer, 6.0)
+    assert any(d == "FENCE_ACTION" for _, k, d in peer.log if k == "param_read")
+    if refused:
+        assert _mode_commands(peer) == [] and peer.mode == 5 and core.engaged_at_s is None
+        assert any("FENCE_ACTION" in txt and "not engaging" in txt for _, txt in s.texts), s.texts
+    else:
+        assert peer.mode == 15 and core.engaged_at_s is not None
+
+
+@pytest.mark.parametrize("autopilot, manual, safe", [("ardupilot", 0, 12), ("px4", 1 << 16, (4 << 16) | (3 << 24))])
+def test_the_exit_never_restores_a_manual_mode_but_the_safe_mode(autopilot, manual, safe):
+    peer = ScriptedAutopilot(PeerConfig(autopilot=autopilot, armed=True, initial_mode=manual))
+    core = _core()
+    run_session(core, peer, 6.0)
+    assert core.engaged_at_s is not None
+    _shutdown_into(core, peer)
+    assert peer.mode == safe and peer.armed
+
+
+def test_the_exit_leaves_the_mode_alone_once_the_vehicle_is_out_of_the_daemons_mode():
+    peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=True, initial_mode=5))
+    core = _core()
+    run_session(core, peer, 6.0, events={4.0: lambda p, now: setattr(p, "mode", 12)})  # the pilot: LOITER
+    _shutdown_into(core, peer)
+    assert peer.mode == 12
+
+
+@pytest.mark.parametrize(
+    "key, value",
+    [("engage_on", '"pilot"'), ("engage_on", "3"), ("safe_mode", '"manual"'), ("hold_s", "0"), ("hold_s", "nan")],
+)
+def test_the_failsafe_settings_refuse_garbage(key, value):
+    with pytest.raises(ConfigError, match=f"autopilot.{key}"):
+        load_config(None, [f"autopilot.{key}={value}"])
