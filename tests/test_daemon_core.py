@@ -143,12 +143,12 @@ def test_stale_telemetry_holds_says_so_and_resumes_bumpless():
         peer.cfg.telemetry_loss = 0.0
 
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False))
-    s = run_session(_core(), peer, 19.0, events={10.0: silence, 11.5: speak})
+    s = run_session(_core(), peer, 21.0, events={10.0: silence, 11.5: speak})
     assert any("stale: holding" in txt for _, txt in s.texts)
-    # no target while stale: the last one before the hold is at most stale_after_s after the silence
+    # while stale only the hold's wings-level target goes out (from stale_after_s after the silence)
     t0 = 1000.0
-    held = [t for t, _ in peer.targets if t0 + 10.0 + 0.3 + 0.02 < t < t0 + 11.5]
-    assert held == []
+    held = [m for t, m in peer.targets if t0 + 10.0 + 0.3 + 0.05 < t < t0 + 11.5]
+    assert held and all(list(m.q) == [1.0, 0.0, 0.0, 0.0] for m in held)
     assert s.core.stale_holds > 0
     assert any("re-engaged" in txt for t, txt in s.texts if t > t0 + 11.5)
     _held_within(s, 5.0, 2.0, 1.0)
@@ -163,9 +163,10 @@ def test_after_a_link_loss_the_daemon_waits_for_the_vehicle_and_re_engages_bumpl
         peer.silent = False
 
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=False))
-    s = run_session(_core(), peer, 20.0, events={8.0: cut, 10.0: restore})
+    # 1.5 s: shorter than the stale hold (autopilot.hold_s), after which the daemon would hand over for good
+    s = run_session(_core(), peer, 20.0, events={8.0: cut, 9.5: restore})
     assert s.exit_reason is None and s.core.link_losses == 1
-    after = [txt for t, txt in s.texts if t > 1010.0]
+    after = [txt for t, txt in s.texts if t > 1009.5]
     assert "FCB: link to vehicle up" in after and any("re-engaged" in txt for txt in after)
     _held_within(s, 5.0, 2.0, 1.0)
 

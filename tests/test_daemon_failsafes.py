@@ -111,3 +111,30 @@ def test_the_exit_leaves_the_mode_alone_once_the_vehicle_is_out_of_the_daemons_m
 def test_the_failsafe_settings_refuse_garbage(key, value):
     with pytest.raises(ConfigError, match=f"autopilot.{key}"):
         load_config(None, [f"autopilot.{key}={value}"])
+
+
+HOLD = {"ardupilot": 12, "px4": (4 << 16) | (3 << 24)}  # LOITER / Hold
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_stale_telemetry_holds_wings_level_then_commands_the_safe_mode_within_the_guided_timeout(autopilot):
+    peer = ScriptedAutopilot(PeerConfig(autopilot=autopilot, armed=True, initial_mode=START[autopilot]))
+    core = _core("autopilot.hold_s=5")  # longer than ArduPlane's 3 s guided timeout allows: capped
+    cut = 8.0
+    s = run_session(
+        core, peer, 14.0, events={cut: lambda p, now: p.streams.clear()}
+    )  # telemetry stops, HEARTBEAT goes on
+    t_cut = 1000.0 + cut
+    assert core.engaged_at_s is not None and core.engaged_at_s < t_cut
+    commands = [t for t in _mode_commands(peer) if t > t_cut]
+    assert len(commands) == 1, commands  # the safe mode, once
+    t_safe = commands[0]
+    limit = 0.8 * 3.0 if autopilot == "ardupilot" else 5.0
+    assert peer.mode == HOLD[autopilot]
+    if autopilot == "ardupilot":
+        assert t_safe - t_cut < 3.0  # inside ArduPlane's guided timeout: it never flies its own way back
+    held = [m for t, m in peer.targets if t_cut + 0.5 < t < t_safe]
+    assert held and all(list(m.q) == [1.0, 0.0, 0.0, 0.0] for m in held)  # wings level at trim pitch
+    assert t_safe - t_cut >= limit - 0.1  # timed from the last fresh sample, just before the cut
+    assert not [t for t, _ in peer.targets if t > t_safe + 0.05]  # released: nothing more on the wire
+    assert any("commanded" in txt for _, txt in s.texts) and any("wings level" in txt for _, txt in s.texts)

@@ -27,7 +27,8 @@ def test_mavproxy_reads_and_sets_controller_parameters_on_component_191(procs, t
     v = start_vehicle(realtime=True, gcs_url="udpin:127.0.0.1:0")
     procs.append(v)
     tlog = tmp_path / "daemon.tlog"
-    d = _daemon(v.companion_port, "--tlog", str(tlog))
+    # the ground station hands over (its GUIDED): a hand-over the daemon only takes with engage_on = any
+    d = _daemon(v.companion_port, "--tlog", str(tlog), "--set", "autopilot.engage_on=any")
     procs.append(d)
     mp = mavproxy(url_port(v.ports["gcs"]), tmp_path)
     procs.append(mp)

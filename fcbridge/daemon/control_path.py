@@ -17,6 +17,7 @@ import numpy as np
 
 from fcbridge.daemon.engagement import Engagement
 from fcbridge.daemon.flown_controller import FlownController
+from fcbridge.daemon.hold import StaleHold
 from fcbridge.daemon.outbox import Outbox
 from fcbridge.daemon.phase import Event, Phase, PhaseState
 from fcbridge.daemon.profiles import Profile
@@ -44,11 +45,13 @@ class ControlPath:
         report_hz: float,
         duration_s: float,
         reboot_jump_s: float,
+        hold: StaleHold,
     ) -> None:
         self.flown, self.outbox, self.session, self.ids = flown, outbox, session, ids
         self.reports = TickReports(outbox, report_hz)
         self.recorder = recorder
         self.duration_s = duration_s
+        self.hold = hold
         self._pending_row: tuple | None = None  # the last tick's row, built by finish_tick()
         self.estimator = FlightPathEstimator(flown.plant, EstimatorConfig())
         self.source: TickSource = LatestSource(reboot_jump_s)
@@ -162,14 +165,21 @@ class ControlPath:
         if tick is None or self.done():
             return
         stale = src.stale(now, stale_after_s)
-        if stale is not None:
-            if self.engaged or self.session.phase is Phase.ENGAGED:
-                self.stale_holds += 1
-                self.outbox.status(4, f"FCB: {stale} stale: holding", key="stale")
-            # resume from the measurement once fresh again (bumpless, like a re-engagement)
-            self.session.fire(Event.STALE)
+        if stale is None:
+            self.hold.clear()
+            self.tick(tick)
             return
-        self.tick(tick)
+        flying = self.session.phase is Phase.ENGAGED
+        if self.engaged or flying:
+            self.stale_holds += 1
+            self.outbox.status(4, f"FCB: {stale} stale: holding", key="stale")
+        # resume from the measurement once fresh again (bumpless, like a re-engagement)
+        self.session.fire(Event.STALE)
+        # the vehicle the daemon flew is held, across a link loss too (the uplink may still carry)
+        if not (flying or self.hold.since is not None) or self.profile is None or self.engagement is None:
+            return
+        last = min(src.samples.attitude_s, src.samples.position_s)
+        self.hold.step(now, last, tick.boot_ms, self.profile, self.engagement, self.ids(), self.outbox)
 
     def done(self) -> bool:
         """The scenario is flown: duration / dt ticks recorded, or the tick source's clock has covered the

@@ -27,6 +27,7 @@ from fcbridge.daemon.engagement import Engagement
 from fcbridge.daemon.faults import fault_counters
 from fcbridge.daemon.flown_controller import FlownController
 from fcbridge.daemon.gcs_params import PARAM_REQUESTS, GcsParams
+from fcbridge.daemon.hold import StaleHold
 from fcbridge.daemon.link_watch import LinkWatch
 from fcbridge.daemon.options import DaemonOptions
 from fcbridge.daemon.outbox import Outbox
@@ -85,6 +86,7 @@ class DaemonCore:
             report_hz=options.telemetry_report_hz,
             duration_s=options.duration_s,
             reboot_jump_s=config.autopilot.reboot_jump_s,
+            hold=StaleHold(config.autopilot.hold_s, config.autopilot.safe_mode),
         )
         self._next_tick_s: float | None = None
         self.link = LinkWatch(options.heartbeat_wait_s, options.link_timeout_s)
@@ -372,7 +374,7 @@ class DaemonCore:
         if self._next_tick_s is None:
             self._next_tick_s = now
         if now >= self._next_tick_s:
-            if self.link_up:
+            if self.link_up or self.path.hold.since is not None:
                 self.path.tick_latest(now, self.config.autopilot.stale_after_s)
             # a late loop skips missed ticks instead of bunching them
             self._next_tick_s = max(self._next_tick_s + dt, now + 0.5 * dt)

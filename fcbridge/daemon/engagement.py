@@ -90,6 +90,10 @@ class Engagement:
         if not self.owned and not self.released:
             self.owned, self._owned_at = True, now
 
+    def release(self) -> None:
+        """The daemon itself gives the vehicle up (its safe mode after a hold): never engaged again."""
+        self.owned, self.released = False, True
+
     def on_link_up(self, now: float) -> None:
         """The safety parameters have just been asked for: engagement waits for them (at most a while)."""
         if self._checks_from is None:

@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from fcbridge.daemon.profiles.base import (
     AutopilotSettings,
     TargetInputs,
+    level_attitude_target,
     set_mode_command,
 )
 from fcbridge.daemon.profiles.limits import LimitReader
@@ -200,6 +201,10 @@ class ArduPilotProfile:
     def pitch_target(self, i: TargetInputs) -> float:
         self._pitch.set_airspeed(i.airspeed_m_s)
         return self._pitch.step(i.load_factor_cmd, i.roll_rad, i.pitch_rad, i.flight_path_rad, i.dt_s)
+
+    def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]:
+        """Wings level at trim pitch (θ 0: ArduPlane adds PTCH_TRIM_DEG), throttle left to TECS."""
+        return [level_attitude_target(time_boot_ms, target_system, target_component, TYPE_MASK_ANGLES_ONLY, 0.0)]
 
     def targets(self, inputs: TargetInputs) -> list[Any]:
         i = inputs

@@ -10,7 +10,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.config import Config
 
-__all__ = ["AutopilotSettings", "Profile", "Safety", "TargetInputs", "autopilot_settings", "set_mode_command"]
+__all__ = [
+    "AutopilotSettings",
+    "Profile",
+    "Safety",
+    "TargetInputs",
+    "autopilot_settings",
+    "level_attitude_target",
+    "set_mode_command",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +94,23 @@ def set_mode_command(target_system: int, target_component: int, custom_mode: int
     )
 
 
+def level_attitude_target(
+    time_boot_ms: int, target_system: int, target_component: int, type_mask: int, thrust: float
+) -> Any:
+    """SET_ATTITUDE_TARGET for wings level at the trim attitude: q = (1, 0, 0, 0), body rates ignored."""
+    return mavlink.MAVLink_set_attitude_target_message(
+        int(time_boot_ms) & 0xFFFFFFFF,
+        target_system,
+        target_component,
+        type_mask,
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+        float(thrust),
+    )
+
+
 class Safety(Protocol):
     """An autopilot's own safety logic as the daemon must respect it (fcbridge.daemon.profiles.safety).
 
@@ -117,6 +142,7 @@ class Profile(Protocol):
     ``parameter_names``: the autopilot parameters read at link-up; ``on_parameter`` takes each value the
     autopilot reports and returns the warnings to tell the ground station.
     ``safety``: the autopilot's pilot and safe modes and the parameters read before engaging (`Safety`).
+    ``level_targets``: wings level at trim pitch, what the daemon holds with on stale telemetry.
     ``restore_mode_command``: the command leaving the vehicle in a mode on exit, or None when the
     profile never commands a mode on exit (fcbridge's simulator).
     """
@@ -144,3 +170,5 @@ class Profile(Protocol):
     def safety(self) -> Safety: ...
 
     def targets(self, inputs: TargetInputs) -> list[Any]: ...
+
+    def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]: ...

@@ -61,6 +61,10 @@ class FcbridgeProfile:
         """No autopilot parameters are read: the simulator applies the daemon's own limits."""
         return []
 
+    def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]:
+        """None: the simulator's telemetry comes in lockstep, it never goes stale under a live link."""
+        return []
+
     def targets(self, inputs: TargetInputs) -> list[Any]:
         i = inputs
         msg = attitude_target_to_wire(

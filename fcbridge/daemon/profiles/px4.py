@@ -24,6 +24,7 @@ from fcbridge.daemon.profiles.ardupilot import pitch_loop_config
 from fcbridge.daemon.profiles.base import (
     AutopilotSettings,
     TargetInputs,
+    level_attitude_target,
     set_mode_command,
 )
 from fcbridge.daemon.profiles.pitch_loop import PitchLoop
@@ -85,6 +86,11 @@ class Px4Profile:
 
     def on_parameter(self, name: str, value: float) -> list[str]:
         return []
+
+    def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]:
+        """Wings level at trim pitch with the configured thrust (an attitude setpoint counts only with thrust)."""
+        t = float(self.settings.thrust)
+        return [level_attitude_target(time_boot_ms, target_system, target_component, TYPE_MASK_ATTITUDE_THRUST, t)]
 
     def targets(self, inputs: TargetInputs) -> list[Any]:
         i = inputs
