@@ -212,6 +212,25 @@ def _terminate_as_interrupt(*_: object) -> None:
     raise KeyboardInterrupt
 
 
+def _cmd_verify(args: argparse.Namespace) -> int:
+    """Exit 0: every flag rechecks; 1: a disagreement or a design claim that does not hold; 2: unreadable."""
+    import dataclasses
+    import json
+
+    from fcbridge.verify import report_lines, verify_run
+
+    try:
+        rep = verify_run(args.run_dir)
+    except (OSError, ValueError) as exc:
+        print(f"fcbridge verify: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.json:
+        print(json.dumps({**dataclasses.asdict(rep), "ok": rep.ok}, indent=1))
+    else:
+        print("\n".join(report_lines(rep)))
+    return 0 if rep.ok else 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     import signal
 
@@ -225,7 +244,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(argv: Sequence[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    commands = {"run", "design", "config", "daemon", "sim", "sweep"}
+    commands = {"run", "design", "config", "daemon", "sim", "sweep", "verify"}
     first = next((a for a in argv if not a.startswith("-")), None)
     if first not in commands and not any(a in ("-h", "--help") for a in argv[:1]):
         # `fcbridge --sim kinematic` is `fcbridge run --sim kinematic`; global flags stay in front
@@ -255,6 +274,8 @@ def _main(argv: Sequence[str] | None) -> int:
             return _cmd_sim(args)
         if args.command == "sweep":
             return _cmd_sweep(args)
+        if args.command == "verify":
+            return _cmd_verify(args)
     except ConfigError as exc:
         print(f"fcbridge: ConfigError: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -61,15 +61,19 @@ def region_json(rd, config) -> dict:
                 "beta": rd.iss_beta,
                 "d_bar_scale_max": rd.d_bar_scale_max,
                 "d_bar_max": (rd.d_bar_scale_max * rd.region.d_bar).tolist(),
+                "d_bar_max_split": (rd.d_bar_scale_max_split * rd.region.d_bar).tolist(),
             }
         )
+        doc["sampled"]["tau_min"] = doc["tau_min"]
+        doc["sampled"]["ok"] = bool(rd.region.sampled_rate >= doc["tau_min"])
     return doc
 
 
 def region_lines(rd) -> list[str]:
     """Plain-language statement of what the region design proves and where it stops."""
     if rd.region is None or not rd.check_ok:
-        return [f"region: NONE ({rd.status}) - no tick can be certified with this K and envelope"]
+        refusals = [f" - {n}" for n in rd.notes if n.startswith("refused")]
+        return [f"region: NONE ({rd.status}) - no tick can be certified with this K and envelope", *refusals]
     r = rd.region
     lines = [
         (
@@ -92,6 +96,22 @@ def region_lines(rd) -> list[str]:
         lines.append(
             f"ISS: μ‖d̄‖² = {r.iss_level:.4g} > c for d̄ = {r.d_bar.tolist()}: the disturbance can push "
             f"the loop out of E; it would stay inside for d̄ ≤ {(rd.d_bar_scale_max * r.d_bar).tolist()}"
+        )
+    split = (rd.d_bar_scale_max_split * r.d_bar).tolist()
+    if r.iss_split_inside:
+        lines.append(
+            f"ISS with d and the estimate d̂ as two channels: 2μ_s‖d̄‖² = {r.iss_split_level:.4g} ≤ c: "
+            "ticks can be `certified` (with the disturbance bound)"
+        )
+    else:
+        lines.append(
+            f"ISS with d and the estimate d̂ as two channels: 2μ_s‖d̄‖² = {r.iss_split_level:.4g} > c: no tick is "
+            f"`certified` (only `certified_nominal`, d = 0); it would hold for d̄ ≤ {split}"
+        )
+    if r.dt_s > 0:
+        lines.append(
+            f"sampled data: the staircase loop at dt = {r.dt_s:g} s decays at β_d = {r.sampled_rate:.4f}/s over the "
+            f"envelope (continuous β = {r.beta:.4f}; the flags need ≥ τ_min)"
         )
     return lines
 

@@ -211,4 +211,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(show)
 
     _add_sweep_command(sub)
+    ver = sub.add_parser(
+        "verify",
+        help="recheck a run folder's design and every tick's certificate flags from design.json and record.csv",
+    )
+    ver.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (design.json, record.csv)")
+    ver.add_argument("--json", action="store_true", help="print the report as one JSON object")
     return ap

@@ -52,7 +52,9 @@ class ControlTick:
     delta_k : (m, 2n) applied; tau: the stage-2 (frozen, unsaturated) rate of K + ΔK at this state as today
     (−inf if none); verified: that rate ≥ compensation.tau_min (the policy's acceptance, not a certificate);
     certified: the strict flag, the saturation-aware certificate holds for the gain applied (flags);
-    saturated_channels : (m,) a rate or value limit was active per input; status/source from stage 2."""
+    saturated_channels : (m,) a rate or value limit was active per input; status/source from stage 2;
+    u_held : (m,) u_k, the command held while the estimate was taken (the u of ξ̂ and of J);
+    k_applied : (m, 2n) K + ΔK, the gain of this tick's rate command and flags."""
 
     ok: bool
     u: np.ndarray
@@ -70,6 +72,8 @@ class ControlTick:
     verified: bool = False
     flags: CertificateFlags | None = None
     saturated_channels: np.ndarray | None = None
+    u_held: np.ndarray | None = None
+    k_applied: np.ndarray | None = None
 
 
 def limits_from_config(config: Config) -> CommandLimits:
@@ -209,7 +213,7 @@ class Controller:
         for i in self._angle_index:
             # one float at a time: wrap_angle's scalar path is its array path bit for bit, at a fraction of the cost
             e[i] = wrap_angle(float(e[i]))
-        e_dot = -x_dot
+        e_dot = self._clamped_rate_error(x, x_dot, u)
         L1, L2 = closed_loop_blocks(self.plant.A(x, u), self.plant.B(x, u))
         K = self.gains.K
         J = closed_loop_jacobian(L1, L2, K)
@@ -219,10 +223,20 @@ class Controller:
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
         if self._share_rate and math.isfinite(tau):
             # the verifier has just checked this very gain at this state: reuse its rate, rows and norm
-            flags = flags_from_verified_rate(self._region, xi, float(tau), self.certificate_tau_min)
+            flags = flags_from_verified_rate(
+                self._region, xi, float(tau), self.certificate_tau_min, Ka, L1, L2, dt_s, self._factors
+            )
         else:
             flags = certificate_flags(
-                self._region, Ka, closed_loop_jacobian(L1, L2, Ka), L2, xi, self.certificate_tau_min, self._factors
+                self._region,
+                Ka,
+                closed_loop_jacobian(L1, L2, Ka),
+                L2,
+                xi,
+                self.certificate_tau_min,
+                self._factors,
+                L1,
+                dt_s,
             )
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
         if not np.isfinite(step.u).all():
@@ -245,7 +259,23 @@ class Controller:
             bool(verified),
             flags,
             step.rate_limited | step.value_limited,
+            u.copy(),
+            Ka,
         )
+
+    def _clamped_rate_error(self, x: np.ndarray, x_dot: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """ė = −ẋ̂, with the estimate's disturbance d̂ = ẋ̂ − f(x̂, u) clamped to the region's |d̂_i| ≤ d̄_i:
+        ė = −(f + clip(d̂, −d̄, d̄)) where a channel exceeds it (the certificate's d̂ channel assumes the bound).
+        Unchanged (−ẋ̂, the same bits) on every tick where the bound holds, without a region, and where the region's
+        two-channel ISS level exceeds c (there `certified` is never claimed, so the loop is left as designed)."""
+        if self._region is None or not self._region.iss_split_inside:
+            return -x_dot
+        f = np.asarray(self.plant.f(x, u), dtype=float)
+        d_hat = x_dot - f
+        d_bar = self._region.d_bar
+        if d_bar.shape != d_hat.shape or not np.any(np.abs(d_hat) > d_bar):
+            return -x_dot
+        return -(f + np.clip(d_hat, -d_bar, d_bar))
 
     def _compensate(
         self, J: np.ndarray, L2: np.ndarray, n: int, m: int

@@ -316,6 +316,8 @@ def region_settings_from_config(config: Config) -> region_design.RegionDesignSet
         beta_fraction=c.beta_fraction,
         bisection_steps=c.bisection_steps,
         k_max=config.design.k_max,
+        dt_s=config.scenario.dt_s,
+        tau_min_fraction=c.tau_min_fraction,
     )
 
 
@@ -344,6 +346,8 @@ def design_region_from_config(config: Config, K: np.ndarray) -> region_design.Re
         s.bisection_steps,
         s.margin,
         s.k_max,
+        s.dt_s,
+        s.tau_min_fraction,
     )
     return _design_region_memo(K.tobytes(), K.shape, env, key, xi0.tobytes())
 
@@ -355,7 +359,7 @@ def _design_region_memo(
     """design_region for hashable inputs, remembered: the region is a pure function of (K, envelope,
     settings, ξ₀) and costs ≈ 1 s of SDPs, while a process may ask for the same one many times (a sweep's
     variants, a daemon rebuilding its controller, the tests)."""
-    rates, d_bar, beta_fraction, beta_max, steps, margin, k_max = settings_key
+    rates, d_bar, beta_fraction, beta_max, steps, margin, k_max, dt_s, tau_min_fraction = settings_key
     settings = region_design.RegionDesignSettings(
         rate_limits=np.array(rates),
         d_bar=np.array(d_bar),
@@ -364,6 +368,8 @@ def _design_region_memo(
         bisection_steps=steps,
         margin=margin,
         k_max=k_max,
+        dt_s=dt_s,
+        tau_min_fraction=tau_min_fraction,
     )
     K = np.frombuffer(K_bytes, dtype=float).reshape(K_shape).copy()
     return region_design.design_region(K, env, settings, np.frombuffer(xi0_bytes, dtype=float).copy())

@@ -18,6 +18,7 @@ from fcbridge.orchestrate.defaults import READY_TIMEOUT_S, RUNS_DIR, companion_c
 from fcbridge.orchestrate.options import RunOptions
 from fcbridge.orchestrate.sim_entry import RUN_OFFLINE, module_argv
 from fcbridge.orchestrate.vehicle_process import VehicleArgs, VehicleProcess, VehicleStartError
+from fcbridge.run_folder import design_document, write_design_json
 from fcbridge.summary import plot_record, print_summary, summarise, write_record_csv, write_summary
 
 __all__ = ["run_scenario", "default_run_dir", "RunError"]
@@ -230,7 +231,7 @@ def _finish(
     stopped: bool,
     report: Callable[[str], None],
 ) -> int:
-    """Write summary.json, record.csv and the PNG of a finished (or stopped) run."""
+    """Write summary.json, record.csv, design.json and the PNG of a finished (or stopped) run."""
     rec = daemon.record_arrays()
     vrep = vrep_peek(out)
     faults = daemon.faults()
@@ -267,6 +268,7 @@ def _finish(
         },
     )
     write_summary(out / "summary.json", summary)
+    write_design_json(out / "design.json", design_document(config, daemon.controller))
     if opts.summary_json:
         write_summary(Path(opts.summary_json), summary)
     if daemon.record.path is None:

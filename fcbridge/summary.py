@@ -31,13 +31,22 @@ __all__ = [
     "first_certified_s",
     "CERTIFICATE_SCOPE",
     "DK_COLUMNS",
+    "KA_COLUMNS",
 ]
 
 # ΔK applied, row-major (m, 2n) = (2, 4): dk{i}{j} = ΔK[i, j], columns (Kp | Ki)
 DK_COLUMNS = tuple(f"dk{i}{j}" for i in range(2) for j in range(4))
-# certified: the strict flag (lmi_ok and in_region); tau: stage 2's frozen, unsaturated rate (not a certificate);
-# xi0..xi3: ξ̂ = (−f(x̂, u), ê) at the tick; v_lyap = ξ̂ᵀPξ̂ (inf without a region); sat_roll / sat_load_factor:
-# a rate or value limit was active on that channel
+# K + ΔK applied at tick k, row-major: ka_k{i}{j} = (K + ΔK)[i, j] (the gain the flags are checked for)
+KA_COLUMNS = tuple(f"ka_k{i}{j}" for i in range(2) for j in range(4))
+# Row k is tick k. Its inputs: x̂_k (xhat_chi_rad, xhat_gamma_rad; also course_rad, flight_path_rad) and u_k, the
+# command held while x̂_k was measured (u_k_roll_rad, u_k_load_factor); ξ̂_k = (−f(x̂_k, u_k), ê_k) (xi0..xi3).
+# Its output: u_{k+1} = roll_cmd_rad, load_factor_cmd, the command tick k sends.
+# certified: the certificate with the disturbance bound (certified_nominal, and the design's ISS level with d and
+# d̂ as separate channels ≤ c, and the ISS LMI at this tick's J); certified_nominal: with d = 0 (lmi_ok, sampled_ok
+# and in_region); sector_tau: the continuous sector rate of K + ΔK at (x̂_k, u_k); sampled_rate: the rate of the
+# sampled-data (zero-order-hold) sector LMI at dt; tau: stage 2's frozen, unsaturated rate (not a certificate);
+# v_lyap = ξ̂ᵀPξ̂ (inf without a region); sat_roll / sat_load_factor: a rate or value limit was active on that
+# channel. Floats are written with repr (exact round trip).
 RECORD_COLUMNS = (
     "t_s",
     "course_rad",
@@ -63,15 +72,37 @@ RECORD_COLUMNS = (
     "sat_roll",
     "sat_load_factor",
     *DK_COLUMNS,
+    "certified_nominal",
+    "sampled_ok",
+    "iss_ok",
+    "sector_tau",
+    "sampled_rate",
+    "xhat_chi_rad",
+    "xhat_gamma_rad",
+    "u_k_roll_rad",
+    "u_k_load_factor",
+    *KA_COLUMNS,
 )
 
-BOOL_COLUMNS = ("certified", "saturated", "fallback", "lmi_ok", "in_region", "sat_roll", "sat_load_factor")
+BOOL_COLUMNS = (
+    "certified",
+    "saturated",
+    "fallback",
+    "lmi_ok",
+    "in_region",
+    "sat_roll",
+    "sat_load_factor",
+    "certified_nominal",
+    "sampled_ok",
+    "iss_ok",
+)
 _BOOL_COLUMNS = BOOL_COLUMNS
 
 # what the flags prove, for summaries and plots (README "What is certified" says it at length)
 CERTIFICATE_SCOPE = (
-    "certified = the sector LMI with the applied gain holds at the estimated state and ξ̂ lies in E "
-    "(kinematic point-mass model, continuous time, estimate taken as exact)"
+    "certified_nominal = with d = 0, the sector LMI (continuous and sampled at dt) with the applied gain holds at "
+    "the estimated state and ξ̂ lies in E; certified = also under |d|, |d̂| ≤ d̄ (the ISS level ≤ c) "
+    "(kinematic point-mass model, estimate taken as exact)"
 )
 
 
@@ -89,6 +120,8 @@ def record_row(
     flags = tk.flags
     xi = flags.xi if flags is not None else np.full(4, math.nan)
     sat = tk.saturated_channels if tk.saturated_channels is not None else np.zeros(2, dtype=bool)
+    u_k = tk.u_held if tk.u_held is not None else np.full(2, math.nan)
+    ka = tk.k_applied if tk.k_applied is not None else np.full((2, 4), math.nan)
     return (
         t_s,
         course_rad,
@@ -114,6 +147,16 @@ def record_row(
         bool(sat[0]),
         bool(sat[1]),
         *(float(v) for v in np.asarray(tk.delta_k, dtype=float).reshape(-1)),
+        bool(flags is not None and flags.certified_nominal),
+        bool(flags is not None and flags.sampled_ok),
+        bool(flags is not None and flags.iss_ok),
+        flags.sector_tau if flags is not None else -math.inf,
+        flags.sampled_rate if flags is not None else -math.inf,
+        course_rad,
+        flight_path_rad,
+        float(u_k[0]),
+        float(u_k[1]),
+        *(float(v) for v in np.asarray(ka, dtype=float).reshape(-1)),
     )
 
 
@@ -241,8 +284,9 @@ def summarise(
 ) -> dict[str, Any]:
     """summary.json content from a record with the RECORD_COLUMNS arrays (one row per tick).
 
-    certified_fraction is the strict share (lmi_ok and in_region); region_level c and iss_level μ‖d̄‖²
-    come from the region the flags were checked against (None without one).
+    certified_fraction is the share certified under the disturbance bound, certified_nominal_fraction the share
+    certified with d = 0 (lmi_ok, sampled_ok and in_region); region_level c and iss_level μ‖d̄‖² come from the
+    region the flags were checked against (None without one).
     """
     t = rec["t_s"] - rec["t_s"][0] if rec["t_s"].size else rec["t_s"]
     duration = float(t[-1]) if t.size else 0.0
@@ -265,10 +309,12 @@ def summarise(
             out["peak_time_s"][name] = m["peak_time_s"]
             out["final_abs_error_rad"][name] = m["final_abs"]
     out.update(tick_statistics(rec))
-    for key in ("lmi_ok", "in_region"):
+    for key in ("certified_nominal", "sampled_ok", "iss_ok", "lmi_ok", "in_region"):
         col = rec.get(key, np.zeros(0, dtype=bool))
         out[f"{key}_fraction"] = float(np.mean(col)) if col.size else 0.0
     out["first_certified_s"] = first_certified_s(t, rec["certified"])
+    nominal = rec.get("certified_nominal", np.zeros(0, dtype=bool))
+    out["first_certified_nominal_s"] = first_certified_s(t, nominal) if nominal.size else None
     out["region_level"] = region.level if region is not None else None
     out["iss_level"] = region.iss_level if region is not None and math.isfinite(region.iss_level) else None
     out["iss_inside"] = bool(region.iss_inside) if region is not None else None
@@ -314,17 +360,13 @@ def plot_record(path: Path, rec: dict[str, np.ndarray], title: str) -> None:
     ax[1].plot(t, 10 * rec["load_factor_cmd"], label="n_z target ×10")
     ax[1].set_ylabel("targets")
     ax[2].plot(t, np.where(np.isfinite(rec["tau"]), rec["tau"], np.nan), label="stage-2 τ (frozen, unsaturated)")
-    if "certified" in rec and rec["certified"].size:
-        # shade the strictly certified ticks; the title says what that means
-        ax[2].fill_between(
-            t,
-            0,
-            1,
-            where=rec["certified"],
-            transform=ax[2].get_xaxis_transform(),
-            alpha=0.15,
-            label="certified (sector LMI ∧ ξ̂ ∈ E)",
-        )
+    # shade the certified ticks: with the disturbance bound (dark) and with d = 0 (light); the title says more
+    for key, alpha, label in (
+        ("certified_nominal", 0.12, "certified with d = 0 (sector LMIs ∧ ξ̂ ∈ E)"),
+        ("certified", 0.3, "certified with |d|, |d̂| ≤ d̄ (also ISS level ≤ c)"),
+    ):
+        if key in rec and rec[key].size and rec[key].any():
+            ax[2].fill_between(t, 0, 1, where=rec[key], transform=ax[2].get_xaxis_transform(), alpha=alpha, label=label)
     ax[2].set_ylabel("τ (1/s)")
     ax[3].plot(t, rec["dk_norm"], label="‖ΔK‖_F")
     ax[3].set_ylabel("‖ΔK‖_F")
@@ -336,6 +378,10 @@ def plot_record(path: Path, rec: dict[str, np.ndarray], title: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def _since(t: float | None) -> str:
+    return "never" if t is None else f"{t:.2f} s"
 
 
 def print_summary(summary: dict[str, Any]) -> str:
@@ -357,16 +403,21 @@ def print_summary(summary: dict[str, Any]) -> str:
         v = summary[key]
         if v:
             rows.append((key, "χ " + fmt.format(v["chi"]) + "   γ " + fmt.format(v["gamma"])))
-    fc = summary.get("first_certified_s")
-    since = "never" if fc is None else f"{fc:.2f} s"
+    fc, fn = summary.get("first_certified_s"), summary.get("first_certified_nominal_s")
     rows.append(
         (
-            "certified ticks",
+            "certified (with d)",
+            f"{100 * summary['certified_fraction']:.1f} % (all from {_since(fc)} on)",
+        )
+    )
+    rows.append(
+        (
+            "certified (d = 0)",
             (
-                f"{100 * summary['certified_fraction']:.1f} % (lmi_ok "
-                f"{100 * summary.get('lmi_ok_fraction', 0.0):.1f} %, in E "
-                f"{100 * summary.get('in_region_fraction', 0.0):.1f} %; all certified from "
-                f"{since} on)"
+                f"{100 * summary.get('certified_nominal_fraction', 0.0):.1f} % (lmi_ok "
+                f"{100 * summary.get('lmi_ok_fraction', 0.0):.1f} %, sampled "
+                f"{100 * summary.get('sampled_ok_fraction', 0.0):.1f} %, in E "
+                f"{100 * summary.get('in_region_fraction', 0.0):.1f} %; all from {_since(fn)} on)"
             ),
         )
     )

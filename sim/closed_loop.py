@@ -27,7 +27,9 @@ class ClosedLoopRecord:
     """Per-tick arrays of a run (N ticks): t, airspeed_m_s : (N+1,), x, e, e_dot : (N+1, n), u : (N+1, m);
     tau, dk_norm, solve_ms, tick_ms : (N,), delta_k : (N, m, 2n), certified, saturated, fallback : (N,) bool;
     the certificate at each tick: xi : (N, 2n) ξ̂ = (−f(x̂, u), ê), v_lyap : (N,), lmi_ok, in_region : (N,) bool,
-    saturated_channels : (N, m) bool (rate or value limit per input)."""
+    saturated_channels : (N, m) bool (rate or value limit per input); certified_nominal, sampled_ok, iss_ok : (N,)
+    bool, sector_tau, sampled_rate : (N,), u_held : (N, m) the u_k of each tick's ξ̂, k_applied : (N, m, 2n)
+    K + ΔK (fcbridge.summary.RECORD_COLUMNS says what each flag means)."""
 
     t: np.ndarray
     x: np.ndarray
@@ -50,6 +52,13 @@ class ClosedLoopRecord:
     lmi_ok: np.ndarray
     in_region: np.ndarray
     saturated_channels: np.ndarray
+    certified_nominal: np.ndarray | None = None
+    sampled_ok: np.ndarray | None = None
+    iss_ok: np.ndarray | None = None
+    sector_tau: np.ndarray | None = None
+    sampled_rate: np.ndarray | None = None
+    u_held: np.ndarray | None = None
+    k_applied: np.ndarray | None = None
 
 
 def _measure(state: AircraftState):
@@ -81,6 +90,10 @@ class _TickLog:
         self.lmi_ok = np.zeros(n_ticks, dtype=bool)
         self.in_region = np.zeros(n_ticks, dtype=bool)
         self.saturated_channels = np.zeros((n_ticks, 2), dtype=bool)
+        self.flag_bools = np.zeros((n_ticks, 3), dtype=bool)  # certified_nominal, sampled_ok, iss_ok
+        self.rates = np.full((n_ticks, 2), -np.inf)  # sector_tau, sampled_rate
+        self.u_held = np.full((n_ticks, 2), np.nan)
+        self.k_applied = np.full((n_ticks, 2, 4), np.nan)
 
     def record_state(self, i: int, state: AircraftState) -> None:
         """Row i of x, u and the airspeed (t is the step's to set: t[0] stays 0)."""
@@ -99,6 +112,11 @@ class _TickLog:
         if tk.flags is not None:
             self.xi[k], self.v_lyap[k] = tk.flags.xi, tk.flags.v_lyap
             self.lmi_ok[k], self.in_region[k] = tk.flags.lmi_ok, tk.flags.in_region
+            f = tk.flags
+            self.flag_bools[k] = (f.certified_nominal, f.sampled_ok, f.iss_ok)
+            self.rates[k] = (f.sector_tau, f.sampled_rate)
+        if tk.u_held is not None and tk.k_applied is not None:
+            self.u_held[k], self.k_applied[k] = tk.u_held, tk.k_applied
         if tk.saturated_channels is not None:
             self.saturated_channels[k] = tk.saturated_channels
 
@@ -126,6 +144,13 @@ class _TickLog:
             lmi_ok=self.lmi_ok,
             in_region=self.in_region,
             saturated_channels=self.saturated_channels,
+            certified_nominal=self.flag_bools[:, 0],
+            sampled_ok=self.flag_bools[:, 1],
+            iss_ok=self.flag_bools[:, 2],
+            sector_tau=self.rates[:, 0],
+            sampled_rate=self.rates[:, 1],
+            u_held=self.u_held,
+            k_applied=self.k_applied,
         )
 
 

@@ -9,6 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from fcbridge.config import ConfigError, load_config
+from fcbridge.controller import build_controller
+from fcbridge.gains import plant_from_config
+from fcbridge.run_folder import design_document, write_design_json
 from fcbridge.summary import plot_record, print_summary, summarise, write_record_csv, write_summary
 from sim.closed_loop import ClosedLoopRecord, fly
 from sim.plants.registry import plant_names
@@ -44,6 +47,27 @@ def record_arrays(rec: ClosedLoopRecord) -> dict[str, np.ndarray]:
         "sat_roll": rec.saturated_channels[:, 0],
         "sat_load_factor": rec.saturated_channels[:, 1],
         **{f"dk{i}{j}": rec.delta_k[:, i, j] for i in range(2) for j in range(4)},
+        **_certificate_arrays(rec, n),
+    }
+
+
+def _certificate_arrays(rec: ClosedLoopRecord, n: int) -> dict[str, np.ndarray]:
+    """The record's newer certificate columns (false / NaN for a record that lacks them). The offline loop's
+    course and flight path are the aircraft's, not the estimate: its xhat columns are the true state."""
+    none_b, none_f = np.zeros(n, dtype=bool), np.full(n, np.nan)
+    u_held = rec.u_held if rec.u_held is not None else np.full((n, 2), np.nan)
+    ka = rec.k_applied if rec.k_applied is not None else np.full((n, 2, 4), np.nan)
+    return {
+        "certified_nominal": rec.certified_nominal if rec.certified_nominal is not None else none_b,
+        "sampled_ok": rec.sampled_ok if rec.sampled_ok is not None else none_b,
+        "iss_ok": rec.iss_ok if rec.iss_ok is not None else none_b,
+        "sector_tau": rec.sector_tau if rec.sector_tau is not None else none_f,
+        "sampled_rate": rec.sampled_rate if rec.sampled_rate is not None else none_f,
+        "xhat_chi_rad": rec.x[:n, 0],
+        "xhat_gamma_rad": rec.x[:n, 1],
+        "u_k_roll_rad": u_held[:, 0],
+        "u_k_load_factor": u_held[:, 1],
+        **{f"ka_k{i}{j}": ka[:, i, j] for i in range(2) for j in range(4)},
     }
 
 
@@ -82,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.summary_json:
         write_summary(Path(args.summary_json), summary)
     write_record_csv(out / "record.csv", arrays)
+    # the controller the loop was built with, rebuilt for its design document (same config, same gains)
+    controller = build_controller(config, flown.gains, plant_from_config(config))
+    write_design_json(out / "design.json", design_document(config, controller))
     if not args.no_plot:
         plot_record(out / "run.png", arrays, f"offline closed loop, seed {config.scenario.seed}")
     print(print_summary(summary))

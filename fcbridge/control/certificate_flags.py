@@ -6,8 +6,11 @@ region (P, c, T, G, r, d̄, k_max)::
     τ = −λ_max(L⁻¹(JᵀP + PJ + C(2T)⁻¹Cᵀ)L⁻ᵀ),   C = −PL2 + GᵀT,   P = LLᵀ      (sector rate)
     r_i − √c ‖(K + ΔK − G)_i‖_{P⁻¹} − d̄ᵀ|((K + ΔK − G)D)_i| ≥ 0                 (inclusion rows)
     ‖K + ΔK‖₂ ≤ k_max,   ξ̂ᵀPξ̂ ≤ c                                              (norm, level)
+    β_d = −ln λ_max(L⁻¹(A_dᵀPA_d + C_d N⁻¹ C_dᵀ)L⁻ᵀ)/dt ≥ τ_min                     (sampled data, sampled_data)
+    λ_max(R_sᵀ(−Q(β'))⁻¹R_s)/β' ≤ μ_s  and  2 μ_s ‖d̄‖² ≤ c                         (two-channel ISS, region_iss)
 
-computed with numpy from the region alone, never from a policy's word.
+computed with numpy from the region alone, never from a policy's word. certified_nominal (d = 0) needs the first
+four; certified (|d|, |d̂| ≤ d̄) needs the ISS test too.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ import numpy as np
 
 from fcbridge.control.certificate import certified_decay_rate_factored, inverse_cholesky_factor
 from fcbridge.control.region import SaturationRegion, lyapunov_value
+from fcbridge.control.region_iss import iss_mu_split
+from fcbridge.control.sampled_data import sampled_sector_rate
 
 __all__ = ["CertificateFlags", "RegionFactors", "certificate_flags", "flags_from_verified_rate"]
 
@@ -29,7 +34,11 @@ class CertificateFlags:
 
     xi : (2n,) ξ̂ = (−f(x̂, u), ê) from the estimate; v_lyap = ξ̂ᵀPξ̂; sector_tau: the largest τ with the
     sector LMI S(J(x̂, u), τ) ⪯ 0 for K + ΔK (−inf without a region); lmi_ok: sector_tau ≥ τ_min, every
-    inclusion margin ≥ 0 and ‖K + ΔK‖₂ ≤ k_max; in_region: ξ̂ᵀPξ̂ ≤ c; certified = lmi_ok and in_region.
+    inclusion margin ≥ 0 and ‖K + ΔK‖₂ ≤ k_max; in_region: ξ̂ᵀPξ̂ ≤ c; sampled_rate, sampled_ok: the rate of the
+    sampled-data sector LMI at this state for K + ΔK and period dt, ≥ τ_min; iss_ok: the two-channel ISS test at
+    this state holds and the region's level 2μ_s‖d̄‖² ≤ c.
+    certified_nominal = lmi_ok, sampled_ok and in_region (V decays with d = 0);
+    certified = certified_nominal and iss_ok (E is invariant under |d|, |d̂| ≤ d̄).
     """
 
     xi: np.ndarray
@@ -37,10 +46,17 @@ class CertificateFlags:
     sector_tau: float
     lmi_ok: bool
     in_region: bool
+    sampled_rate: float = float("-inf")
+    sampled_ok: bool = False
+    iss_ok: bool = False
+
+    @property
+    def certified_nominal(self) -> bool:
+        return self.lmi_ok and self.sampled_ok and self.in_region
 
     @property
     def certified(self) -> bool:
-        return self.lmi_ok and self.in_region
+        return self.certified_nominal and self.iss_ok
 
 
 class RegionFactors:
@@ -63,10 +79,13 @@ def certificate_flags(
     xi: np.ndarray,
     tau_min: float,
     factors: RegionFactors | None = None,
+    L1: np.ndarray | None = None,
+    dt_s: float = 0.0,
 ) -> CertificateFlags:
     """The per-tick flags of CertificateFlags, computed with numpy from the region alone (no policy trusted).
 
-    J = L1 + L2 (K + ΔK) : (2n, 2n) at the current (x̂, u); L2 : (2n, m); K_applied = K + ΔK : (m, 2n).
+    J = L1 + L2 (K + ΔK) : (2n, 2n) at the current (x̂, u); L2 : (2n, m); K_applied = K + ΔK : (m, 2n);
+    L1 : (2n, 2n) and dt_s > 0 for the sampled-data and ISS tests (without them both fail).
     The sector rate is region.sector_decay_rate's Schur form, τ = −λ_max(L⁻¹(JᵀP + PJ + C(2T)⁻¹Cᵀ)L⁻ᵀ), with the
     factors of P computed once (`factors`) instead of every tick.
     """
@@ -92,15 +111,54 @@ def certificate_flags(
     )
     lmi_ok = bool(tau >= tau_min and k_ok and np.all(margins >= 0.0))
     v = lyapunov_value(xi, P)
-    return CertificateFlags(xi, v, float(tau), lmi_ok, bool(v <= region.level))
+    return _with_sampled_and_iss(region, factors, xi, v, float(tau), lmi_ok, K_applied, L1, L2, dt_s, tau_min)
 
 
-def flags_from_verified_rate(region: SaturationRegion, xi: np.ndarray, tau: float, tau_min: float) -> CertificateFlags:
+def flags_from_verified_rate(
+    region: SaturationRegion,
+    xi: np.ndarray,
+    tau: float,
+    tau_min: float,
+    K_applied: np.ndarray | None = None,
+    L1: np.ndarray | None = None,
+    L2: np.ndarray | None = None,
+    dt_s: float = 0.0,
+    factors: RegionFactors | None = None,
+) -> CertificateFlags:
     """CertificateFlags from a finite rate of RegionVerifier.rate for the gain applied, at this J and L2.
 
     That rate is finite only when the inclusion rows, ‖K + ΔK‖₂ ≤ k_max(1 + 1e-12) and the box held, and it
     is the same sector rate certificate_flags computes (J formed as (L1 + L2K) + L2ΔK instead of
-    L1 + L2(K + ΔK): equal up to rounding), so only τ ≥ τ_min and the level remain to be checked.
+    L1 + L2(K + ΔK): equal up to rounding), so only τ ≥ τ_min, the level and the sampled-data and ISS tests
+    (for K_applied at L1, L2, dt_s) remain to be checked.
     """
     v = lyapunov_value(xi, region.P)
-    return CertificateFlags(xi, v, tau, tau >= tau_min, v <= region.level)
+    if factors is None or factors.region is not region:
+        factors = RegionFactors(region)
+    return _with_sampled_and_iss(region, factors, xi, v, tau, tau >= tau_min, K_applied, L1, L2, dt_s, tau_min)
+
+
+def _with_sampled_and_iss(
+    region: SaturationRegion,
+    factors: RegionFactors,
+    xi: np.ndarray,
+    v: float,
+    tau: float,
+    lmi_ok: bool,
+    K_applied: np.ndarray | None,
+    L1: np.ndarray | None,
+    L2: np.ndarray | None,
+    dt_s: float,
+    tau_min: float,
+) -> CertificateFlags:
+    """The flags with the sampled-data rate at dt_s and the two-channel ISS test at (L1, L2) for K_applied
+    (both skipped, and failed, without L1 or dt_s; the ISS test only where the region's level admits it)."""
+    in_region = bool(v <= region.level)
+    if L1 is None or L2 is None or K_applied is None or not (dt_s > 0) or factors.Li is None:
+        return CertificateFlags(xi, v, tau, lmi_ok, in_region)
+    rate = sampled_sector_rate(L1, L2, K_applied, region.P, region.T, region.G, dt_s, factors.Li)
+    iss_ok = False
+    if region.iss_split_inside and region.iss_beta > 0:
+        mu = iss_mu_split(L1, L2, K_applied, region.P, region.T, region.G, region.iss_beta)
+        iss_ok = bool(mu <= region.mu_split * (1 + 1e-9))
+    return CertificateFlags(xi, v, tau, lmi_ok, in_region, float(rate), bool(rate >= tau_min), iss_ok)

@@ -46,7 +46,10 @@ class SaturationRegion:
     T : (m,) diagonal of the sector multiplier (> 0); G : (m, N) auxiliary gain;
     rate_limits : (m,) r_i = max |u̇_i|; value_rows : (q, N) h_j, value_bounds : (q,) b_j (|h_j ξ| ≤ b_j);
     d_bar : (n,) per-channel disturbance bound |d_i| ≤ d̄_i; mu: ISS gain, limsup V ≤ μ ‖d̄‖²;
-    k_max: the bound ‖K + ΔK‖₂ ≤ k_max stage 2 must respect.
+    k_max: the bound ‖K + ΔK‖₂ ≤ k_max stage 2 must respect;
+    mu_split, iss_beta: the two-channel ISS gain (d on the plant, the estimate d̂ in the controller, both
+    |·| ≤ d̄) at rate β', limsup V ≤ 2 μ_s ‖d̄‖² (region_iss); dt_s, sampled_rate: the period the sampled-data
+    sector LMI was checked at over the envelope and its rate (sampled_data; dt_s = 0: not checked).
     """
 
     P: np.ndarray
@@ -60,6 +63,10 @@ class SaturationRegion:
     d_bar: np.ndarray
     mu: float
     k_max: float
+    mu_split: float = math.inf
+    iss_beta: float = 0.0
+    dt_s: float = 0.0
+    sampled_rate: float = -math.inf
 
     @property
     def iss_level(self) -> float:
@@ -70,6 +77,19 @@ class SaturationRegion:
     def iss_inside(self) -> bool:
         """μ ‖d̄‖² ≤ c: under the bounded disturbance the loop never leaves E."""
         return self.iss_level <= self.level
+
+    @property
+    def iss_split_level(self) -> float:
+        """2 μ_s ‖d̄‖²: the level V settles below with d and d̂ as separate channels (inf when μ_s is unknown)."""
+        dd = float(self.d_bar @ self.d_bar)
+        if dd == 0.0:
+            return 0.0
+        return 2.0 * self.mu_split * dd if math.isfinite(self.mu_split) else math.inf
+
+    @property
+    def iss_split_inside(self) -> bool:
+        """2 μ_s ‖d̄‖² ≤ c: with |d|, |d̂| ≤ d̄ the loop never leaves E (what the `certified` flag requires)."""
+        return self.iss_split_level <= self.level
 
 
 def sector_lmi(J: np.ndarray, L2: np.ndarray, P: np.ndarray, T: np.ndarray, G: np.ndarray, tau: float) -> np.ndarray:

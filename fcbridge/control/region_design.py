@@ -26,11 +26,16 @@ a tiny one always does when the sector LMIs are feasible), and the region is des
 Envelope (fcbridge.control.envelope): the LMIs are imposed at the corners of a box containing every (J, L2) the
 flight envelope can produce, so they hold on the whole envelope; value rows keep E inside it.
 
-ISS (fcbridge.control.region_iss): the gain μ with limsup V ≤ μ‖d̄‖² for the designed P, T, G.
+ISS (fcbridge.control.region_iss): the gain μ with limsup V ≤ μ‖d̄‖² for the designed P, T, G, and the
+two-channel gain μ_s (d on the plant, d̂ in the controller) that the `certified` flag uses.
+
+Sampled data (fcbridge.control.sampled_data): with dt_s > 0 the discrete sector LMI of the staircase loop
+is checked at the corners of the envelope; a rate below τ_min = tau_min_fraction β refuses the design.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
@@ -53,7 +58,8 @@ from fcbridge.control.region import (
     sector_lmi,
     value_margins,
 )
-from fcbridge.control.region_iss import iss_gain  # re-exported
+from fcbridge.control.region_iss import iss_gain, iss_gain_split  # iss_gain re-exported
+from fcbridge.control.sampled_data import sampled_vertex_rate
 
 __all__ = [
     "EnvelopeSpec",
@@ -83,6 +89,8 @@ class RegionDesignSettings:
     bisection_steps: int = 10
     margin: float = 1e-6
     k_max: float = 5.0
+    dt_s: float = 0.0
+    tau_min_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         r = np.asarray(self.rate_limits, dtype=float)
@@ -93,6 +101,8 @@ class RegionDesignSettings:
             raise ValueError("d_bar must be a finite (n,) array ≥ 0")
         if not (0 < self.beta_fraction < 1):
             raise ValueError(f"beta_fraction must lie in (0, 1), got {self.beta_fraction}")
+        if not (math.isfinite(self.dt_s) and self.dt_s >= 0):
+            raise ValueError(f"dt_s must be finite and ≥ 0 (0: no sampled-data check), got {self.dt_s}")
         object.__setattr__(self, "rate_limits", r)
         object.__setattr__(self, "d_bar", d)
 
@@ -104,7 +114,8 @@ class RegionDesign:
     region: the certificate (None if infeasible); vertices : (v, 5) rows (sin γ, sec²φ, n_z sin φ, cos φ, V);
     beta_star: the largest rate with any region; start_scale α: α ξ₀ is on ∂E (≥ 1: start inside E);
     v_start = ξ₀ᵀPξ₀; iss_ok: μ‖d̄‖² ≤ c; d_bar_scale_max: the largest s with the ISS level of s d̄ ≤ c(s d̄);
-    check_ok: every LMI at every vertex and every inclusion row re-checked by numpy.
+    check_ok: every LMI at every vertex and every inclusion row re-checked by numpy (and, with dt_s > 0, the
+    sampled-data rate ≥ τ_min); d_bar_scale_max_split: as d_bar_scale_max for the two-channel level 2μ_s‖d̄‖².
     """
 
     status: str
@@ -120,6 +131,7 @@ class RegionDesign:
     max_vertex_eig: float
     solve_time_s: float
     notes: tuple[str, ...] = field(default_factory=tuple)
+    d_bar_scale_max_split: float = 0.0
 
     @property
     def start_inside(self) -> bool:
@@ -237,6 +249,7 @@ def _finish(K, X, W, s, blocks, H, b, settings: RegionDesignSettings, beta: floa
     T = 1.0 / s
     c = level_for(K, P, G, settings.rate_limits, settings.d_bar, H, b)
     mu, beta_iss = iss_gain(blocks, K, P, T, G, beta)
+    mu_split, beta_split = iss_gain_split(blocks, K, P, T, G, beta)
     region = SaturationRegion(
         P=P,
         level=c,
@@ -249,21 +262,25 @@ def _finish(K, X, W, s, blocks, H, b, settings: RegionDesignSettings, beta: floa
         d_bar=settings.d_bar,
         mu=mu,
         k_max=settings.k_max,
+        mu_split=mu_split,
+        iss_beta=beta_split,
     )
     return region, beta_iss
 
 
-def _d_bar_scale_max(K: np.ndarray, region: SaturationRegion) -> float:
-    """The largest s with μ s²‖d̄‖² ≤ c(s d̄) (bisection; c shrinks as the disturbance share grows)."""
+def _d_bar_scale_max(K: np.ndarray, region: SaturationRegion, split: bool = False) -> float:
+    """The largest s with μ s²‖d̄‖² ≤ c(s d̄) (bisection; c shrinks as the disturbance share grows);
+    split: with the two-channel level 2 μ_s s²‖d̄‖²."""
     dd = float(region.d_bar @ region.d_bar)
-    if dd == 0 or not math.isfinite(region.mu):
+    mu = 2.0 * region.mu_split if split else region.mu
+    if dd == 0 or not math.isfinite(mu):
         return math.inf if dd == 0 else 0.0
 
     def ok(s: float) -> bool:
         c = level_for(
             K, region.P, region.G, region.rate_limits, s * region.d_bar, region.value_rows, region.value_bounds
         )
-        return region.mu * s * s * dd <= c and c > 0
+        return mu * s * s * dd <= c and c > 0
 
     lo, hi = 0.0, 1.0
     while ok(hi) and hi < 1e6:
@@ -361,8 +378,10 @@ def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettin
     if region.level <= 0:
         ok = False
         notes.append("the disturbance's share of the rate limits leaves no sector region: level 0")
+    region, sampled_ok = _sampled_check(region, K, blocks, settings, notes)
+    status = "optimal" if ok and sampled_ok else ("check_failed" if not ok else "sampled_rate_below_tau_min")
     return RegionDesign(
-        "optimal" if ok else "check_failed",
+        status,
         region,
         vertices,
         beta_star,
@@ -371,8 +390,32 @@ def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettin
         v_start,
         beta_iss,
         _d_bar_scale_max(K, region),
-        ok,
+        ok and sampled_ok,
         worst,
         time.perf_counter() - t0,
         tuple(notes),
+        _d_bar_scale_max(K, region, split=True),
     )
+
+
+def _sampled_check(
+    region: SaturationRegion,
+    K: np.ndarray,
+    blocks: list[tuple[np.ndarray, np.ndarray]],
+    settings: RegionDesignSettings,
+    notes: list[str],
+) -> tuple[SaturationRegion, bool]:
+    """The region with its sampled-data rate at settings.dt_s over the envelope's corners, and whether that rate
+    reaches τ_min = tau_min_fraction β (always True with dt_s = 0: not checked)."""
+    if settings.dt_s <= 0:
+        return region, True
+    rate = sampled_vertex_rate(blocks, K, region.P, region.T, region.G, settings.dt_s)
+    region = dataclasses.replace(region, dt_s=settings.dt_s, sampled_rate=rate)
+    tau_min = settings.tau_min_fraction * region.beta
+    if rate < tau_min:
+        notes.append(
+            f"refused: the sampled-data sector rate at dt = {settings.dt_s:g} s is {rate:.4g}/s, below "
+            f"τ_min = {tau_min:.4g}/s (the staircase command is too coarse for this certificate; lower dt)"
+        )
+        return region, False
+    return region, True

@@ -36,7 +36,12 @@ def region_to_json(region: SaturationRegion, vertices: np.ndarray) -> dict:
             "mu": region.mu,
             "level": region.iss_level,
             "inside": region.iss_inside,
+            "mu_split": region.mu_split,
+            "beta_split": region.iss_beta,
+            "level_split": region.iss_split_level,
+            "inside_split": region.iss_split_inside,
         },
+        "sampled": {"dt_s": region.dt_s, "rate": region.sampled_rate},
         "k_max": region.k_max,
     }
 
@@ -57,6 +62,11 @@ def region_from_json(doc: dict, K: np.ndarray, where: str) -> tuple[SaturationRe
             d_bar=np.array(iss["d_bar"], dtype=float),
             mu=float(iss["mu"]),
             k_max=float(doc["k_max"]),
+            # absent in a file written without them: no two-channel ISS and no sampled-data check claimed
+            mu_split=float(iss.get("mu_split", float("inf"))),
+            iss_beta=float(iss.get("beta_split", 0.0)),
+            dt_s=float(doc.get("sampled", {}).get("dt_s", 0.0)),
+            sampled_rate=float(doc.get("sampled", {}).get("rate", float("-inf"))),
         )
         vertices = np.array([[float(v[k]) for k in VERTEX_KEYS] for v in doc["vertices"]], dtype=float)
     except (KeyError, TypeError, ValueError) as exc:

@@ -57,7 +57,7 @@ from fcbridge.daemon.telemetry_sync import (
     TripletSync,
     decode_telemetry,
 )
-from fcbridge.daemon.tick_record import certificate_state, is_fallback, record_row
+from fcbridge.daemon.tick_record import certificate_state, certificate_statustext, is_fallback, record_row
 from fcbridge.estimate import (
     EstimatorConfig,
     FlightPathEstimator,
@@ -562,13 +562,7 @@ class DaemonCore:
         if cert != self._last_cert:
             self._last_cert = cert
             # the kinematic model's certificate; what is flown is always K + ΔK, certified or not
-            self._status(
-                6 if tk.certified else 5,
-                "FCB: certified (xi in E, sector LMI ok)"
-                if tk.certified
-                else f"FCB: UNCERTIFIED ({cert}), flying K+dK",
-                key="certificate",
-            )
+            self._status(*certificate_statustext(cert), key="certificate")
         self._send_target(boot_ms, tk.u, att, pos.flight_path_rad, dt)
         self.finish_tick()  # a row still pending (the driver did not call finish_tick) keeps its order
         self._pending_row = (t, est.state, tk, self.controller.reference.copy(), pos.course_rad, pos.flight_path_rad)

@@ -8,7 +8,7 @@ from fcbridge import summary
 from fcbridge.controller import ControlTick
 from fcbridge.units import wrap_angle
 
-__all__ = ["certificate_state", "course_error_rad", "is_fallback", "record_row"]
+__all__ = ["certificate_state", "certificate_statustext", "course_error_rad", "is_fallback", "record_row"]
 
 # sources that are the controller's normal operation, not a fallback
 _NORMAL_SOURCES = ("solver", "off", "fixed")
@@ -29,8 +29,9 @@ def record_row(
 ) -> tuple:
     """One row of RECORD_COLUMNS (summary.record_row, which the offline loop shares).
 
-    t_s: time since engagement; state x̂ = (χ̂, γ̂) : (2,); reference (χ_ref, γ_ref) : (2,); the errors
-    are taken against the measured course and flight path (what the vehicle actually flew).
+    t_s: time since engagement; state x̂_k = (χ̂, γ̂) : (2,) (course_rad, flight_path_rad and xhat_*);
+    reference (χ_ref, γ_ref) : (2,); the errors are taken against the measured course and flight path (what
+    the vehicle actually flew); the tick's u_k and K + ΔK come from the ControlTick.
     """
     return summary.record_row(
         t_s,
@@ -45,9 +46,23 @@ def record_row(
 
 
 def certificate_state(tick: ControlTick, has_region: bool) -> str:
-    """What the ground station is told of a tick's certificate: certified, or why not."""
+    """What the ground station is told of a tick's certificate: certified (with the disturbance bound),
+    certified with d = 0 only, or why not."""
     if tick.certified:
         return "certified"
     if tick.flags is None or not has_region:
         return "no region"
-    return "outside E" if not tick.flags.in_region else "LMI fails"
+    if tick.flags.certified_nominal:
+        return "nominal"
+    if not tick.flags.in_region:
+        return "outside E"
+    return "LMI fails" if not tick.flags.lmi_ok else "sampled LMI fails"
+
+
+def certificate_statustext(state: str) -> tuple[int, str]:
+    """(severity, STATUSTEXT ≤ 50 chars) for a certificate_state: which flag holds, said plainly."""
+    if state == "certified":
+        return 6, "FCB: certified with |d|<=dbar (xi in E, ISS)"
+    if state == "nominal":
+        return 5, "FCB: certified for d=0 only, flying K+dK"
+    return 5, f"FCB: UNCERTIFIED ({state}), flying K+dK"

@@ -1,0 +1,163 @@
+"""The sampled-data sector condition: the certificate of the loop as flown, a staircase command updated every dt.
+
+At tick k the controller measures x_k while the command u_k (sent at tick k − 1) is held, forms
+ξ_k = (−f(x_k, u_k), e_k) and sends u_{k+1} = u_k + dt · sat_r(K ξ_k) (velocity form, d = 0), held until tick
+k + 1. With A, B frozen at (x_k, u_k) (the frozen-Jacobian model of the continuous certificate):
+
+    the step:  −f jumps by −B Δu, so        ξ_k⁺ = ξ_k + dt L2 sat_r(K ξ_k),         L2 = [[−B], [0]]
+    the hold:  u constant, d(−f)/dt = A(−f), ė = −f,  so ξ_{k+1} = Φ ξ_k⁺,  Φ = e^{L1 dt},  L1 = [[A, 0], [I, 0]]
+
+With sat_r(v) = v − ψ(v) (ψ the deadzone of the rate limits):
+
+    ξ_{k+1} = A_d ξ_k + B_d ψ_k,     A_d = Φ (I + dt L2 K),     B_d = −dt Φ L2
+
+(A_d = I + dt J + O(dt²), J = L1 + L2 K: the continuous loop as dt → 0). With ψᵀT(ψ − Gξ) ≤ 0 on E (the
+generalized sector condition, as in the continuous certificate, for any diagonal T ≻ 0, here dt T with the
+design's T so that the condition tends to the continuous one), the S-procedure gives V(ξ_{k+1}) ≤ ρ V(ξ_k) when
+
+    S_d(ρ) = [[A_dᵀPA_d − ρP,  A_dᵀPB_d + dt GᵀT],
+              [·,              B_dᵀPB_d − 2 dt T]] ⪯ 0                                (discrete sector LMI)
+
+and the sampled rate is β_d = −ln(ρ)/dt (V_{k+1} ≤ e^{−β_d dt} V_k). By the Schur complement
+(N = 2 dt T − B_dᵀPB_d ≻ 0) the least ρ is λ_max(L⁻¹(A_dᵀPA_d + C N⁻¹ Cᵀ)L⁻ᵀ), C = A_dᵀPB_d + dt GᵀT, P = LLᵀ.
+
+Vertices. For the kinematic plant A = [[0, 0], [0, a]], a = (g/V) sin γ, so
+Φ = [[diag(1, e^{a dt}), 0], [diag(dt, (e^{a dt} − 1)/a), I]] is affine in p = (e^{a dt} − 1, (e^{a dt} − 1)/a − dt),
+both increasing in a, and L2 is multi-affine in (g/V, sec²φ, n_z sin φ, cos φ). So (A_d, B_d) is multi-affine in
+(p, g/V, sec²φ, n_z sin φ, cos φ), and S_d(ρ) ⪯ 0 in its Schur form [[ρP, −dt GᵀT, A_dᵀP], [·, 2 dt T, B_dᵀP], [·, ·, P]] ⪰ 0
+is affine in (A_d, B_d): a multi-affine function on a box is a convex combination of its corner values, so the
+LMI at the corners of the p-box (a = ±(g/V_min) sin γ_max) times the L2 corners holds on the whole envelope.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["transition_matrix", "sampled_matrices", "sampled_sector_rate", "sampled_corners", "sampled_vertex_rate"]
+
+# Φ = e^{L1 dt} by its Taylor series after scaling to ‖L1 dt / 2^s‖₁ ≤ this, then s squarings
+_SERIES_NORM = 0.5
+_SERIES_TERMS = 14
+
+
+def transition_matrix(L1: np.ndarray, dt_s: float) -> np.ndarray:
+    """Φ = e^{L1 dt} : (N, N): Taylor series Σ (L1 dt / 2^s)^j / j! (j < 14, ‖·‖₁ ≤ 0.5, stopped once ‖·‖₁^j / j!
+    < 1e-17) squared s times."""
+    M = np.asarray(L1, dtype=float) * dt_s
+    norm = float(np.max(np.sum(np.abs(M), axis=0))) if M.size else 0.0
+    s = max(0, math.ceil(math.log2(norm / _SERIES_NORM))) if norm > _SERIES_NORM else 0
+    M = M / (2.0**s)
+    term = np.eye(M.shape[0])
+    out = term.copy()
+    bound, j = 1.0, 0  # ‖M‖₁^j / j! bounds the j-th term: stop once it is below the last bit of ‖Φ‖ ≥ 1
+    while j < _SERIES_TERMS - 1 and bound > 1e-17:
+        j += 1
+        bound *= norm / (2.0**s) / j
+        term = term @ M / j
+        out = out + term
+    for _ in range(s):
+        out = out @ out
+    return out
+
+
+def sampled_matrices(Phi: np.ndarray, L2: np.ndarray, K: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A_d, B_d) = (Φ(I + dt L2 K), −dt Φ L2) : ((N, N), (N, m)) of ξ_{k+1} = A_d ξ_k + B_d ψ_k."""
+    N = Phi.shape[0]
+    PhiL2 = Phi @ L2
+    return Phi @ (np.eye(N) + dt_s * (L2 @ K)), -dt_s * PhiL2
+
+
+def _rate(Ad: np.ndarray, Bd: np.ndarray, P: np.ndarray, T: np.ndarray, G: np.ndarray, Li: np.ndarray, dt_s: float):
+    """β_d = −ln ρ / dt, ρ = λ_max(L⁻¹(A_dᵀPA_d + C N⁻¹ Cᵀ)L⁻ᵀ) (module docstring); −inf if N is not ≻ 0."""
+    PB = P @ Bd
+    Nm = np.diag(2.0 * dt_s * T) - Bd.T @ PB
+    C = Ad.T @ PB + G.T * (dt_s * T)
+    try:
+        Lc = np.linalg.cholesky(0.5 * (Nm + Nm.T))
+    except np.linalg.LinAlgError:
+        return float("-inf")
+    Z = np.linalg.solve(Lc, C.T)  # C N⁻¹ Cᵀ = Zᵀ Z
+    M = Ad.T @ P @ Ad + Z.T @ Z
+    S = Li @ M @ Li.T
+    rho = float(np.linalg.eigvalsh(0.5 * (S + S.T))[-1])
+    if not math.isfinite(rho):
+        return float("-inf")
+    return math.inf if rho <= 0.0 else -math.log(rho) / dt_s
+
+
+def sampled_sector_rate(
+    L1: np.ndarray,
+    L2: np.ndarray,
+    K: np.ndarray,
+    P: np.ndarray,
+    T: np.ndarray,
+    G: np.ndarray,
+    dt_s: float,
+    Li: np.ndarray | None = None,
+) -> float:
+    """The sampled rate β_d of the discrete sector LMI for the gain K (m, N) at the frozen (L1, L2), period dt_s.
+
+    Li = L⁻¹ (P = LLᵀ) if already factored. −inf when T ≤ 0, the data are not finite or P is not ≻ 0.
+    """
+    T = np.asarray(T, dtype=float)
+    if not (dt_s > 0 and np.all(T > 0) and np.all(np.isfinite(L1)) and np.all(np.isfinite(L2))):
+        return float("-inf")
+    if Li is None:
+        try:
+            Li = np.linalg.inv(np.linalg.cholesky(P))
+        except np.linalg.LinAlgError:
+            return float("-inf")
+    Ad, Bd = sampled_matrices(transition_matrix(L1, dt_s), L2, K, dt_s)
+    return _rate(Ad, Bd, P, T, G, Li, dt_s)
+
+
+def sampled_corners(
+    blocks: list[tuple[np.ndarray, np.ndarray]], a_max: float, dt_s: float
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(Φ, L2) at the corners of the p-box times the distinct L2 of the envelope vertices (module docstring).
+
+    blocks: (L1, L2) of the continuous vertices; a_max = max (g/V) sin γ over the envelope (A's one entry).
+    """
+    Phi0 = np.eye(4)
+    Phi0[2:, :2] = dt_s * np.eye(2)
+
+    def p(a: float) -> tuple[float, float]:
+        ea = math.exp(a * dt_s)
+        return ea - 1.0, ((ea - 1.0) / a if a != 0 else dt_s) - dt_s
+
+    phis = []
+    for p1 in {p(-a_max)[0], p(a_max)[0]}:
+        for p2 in {p(-a_max)[1], p(a_max)[1]}:
+            Phi = Phi0.copy()
+            Phi[1, 1] += p1  # e^{a dt}
+            Phi[3, 1] += p2  # (e^{a dt} − 1)/a
+            phis.append(Phi)
+    seen: dict[bytes, np.ndarray] = {}
+    for _, L2 in blocks:
+        seen.setdefault(np.ascontiguousarray(L2).tobytes(), L2)
+    return [(Phi, L2) for Phi in phis for L2 in seen.values()]
+
+
+def sampled_vertex_rate(
+    blocks: list[tuple[np.ndarray, np.ndarray]],
+    K: np.ndarray,
+    P: np.ndarray,
+    T: np.ndarray,
+    G: np.ndarray,
+    dt_s: float,
+) -> float:
+    """min over sampled_corners of β_d: the sampled rate certified on the whole envelope (−inf if P is not ≻ 0).
+
+    blocks: (L1, L2) at the continuous vertices; a_max = max |L1[1, 1]| = (g/V_min) sin γ_max over them.
+    """
+    a_max = max(abs(float(L1[1, 1])) for L1, _ in blocks)
+    try:
+        Li = np.linalg.inv(np.linalg.cholesky(P))
+    except np.linalg.LinAlgError:
+        return float("-inf")
+    T = np.asarray(T, dtype=float)
+    corners = sampled_corners(blocks, a_max, dt_s)
+    rates = [_rate(*sampled_matrices(Phi, L2, K, dt_s), P, T, G, Li, dt_s) for Phi, L2 in corners]
+    return float(min(rates)) if rates else float("-inf")

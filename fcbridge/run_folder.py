@@ -1,0 +1,103 @@
+"""design.json of a run folder: everything `fcbridge verify` needs to recheck every tick's flags without the code.
+
+The document holds the plant model's constants (the equations are stated, not coded: χ̇ = g tan φ / V,
+γ̇ = g (n_z cos φ − cos γ) / V), the period dt, the references, K, τ_min, the region (P, T, G, c, β, the value
+rows, the envelope vertices, the ISS data with one and two channels, the sampled-data rate), the envelope the
+vertices must cover, the command limits and the configuration that produced them. Floats are written by
+`json` with repr, so they read back bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fcbridge.config import Config, ConfigError
+from fcbridge.control.region_json import region_to_json
+from fcbridge.controller import Controller
+from fcbridge.gains import design_region_from_config, envelope_from_config
+
+__all__ = ["DESIGN_FORMAT", "design_document", "write_design_json"]
+
+DESIGN_FORMAT = "fcbridge-design-1"
+
+
+def _jsonable(value: Any) -> Any:
+    """Config values as JSON: tuples and arrays as lists, everything else as is."""
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value
+
+
+def _envelope(config: Config) -> dict[str, float] | None:
+    try:
+        env = envelope_from_config(config)
+    except (ValueError, ConfigError):
+        return None
+    return {f.name: float(getattr(env, f.name)) for f in dataclasses.fields(env)}
+
+
+def _largest_d_bar(config: Config, K: np.ndarray) -> dict[str, Any] | None:
+    """The largest per-channel d̄ (scaled from the configured one) for which the ISS level stays ≤ c."""
+    try:
+        res = design_region_from_config(config, K)
+    except (ValueError, ConfigError):
+        return None
+    if res.region is None:
+        return None
+    d = res.region.d_bar
+    return {
+        "one_channel": (res.d_bar_scale_max * d).tolist() if math.isfinite(res.d_bar_scale_max) else None,
+        "two_channel": (res.d_bar_scale_max_split * d).tolist() if math.isfinite(res.d_bar_scale_max_split) else None,
+        "status": res.status,
+        "notes": list(res.notes),
+    }
+
+
+def design_document(config: Config, controller: Controller) -> dict[str, Any]:
+    """design.json for a run flown by `controller` under `config` (the gain set and region it checks against)."""
+    gains, region = controller.gains, controller.region
+    plant = controller.plant
+    lim = controller.limits
+    doc: dict[str, Any] = {
+        "format": DESIGN_FORMAT,
+        "plant": {
+            "model": type(plant).__name__,
+            "equations": "chi_dot = g tan(phi) / V, gamma_dot = g (n_z cos(phi) - cos(gamma)) / V",
+            "airspeed_m_s": float(getattr(plant, "airspeed_m_s", math.nan)),
+            "gravity_m_s2": float(getattr(plant, "gravity_m_s2", math.nan)),
+        },
+        "dt_s": float(config.scenario.dt_s),
+        "reference": [float(v) for v in controller.reference],
+        "angle_states": [True, False],
+        "K": np.asarray(gains.K, dtype=float).tolist(),
+        "tau_min": float(controller.certificate_tau_min) if region is not None else None,
+        "limits": {
+            "u_min": lim.u_min.tolist(),
+            "u_max": lim.u_max.tolist(),
+            "rate_min": lim.rate_min.tolist(),
+            "rate_max": lim.rate_max.tolist(),
+        },
+        "envelope": _envelope(config),
+        "region": None,
+        "largest_d_bar": None,
+        "config": _jsonable(dataclasses.asdict(config)),
+    }
+    if region is not None and gains.region_vertices is not None:
+        doc["region"] = region_to_json(region, gains.region_vertices)
+        doc["largest_d_bar"] = _largest_d_bar(config, gains.K)
+    return doc
+
+
+def write_design_json(path: Path, doc: dict[str, Any]) -> None:
+    """Write design.json (json's repr floats: exact round trip; inf as Infinity, which json reads back)."""
+    Path(path).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
