@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from fcbridge.config import Config, ConfigError
-from fcbridge.control.region_json import region_to_json
+from fcbridge.control.region.json_form import region_to_json
 from fcbridge.controller import Controller
 from fcbridge.gains import design_region_from_config, envelope_from_config
 

@@ -7,7 +7,7 @@ region (P, c, T, G, r, d̄, k_max)::
     r_i − √c ‖(K + ΔK − G)_i‖_{P⁻¹} − d̄ᵀ|((K + ΔK − G)D)_i| ≥ 0                 (inclusion rows)
     ‖K + ΔK‖₂ ≤ k_max,   ξ̂ᵀPξ̂ ≤ c                                              (norm, level)
     β_d = −ln λ_max(L⁻¹(A_dᵀPA_d + C_d N⁻¹ C_dᵀ)L⁻ᵀ)/dt ≥ τ_min                     (sampled data, sampled_data)
-    λ_max(R_sᵀ(−Q(β'))⁻¹R_s)/β' ≤ μ_s  and  2 μ_s ‖d̄‖² ≤ c                         (two-channel ISS, region_iss)
+    λ_max(R_sᵀ(−Q(β'))⁻¹R_s)/β' ≤ μ_s  and  2 μ_s ‖d̄‖² ≤ c                         (two-channel ISS, region.iss)
 
 computed with numpy from the region alone, never from a policy's word. certified_nominal (d = 0) needs the first
 four; certified (|d|, |d̂| ≤ d̄) needs the ISS test too.
@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from fcbridge.control.certificate import certified_decay_rate_factored, inverse_cholesky_factor
-from fcbridge.control.region import SaturationRegion, lyapunov_value
-from fcbridge.control.region_iss import iss_mu_split
-from fcbridge.control.sampled_data import sampled_sector_rate
+from fcbridge.control.region.certificate import SaturationRegion, lyapunov_value
+from fcbridge.control.region.iss import iss_mu_split
+from fcbridge.control.region.sampled_data import sampled_sector_rate
 
 __all__ = ["CertificateFlags", "RegionFactors", "certificate_flags", "flags_from_verified_rate"]
 

@@ -48,7 +48,7 @@ class SaturationRegion:
     d_bar : (n,) per-channel disturbance bound |d_i| ≤ d̄_i; mu: ISS gain, limsup V ≤ μ ‖d̄‖²;
     k_max: the bound ‖K + ΔK‖₂ ≤ k_max stage 2 must respect;
     mu_split, iss_beta: the two-channel ISS gain (d on the plant, the estimate d̂ in the controller, both
-    |·| ≤ d̄) at rate β', limsup V ≤ 2 μ_s ‖d̄‖² (region_iss); dt_s, sampled_rate: the period the sampled-data
+    |·| ≤ d̄) at rate β', limsup V ≤ 2 μ_s ‖d̄‖² (region.iss); dt_s, sampled_rate: the period the sampled-data
     sector LMI was checked at over the envelope and its rate (sampled_data; dt_s = 0: not checked).
     """
 

@@ -26,10 +26,10 @@ a tiny one always does when the sector LMIs are feasible), and the region is des
 Envelope (fcbridge.control.envelope): the LMIs are imposed at the corners of a box containing every (J, L2) the
 flight envelope can produce, so they hold on the whole envelope; value rows keep E inside it.
 
-ISS (fcbridge.control.region_iss): the gain μ with limsup V ≤ μ‖d̄‖² for the designed P, T, G, and the
+ISS (fcbridge.control.region.iss): the gain μ with limsup V ≤ μ‖d̄‖² for the designed P, T, G, and the
 two-channel gain μ_s (d on the plant, d̂ in the controller) that the `certified` flag uses.
 
-Sampled data (fcbridge.control.sampled_data): with dt_s > 0 the discrete sector LMI of the staircase loop
+Sampled data (fcbridge.control.region.sampled_data): with dt_s > 0 the discrete sector LMI of the staircase loop
 is checked at the corners of the envelope; a rate below τ_min = tau_min_fraction β refuses the design.
 """
 
@@ -44,35 +44,19 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
-from fcbridge.control.envelope import (  # re-exported: the envelope the region covers
-    GRAVITY_M_S2,
-    EnvelopeSpec,
-    envelope_vertices,
-    value_constraints,
-    vertex_blocks,
-)
 from fcbridge.control.jacobian import closed_loop_jacobian
-from fcbridge.control.region import (
+from fcbridge.control.region.certificate import (
     SaturationRegion,
     inclusion_margins,
     sector_lmi,
     value_margins,
 )
-from fcbridge.control.region_iss import iss_gain, iss_gain_split  # iss_gain re-exported
-from fcbridge.control.sampled_data import sampled_vertex_rate
+from fcbridge.control.region.envelope import EnvelopeSpec, envelope_vertices, value_constraints, vertex_blocks
+from fcbridge.control.region.iss import iss_gain, iss_gain_split
+from fcbridge.control.region.sampled_data import sampled_vertex_rate
+from fcbridge.units import GRAVITY_M_S2
 
-__all__ = [
-    "EnvelopeSpec",
-    "RegionDesign",
-    "RegionDesignSettings",
-    "design_region",
-    "envelope_vertices",
-    "iss_gain",
-    "level_for",
-    "region_checks",
-    "value_constraints",
-    "vertex_blocks",
-]
+__all__ = ["RegionDesign", "RegionDesignSettings", "design_region", "level_for", "region_checks"]
 
 _SOLVER = "CLARABEL"
 
