@@ -205,7 +205,7 @@ class Controller:
         for i in self._angle_index:
             # one float at a time: wrap_angle's scalar path is its array path bit for bit, at a fraction of the cost
             e[i] = wrap_angle(float(e[i]))
-        e_dot = self._clamped_rate_error(x, x_dot, u)
+        e_dot = -x_dot
         L1, L2 = closed_loop_blocks(self.plant.A(x, u), self.plant.B(x, u))
         K = self.gains.K
         J = closed_loop_jacobian(L1, L2, K)
@@ -213,23 +213,7 @@ class Controller:
         Ka = K + dK
         # ξ̂ = (−f(x̂, u), ê): the certificate state at the estimate, with u the command being held
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
-        if self._share_rate and math.isfinite(tau):
-            # the verifier has just checked this very gain at this state: reuse its rate, rows and norm
-            flags = flags_from_verified_rate(
-                self._region, xi, float(tau), self.certificate_tau_min, Ka, L1, L2, dt_s, self._factors
-            )
-        else:
-            flags = certificate_flags(
-                self._region,
-                Ka,
-                closed_loop_jacobian(L1, L2, Ka),
-                L2,
-                xi,
-                self.certificate_tau_min,
-                self._factors,
-                L1,
-                dt_s,
-            )
+        flags = self._flags(L1, L2, Ka, xi, x_dot, tau, dt_s)
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
         if not np.isfinite(step.u).all():
             return self._hold("non_finite_command", t0)
@@ -255,19 +239,19 @@ class Controller:
             Ka,
         )
 
-    def _clamped_rate_error(self, x: np.ndarray, x_dot: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """ė = −ẋ̂, with the estimate's disturbance d̂ = ẋ̂ − f(x̂, u) clamped to the region's |d̂_i| ≤ d̄_i:
-        ė = −(f + clip(d̂, −d̄, d̄)) where a channel exceeds it (the certificate's d̂ channel assumes the bound).
-        Unchanged (−ẋ̂, the same bits) on every tick where the bound holds, without a region, and where the region's
-        two-channel ISS level exceeds c (there `certified` is never claimed, so the loop is left as designed)."""
-        if self._region is None or not self._region.iss_split_inside:
-            return -x_dot
-        f = np.asarray(self.plant.f(x, u), dtype=float)
-        d_hat = x_dot - f
-        d_bar = self._region.d_bar
-        if d_bar.shape != d_hat.shape or not np.any(np.abs(d_hat) > d_bar):
-            return -x_dot
-        return -(f + np.clip(d_hat, -d_bar, d_bar))
+    def _flags(
+        self, L1: np.ndarray, L2: np.ndarray, Ka: np.ndarray, xi: np.ndarray, x_dot: np.ndarray, tau: float, dt_s: float
+    ) -> CertificateFlags:
+        """The certificate flags of K + ΔK at this state; d̂ = ẋ̂ − f(x̂, u) = ẋ̂ + ξ̂[:n] is the estimate's
+        disturbance, which `certified` requires within d̄."""
+        d_hat = x_dot + xi[: x_dot.shape[0]]
+        if self._share_rate and math.isfinite(tau):
+            # the verifier has just checked this very gain at this state: reuse its rate, rows and norm
+            return flags_from_verified_rate(
+                self._region, xi, float(tau), self.certificate_tau_min, Ka, L1, L2, dt_s, self._factors, d_hat
+            )
+        J = closed_loop_jacobian(L1, L2, Ka)
+        return certificate_flags(self._region, Ka, J, L2, xi, self.certificate_tau_min, self._factors, L1, dt_s, d_hat)
 
     def _compensate(
         self, J: np.ndarray, L2: np.ndarray, n: int, m: int

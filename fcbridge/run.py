@@ -19,7 +19,8 @@ from fcbridge.orchestrate.options import RunOptions
 from fcbridge.orchestrate.sim_entry import RUN_OFFLINE, module_argv
 from fcbridge.orchestrate.vehicle_process import VehicleArgs, VehicleProcess, VehicleStartError
 from fcbridge.run_folder import design_document, write_design_json
-from fcbridge.summary import plot_record, print_summary, summarise, write_record_csv, write_summary
+from fcbridge.summary import summarise, write_record_csv, write_summary
+from fcbridge.summary_report import plot_record, print_summary
 
 __all__ = ["run_scenario", "default_run_dir", "RunError"]
 

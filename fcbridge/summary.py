@@ -21,8 +21,6 @@ __all__ = [
     "tick_statistics",
     "write_record_csv",
     "write_summary",
-    "plot_record",
-    "print_summary",
     "TickRecorder",
     "RECORD_COLUMNS",
     "BOOL_COLUMNS",
@@ -43,7 +41,7 @@ KA_COLUMNS = tuple(f"ka_k{i}{j}" for i in range(2) for j in range(4))
 # Its output: u_{k+1} = roll_cmd_rad, load_factor_cmd, the command tick k sends.
 # certified: the certificate with the disturbance bound (certified_nominal, and the design's ISS level with d and
 # d̂ as separate channels ≤ c, and the ISS LMI at this tick's J); certified_nominal: with d = 0 (lmi_ok, sampled_ok
-# and in_region); sector_tau: the continuous sector rate of K + ΔK at (x̂_k, u_k); sampled_rate: the rate of the
+# and in_region); dhat_*: the estimate's disturbance d̂_k = ẋ̂_k − f(x̂_k, u_k), which certified needs ≤ d̄; sector_tau: the continuous sector rate of K + ΔK at (x̂_k, u_k); sampled_rate: the rate of the
 # sampled-data (zero-order-hold) sector LMI at dt; tau: stage 2's frozen, unsaturated rate (not a certificate);
 # v_lyap = ξ̂ᵀPξ̂ (inf without a region); sat_roll / sat_load_factor: a rate or value limit was active on that
 # channel. Floats are written with repr (exact round trip).
@@ -82,6 +80,8 @@ RECORD_COLUMNS = (
     "u_k_roll_rad",
     "u_k_load_factor",
     *KA_COLUMNS,
+    "dhat_chi_rad_s",
+    "dhat_gamma_rad_s",
 )
 
 BOOL_COLUMNS = (
@@ -122,6 +122,7 @@ def record_row(
     sat = tk.saturated_channels if tk.saturated_channels is not None else np.zeros(2, dtype=bool)
     u_k = tk.u_held if tk.u_held is not None else np.full(2, math.nan)
     ka = tk.k_applied if tk.k_applied is not None else np.full((2, 4), math.nan)
+    d_hat = flags.d_hat if flags is not None and flags.d_hat is not None else np.full(2, math.nan)
     return (
         t_s,
         course_rad,
@@ -157,6 +158,7 @@ def record_row(
         float(u_k[0]),
         float(u_k[1]),
         *(float(v) for v in np.asarray(ka, dtype=float).reshape(-1)),
+        *(float(v) for v in d_hat),
     )
 
 
@@ -342,91 +344,3 @@ def write_record_csv(path: Path, rec: dict[str, np.ndarray]) -> None:
 
 def write_summary(path: Path, summary: dict[str, Any]) -> None:
     path.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-
-
-def plot_record(path: Path, rec: dict[str, np.ndarray], title: str) -> None:
-    """States, targets, τ and ‖ΔK‖ against time."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t = rec["t_s"]
-    fig, ax = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
-    ax[0].plot(t, np.degrees(rec["course_rad"]), label="χ")
-    ax[0].plot(t, np.degrees(rec["flight_path_rad"]), label="γ")
-    ax[0].set_ylabel("state (deg)")
-    ax[1].plot(t, np.degrees(rec["roll_cmd_rad"]), label="φ target (deg)")
-    ax[1].plot(t, 10 * rec["load_factor_cmd"], label="n_z target ×10")
-    ax[1].set_ylabel("targets")
-    ax[2].plot(t, np.where(np.isfinite(rec["tau"]), rec["tau"], np.nan), label="stage-2 τ (frozen, unsaturated)")
-    # shade the certified ticks: with the disturbance bound (dark) and with d = 0 (light); the title says more
-    for key, alpha, label in (
-        ("certified_nominal", 0.12, "certified with d = 0 (sector LMIs ∧ ξ̂ ∈ E)"),
-        ("certified", 0.3, "certified with |d|, |d̂| ≤ d̄ (also ISS level ≤ c)"),
-    ):
-        if key in rec and rec[key].size and rec[key].any():
-            ax[2].fill_between(t, 0, 1, where=rec[key], transform=ax[2].get_xaxis_transform(), alpha=alpha, label=label)
-    ax[2].set_ylabel("τ (1/s)")
-    ax[3].plot(t, rec["dk_norm"], label="‖ΔK‖_F")
-    ax[3].set_ylabel("‖ΔK‖_F")
-    ax[3].set_xlabel("t (s)")
-    for a in ax:
-        a.grid(True, alpha=0.3)
-        a.legend(fontsize=8)
-    fig.suptitle(title + "\n" + CERTIFICATE_SCOPE, fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def _since(t: float | None) -> str:
-    return "never" if t is None else f"{t:.2f} s"
-
-
-def print_summary(summary: dict[str, Any]) -> str:
-    """A short human table of the summary."""
-    rows = [
-        ("plant / mode", f"{summary['plant']} / {summary['mode']}"),
-        (
-            "simulated / wall",
-            f"{summary['duration_s']:.2f} s / {summary['wall_s']:.2f} s (×{summary['real_time_factor'] or 0:.1f})",
-        ),
-        ("ticks", str(summary["ticks"])),
-    ]
-    for key, fmt in (
-        ("itae", "{:.3f}"),
-        ("overshoot_pct", "{:.1f} %"),
-        ("peak_time_s", "{:.2f} s"),
-        ("final_abs_error_rad", "{:.4f} rad"),
-    ):
-        v = summary[key]
-        if v:
-            rows.append((key, "χ " + fmt.format(v["chi"]) + "   γ " + fmt.format(v["gamma"])))
-    fc, fn = summary.get("first_certified_s"), summary.get("first_certified_nominal_s")
-    rows.append(
-        (
-            "certified (with d)",
-            f"{100 * summary['certified_fraction']:.1f} % (all from {_since(fc)} on)",
-        )
-    )
-    rows.append(
-        (
-            "certified (d = 0)",
-            (
-                f"{100 * summary.get('certified_nominal_fraction', 0.0):.1f} % (lmi_ok "
-                f"{100 * summary.get('lmi_ok_fraction', 0.0):.1f} %, sampled "
-                f"{100 * summary.get('sampled_ok_fraction', 0.0):.1f} %, in E "
-                f"{100 * summary.get('in_region_fraction', 0.0):.1f} %; all from {_since(fn)} on)"
-            ),
-        )
-    )
-    cert = summary.get("certificate") or {}
-    if cert and not cert.get("covers_plant_flown", True):
-        rows.append(("certificate", "of the kinematic model only: it does not cover this plant's inner loops"))
-    rows.append(("fallback ticks", str(summary["fallback_ticks"])))
-    rows.append(("solve p50 / p99", f"{summary['solve_ms']['p50']:.3f} / {summary['solve_ms']['p99']:.3f} ms"))
-    rows.append(("tick p50 / p99", f"{summary['tick_ms']['p50']:.3f} / {summary['tick_ms']['p99']:.3f} ms"))
-    rows.append(("dropped packets", str(summary["dropped_packets"])))
-    w = max(len(r[0]) for r in rows)
-    return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)

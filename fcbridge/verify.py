@@ -3,7 +3,8 @@
 Reads design.json and record.csv, rechecks the design (fcbridge.verify_design) and, per tick k, rebuilds from
 x̂_k, u_k, K + ΔK and the references (fcbridge.verify_math, the plant equations, numpy and scipy only):
 ξ̂_k = (−f(x̂_k, u_k), ê_k), V = ξ̂ᵀPξ̂, the continuous sector rate, the inclusion rows and ‖K + ΔK‖₂ (lmi_ok),
-the sampled-data rate (sampled_ok), ξ̂ ∈ E (in_region), the two-channel ISS test (iss_ok), and the flags
+the sampled-data rate (sampled_ok), ξ̂ ∈ E (in_region), the two-channel ISS test with |d̂_k| ≤ d̄ (iss_ok, d̂_k
+as recorded), and the flags
 certified_nominal = lmi_ok ∧ sampled_ok ∧ in_region and certified = certified_nominal ∧ iss_ok. A recorded
 flag that disagrees with its recomputation is a disagreement, unless the recomputed quantity lies within a
 relative 1e-9 of its threshold (then it is counted as borderline).
@@ -59,7 +60,7 @@ class _Tick:
     v: float
 
 
-def _tick(d: DesignData, xhat: np.ndarray, u: np.ndarray, Ka: np.ndarray) -> _Tick:
+def _tick(d: DesignData, xhat: np.ndarray, u: np.ndarray, Ka: np.ndarray, d_hat: np.ndarray) -> _Tick:
     xi = _xi(d, xhat, u)
     L1, L2 = vm.plant_blocks(xhat, u, d.V, d.g)
     v = float(xi @ d.P @ xi)
@@ -72,7 +73,7 @@ def _tick(d: DesignData, xhat: np.ndarray, u: np.ndarray, Ka: np.ndarray) -> _Ti
     rate = vm.sampled_rate(L1, L2, Ka, d.P, d.T, d.G, d.dt_s)
     s_margin = (rate - d.tau_min) / max(abs(d.tau_min), 1e-300)
     iss_margin = -math.inf
-    if d.iss_inside and d.iss_beta > 0:
+    if d.iss_inside and d.iss_beta > 0 and np.all(np.abs(d_hat) <= d.d_bar):
         M = vm.iss_matrix(L1, L2, Ka, d.P, d.T, d.G, d.iss_beta, d.mu_split)
         iss_margin = -float(np.linalg.eigvalsh(M)[-1]) / max(float(np.abs(M).max()), 1e-300)
     lmi_margin = min(tau_margin, row_margin, norm_margin + 1e-9)
@@ -91,11 +92,12 @@ def _tick(d: DesignData, xhat: np.ndarray, u: np.ndarray, Ka: np.ndarray) -> _Ti
     return _Tick(flags, close, v)
 
 
-def _row(rec: dict[str, np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _row(rec: dict[str, np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    d_hat = np.array([rec["dhat_chi_rad_s"][k], rec["dhat_gamma_rad_s"][k]])
     xhat = np.array([rec["xhat_chi_rad"][k], rec["xhat_gamma_rad"][k]])
     u = np.array([rec["u_k_roll_rad"][k], rec["u_k_load_factor"][k]])
     Ka = np.array([[rec[f"ka_k{i}{j}"][k] for j in range(4)] for i in range(2)])
-    return xhat, u, Ka
+    return xhat, u, Ka, d_hat
 
 
 def _check_ticks(d: DesignData | None, rec: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, list[str]]:
@@ -106,12 +108,12 @@ def _check_ticks(d: DesignData | None, rec: dict[str, np.ndarray]) -> tuple[dict
     failures: list[str] = []
     xi_bad = v_bad = 0
     for k in range(n):
-        xhat, u, Ka = _row(rec, k)
+        xhat, u, Ka, d_hat = _row(rec, k)
         if d is None or not (np.all(np.isfinite(xhat)) and np.all(np.isfinite(u)) and np.all(np.isfinite(Ka))):
             got = dict.fromkeys(FLAGS, False)  # no region, or a held tick: nothing may be flagged
             close = dict.fromkeys(FLAGS, math.inf)
         else:
-            t = _tick(d, xhat, u, Ka)
+            t = _tick(d, xhat, u, Ka, d_hat)
             got, close = t.flags, t.closeness
             xi_rec = np.array([rec[f"xi{i}"][k] for i in range(4)])
             xi_own = _xi(d, xhat, u)
@@ -142,7 +144,7 @@ def verify_run(folder: Path) -> VerifyReport:
     folder = Path(folder)
     doc = json.loads((folder / "design.json").read_text(encoding="utf-8"))
     rec = read_record_csv(folder / "record.csv")
-    missing = [c for c in ("xhat_chi_rad", "u_k_roll_rad", "ka_k00", *FLAGS) if c not in rec]
+    missing = [c for c in ("xhat_chi_rad", "u_k_roll_rad", "ka_k00", "dhat_chi_rad_s", *FLAGS) if c not in rec]
     if missing:
         raise ValueError(f"record.csv lacks the columns {missing}: written by an fcbridge without them")
     try:

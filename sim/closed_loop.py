@@ -29,7 +29,7 @@ class ClosedLoopRecord:
     the certificate at each tick: xi : (N, 2n) ξ̂ = (−f(x̂, u), ê), v_lyap : (N,), lmi_ok, in_region : (N,) bool,
     saturated_channels : (N, m) bool (rate or value limit per input); certified_nominal, sampled_ok, iss_ok : (N,)
     bool, sector_tau, sampled_rate : (N,), u_held : (N, m) the u_k of each tick's ξ̂, k_applied : (N, m, 2n)
-    K + ΔK (fcbridge.summary.RECORD_COLUMNS says what each flag means)."""
+    K + ΔK, d_hat : (N, n) the estimate's disturbance (fcbridge.summary.RECORD_COLUMNS says what each means)."""
 
     t: np.ndarray
     x: np.ndarray
@@ -59,6 +59,7 @@ class ClosedLoopRecord:
     sampled_rate: np.ndarray | None = None
     u_held: np.ndarray | None = None
     k_applied: np.ndarray | None = None
+    d_hat: np.ndarray | None = None
 
 
 def _measure(state: AircraftState):
@@ -94,6 +95,7 @@ class _TickLog:
         self.rates = np.full((n_ticks, 2), -np.inf)  # sector_tau, sampled_rate
         self.u_held = np.full((n_ticks, 2), np.nan)
         self.k_applied = np.full((n_ticks, 2, 4), np.nan)
+        self.d_hat = np.full((n_ticks, 2), np.nan)
 
     def record_state(self, i: int, state: AircraftState) -> None:
         """Row i of x, u and the airspeed (t is the step's to set: t[0] stays 0)."""
@@ -115,6 +117,8 @@ class _TickLog:
             f = tk.flags
             self.flag_bools[k] = (f.certified_nominal, f.sampled_ok, f.iss_ok)
             self.rates[k] = (f.sector_tau, f.sampled_rate)
+            if f.d_hat is not None:
+                self.d_hat[k] = f.d_hat
         if tk.u_held is not None and tk.k_applied is not None:
             self.u_held[k], self.k_applied[k] = tk.u_held, tk.k_applied
         if tk.saturated_channels is not None:
@@ -151,6 +155,7 @@ class _TickLog:
             sampled_rate=self.rates[:, 1],
             u_held=self.u_held,
             k_applied=self.k_applied,
+            d_hat=self.d_hat,
         )
 
 

@@ -12,7 +12,8 @@ from fcbridge.config import ConfigError, load_config
 from fcbridge.controller import build_controller
 from fcbridge.gains import plant_from_config
 from fcbridge.run_folder import design_document, write_design_json
-from fcbridge.summary import plot_record, print_summary, summarise, write_record_csv, write_summary
+from fcbridge.summary import summarise, write_record_csv, write_summary
+from fcbridge.summary_report import plot_record, print_summary
 from sim.closed_loop import ClosedLoopRecord, fly
 from sim.plants.registry import plant_names
 
@@ -68,6 +69,8 @@ def _certificate_arrays(rec: ClosedLoopRecord, n: int) -> dict[str, np.ndarray]:
         "u_k_roll_rad": u_held[:, 0],
         "u_k_load_factor": u_held[:, 1],
         **{f"ka_k{i}{j}": ka[:, i, j] for i in range(2) for j in range(4)},
+        "dhat_chi_rad_s": rec.d_hat[:, 0] if rec.d_hat is not None else none_f,
+        "dhat_gamma_rad_s": rec.d_hat[:, 1] if rec.d_hat is not None else none_f,
     }
 
 

@@ -35,7 +35,6 @@ is checked at the corners of the envelope; a rate below τ_min = tau_min_fractio
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 import warnings
@@ -53,7 +52,7 @@ from fcbridge.control.region.certificate import (
 )
 from fcbridge.control.region.envelope import EnvelopeSpec, envelope_vertices, value_constraints, vertex_blocks
 from fcbridge.control.region.iss import iss_gain, iss_gain_split
-from fcbridge.control.region.sampled_data import sampled_vertex_rate
+from fcbridge.control.region.sampled_data import sampled_check
 from fcbridge.units import GRAVITY_M_S2
 
 __all__ = ["RegionDesign", "RegionDesignSettings", "design_region", "level_for", "region_checks"]
@@ -362,7 +361,9 @@ def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettin
     if region.level <= 0:
         ok = False
         notes.append("the disturbance's share of the rate limits leaves no sector region: level 0")
-    region, sampled_ok = _sampled_check(region, K, blocks, settings, notes)
+    region, refusal = sampled_check(region, K, blocks, settings.dt_s, settings.tau_min_fraction)
+    notes += [refusal] if refusal is not None else []
+    sampled_ok = refusal is None
     status = "optimal" if ok and sampled_ok else ("check_failed" if not ok else "sampled_rate_below_tau_min")
     return RegionDesign(
         status,
@@ -380,26 +381,3 @@ def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettin
         tuple(notes),
         _d_bar_scale_max(K, region, split=True),
     )
-
-
-def _sampled_check(
-    region: SaturationRegion,
-    K: np.ndarray,
-    blocks: list[tuple[np.ndarray, np.ndarray]],
-    settings: RegionDesignSettings,
-    notes: list[str],
-) -> tuple[SaturationRegion, bool]:
-    """The region with its sampled-data rate at settings.dt_s over the envelope's corners, and whether that rate
-    reaches τ_min = tau_min_fraction β (always True with dt_s = 0: not checked)."""
-    if settings.dt_s <= 0:
-        return region, True
-    rate = sampled_vertex_rate(blocks, K, region.P, region.T, region.G, settings.dt_s)
-    region = dataclasses.replace(region, dt_s=settings.dt_s, sampled_rate=rate)
-    tau_min = settings.tau_min_fraction * region.beta
-    if rate < tau_min:
-        notes.append(
-            f"refused: the sampled-data sector rate at dt = {settings.dt_s:g} s is {rate:.4g}/s, below "
-            f"τ_min = {tau_min:.4g}/s (the staircase command is too coarse for this certificate; lower dt)"
-        )
-        return region, False
-    return region, True

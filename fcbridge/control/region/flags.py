@@ -35,8 +35,9 @@ class CertificateFlags:
     xi : (2n,) ξ̂ = (−f(x̂, u), ê) from the estimate; v_lyap = ξ̂ᵀPξ̂; sector_tau: the largest τ with the
     sector LMI S(J(x̂, u), τ) ⪯ 0 for K + ΔK (−inf without a region); lmi_ok: sector_tau ≥ τ_min, every
     inclusion margin ≥ 0 and ‖K + ΔK‖₂ ≤ k_max; in_region: ξ̂ᵀPξ̂ ≤ c; sampled_rate, sampled_ok: the rate of the
-    sampled-data sector LMI at this state for K + ΔK and period dt, ≥ τ_min; iss_ok: the two-channel ISS test at
-    this state holds and the region's level 2μ_s‖d̄‖² ≤ c.
+    sampled-data sector LMI at this state for K + ΔK and period dt, ≥ τ_min; iss_ok: the estimate's disturbance
+    d_hat = ẋ̂ − f(x̂, u) : (n,) lies within |d̂_i| ≤ d̄_i, the two-channel ISS test at this state holds and the
+    region's level 2μ_s‖d̄‖² ≤ c.
     certified_nominal = lmi_ok, sampled_ok and in_region (V decays with d = 0);
     certified = certified_nominal and iss_ok (E is invariant under |d|, |d̂| ≤ d̄).
     """
@@ -49,6 +50,7 @@ class CertificateFlags:
     sampled_rate: float = float("-inf")
     sampled_ok: bool = False
     iss_ok: bool = False
+    d_hat: np.ndarray | None = None
 
     @property
     def certified_nominal(self) -> bool:
@@ -81,11 +83,13 @@ def certificate_flags(
     factors: RegionFactors | None = None,
     L1: np.ndarray | None = None,
     dt_s: float = 0.0,
+    d_hat: np.ndarray | None = None,
 ) -> CertificateFlags:
     """The per-tick flags of CertificateFlags, computed with numpy from the region alone (no policy trusted).
 
     J = L1 + L2 (K + ΔK) : (2n, 2n) at the current (x̂, u); L2 : (2n, m); K_applied = K + ΔK : (m, 2n);
-    L1 : (2n, 2n) and dt_s > 0 for the sampled-data and ISS tests (without them both fail).
+    L1 : (2n, 2n) and dt_s > 0 for the sampled-data and ISS tests (without them both fail); d_hat : (n,) the
+    estimate's disturbance ẋ̂ − f(x̂, u), which the ISS test requires within d̄ (absent: the test fails).
     The sector rate is region.sector_decay_rate's Schur form, τ = −λ_max(L⁻¹(JᵀP + PJ + C(2T)⁻¹Cᵀ)L⁻ᵀ), with the
     factors of P computed once (`factors`) instead of every tick.
     """
@@ -124,6 +128,7 @@ def flags_from_verified_rate(
     L2: np.ndarray | None = None,
     dt_s: float = 0.0,
     factors: RegionFactors | None = None,
+    d_hat: np.ndarray | None = None,
 ) -> CertificateFlags:
     """CertificateFlags from a finite rate of RegionVerifier.rate for the gain applied, at this J and L2.
 
@@ -135,7 +140,7 @@ def flags_from_verified_rate(
     v = lyapunov_value(xi, region.P)
     if factors is None or factors.region is not region:
         factors = RegionFactors(region)
-    return _with_sampled_and_iss(region, factors, xi, v, tau, tau >= tau_min, K_applied, L1, L2, dt_s, tau_min)
+    return _with_sampled_and_iss(region, factors, xi, v, tau, tau >= tau_min, K_applied, L1, L2, dt_s, tau_min, d_hat)
 
 
 def _with_sampled_and_iss(
@@ -150,15 +155,18 @@ def _with_sampled_and_iss(
     L2: np.ndarray | None,
     dt_s: float,
     tau_min: float,
+    d_hat: np.ndarray | None,
 ) -> CertificateFlags:
     """The flags with the sampled-data rate at dt_s and the two-channel ISS test at (L1, L2) for K_applied
-    (both skipped, and failed, without L1 or dt_s; the ISS test only where the region's level admits it)."""
+    (both skipped, and failed, without L1 or dt_s; the ISS test only where the region's level admits it and
+    |d̂_i| ≤ d̄_i holds at this tick)."""
     in_region = bool(v <= region.level)
     if L1 is None or L2 is None or K_applied is None or not (dt_s > 0) or factors.Li is None:
-        return CertificateFlags(xi, v, tau, lmi_ok, in_region)
+        return CertificateFlags(xi, v, tau, lmi_ok, in_region, d_hat=d_hat)
     rate = sampled_sector_rate(L1, L2, K_applied, region.P, region.T, region.G, dt_s, factors.Li)
     iss_ok = False
-    if region.iss_split_inside and region.iss_beta > 0:
+    d_ok = d_hat is not None and d_hat.shape == region.d_bar.shape and bool(np.all(np.abs(d_hat) <= region.d_bar))
+    if d_ok and region.iss_split_inside and region.iss_beta > 0:
         mu = iss_mu_split(L1, L2, K_applied, region.P, region.T, region.G, region.iss_beta)
         iss_ok = bool(mu <= region.mu_split * (1 + 1e-9))
-    return CertificateFlags(xi, v, tau, lmi_ok, in_region, float(rate), bool(rate >= tau_min), iss_ok)
+    return CertificateFlags(xi, v, tau, lmi_ok, in_region, float(rate), bool(rate >= tau_min), iss_ok, d_hat)

@@ -31,11 +31,21 @@ LMI at the corners of the p-box (a = ±(g/V_min) sin γ_max) times the L2 corner
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
-__all__ = ["transition_matrix", "sampled_matrices", "sampled_sector_rate", "sampled_corners", "sampled_vertex_rate"]
+from fcbridge.control.region.certificate import SaturationRegion
+
+__all__ = [
+    "transition_matrix",
+    "sampled_matrices",
+    "sampled_sector_rate",
+    "sampled_corners",
+    "sampled_vertex_rate",
+    "sampled_check",
+]
 
 # Φ = e^{L1 dt} by its Taylor series after scaling to ‖L1 dt / 2^s‖₁ ≤ this, then s squarings
 _SERIES_NORM = 0.5
@@ -161,3 +171,25 @@ def sampled_vertex_rate(
     corners = sampled_corners(blocks, a_max, dt_s)
     rates = [_rate(*sampled_matrices(Phi, L2, K, dt_s), P, T, G, Li, dt_s) for Phi, L2 in corners]
     return float(min(rates)) if rates else float("-inf")
+
+
+def sampled_check(
+    region: SaturationRegion,
+    K: np.ndarray,
+    blocks: list[tuple[np.ndarray, np.ndarray]],
+    dt_s: float,
+    tau_min_fraction: float,
+) -> tuple[SaturationRegion, str | None]:
+    """The region with its sampled-data rate at dt_s over the envelope (sampled_vertex_rate), and the reason it is
+    refused when that rate is below τ_min = tau_min_fraction β (None: accepted; dt_s = 0: not checked)."""
+    if dt_s <= 0:
+        return region, None
+    rate = sampled_vertex_rate(blocks, K, region.P, region.T, region.G, dt_s)
+    region = dataclasses.replace(region, dt_s=dt_s, sampled_rate=rate)
+    tau_min = tau_min_fraction * region.beta
+    if rate < tau_min:
+        return region, (
+            f"refused: the sampled-data sector rate at dt = {dt_s:g} s is {rate:.4g}/s, below "
+            f"τ_min = {tau_min:.4g}/s (the staircase command is too coarse for this certificate; lower dt)"
+        )
+    return region, None
