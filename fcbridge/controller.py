@@ -46,7 +46,8 @@ class ControlTick:
     certified: the strict flag, the saturation-aware certificate holds for the gain applied (flags);
     saturated_channels : (m,) a rate or value limit was active per input; status/source from stage 2;
     u_held : (m,) u_k, the command held while the estimate was taken (the u of ξ̂ and of J);
-    k_applied : (m, 2n) K + ΔK, the gain of this tick's rate command and flags."""
+    k_applied : (m, 2n) K + ΔK, the gain of this tick's rate command and flags; x_hat : (n,) the estimate the
+    tick acted on."""
 
     ok: bool
     u: np.ndarray
@@ -66,6 +67,7 @@ class ControlTick:
     saturated_channels: np.ndarray | None = None
     u_held: np.ndarray | None = None
     k_applied: np.ndarray | None = None
+    x_hat: np.ndarray | None = None
 
 
 def limits_from_config(config: Config) -> CommandLimits:
@@ -237,6 +239,7 @@ class Controller:
             step.rate_limited | step.value_limited,
             u.copy(),
             Ka,
+            x.copy(),
         )
 
     def _flags(

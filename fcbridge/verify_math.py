@@ -7,7 +7,7 @@ Written from the equations, not from fcbridge.control (so a slip there is not re
     L1 = [[A, 0], [I, 0]],   L2 = [[−B], [0]],   J = L1 + L2 K,   D = [I; 0]
     S(β) = [[JᵀP + PJ + βP, −PL2 + GᵀT], [·, −2T]] ⪯ 0                               (sector LMI)
     τ = largest β with S(β) ⪯ 0 = −λ_max(JᵀP + PJ + C(2T)⁻¹Cᵀ, P)  (generalized eigenvalue), C = −PL2 + GᵀT
-    Φ = e^{L1 dt},  A_d = Φ(I + dt L2 K),  B_d = −dt Φ L2                            (the staircase loop)
+    Φ = e^{L1 dt} (closed form: A = diag(0, a)),  A_d = Φ(I + dt L2 K),  B_d = −dt Φ L2     (the staircase loop)
     S_d(ρ) = [[A_dᵀPA_d − ρP, A_dᵀPB_d + dt GᵀT], [·, B_dᵀPB_d − 2 dt T]] ⪯ 0,  β_d = −ln ρ_min / dt
     [[Q(β'), R_s], [·, −β'μ_s I]] ⪯ 0,  R_s = [[−PL1D, −PL2KD], [0, −TGD]]            (two-channel ISS)
 """
@@ -108,16 +108,27 @@ def _sampled_from_phi(Phi, L2, K, P, T, G, dt: float) -> float:
     return math.inf if rho <= 0 else -math.log(rho) / dt
 
 
+def transition(a: float, dt: float) -> np.ndarray:
+    """Φ = e^{L1 dt} in closed form for A = diag(0, a): [[e^{A dt}, 0], [∫₀^dt e^{As} ds, I]] with
+    e^{A dt} = diag(1, e^{a dt}) and ∫₀^dt e^{As} ds = diag(dt, (e^{a dt} − 1)/a) (→ dt as a → 0)."""
+    ea = math.exp(a * dt)
+    Phi = np.eye(4)
+    Phi[1, 1] = ea
+    Phi[2, 0] = dt
+    Phi[3, 1] = math.expm1(a * dt) / a if a != 0 else dt
+    return Phi
+
+
 def sampled_rate(L1, L2, K, P, T, G, dt: float) -> float:
-    """β_d of the staircase loop at (L1, L2) for K (Φ from scipy.linalg.expm)."""
-    return _sampled_from_phi(scipy.linalg.expm(L1 * dt), L2, K, P, T, G, dt)
+    """β_d of the staircase loop at (L1, L2) for K (Φ in closed form from L1's one entry a = L1[1, 1])."""
+    return _sampled_from_phi(transition(float(L1[1, 1]), dt), L2, K, P, T, G, dt)
 
 
 def sampled_corner_rate(corners: np.ndarray, K, P, T, G, dt: float, g: float) -> float:
     """min β_d over the envelope: Φ at the corners of the box of its two a-dependent entries (a = ±a_max;
     both entries increase with a) times every corner's L2."""
     a_max = max(abs(g / c[4] * c[0]) for c in corners)
-    ends = [scipy.linalg.expm(_blocks(np.diag([0.0, a]), np.zeros((2, 2)))[0] * dt) for a in (-a_max, a_max)]
+    ends = [transition(a, dt) for a in (-a_max, a_max)]
     worst = math.inf
     for i, j in itertools.product((0, 1), (0, 1)):
         Phi = ends[0].copy()

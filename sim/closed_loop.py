@@ -29,7 +29,7 @@ class ClosedLoopRecord:
     the certificate at each tick: xi : (N, 2n) ξ̂ = (−f(x̂, u), ê), v_lyap : (N,), lmi_ok, in_region : (N,) bool,
     saturated_channels : (N, m) bool (rate or value limit per input); certified_nominal, sampled_ok, iss_ok : (N,)
     bool, sector_tau, sampled_rate : (N,), u_held : (N, m) the u_k of each tick's ξ̂, k_applied : (N, m, 2n)
-    K + ΔK, d_hat : (N, n) the estimate's disturbance (fcbridge.summary.RECORD_COLUMNS says what each means)."""
+    K + ΔK, d_hat : (N, n) the estimate's disturbance, x_hat : (N, n) the estimate each tick acted on (fcbridge.summary.RECORD_COLUMNS says what each means)."""
 
     t: np.ndarray
     x: np.ndarray
@@ -60,6 +60,7 @@ class ClosedLoopRecord:
     u_held: np.ndarray | None = None
     k_applied: np.ndarray | None = None
     d_hat: np.ndarray | None = None
+    x_hat: np.ndarray | None = None
 
 
 def _measure(state: AircraftState):
@@ -96,6 +97,7 @@ class _TickLog:
         self.u_held = np.full((n_ticks, 2), np.nan)
         self.k_applied = np.full((n_ticks, 2, 4), np.nan)
         self.d_hat = np.full((n_ticks, 2), np.nan)
+        self.x_hat = np.full((n_ticks, 2), np.nan)
 
     def record_state(self, i: int, state: AircraftState) -> None:
         """Row i of x, u and the airspeed (t is the step's to set: t[0] stays 0)."""
@@ -119,8 +121,8 @@ class _TickLog:
             self.rates[k] = (f.sector_tau, f.sampled_rate)
             if f.d_hat is not None:
                 self.d_hat[k] = f.d_hat
-        if tk.u_held is not None and tk.k_applied is not None:
-            self.u_held[k], self.k_applied[k] = tk.u_held, tk.k_applied
+        if tk.u_held is not None and tk.k_applied is not None and tk.x_hat is not None:
+            self.u_held[k], self.k_applied[k], self.x_hat[k] = tk.u_held, tk.k_applied, tk.x_hat
         if tk.saturated_channels is not None:
             self.saturated_channels[k] = tk.saturated_channels
 
@@ -156,6 +158,7 @@ class _TickLog:
             u_held=self.u_held,
             k_applied=self.k_applied,
             d_hat=self.d_hat,
+            x_hat=self.x_hat,
         )
 
 

@@ -54,18 +54,19 @@ def record_arrays(rec: ClosedLoopRecord) -> dict[str, np.ndarray]:
 
 def _certificate_arrays(rec: ClosedLoopRecord, n: int) -> dict[str, np.ndarray]:
     """The record's newer certificate columns (false / NaN for a record that lacks them). The offline loop's
-    course and flight path are the aircraft's, not the estimate: its xhat columns are the true state."""
+    course_rad and flight_path_rad are the aircraft's; xhat_* are the estimate the controller acted on."""
     none_b, none_f = np.zeros(n, dtype=bool), np.full(n, np.nan)
     u_held = rec.u_held if rec.u_held is not None else np.full((n, 2), np.nan)
     ka = rec.k_applied if rec.k_applied is not None else np.full((n, 2, 4), np.nan)
+    x_hat = rec.x_hat if rec.x_hat is not None else np.full((n, 2), np.nan)
     return {
         "certified_nominal": rec.certified_nominal if rec.certified_nominal is not None else none_b,
         "sampled_ok": rec.sampled_ok if rec.sampled_ok is not None else none_b,
         "iss_ok": rec.iss_ok if rec.iss_ok is not None else none_b,
         "sector_tau": rec.sector_tau if rec.sector_tau is not None else none_f,
         "sampled_rate": rec.sampled_rate if rec.sampled_rate is not None else none_f,
-        "xhat_chi_rad": rec.x[:n, 0],
-        "xhat_gamma_rad": rec.x[:n, 1],
+        "xhat_chi_rad": x_hat[:, 0],
+        "xhat_gamma_rad": x_hat[:, 1],
         "u_k_roll_rad": u_held[:, 0],
         "u_k_load_factor": u_held[:, 1],
         **{f"ka_k{i}{j}": ka[:, i, j] for i in range(2) for j in range(4)},

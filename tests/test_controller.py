@@ -100,8 +100,11 @@ def test_certified_means_the_sector_lmi_and_the_region_hold_for_the_applied_gain
         tk = c.tick(x, rng.uniform(-0.1, 0.1, 2) * scale, 0.01)
         lmi, inside = _independent_flags(gains.region, gains.K + tk.delta_k, x, u, tk.e, c.certificate_tau_min, plant)
         assert tk.flags.lmi_ok == lmi and tk.flags.in_region == inside
-        assert tk.certified == (lmi and inside)
-        seen[tk.certified] += 1
+        # certified_nominal (d = 0): also the sampled-data LMI, which holds wherever the continuous one does here
+        assert tk.flags.certified_nominal == (lmi and inside and tk.flags.sampled_ok)
+        # certified (the disturbance bound): never at this d̄, whose two-channel ISS level exceeds c
+        assert not gains.region.iss_split_inside and not tk.certified
+        seen[tk.flags.certified_nominal] += 1
     if comp == "paper_fixed":
         # the paper's ΔK makes ‖K + ΔK‖₂ exceed k_max: never certified
         assert seen[True] == 0
@@ -122,7 +125,7 @@ def test_the_region_flag_flips_just_past_the_level(setup):
         x = s * direction
         c.reset(np.array([0.0, math.cos(x[1])]))
         tk = c.tick(x, np.zeros(2), 0.01)
-        assert tk.flags.in_region == expect and tk.certified == expect
+        assert tk.flags.in_region == expect and tk.flags.certified_nominal == expect
 
 
 def test_without_a_region_nothing_is_ever_certified(setup):

@@ -56,7 +56,7 @@ def test_shared_flags_equal_the_flags_computed_from_scratch(setup):
         assert tk.flags.v_lyap == ref.v_lyap
         # the same sector rate, J formed as (L1 + L2K) + L2ΔK instead of L1 + L2(K + ΔK)
         assert tk.flags.sector_tau == pytest.approx(ref.sector_tau, rel=1e-9, abs=1e-12)
-        seen[tk.certified] += 1
+        seen[tk.flags.certified_nominal] += 1
     assert seen[True] > 30 and seen[False] > 30
 
 

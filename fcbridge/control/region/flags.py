@@ -115,7 +115,7 @@ def certificate_flags(
     )
     lmi_ok = bool(tau >= tau_min and k_ok and np.all(margins >= 0.0))
     v = lyapunov_value(xi, P)
-    return _with_sampled_and_iss(region, factors, xi, v, float(tau), lmi_ok, K_applied, L1, L2, dt_s, tau_min)
+    return _with_sampled_and_iss(region, factors, xi, v, float(tau), lmi_ok, K_applied, L1, L2, dt_s, tau_min, d_hat)
 
 
 def flags_from_verified_rate(

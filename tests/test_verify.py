@@ -1,0 +1,139 @@
+"""Tests for fcbridge.verify: a run folder rechecks from design.json and record.csv alone, and a folder whose
+design.json was altered fails, naming what failed."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fcbridge.cli import main as cli_main
+from fcbridge.config import ConfigError
+from fcbridge.control.region.json_form import region_from_json
+from fcbridge.verify import FLAGS, verify_run
+from sim.run_offline import main as offline_main
+
+# near trim with a disturbance inside the two-channel ISS envelope: the start lies outside E, E is entered
+# after ≈ 2 s, and every flag is true on some ticks and false on others (400 ticks: an in-process test)
+_NEAR_TRIM = [
+    "scenario.disturbance_level=0.001",
+    "certificate.d_bar_rad_s=[0.0009, 0.0009]",
+    "scenario.course0_deg=12",
+    "scenario.flight_path0_deg=3",
+    "scenario.roll0_deg=0",
+]
+
+
+@pytest.fixture(scope="module")
+def near_trim(tmp_path_factory):
+    out = tmp_path_factory.mktemp("near_trim")
+    args = ["--out", str(out), "--no-plot", "--duration", "4"]
+    for s in _NEAR_TRIM:
+        args += ["--set", s]
+    assert offline_main(args) == 0
+    return out
+
+
+def _altered(src, dst, change):
+    dst.mkdir()
+    for name in ("record.csv", "design.json"):
+        shutil.copy(src / name, dst / name)
+    doc = json.loads((dst / "design.json").read_text())
+    change(doc)
+    (dst / "design.json").write_text(json.dumps(doc))
+    return doc
+
+
+def test_a_run_folder_rechecks_with_no_disagreement_for_any_flag(near_trim, capsys):
+    rep = verify_run(near_trim)
+    assert rep.ok and rep.failures == () and rep.ticks == 400
+    for f in FLAGS:
+        assert rep.disagreements[f] == 0 and rep.recorded[f] == rep.recomputed[f]
+    # the disturbance-bound flag is exercised: true on some ticks, false on others
+    assert 0 < rep.recorded["certified"] < rep.ticks
+    assert cli_main(["verify", str(near_trim)]) == 0
+    assert "verify: OK" in capsys.readouterr().out
+
+
+def _scale_p(doc):
+    doc["region"]["P"] = (1.01 * np.array(doc["region"]["P"])).tolist()
+
+
+def _move_vertex(doc):
+    doc["region"]["vertices"][3]["nz_sin_phi"] *= 0.9
+
+
+def _perturb_g(doc):
+    doc["region"]["G"] = (1.01 * np.array(doc["region"]["G"])).tolist()
+
+
+def _raise_c(doc):
+    doc["region"]["level"] *= 1.01
+
+
+def _perturb_t(doc):
+    doc["region"]["T"][1] *= 1.01
+
+
+@pytest.mark.parametrize(
+    ("change", "named"),
+    [
+        (_scale_p, "sector LMI"),
+        (_move_vertex, "vertices"),
+        (_perturb_g, "sector LMI"),
+        (_raise_c, "value row"),
+        (_perturb_t, "sector LMI"),
+    ],
+)
+def test_an_altered_design_json_fails_verify_and_the_designs_own_check(near_trim, tmp_path, change, named, capsys):
+    doc = _altered(near_trim, tmp_path / "altered", change)
+    rep = verify_run(tmp_path / "altered")
+    assert not rep.ok and any(f.startswith(named) for f in rep.failures), rep.failures
+    assert cli_main(["verify", str(tmp_path / "altered")]) == 1
+    assert f"FAILED: {named}" in capsys.readouterr().out
+    if change is _move_vertex:
+        # P, T, G, c are untouched, so the region itself still holds: the design's own check rebuilds the
+        # vertices from the envelope (resolve_gains) and never flies a stored list; verify names the list
+        return
+    # the design's own re-check of a stored region refuses the same document
+    with pytest.raises(ConfigError):
+        region_from_json(doc["region"], np.array(doc["K"]), "design.json")
+
+
+def test_a_flag_flipped_in_record_csv_is_a_named_disagreement(near_trim, tmp_path):
+    dst = tmp_path / "flipped"
+    _altered(near_trim, dst, lambda doc: None)
+    lines = (dst / "record.csv").read_text().splitlines()
+    col = lines[0].split(",").index("certified")
+    row = lines[-1].split(",")
+    row[col] = "0" if row[col] == "1" else "1"
+    lines[-1] = ",".join(row)
+    (dst / "record.csv").write_text("\n".join(lines) + "\n")
+    rep = verify_run(dst)
+    assert not rep.ok and rep.disagreements["certified"] == 1
+    assert any(f.startswith("certified:") for f in rep.failures)
+
+
+def test_an_unreadable_folder_exits_2(tmp_path):
+    assert cli_main(["verify", str(tmp_path)]) == 2
+
+
+@pytest.mark.loopback
+def test_the_default_mavlink_run_folder_verifies_and_says_which_flag_holds(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "fcbridge.cli", "--sim", "kinematic", "--companion-port", "0", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    design = json.loads((tmp_path / "design.json").read_text())
+    # at the paper's L = 0.5 the two-channel ISS level exceeds c: nothing is certified with the disturbance
+    assert not design["region"]["iss"]["inside_split"] and s["certified_fraction"] == 0.0
+    assert 0.2 < s["certified_nominal_fraction"] < 0.95
+    rep = verify_run(tmp_path)
+    assert rep.ok and all(rep.disagreements[f] == 0 for f in FLAGS)
+    assert rep.recorded["certified_nominal"] == round(s["certified_nominal_fraction"] * s["ticks"])
