@@ -46,8 +46,10 @@ def test_every_certified_tick_has_xi_in_e_and_the_sector_lmi_with_the_applied_ga
     rec, g = paper_off
     reg = g.region
     plant = plant_from_config(load_config(None))
-    assert 0.5 < rec.certified.mean() < 1.0  # the start lies outside E: an honest share, not 100 %
-    for k in np.flatnonzero(rec.certified)[::7]:
+    # certified_nominal (d = 0): the start lies outside E: an honest share, not 100 %; certified (with the
+    # disturbance bound): never at L = 0.5, whose two-channel ISS level exceeds c
+    assert 0.5 < rec.certified_nominal.mean() < 1.0 and not rec.certified.any() and not reg.iss_split_inside
+    for k in np.flatnonzero(rec.certified_nominal)[::7]:
         xi = rec.xi[k]
         assert xi @ reg.P @ xi <= reg.level
         x, u = rec.x[k], rec.u[k]
@@ -64,7 +66,7 @@ def test_every_certified_tick_has_xi_in_e_and_the_sector_lmi_with_the_applied_ga
 @pytest.mark.loopback
 def test_v_never_rises_on_certified_ticks_without_disturbance():
     rec, _ = _run(["scenario.disturbance_level=0"], comp="off")
-    both = rec.certified[:-1] & rec.certified[1:]
+    both = rec.certified_nominal[:-1] & rec.certified_nominal[1:]
     assert both.sum() > 1000
     V = rec.v_lyap
     assert np.all(V[1:][both] <= V[:-1][both])
@@ -75,7 +77,7 @@ def test_v_rises_on_certified_ticks_only_below_the_iss_level():
     # a disturbance small enough that the design reports μ‖d̄‖² ≤ c (paper L = 0.5 is far beyond it)
     rec, g = _run(["scenario.disturbance_level=0.002"], comp="off")
     assert g.region.iss_inside
-    both = rec.certified[:-1] & rec.certified[1:]
+    both = rec.certified_nominal[:-1] & rec.certified_nominal[1:]
     V = rec.v_lyap
     rises = both & (V[1:] > V[:-1])
     assert rises.any()  # the disturbance does push V up; the certificate only bounds where
@@ -83,15 +85,20 @@ def test_v_rises_on_certified_ticks_only_below_the_iss_level():
 
 
 @pytest.mark.loopback
-def test_inside_the_iss_envelope_a_run_once_certified_stays_certified_over_four_seeds():
-    # The seed only redraws the |d| ≤ 0.001 rad/s disturbance: measured, every seed certifies at tick 575 and
-    # is under the ISS level from tick 593 on, so four seeds over 10 s (4 s of tail past the 200-tick window)
-    # sample the disturbance as well as ten seeds over 20 s did, where V sat at 1e-10 for the last 12 s.
-    cfg = load_config(None, ["scenario.disturbance_level=0.002", "scenario.duration_s=10"])
+def test_inside_the_iss_envelope_a_run_once_certified_stays_certified_over_ten_seeds():
+    # |d| ≤ 0.0005 rad/s per channel with the certificate's d̄ = 0.0009 (the largest with 2μ_s‖d̄‖² ≤ c is
+    # ≈ 0.00097): `certified` (with the disturbance bound) can hold, and the estimate's d̂ stays within d̄.
+    # The seed only redraws the disturbance; 10 s leave > 4 s of tail after the entry (≈ 5.8 s).
+    cfg = load_config(
+        None,
+        ["scenario.disturbance_level=0.001", "certificate.d_bar_rad_s=[0.0009, 0.0009]", "scenario.duration_s=10"],
+    )
     g = resolve_gains(cfg)
-    assert g.region.iss_inside
+    reg = g.region
+    assert reg.iss_split_inside and reg.iss_split_level < reg.level
     plant = plant_from_config(cfg)
-    for seed in range(4):
+    tau_min, dt = 0.5 * reg.beta, cfg.scenario.dt_s
+    for seed in range(10):
         c = cfg.replace(
             scenario=type(cfg.scenario)(
                 **{**{f: getattr(cfg.scenario, f) for f in cfg.scenario.__slots__}, "seed": seed}
@@ -99,10 +106,19 @@ def test_inside_the_iss_envelope_a_run_once_certified_stays_certified_over_four_
         )
         rec = run_closed_loop(c, build_controller(c, g, plant, "off"))
         k0 = int(np.argmax(rec.certified))
+        # one interval from the first entry to the end
         assert rec.certified[k0] and rec.certified[k0:].all(), seed
-        assert k0 < rec.certified.size - 300, seed  # certified well before the end: the tail below is flown
-        assert np.all(rec.v_lyap[k0:] <= g.region.level)
-        assert np.all(rec.v_lyap[-200:] <= g.region.iss_level)
+        assert k0 < rec.certified.size - 300, seed
+        V = rec.v_lyap[k0:]
+        assert np.all(V <= reg.level), seed
+        # the ISS bound with its rate β': V(t + s) ≤ e^{−β's} V(t) + 2μ_s‖d̄‖², every 100 ticks
+        j = 100
+        assert np.all(V[j:] <= np.exp(-reg.iss_beta * j * dt) * V[:-j] + reg.iss_split_level), seed
+        # and while V is well above where the run ends (the worst-case level above is close to c; white noise is
+        # far from worst case) it decays at ≥ τ_min over each 100-tick window
+        far = V[:-j] > 10 * V[-1]
+        assert far.sum() > 50, seed
+        assert np.all(np.log(V[:-j][far] / V[j:][far]) / (j * dt) >= tau_min), seed
 
 
 @pytest.mark.loopback
@@ -128,7 +144,7 @@ def test_same_seed_is_bit_reproducible_and_other_seed_differs(paper_off):
     assert 400 < n < a.x.shape[0]
     np.testing.assert_array_equal(a.x[:n], b.x)
     np.testing.assert_array_equal(a.u[:n], b.u)
-    np.testing.assert_array_equal(a.certified[: n - 1], b.certified)
+    np.testing.assert_array_equal(a.certified_nominal[: n - 1], b.certified_nominal)
     c, _ = _run(["scenario.seed=99", "scenario.duration_s=5"], comp="off")
     assert not np.array_equal(a.x[:n], c.x)
 
@@ -153,7 +169,7 @@ def test_other_scenarios_settle_and_are_certified_exactly_where_a_region_exists(
     assert np.all(np.isfinite(rec.u))
     assert (g.region is not None) == region_exists
     if region_exists:
-        assert rec.certified[-500:].all()
+        assert rec.certified_nominal[-500:].all()
         assert math.isfinite(rec.v_lyap[-1]) and rec.v_lyap[-1] <= g.region.level
     else:
         assert not rec.certified.any() and not rec.lmi_ok.any()
@@ -178,7 +194,7 @@ def _recheck_certified(rec, K, region, airspeed, gamma_ref, tau_min):
     k = 9.81 / airspeed
     P, T, G = region.P, region.T, region.G
     Pinv = np.linalg.inv(P)
-    idx = np.flatnonzero(rec.certified)
+    idx = np.flatnonzero(rec.certified_nominal)
     n = idx.size
     xi = rec.xi[idx]  # (n, 4)
     assert np.all(np.einsum("ni,ij,nj->n", xi, P, xi) <= region.level)
