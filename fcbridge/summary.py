@@ -266,6 +266,12 @@ def tick_statistics(rec: Mapping[str, np.ndarray]) -> dict[str, Any]:
     solve = rec["solve_ms"][rec["solve_ms"] > 0]
     return {
         "certified_fraction": float(np.mean(rec["certified"])) if rec["certified"].size else 0.0,
+        # with d = 0 (absent from a record without the column)
+        **(
+            {"certified_nominal_fraction": float(np.mean(nominal)) if nominal.size else 0.0}
+            if (nominal := rec.get("certified_nominal")) is not None
+            else {}
+        ),
         "saturated_fraction": float(np.mean(rec["saturated"])) if rec["saturated"].size else 0.0,
         "fallback_ticks": int(np.sum(rec["fallback"])),
         "solve_ms": {"p50": _pct(solve, 50), "p99": _pct(solve, 99)},

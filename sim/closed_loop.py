@@ -279,6 +279,7 @@ def fly(
     stats = tick_statistics(
         {
             "certified": rec.certified,
+            "certified_nominal": rec.certified_nominal,
             "saturated": rec.saturated,
             "fallback": rec.fallback,
             "solve_ms": rec.solve_ms,

@@ -93,5 +93,5 @@ def test_flooding_every_port_keeps_the_control_rate_and_counts_drops(tmp_path):
     assert s["final_abs_error_rad"]["chi"] < 0.05 and s["final_abs_error_rad"]["gamma"] < 0.05
     # the strict flag (issue #11): this 9 s run starts outside the region E, so only its tail can be certified;
     # the flags themselves are re-checked tick by tick in test_run_loopback
-    assert s["certified_fraction"] > 0.0 and s["in_region_fraction"] > 0.0
+    assert s["certified_nominal_fraction"] > 0.0 and s["in_region_fraction"] > 0.0
     gcs.close()

@@ -34,7 +34,9 @@ def test_reproduce_paper_writes_results_and_figures(tmp_path):
     # certified throughout; the fixed sound K (73 % on the paper seed) is, from about 5 s on; the paper's K
     # has no region at all
     v = doc["variants"]
-    assert 0.5 < v["sound_K"]["certified_fraction"] < 1.0 and v["paper_K"]["certified_fraction"] == 0.0
+    assert 0.5 < v["sound_K"]["certified_nominal_fraction"] < 1.0 and v["paper_K"]["certified_nominal_fraction"] == 0.0
+    # with the disturbance bound (L = 0.5: the two-channel ISS level exceeds c) no variant is certified
+    assert all(v[name]["certified_fraction"] == 0.0 for name in v)
     assert all(doc["checks"]["online_dK_better_than_paper_K"].values())
     for png in ("timeseries.png", "eigenvalues.png"):
         assert (tmp_path / png).stat().st_size > 10_000

@@ -77,7 +77,7 @@ def _recheck_certified_ticks(
     n = 0
     with open(record_csv, newline="") as fh:
         for row in csv.DictReader(fh):
-            if row["certified"] != "1":
+            if row["certified_nominal"] != "1":
                 continue
             n += 1
             xi = np.array([float(row[f"xi{i}"]) for i in range(4)])
@@ -125,6 +125,7 @@ def test_paper_scenario_converges_over_mavlink(two_runs):
         "peak_time_s",
         "final_abs_error_rad",
         "certified_fraction",
+        "certified_nominal_fraction",
         "fallback_ticks",
         "solve_ms",
         "tick_ms",
@@ -144,16 +145,16 @@ def test_every_certified_tick_over_mavlink_rechecks_from_record_csv_and_the_desi
     K, region = _design_region()
     assert s["region_level"] == pytest.approx(region["level"], rel=1e-9)
     n = _recheck_certified_ticks(folder / "record.csv", K, region)
-    assert n == round(s["certified_fraction"] * s["ticks"])
-    # the start lies outside E: an honest share, neither 0 nor 100 %
-    assert 0.2 < s["certified_fraction"] < 0.95
+    assert n == round(s["certified_nominal_fraction"] * s["ticks"])
+    # the start lies outside E: an honest share, neither 0 nor 100 %; with the disturbance bound: none at L = 0.5
+    assert 0.2 < s["certified_nominal_fraction"] < 0.95 and s["certified_fraction"] == 0.0
 
 
 def test_with_k_fixed_the_run_ends_certified_and_flies_exactly_as_before(tmp_path):
     s = _run(tmp_path, "--set", "controller.compensation=off")
     K, region = _design_region()
     n = _recheck_certified_ticks(tmp_path / "record.csv", K, region)
-    assert n > 1000 and s["first_certified_s"] is not None and s["first_certified_s"] < 10.0
+    assert n > 1000 and s["first_certified_nominal_s"] is not None and s["first_certified_nominal_s"] < 10.0
 
 
 def test_same_seed_gives_identical_control_numbers(two_runs):
@@ -203,7 +204,8 @@ def test_injected_solver_faults_fly_on_verified_gains_and_are_counted(tmp_path):
     assert n >= s["ticks"] >= 1900, s  # every recorded tick sent a target
     # the certified column is the controller's own check of the gain flown, whatever the policy fell back to
     K, region = _design_region()
-    assert _recheck_certified_ticks(tmp_path / "record.csv", K, region) == round(s["certified_fraction"] * s["ticks"])
+    n = _recheck_certified_ticks(tmp_path / "record.csv", K, region)
+    assert n == round(s["certified_nominal_fraction"] * s["ticks"])
 
 
 @pytest.mark.jsbsim

@@ -42,6 +42,7 @@ def run_variant(config: Config, variant: Variant) -> tuple[dict, ClosedLoopRecor
     summary = {
         "metrics": flown.metrics,
         "certified_fraction": stats["certified_fraction"],
+        "certified_nominal_fraction": stats["certified_nominal_fraction"],
         "saturated_fraction": stats["saturated_fraction"],
         "fallback_ticks": stats["fallback_ticks"],
         "hold_ticks": rec.hold_ticks,
@@ -72,7 +73,8 @@ def _fmt_table(results: dict, seeds: int) -> str:
             row += f"{cell:>18s}"
         row += f"{m['e_chi']['overshoot_pct']:11.1f}{m['e_gamma']['overshoot_pct']:11.1f}"
         row += f"{m['e_chi']['peak_time_s']:9.2f}{m['e_gamma']['peak_time_s']:9.2f}"
-        row += f"{100 * r['certified_fraction']:8.1f}{r['solve_ms']['p50']:9.3f}/{r['solve_ms']['p99']:.3f}"
+        # certified with d = 0 (the disturbance-bound flag is 0 at the paper's L = 0.5: its ISS level exceeds c)
+        row += f"{100 * r['certified_nominal_fraction']:8.1f}{r['solve_ms']['p50']:9.3f}/{r['solve_ms']['p99']:.3f}"
         lines.append(row)
     return "\n".join(lines)
 
@@ -84,6 +86,7 @@ def _aggregate(per_seed: list[dict]) -> dict:
             fn = np.mean if stat == "mean" else np.std
             out[stat][s] = {k: float(fn([p["metrics"][s][k] for p in per_seed])) for k in per_seed[0]["metrics"][s]}
     out["certified_fraction"] = float(np.mean([p["certified_fraction"] for p in per_seed]))
+    out["certified_nominal_fraction"] = float(np.mean([p["certified_nominal_fraction"] for p in per_seed]))
     out["saturated_fraction"] = float(np.mean([p["saturated_fraction"] for p in per_seed]))
     out["fallback_ticks"] = int(np.sum([p["fallback_ticks"] for p in per_seed]))
     out["solve_ms"] = {k: float(np.max([p["solve_ms"][k] for p in per_seed])) for k in ("p50", "p99")}
