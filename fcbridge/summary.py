@@ -98,7 +98,7 @@ BOOL_COLUMNS = (
 )
 _BOOL_COLUMNS = BOOL_COLUMNS
 
-# what the flags prove, for summaries and plots (README "What is certified" says it at length)
+# what the flags prove, for summaries and plots (docs/certificate.md says it at length)
 CERTIFICATE_SCOPE = (
     "certified_nominal = with d = 0, the sector LMI (continuous and sampled at dt) with the applied gain holds at "
     "the estimated state and ξ̂ lies in E; certified = also under |d|, |d̂| ≤ d̄ (the ISS level ≤ c) "
