@@ -24,9 +24,10 @@ from fcbridge.control.region.flags import (
     certificate_flags,
     flags_from_verified_rate,
 )
-from fcbridge.control.stage2.backends.cvxpy_backend import RegionCompensationPolicy, make_region_stage2_solver
+from fcbridge.control.stage2.backends import make_solver
 from fcbridge.control.stage2.faults import FaultInjectingSolver
-from fcbridge.control.stage2.policy import CompensationPolicy, VerifiedFallbackPolicy, make_stage2_solver
+from fcbridge.control.stage2.policy import CompensationPolicy, RegionCompensationPolicy, VerifiedFallbackPolicy
+from fcbridge.control.stage2.problems.frozen_time import frozen_time_problem
 from fcbridge.control.stage2.problems.region import region_stage2_problem
 from fcbridge.gains import GainSet, paper_delta_k
 from fcbridge.plant import PlantModel
@@ -284,9 +285,10 @@ def build_controller(
         if region is not None:
             # stage 2 inside the stage-1 region: sector LMI, level-set rows, ‖K + ΔK‖₂ ≤ k_max, box
             problem = region_stage2_problem(region, gains.K, c.delta, c.rho)
-            solver = make_region_stage2_solver(c.backend, problem)
+            solver = make_solver(problem, c.backend)
         else:
-            solver = make_stage2_solver(c.backend, gains.P, plant.n_inputs, c.delta, c.rho)
+            frozen = frozen_time_problem(gains.P, plant.n_inputs, c.delta, c.rho)
+            solver = make_solver(frozen, c.backend)
         if c.fault_rate > 0:
             solver = FaultInjectingSolver(
                 solver,
@@ -300,7 +302,7 @@ def build_controller(
         if region is not None:
             policy = RegionCompensationPolicy(solver, problem, frac * region.beta, budget_s=budget)
         else:
-            policy = CompensationPolicy(solver, gains.P, c.delta, c.tau_min, budget_s=budget)
+            policy = CompensationPolicy(solver, frozen, c.tau_min, budget_s=budget)
         return Controller(
             plant, gains, limits, ref, compensation="online", policy=policy, tau_min=c.tau_min, tau_min_fraction=frac
         )

@@ -11,7 +11,8 @@ import pytest
 from fcbridge.config import Config
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
 from fcbridge.control.region.flags import certificate_flags
-from fcbridge.control.stage2.backends.native_region import FastRegionStage2Solver, load_region_native
+from fcbridge.control.stage2.backends.native import REGION_LIBRARY, load_native
+from fcbridge.control.stage2.backends.native_region import FastRegionStage2Solver
 from fcbridge.control.stage2.problems.region import region_stage2_problem
 from fcbridge.control.stage2.verifier import RegionVerifier, check_region_gain, region_verified_rate
 from fcbridge.controller import build_controller
@@ -109,7 +110,7 @@ def test_region_verifier_is_the_function_bit_for_bit_and_agrees_with_the_slow_ch
 def test_solve_with_shared_terms_equals_solve_bit_for_bit(setup):
     cfg, plant, gains = setup
     try:
-        native = load_region_native()
+        native = load_native(REGION_LIBRARY)
     except Exception as exc:  # noqa: BLE001 - the extension is optional
         pytest.skip(f"compiled region solver unavailable: {exc}")
     problem = region_stage2_problem(gains.region, gains.K, cfg.compensation.delta, cfg.compensation.rho)

@@ -10,8 +10,12 @@ from hypothesis import strategies as st
 from fcbridge.control.certificate import certified_decay_rate, max_eigvalsh, symmetric
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
 from fcbridge.control.stage1 import sound as stage1
-from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
-from fcbridge.control.stage2.policy import CompensationPolicy, make_stage2_solver, paper_evp2, verified_rate
+from fcbridge.control.stage2.backends import make_solver
+from fcbridge.control.stage2.paper import paper_evp2
+from fcbridge.control.stage2.policy import CompensationPolicy
+from fcbridge.control.stage2.problems.frozen_time import frozen_time_problem
+from fcbridge.control.stage2.solution import RawStage2Solution
+from fcbridge.control.stage2.verifier import verified_rate
 from fcbridge.plant import FixedWingKinematic
 
 PLANT = FixedWingKinematic()
@@ -25,7 +29,9 @@ def _state_data(x, u):
     return closed_loop_jacobian(L1, L2, SOUND.K), L2
 
 
-POLICY = CompensationPolicy(make_stage2_solver("clarabel", SOUND.P, 2, DELTA, 1e-3), SOUND.P, DELTA)
+POLICY = CompensationPolicy(
+    make_solver(frozen_time_problem(SOUND.P, 2, DELTA, 1e-3), "clarabel"), frozen_time_problem(SOUND.P, 2, DELTA, 0.0)
+)
 
 
 @settings(max_examples=60, deadline=None)
@@ -46,7 +52,10 @@ def test_every_accepted_delta_k_satisfies_its_lmi(chi, gamma, phi, nz):
 
 def test_backends_agree_with_each_other_and_with_the_verifier_and_no_sampled_point_beats_them():
     rng = np.random.default_rng(5)
-    solvers = {b: make_stage2_solver(b, SOUND.P, 2, DELTA, 1e-3) for b in ("clarabel", "fast", "cvxpy", "rebuild")}
+    solvers = {
+        b: make_solver(frozen_time_problem(SOUND.P, 2, DELTA, 1e-3), b)
+        for b in ("clarabel", "fast", "cvxpy", "rebuild")
+    }
     for _ in range(5):
         J, L2 = _state_data(rng.uniform([-1, -0.8], [1, 0.8]), rng.uniform([-1, 0.5], [1, 2]))
         H = J.T @ SOUND.P + SOUND.P @ J
@@ -74,7 +83,7 @@ def test_backends_reach_the_closed_form_optimum_of_a_scalar_problem(g, rho):
     dk_star = float(np.clip(-g / rho, -delta, delta))
     tau_star = -h - 2.0 * g * dk_star
     for b in ("clarabel", "fast", "cvxpy", "rebuild"):
-        sol = make_stage2_solver(b, np.eye(1), 1, delta, rho).solve(np.array([[h]]), np.array([[g]]))
+        sol = make_solver(frozen_time_problem(np.eye(1), 1, delta, rho), b).solve(np.array([[h]]), np.array([[g]]))
         assert sol.status == "solved", b
         assert sol.delta_k[0, 0] == pytest.approx(dk_star, abs=1e-5), b
         assert sol.tau == pytest.approx(tau_star, abs=1e-5), b
@@ -86,7 +95,7 @@ def test_backends_report_the_rate_of_h_when_the_input_cannot_act():
     H = J.T @ SOUND.P + SOUND.P @ J
     expected = certified_decay_rate(H, SOUND.P)
     for b in ("clarabel", "fast", "cvxpy", "rebuild"):
-        sol = make_stage2_solver(b, SOUND.P, 2, DELTA, 1.0).solve(H, np.zeros((4, 2)))
+        sol = make_solver(frozen_time_problem(SOUND.P, 2, DELTA, 1.0), b).solve(H, np.zeros((4, 2)))
         assert sol.tau == pytest.approx(expected, rel=1e-6, abs=1e-7), b
         assert np.max(np.abs(sol.delta_k)) <= 1e-5, b
 
@@ -124,8 +133,7 @@ def test_unverified_solution_falls_back_to_last_verified_then_zero():
                 _raw("solved", np.full((2, 4), np.nan)),
             ]
         ),
-        SOUND.P,
-        DELTA,
+        frozen_time_problem(SOUND.P, 2, DELTA, 0.0),
     )
     assert pol.step(J, L2).source == "solver"
     r = pol.step(J, L2)
@@ -168,15 +176,19 @@ def test_solver_exception_and_overrun_fall_back_and_are_counted():
     from fcbridge.control.stage2.faults import FaultInjectingSolver
 
     J, L2 = _state_data(np.array([0.3, 0.2]), np.array([0.4, 1.2]))
-    inner = make_stage2_solver("clarabel", SOUND.P, 2, DELTA, 1e-3)
+    inner = make_solver(frozen_time_problem(SOUND.P, 2, DELTA, 1e-3), "clarabel")
     rng = np.random.default_rng(0)
     for kind, counter in (("exception", "exceptions"), ("wrong", "rejected"), ("nan", "rejected")):
-        pol = CompensationPolicy(FaultInjectingSolver(inner, 1.0, (kind,), rng, delta=DELTA), SOUND.P, DELTA)
+        pol = CompensationPolicy(
+            FaultInjectingSolver(inner, 1.0, (kind,), rng, delta=DELTA), frozen_time_problem(SOUND.P, 2, DELTA, 0.0)
+        )
         r = pol.step(J, L2)
         assert r.source != "solver" and np.all(np.isfinite(r.delta_k))
         assert getattr(pol, counter) == 1 and pol.fallbacks == 1
     pol = CompensationPolicy(
-        FaultInjectingSolver(inner, 1.0, ("timeout",), rng, delta=DELTA, timeout_s=0.01), SOUND.P, DELTA, budget_s=0.002
+        FaultInjectingSolver(inner, 1.0, ("timeout",), rng, delta=DELTA, timeout_s=0.01),
+        frozen_time_problem(SOUND.P, 2, DELTA, 0.0),
+        budget_s=0.002,
     )
     r = pol.step(J, L2)
     assert pol.overruns == 1 and r.source != "solver"

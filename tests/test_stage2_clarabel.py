@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_continuous_lyapunov
 
-from fcbridge.control.stage2.backends.clarabel_backend import ClarabelStage2Solver, RawStage2Solution
+from fcbridge.control.stage2.backends.clarabel_backend import ClarabelStage2Solver
+from fcbridge.control.stage2.solution import RawStage2Solution
 
 # Fixed-wing example of docs/design.md §1 with the sound stage-1 gains of §3 (k_max = 5).
 _KG = 9.81 / 25.0

@@ -11,17 +11,24 @@ import pytest
 from fcbridge.config import config_from_dict
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
 from fcbridge.control.stage1 import sound as stage1
-from fcbridge.control.stage2.backends.clarabel_backend import ClarabelStage2Solver, RawStage2Solution
+from fcbridge.control.stage2.backends import make_solver
+from fcbridge.control.stage2.backends.clarabel_backend import ClarabelStage2Solver
 from fcbridge.control.stage2.backends.native import (
-    MAX_N,
-    FastSettings,
+    FROZEN_TIME_LIBRARY,
     FastSolverFallbackWarning,
     FastSolverUnavailable,
-    FastStage2Solver,
     load_native,
+)
+from fcbridge.control.stage2.backends.native_frozen_time import (
+    MAX_N,
+    FastSettings,
+    FastStage2Solver,
     make_fast_stage2_solver,
 )
-from fcbridge.control.stage2.policy import CompensationPolicy, make_stage2_solver, verified_rate
+from fcbridge.control.stage2.policy import CompensationPolicy
+from fcbridge.control.stage2.problems.frozen_time import frozen_time_problem
+from fcbridge.control.stage2.solution import RawStage2Solution
+from fcbridge.control.stage2.verifier import verified_rate
 from fcbridge.plant import FixedWingKinematic
 
 PLANT = FixedWingKinematic()
@@ -34,7 +41,7 @@ DELTA, RHO, TAU_MIN = 2.0, 1e-4, 1e-3  # the config defaults of [compensation]
 def native():
     """The compiled library; its absence is a failure here (pip install -e . must build it)."""
     try:
-        return load_native()
+        return load_native(FROZEN_TIME_LIBRARY)
     except FastSolverUnavailable as exc:
         pytest.fail(f"compiled stage-2 solver not built ({exc}); `pip install -e .` with gcc builds it")
 
@@ -86,7 +93,7 @@ def test_agrees_with_clarabel_on_600_flight_states(native, rho: float) -> None:
 def test_every_policy_answer_is_verified_from_the_solver(native) -> None:
     solver = make_fast_stage2_solver(SOUND.P, 2, DELTA, RHO, loader=lambda: native)
     assert isinstance(solver, FastStage2Solver)
-    policy = CompensationPolicy(solver, SOUND.P, DELTA, TAU_MIN)
+    policy = CompensationPolicy(solver, frozen_time_problem(SOUND.P, 2, DELTA, 0.0), TAU_MIN)
     for J, L2 in _flight_states(np.random.default_rng(7), 500):
         res = policy.step(J, L2)
         H, G = _data(J, L2)
@@ -248,10 +255,10 @@ def test_missing_library_falls_back_to_clarabel_and_says_so_once() -> None:
 
 def test_library_path_that_does_not_exist_is_unavailable(tmp_path) -> None:
     with pytest.raises(FastSolverUnavailable, match="not found"):
-        load_native(tmp_path / "nothing.so")
+        load_native(FROZEN_TIME_LIBRARY, tmp_path / "nothing.so")
     with pytest.raises(FastSolverUnavailable, match="cannot load"):
         (tmp_path / "garbage.so").write_bytes(b"not a shared library")
-        load_native(tmp_path / "garbage.so")
+        load_native(FROZEN_TIME_LIBRARY, tmp_path / "garbage.so")
 
 
 def test_oversized_problem_is_refused_and_factory_uses_clarabel(native) -> None:
@@ -265,6 +272,8 @@ def test_oversized_problem_is_refused_and_factory_uses_clarabel(native) -> None:
 
 def test_config_selects_fast_backend(native) -> None:
     cfg = config_from_dict({"compensation": {"backend": "fast"}})
-    solver = make_stage2_solver(cfg.compensation.backend, SOUND.P, 2, cfg.compensation.delta, cfg.compensation.rho)
+    solver = make_solver(
+        frozen_time_problem(SOUND.P, 2, cfg.compensation.delta, cfg.compensation.rho), cfg.compensation.backend
+    )
     assert isinstance(solver, FastStage2Solver)
     assert solver.library_path == native.path

@@ -13,14 +13,12 @@ from fcbridge.control.region.certificate import (
     sector_decay_rate,
     sector_lmi,
 )
-from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
-from fcbridge.control.stage2.backends.cvxpy_backend import (
-    CvxpyRegionStage2Solver,
-    RebuiltRegionStage2Solver,
-    RegionCompensationPolicy,
-)
+from fcbridge.control.stage2.backends import make_solver
+from fcbridge.control.stage2.backends.cvxpy_backend import CvxpyRegionStage2Solver, RebuiltRegionStage2Solver
 from fcbridge.control.stage2.faults import FaultInjectingSolver
+from fcbridge.control.stage2.policy import RegionCompensationPolicy
 from fcbridge.control.stage2.problems.region import region_stage2_problem
+from fcbridge.control.stage2.solution import RawStage2Solution
 from fcbridge.control.stage2.verifier import check_region_gain, region_verified_rate
 from fcbridge.gains import plant_from_config, resolve_gains
 from support.regions import hand_region
@@ -258,7 +256,6 @@ def test_overrun_and_invalid_input_never_fly_an_unverified_gain():
 
 @pytest.mark.loopback
 def test_region_policy_flies_the_paper_scenario_inside_the_rows_and_the_norm_bound():
-    from fcbridge.control.stage2.backends.cvxpy_backend import make_region_stage2_solver
     from fcbridge.controller import Controller, limits_from_config
     from sim.closed_loop import run_closed_loop
 
@@ -266,7 +263,7 @@ def test_region_policy_flies_the_paper_scenario_inside_the_rows_and_the_norm_bou
     region = SaturationRegion(**{**{f: getattr(REGION, f) for f in REGION.__slots__}, "k_max": 6.0})
     pr = region_stage2_problem(region, K, DELTA, RHO)
     c = CONFIG.compensation
-    pol = RegionCompensationPolicy(make_region_stage2_solver("fast", pr), pr, c.tau_min)
+    pol = RegionCompensationPolicy(make_solver(pr, "fast"), pr, c.tau_min)
     ctrl = Controller(
         PLANT,
         GAINS,

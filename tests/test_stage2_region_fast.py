@@ -10,24 +10,26 @@ from fcbridge.config import load_config
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
 from fcbridge.control.region.certificate import sector_lmi
 from fcbridge.control.stage2.backends.clarabel_region import ClarabelRegionStage2Solver
-from fcbridge.control.stage2.backends.cvxpy_backend import CvxpyRegionStage2Solver, RegionCompensationPolicy
+from fcbridge.control.stage2.backends.cvxpy_backend import CvxpyRegionStage2Solver
 from fcbridge.control.stage2.backends.native import (
+    REGION_LIBRARY,
     FastSolverFallbackWarning,
     FastSolverUnavailable,
+    load_native,
 )
 from fcbridge.control.stage2.backends.native_region import (
     FastRegionSettings,
     FastRegionStage2Solver,
-    load_region_native,
     make_fast_region_solver,
 )
+from fcbridge.control.stage2.policy import RegionCompensationPolicy
 from fcbridge.control.stage2.problems.region import region_stage2_problem
 from fcbridge.control.stage2.verifier import check_region_gain
 from fcbridge.gains import plant_from_config, resolve_gains
 from support.regions import hand_region
 
 try:
-    load_region_native()
+    load_native(REGION_LIBRARY)
     HAVE_NATIVE = True
 except FastSolverUnavailable:
     HAVE_NATIVE = False

@@ -61,21 +61,19 @@ import numpy as np  # noqa: E402
 from fcbridge.config import Config, load_config  # noqa: E402
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian  # noqa: E402
 from fcbridge.control.region.certificate import SaturationRegion  # noqa: E402
+from fcbridge.control.stage2.backends import make_solver
 from fcbridge.control.stage2.backends.clarabel_backend import ClarabelStage2Solver  # noqa: E402
 from fcbridge.control.stage2.backends.clarabel_region import ClarabelRegionStage2Solver  # noqa: E402
 from fcbridge.control.stage2.backends.cvxpy_backend import (
     CvxpyRegionStage2Solver,
-    RebuiltRegionStage2Solver,
-    RegionCompensationPolicy,
-)
-from fcbridge.control.stage2.backends.native import FastStage2Solver, make_fast_stage2_solver  # noqa: E402
-from fcbridge.control.stage2.backends.native_region import FastRegionStage2Solver, make_fast_region_solver  # noqa: E402
-from fcbridge.control.stage2.policy import (  # noqa: E402
-    CompensationPolicy,
     CvxpyStage2Solver,
+    RebuiltRegionStage2Solver,
     RebuiltStage2Solver,
-    make_stage2_solver,
 )
+from fcbridge.control.stage2.backends.native_frozen_time import FastStage2Solver, make_fast_stage2_solver
+from fcbridge.control.stage2.backends.native_region import FastRegionStage2Solver, make_fast_region_solver  # noqa: E402
+from fcbridge.control.stage2.policy import CompensationPolicy, RegionCompensationPolicy
+from fcbridge.control.stage2.problems.frozen_time import frozen_time_problem
 from fcbridge.control.stage2.problems.region import region_stage2_problem
 from fcbridge.controller import build_controller  # noqa: E402
 from fcbridge.estimate import EstimatorConfig, FlightPathEstimator, measurement_from_velocity  # noqa: E402
@@ -136,7 +134,7 @@ def _solvers(config: Config, P: np.ndarray, m: int) -> tuple[dict[str, Any], lis
         "dpp": CvxpyStage2Solver(P, m, c.delta, c.rho),
         "clarabel_direct": ClarabelStage2Solver(P, m, c.delta, c.rho),
         "fast": fast,
-        "default": make_stage2_solver(c.backend, P, m, c.delta, c.rho),
+        "default": make_solver(frozen_time_problem(P, m, c.delta, c.rho), c.backend),
     }
     return solvers, notes
 
@@ -146,7 +144,8 @@ def bench_stage2(config: Config, xs: np.ndarray, us: np.ndarray) -> dict[str, An
     plant = plant_from_config(config)
     c = config.compensation
     solvers, notes = _solvers(config, gains.P, plant.n_inputs)
-    policies = {k: CompensationPolicy(s, gains.P, c.delta, c.tau_min) for k, s in solvers.items()}
+    problem = frozen_time_problem(gains.P, plant.n_inputs, c.delta, c.rho)
+    policies = {k: CompensationPolicy(s, problem, c.tau_min) for k, s in solvers.items()}
     data = []
     for x, u in zip(xs, us):
         L1, L2 = closed_loop_blocks(plant.A(x, u), plant.B(x, u))

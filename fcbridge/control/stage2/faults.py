@@ -5,12 +5,10 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
+from fcbridge.control.stage2.solution import RawStage2Solution
 
 __all__ = ["FAULT_KINDS", "FaultInjectingSolver", "InjectedSolverError"]
 
@@ -33,8 +31,8 @@ class FaultInjectingSolver:
     exception (raises), timeout (sleeps `timeout_s`, then answers), infeasible (status only),
     nan (claims success with a NaN ΔK), wrong (claims a large τ for a destabilising ΔK inside the box).
 
-    The wrapped solver is either kind of stage-2 backend: ``solve(H, G)`` (stage2, H : (N, N), G : (N, m))
-    or ``solve(J, L2)`` (stage2_region, J : (N, N), L2 : (N, m)); only the shapes of the two arrays are used.
+    The wrapped solver is either kind of stage-2 backend: ``solve(H, G)`` (the frozen-time problem, H : (N, N), G : (N, m))
+    or ``solve(J, L2)`` (the region problem, J : (N, N), L2 : (N, m)); only the shapes of the two arrays are used.
     """
 
     def __init__(
@@ -58,9 +56,6 @@ class FaultInjectingSolver:
 
     def solve(self, H: np.ndarray, G: np.ndarray) -> RawStage2Solution:
         """The inner solve, or with probability `rate` an injected fault; (H, G) may also be (J, L2)."""
-        # imported here, not at the top: the config imports FAULT_KINDS and must not load the solver stack
-        from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
-
         if self._rng.random() >= self._rate:
             return self._inner.solve(H, G)
         self.counts.injected += 1

@@ -1,6 +1,8 @@
-"""The numpy verdict on a region stage-2 answer K + ΔK at one state, which every answer must pass to be flown.
+"""The numpy verdicts on a stage-2 answer K + ΔK at one state, which every answer must pass to be flown.
 
-With the problem's region (P, c, T, G, r, d̄, k_max) and box δ, ΔK passes when
+Frozen-time problem (``verified_rate``): τ_cert = −λ_max(P^{-½}(H + GΔK + ΔKᵀGᵀ)P^{-½}) with the box |ΔK_ij| ≤ δ.
+
+Region problem: with the problem's region (P, c, T, G, r, d̄, k_max) and box δ, ΔK passes when
 
     r_i − √c ‖(K + ΔK − G)_i‖_{P⁻¹} − d̄ᵀ|((K + ΔK − G)D)_i| ≥ 0,   ‖K + ΔK‖₂ ≤ k_max,   |ΔK_ij| ≤ δ
 
@@ -15,11 +17,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fcbridge.control.certificate import certified_decay_rate_factored
+from fcbridge.control.certificate import certified_decay_rate, certified_decay_rate_factored
 from fcbridge.control.region.certificate import inclusion_margins, sector_decay_rate
 from fcbridge.control.stage2.problems.region import RegionStage2Problem
 
-__all__ = ["RegionGainCheck", "RegionVerifier", "check_region_gain", "region_verified_rate"]
+__all__ = ["RegionGainCheck", "RegionVerifier", "check_region_gain", "region_verified_rate", "verified_rate"]
+
+
+def verified_rate(
+    H: np.ndarray, G: np.ndarray, P: np.ndarray, delta_k: np.ndarray, delta: float, P_factor: np.ndarray | None = None
+) -> float:
+    """Independent numpy certificate of a candidate ΔK: τ_cert with H + GΔK + ΔKᵀGᵀ + τ_cert P ⪯ 0.
+
+    Returns −inf if ΔK is non-finite, has the wrong shape, or leaves the box |ΔK_ij| ≤ δ.
+    P_factor: L⁻¹ of P = LLᵀ if already known (P is fixed for a policy's life).
+    """
+    if delta_k.shape != (G.shape[1], H.shape[0]) or not np.all(np.isfinite(delta_k)):
+        return float("-inf")
+    if np.any(np.abs(delta_k) > delta * (1.0 + 1e-9) + 1e-12):
+        return float("-inf")
+    GdK = G @ delta_k
+    if P_factor is not None:
+        return certified_decay_rate_factored(H + GdK + GdK.T, P_factor)
+    return certified_decay_rate(H + GdK + GdK.T, P)
 
 
 @dataclass(frozen=True, slots=True)

@@ -41,14 +41,15 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["RawStage2Solution", "ClarabelStage2Solver"]
+from fcbridge.control.stage2.solution import SOLUTION_STATUSES, RawStage2Solution
+
+__all__ = ["ClarabelStage2Solver"]
 
 
 # Clarabel status → our status string.  The problem can never be truly
@@ -68,43 +69,10 @@ _STATUS_MAP: dict[Any, str] = {
     clarabel.SolverStatus.Unsolved: "unsolved",
 }
 
-# Statuses for which the solver's x is returned (the caller still verifies it).
-_SOLUTION_STATUSES = frozenset({"solved", "almost_solved"})
-
 # Settings that would make in-place data updates impossible.
 _FORBIDDEN_SETTINGS = {"presolve_enable": False, "chordal_decomposition_enable": False, "input_sparse_dropzeros": False}
 
 _SQRT2 = math.sqrt(2.0)
-
-
-@dataclass(frozen=True, slots=True)
-class RawStage2Solution:
-    """Unverified result of one stage-2 solve.
-
-    Attributes
-    ----------
-    status : str
-        "solved", "almost_solved", "infeasible", "almost_infeasible",
-        "unbounded", "almost_unbounded", "max_iterations", "max_time",
-        "numerical_error", "insufficient_progress", "callback_terminated",
-        "unsolved", "unknown" (unmapped Clarabel status), "solver_error"
-        (Clarabel raised) or "invalid_input".
-    delta_k : (m, N) ndarray, read-only
-        Gain correction ΔK; the solver's value for "solved"/"almost_solved",
-        zeros otherwise.
-    tau : float
-        Certified-rate candidate τ; nan unless "solved"/"almost_solved".
-    solve_time_s : float
-        Wall time of the whole ``solve`` call (data fill + Clarabel), seconds.
-    iterations : int
-        Interior-point iterations (0 if Clarabel was not run).
-    """
-
-    status: str
-    delta_k: np.ndarray
-    tau: float
-    solve_time_s: float
-    iterations: int
 
 
 def _svec_index(r: int, c: int) -> int:
@@ -382,7 +350,7 @@ class ClarabelStage2Solver:
             return RawStage2Solution("solver_error", self._zero_dk, math.nan, time.perf_counter() - t0, 0)
         status = _STATUS_MAP.get(sol.status, "unknown")
         iterations = int(sol.iterations)
-        if status in _SOLUTION_STATUSES:
+        if status in SOLUTION_STATUSES:
             x = np.asarray(sol.x, dtype=float)
             delta_k = x[:-1].reshape(self._m, self._N).copy()
             tau = float(x[-1])

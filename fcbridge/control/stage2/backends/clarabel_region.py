@@ -1,4 +1,4 @@
-"""The region stage-2 problem (stage2_region) as a Clarabel conic program built once, data updated in place.
+"""The region stage-2 problem (stage2.problems.region) as a Clarabel conic program built once, data updated in place.
 
 Variables x = (vec_r ΔK, τ, vec_r w) (RegionStage2Problem layout); minimise ½xᵀQx + qᵀx with
 Q = 2ρ I on ΔK, q = −e_τ, subject to s = b − A x ∈ K, the rows in this order:
@@ -9,7 +9,7 @@ Q = 2ρ I on ΔK, q = −e_τ, subject to s = b − A x ∈ K, the rows in this 
 * S₊^(m+N), the spectral norm: s = svec([[k I_m, K + ΔK], [(K + ΔK)ᵀ, k I_N]]).
 
 svec is Clarabel's scaled upper triangle, column by column, off-diagonal entries times √2 (the
-layout of stage2_clarabel). Only b's sector rows (svec(−Hs)) and A's sector-row entries in the ΔK
+layout of clarabel_backend). Only b's sector rows (svec(−Hs)) and A's sector-row entries in the ΔK
 columns (from PL2) change per call; the sparsity pattern is fixed (the whole sector block is
 stored, zeros included), so each call rewrites two numpy arrays and calls ``solver.update``.
 """
@@ -24,9 +24,9 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from fcbridge.control.stage2.backends.clarabel_backend import _STATUS_MAP, RawStage2Solution
-from fcbridge.control.stage2.backends.cvxpy_backend import RegionStage2Solver, _valid
+from fcbridge.control.stage2.backends.clarabel_backend import _STATUS_MAP
 from fcbridge.control.stage2.problems.region import RegionStage2Problem
+from fcbridge.control.stage2.solution import SOLUTION_STATUSES, RawStage2Solution
 
 __all__ = ["ClarabelRegionStage2Solver", "svec_maps"]
 
@@ -44,7 +44,7 @@ def svec_maps(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return r_a, c_a, np.where(r_a == c_a, 1.0, _SQRT2)
 
 
-class ClarabelRegionStage2Solver(RegionStage2Solver):
+class ClarabelRegionStage2Solver:
     """Persistent Clarabel solver for the region problem (module docstring). One instance per thread.
 
     settings: overrides of clarabel.DefaultSettings (presolve and chordal decomposition stay off).
@@ -127,7 +127,7 @@ class ClarabelRegionStage2Solver(RegionStage2Solver):
     def solve(self, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
         """Solve at J = J_K(x, u) : (N, N), L2 : (N, m); never raises, the answer is NOT verified."""
         t0 = time.perf_counter()
-        if not _valid(self._pr, J, L2):
+        if not self._pr.valid(J, L2):
             return RawStage2Solution("invalid_input", self._zero, math.nan, time.perf_counter() - t0, 0)
         self._fill(*self._pr.sector_data(J, L2))
         try:
@@ -137,7 +137,7 @@ class ClarabelRegionStage2Solver(RegionStage2Solver):
             return RawStage2Solution("solver_error", self._zero, math.nan, time.perf_counter() - t0, 0)
         status = _STATUS_MAP.get(sol.status, "unknown")
         it = int(sol.iterations)
-        if status not in ("solved", "almost_solved"):
+        if status not in SOLUTION_STATUSES:
             return RawStage2Solution(status, self._zero, math.nan, time.perf_counter() - t0, it)
         x = np.asarray(sol.x, dtype=float)
         nk = self._pr.n_inputs * self._pr.n_state

@@ -1,27 +1,7 @@
-"""Stage 2 inside the stage-1 saturation region: the per-tick ΔK problem, its cvxpy backends, verifier and policy.
+"""The stage-2 problems in cvxpy's own atoms (norm, abs, sigma_max, an LMI): the reference backend "cvxpy" (DPP,
+built once with Parameters) and "rebuild" (a fresh Problem per call, the naive baseline of benchmarks and cross-checks).
 
-With P, T, G, c, r, d̄, k_max fixed by stage 1 (a SaturationRegion), K : (m, N) the base gain,
-J = J_K(x, u) : (N, N) and L2 = L2(x, u) : (N, m) at the current state (N = 2n, D = [I_n; 0])::
-
-    maximise τ − ρ‖ΔK‖²_F   over ΔK : (m, N), τ
-    s.t.  [[(J + L2ΔK)ᵀP + P(J + L2ΔK) + τP,  −P L2 + GᵀT], [·, −2T]] ⪯ 0          (sector LMI)
-          √c ‖(K + ΔK − G)_i‖_{P⁻¹} + d̄ᵀ|((K + ΔK − G) D)_i| ≤ r_i,  i = 1..m     (SOCs)
-          ‖K + ΔK‖₂ ≤ k_max,   |ΔK_ij| ≤ δ,   τ ≤ τ_max
-
-Because −2T ≺ 0 is constant, the sector LMI is, by the Schur complement, exactly
-
-    Hs + PL2 ΔK + ΔKᵀ (PL2)ᵀ + τP ⪯ 0,   Hs = JᵀP + PJ + C (2T)⁻¹ Cᵀ,   C = −P L2 + GᵀT,
-
-the N×N form of today's stage 2 with H replaced by Hs. The conic backends (this module's cvxpy
-ones, ``stage2_region_clarabel``, ``stage2_region_fast``) solve the same problem in the variables
-x = (vec_r ΔK, τ, vec_r w), w : (m, n) with w_ij ≥ |(K + ΔK − G)_ij| for j < n (the |·| of the d̄
-tightening, capped above so that the feasible set is bounded when some d̄_j = 0), and with r and
-k_max tightened by a relative 1e-7 so that an answer meeting a solver's own tolerance still passes
-the exact numpy verification (``check_region_gain``), which every answer must pass before it is
-flown.
-
-Modules: the problem data and its conic layout are ``stage2_region_problem``, the numpy verification
-``stage2_region_verifier``; this module keeps the cvxpy backends, the backend factory and the policy.
+Independent of the conic layouts the direct backends write by hand, so the tests hold those against these.
 """
 
 from __future__ import annotations
@@ -33,45 +13,107 @@ import warnings
 import cvxpy as cp
 import numpy as np
 
-from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
-from fcbridge.control.stage2.policy import Stage2Result, VerifiedFallbackPolicy
-from fcbridge.control.stage2.problems.region import (
-    RegionStage2Problem,
-)
-from fcbridge.control.stage2.verifier import (
-    RegionVerifier,
-)
+from fcbridge.control.certificate import symmetric
+from fcbridge.control.stage2.problems.region import RegionStage2Problem
+from fcbridge.control.stage2.solution import RawStage2Solution
 
-__all__ = [
-    "CvxpyRegionStage2Solver",
-    "RebuiltRegionStage2Solver",
-    "RegionCompensationPolicy",
-    "RegionStage2Solver",
-    "make_region_stage2_solver",
-]
+__all__ = ["CvxpyRegionStage2Solver", "CvxpyStage2Solver", "RebuiltRegionStage2Solver", "RebuiltStage2Solver"]
 
 
-class RegionStage2Solver:
-    """Protocol-like base of the region backends: (J, L2) in, an unverified RawStage2Solution out, never raises."""
-
-    def solve(self, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:  # pragma: no cover - interface
-        raise NotImplementedError
+def _invalid(m: int, N: int, status: str = "invalid_input") -> RawStage2Solution:
+    return RawStage2Solution(status=status, delta_k=np.zeros((m, N)), tau=math.nan, solve_time_s=0.0, iterations=0)
 
 
-def _valid(problem: RegionStage2Problem, J: object, L2: object) -> bool:
-    N, m = problem.n_state, problem.n_inputs
+def _check(H: np.ndarray, G: np.ndarray, N: int, m: int) -> bool:
     return (
-        isinstance(J, np.ndarray)
-        and isinstance(L2, np.ndarray)
-        and J.shape == (N, N)
-        and L2.shape == (N, m)
-        and bool(np.isfinite(J).all())
-        and bool(np.isfinite(L2).all())
+        isinstance(H, np.ndarray)
+        and isinstance(G, np.ndarray)
+        and H.shape == (N, N)
+        and G.shape == (N, m)
+        and bool(np.all(np.isfinite(H)))
+        and bool(np.all(np.isfinite(G)))
     )
 
 
+class CvxpyStage2Solver:
+    """The sound stage-2 problem as a DPP cvxpy Problem: built once, H and G are Parameters."""
+
+    def __init__(
+        self, P: np.ndarray, n_inputs: int, delta: float, rho: float, *, tau_max: float = 1e3, solver: str = "CLARABEL"
+    ) -> None:
+        N = P.shape[0]
+        self._N, self._m, self._solver = N, n_inputs, solver
+        self._H = cp.Parameter((N, N), symmetric=True)
+        self._G = cp.Parameter((N, n_inputs))
+        self._dK = cp.Variable((n_inputs, N))
+        self._tau = cp.Variable()
+        GdK = self._G @ self._dK
+        lmi = self._H + GdK + GdK.T + self._tau * P
+        self._problem = cp.Problem(
+            cp.Maximize(self._tau - rho * cp.sum_squares(self._dK)),
+            [0.5 * (lmi + lmi.T) << 0, cp.abs(self._dK) <= delta, self._tau <= tau_max],
+        )
+
+    def solve(self, H: np.ndarray, G: np.ndarray) -> RawStage2Solution:
+        if not _check(H, G, self._N, self._m):
+            return _invalid(self._m, self._N)
+        self._H.value = symmetric(H)
+        self._G.value = G
+        t0 = time.perf_counter()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                self._problem.solve(solver=self._solver)
+        except (cp.error.SolverError, ValueError, ArithmeticError) as exc:  # judged below, never raised
+            return RawStage2Solution(
+                f"solver_error: {type(exc).__name__}",
+                np.zeros((self._m, self._N)),
+                math.nan,
+                time.perf_counter() - t0,
+                0,
+            )
+        dt = time.perf_counter() - t0
+        if self._dK.value is None or self._tau.value is None:
+            return RawStage2Solution(str(self._problem.status), np.zeros((self._m, self._N)), math.nan, dt, 0)
+        status = "solved" if self._problem.status == "optimal" else str(self._problem.status)
+        return RawStage2Solution(status, np.array(self._dK.value), float(self._tau.value), dt, 0)
+
+
+class RebuiltStage2Solver:
+    """The naive baseline: a fresh cvxpy Problem for every call (for benchmarks and cross-checks)."""
+
+    def __init__(self, P: np.ndarray, n_inputs: int, delta: float, rho: float, *, tau_max: float = 1e3) -> None:
+        self._P, self._m, self._delta, self._rho, self._tau_max = P, n_inputs, delta, rho, tau_max
+
+    def solve(self, H: np.ndarray, G: np.ndarray) -> RawStage2Solution:
+        N = self._P.shape[0]
+        if not _check(H, G, N, self._m):
+            return _invalid(self._m, N)
+        t0 = time.perf_counter()
+        dK = cp.Variable((self._m, N))
+        tau = cp.Variable()
+        lmi = symmetric(H) + G @ dK + (G @ dK).T + tau * self._P
+        prob = cp.Problem(
+            cp.Maximize(tau - self._rho * cp.sum_squares(dK)),
+            [0.5 * (lmi + lmi.T) << 0, cp.abs(dK) <= self._delta, tau <= self._tau_max],
+        )
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                prob.solve(solver="CLARABEL")
+        except (cp.error.SolverError, ValueError, ArithmeticError) as exc:
+            return RawStage2Solution(
+                f"solver_error: {type(exc).__name__}", np.zeros((self._m, N)), math.nan, time.perf_counter() - t0, 0
+            )
+        dt = time.perf_counter() - t0
+        if dK.value is None or tau.value is None:
+            return RawStage2Solution(str(prob.status), np.zeros((self._m, N)), math.nan, dt, 0)
+        status = "solved" if prob.status == "optimal" else str(prob.status)
+        return RawStage2Solution(status, np.array(dK.value), float(tau.value), dt, 0)
+
+
 def _cvxpy_program(pr: RegionStage2Problem, Hs, PL2) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
-    """The problem in cvxpy's own atoms (norm, abs, sigma_max): independent of the conic layout above.
+    """The region problem in cvxpy's own atoms.
 
     Hs, PL2: numpy arrays (rebuilt baseline) or cvxpy Parameters (DPP).
     """
@@ -106,7 +148,7 @@ def _run_cvxpy(prob: cp.Problem, dK: cp.Variable, tau: cp.Variable, m: int, N: i
     return RawStage2Solution(status, np.array(dK.value), float(tau.value), dt, 0)
 
 
-class CvxpyRegionStage2Solver(RegionStage2Solver):
+class CvxpyRegionStage2Solver:
     """The region problem as a DPP cvxpy Problem built once: Hs and PL2 are Parameters."""
 
     def __init__(self, problem: RegionStage2Problem) -> None:
@@ -118,7 +160,7 @@ class CvxpyRegionStage2Solver(RegionStage2Solver):
 
     def solve(self, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
         pr = self._pr
-        if not _valid(pr, J, L2):
+        if not pr.valid(J, L2):
             return RawStage2Solution("invalid_input", np.zeros((pr.n_inputs, pr.n_state)), math.nan, 0.0, 0)
         t0 = time.perf_counter()
         Hs, PL2 = pr.sector_data(J, L2)
@@ -126,7 +168,7 @@ class CvxpyRegionStage2Solver(RegionStage2Solver):
         return _run_cvxpy(self._prob, self._dK, self._tau, pr.n_inputs, pr.n_state, t0)
 
 
-class RebuiltRegionStage2Solver(RegionStage2Solver):
+class RebuiltRegionStage2Solver:
     """The naive baseline: a fresh cvxpy Problem for every call (benchmarks and cross-checks)."""
 
     def __init__(self, problem: RegionStage2Problem) -> None:
@@ -134,65 +176,8 @@ class RebuiltRegionStage2Solver(RegionStage2Solver):
 
     def solve(self, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
         pr = self._pr
-        if not _valid(pr, J, L2):
+        if not pr.valid(J, L2):
             return RawStage2Solution("invalid_input", np.zeros((pr.n_inputs, pr.n_state)), math.nan, 0.0, 0)
         t0 = time.perf_counter()
         prob, dK, tau = _cvxpy_program(pr, *pr.sector_data(J, L2))
         return _run_cvxpy(prob, dK, tau, pr.n_inputs, pr.n_state, t0)
-
-
-def make_region_stage2_solver(backend: str, problem: RegionStage2Problem) -> RegionStage2Solver:
-    """The region backend named like compensation.backend: "fast" (compiled, falls back to Clarabel),
-    "clarabel" (direct), "cvxpy" (DPP) or "rebuild"."""
-    if backend == "fast":
-        from fcbridge.control.stage2.backends.native_region import make_fast_region_solver
-
-        return make_fast_region_solver(problem)
-    if backend == "clarabel":
-        from fcbridge.control.stage2.backends.clarabel_region import ClarabelRegionStage2Solver
-
-        return ClarabelRegionStage2Solver(problem)
-    if backend == "cvxpy":
-        return CvxpyRegionStage2Solver(problem)
-    if backend == "rebuild":
-        return RebuiltRegionStage2Solver(problem)
-    raise ValueError(f"unknown stage-2 backend {backend!r}; expected clarabel, fast, cvxpy or rebuild")
-
-
-class RegionCompensationPolicy(VerifiedFallbackPolicy):
-    """Stage 2 inside the saturation region: solve, verify with fcbridge.control.region, fall back.
-
-    Same call, fallbacks and counters as CompensationPolicy; Stage2Result.tau is the verified sector
-    rate of K + ΔK (the rows, the norm and the box must hold as well, else the answer is rejected).
-    ``solver`` is any object with ``solve(J, L2) -> RawStage2Solution`` (a FaultInjectingSolver too).
-    """
-
-    def __init__(
-        self, solver, problem: RegionStage2Problem, tau_min: float = 1e-3, *, budget_s: float | None = None
-    ) -> None:
-        super().__init__(tau_min, budget_s)
-        self._solver, self._pr = solver, problem
-        self._verifier = RegionVerifier(problem)
-        # a backend for this very problem that takes the tick's shared sector terms (fast) is called without
-        # checking (J, L2) again (step() has) and without recomputing them
-        with_terms = getattr(solver, "solve_with_terms", None)
-        self._solve_terms = with_terms if getattr(solver, "problem", None) is problem else None
-
-    @property
-    def problem(self) -> RegionStage2Problem:
-        return self._pr
-
-    def step(self, J: np.ndarray, L2: np.ndarray) -> Stage2Result:
-        """One tick: J = J_K(x,u) : (N, N), L2 = L2(x,u) : (N, m)."""
-        pr = self._pr
-        zero = np.zeros((pr.n_inputs, pr.n_state))
-        if not _valid(pr, J, L2):
-            return Stage2Result("invalid_input", "zero_uncertified", zero, float("-inf"), math.nan, False, 0.0)
-        verifier = self._verifier
-        PL2, Q = verifier.sector_terms(L2)
-        with_terms = self._solve_terms
-        if with_terms is not None:
-            solve = lambda: with_terms(J, L2, PL2, Q)  # noqa: E731
-        else:
-            solve = lambda: self._solver.solve(J, L2)  # noqa: E731
-        return self._decide(solve, lambda dk: verifier.rate(J, L2, dk, Q), zero)

@@ -1,6 +1,6 @@
 """The region stage-2 problem by the compiled log-barrier method (_native/fcb_stage2_region.c), Clarabel as fallback.
 
-The C solver sees the problem of ``stage2_region`` as dense conic data in the variables
+The C solver sees the region problem (``stage2.problems.region``) as dense conic data in the variables
 x = (vec_r ΔK, τ, vec_r w): the linear rows, the m inclusion cones and two LMIs,
 
     LMI 0:  −Hs − Σ_ij ΔK_ij (g_i e_jᵀ + e_j g_iᵀ) − τ P ⪰ 0     (the sector LMI in Schur form, g_i = (PL2)_:,i)
@@ -13,10 +13,10 @@ so its answer passes the exact numpy verification with a small positive margin. 
 barrier method and not the primal-dual one of ``fcb_stage2.c``: with second-order cones and two
 LMIs the primal-dual scaling grows a lot of code, while ≈ 30 Newton steps on 13 variables (a
 predictor step along the central path after each centring, ν/t ≤ 1e-7 at the end: τ within ≈ 1e-7
-of Clarabel's) cost ≈ 0.13 ms on this machine, against ≈ 0.02 ms for the old problem's
-primal-dual solver (tools/bench.py measures both).
+of Clarabel's) cost ≈ 0.13 ms on this machine, against ≈ 0.02 ms for the frozen-time
+problem's primal-dual solver (tools/bench.py measures both).
 
-As with ``stage2_fast``: the library is an optional extension; without it ``make_fast_region_solver``
+As with ``native_frozen_time`` (the loader and fallback are ``native``'s): the library is an optional extension; without it ``make_fast_region_solver``
 warns once (FastSolverFallbackWarning) and returns the Clarabel solver, and a solve the native
 code cannot finish (including a K that is not strictly inside the rows, where the barrier has no
 start) is re-solved by Clarabel in the same call and counted in ``native_failures``.
@@ -24,39 +24,27 @@ start) is re-solved by Clarabel in the same call and counted in ``native_failure
 
 from __future__ import annotations
 
-import ctypes
-import functools
-import importlib.machinery
 import math
 import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
 from fcbridge.control.stage2.backends.clarabel_region import ClarabelRegionStage2Solver
-from fcbridge.control.stage2.backends.cvxpy_backend import RegionStage2Solver, _valid
 from fcbridge.control.stage2.backends.native import (
-    FastSolverFallbackWarning,
+    REGION_LIBRARY,
     FastSolverUnavailable,
+    NativeLibrary,
+    load_native,
     resolve_failed_native,
+    warn_unavailable_once,
 )
 from fcbridge.control.stage2.problems.region import RegionStage2Problem
+from fcbridge.control.stage2.solution import SOLUTION_STATUSES, RawStage2Solution
 
-__all__ = [
-    "FastRegionSettings",
-    "FastRegionStage2Solver",
-    "NativeRegionLibrary",
-    "load_region_native",
-    "make_fast_region_solver",
-    "start_point",
-]
+__all__ = ["FastRegionSettings", "FastRegionStage2Solver", "make_fast_region_solver", "start_point"]
 
-_ABI = 1
-_LIB_STEM = "_fcb_stage2_region"
-_NATIVE_DIR = Path(__file__).resolve().parent / "_native"
 _STATUS = {
     0: "solved",
     1: "max_iterations",
@@ -65,7 +53,6 @@ _STATUS = {
     4: "almost_solved",
     5: "infeasible_start",
 }
-_SOLUTION_STATUSES = frozenset({"solved", "almost_solved"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,54 +71,6 @@ class FastRegionSettings:
     max_newton: int = 300
     loose_tol: float = 1e-6
     stage_tol: float = 0.1
-
-
-class NativeRegionLibrary:
-    """The loaded shared library: ``solve(dims, data, opts, x, info)`` on raw pointers."""
-
-    def __init__(self, path: Path) -> None:
-        try:
-            lib = ctypes.CDLL(str(path))
-            abi = int(lib.fcb_region_abi_version())
-        except (OSError, AttributeError) as exc:
-            raise FastSolverUnavailable(f"cannot load {path.name}: {exc}") from None
-        if abi != _ABI:
-            raise FastSolverUnavailable(
-                f"{path.name} has ABI {abi}, this fcbridge expects {_ABI}: rebuild it (pip install -e .)"
-            )
-        vp = ctypes.c_void_p
-        lib.fcb_region_solve.argtypes = [vp, vp, vp, vp, vp]
-        lib.fcb_region_solve.restype = ctypes.c_int
-        lib.fcb_region_data_size.argtypes = [vp]
-        lib.fcb_region_data_size.restype = ctypes.c_long
-        self.path = path
-        self.solve = lib.fcb_region_solve
-        self.data_size = lib.fcb_region_data_size
-        self.n_options = int(lib.fcb_region_n_options())
-        self.n_info = int(lib.fcb_region_n_info())
-        self.n_dims = int(lib.fcb_region_n_dims())
-        self._lib = lib  # keeps the library mapped
-
-
-@functools.cache
-def _load_default() -> NativeRegionLibrary:
-    found = [p for s in importlib.machinery.EXTENSION_SUFFIXES if (p := _NATIVE_DIR / f"{_LIB_STEM}{s}").is_file()]
-    if not found:
-        raise FastSolverUnavailable(
-            f"compiled solver {_LIB_STEM}* not found in {_NATIVE_DIR} (built by "
-            "`pip install -e .` with a C compiler present)"
-        )
-    return NativeRegionLibrary(found[0])
-
-
-def load_region_native(path: str | Path | None = None) -> NativeRegionLibrary:
-    """The compiled region solver built next to this package, or the library at ``path``."""
-    if path is None:
-        return _load_default()
-    p = Path(path)
-    if not p.is_file():
-        raise FastSolverUnavailable(f"compiled solver not found at {p}")
-    return NativeRegionLibrary(p)
 
 
 def start_point(problem: RegionStage2Problem) -> np.ndarray:
@@ -186,7 +125,7 @@ def _gain_map(m: int, N: int) -> np.ndarray:
     return Mmap
 
 
-class FastRegionStage2Solver(RegionStage2Solver):
+class FastRegionStage2Solver:
     """Region backend "fast": the compiled barrier method, Clarabel direct for what it cannot finish.
 
     Raises FastSolverUnavailable when the library cannot be loaded or the problem exceeds its sizes.
@@ -198,12 +137,12 @@ class FastRegionStage2Solver(RegionStage2Solver):
         problem: RegionStage2Problem,
         *,
         settings: FastRegionSettings | None = None,
-        native: NativeRegionLibrary | None = None,
+        native: NativeLibrary | None = None,
     ) -> None:
         pr = problem
         self._pr = pr
         self._fallback = ClarabelRegionStage2Solver(pr)
-        lib = native if native is not None else load_region_native()
+        lib = native if native is not None else load_native(REGION_LIBRARY)
         m, N = pr.n_inputs, pr.n_state
         nk, nv = m * N, pr.n_vars
         parts = _data_parts(pr)
@@ -280,7 +219,7 @@ class FastRegionStage2Solver(RegionStage2Solver):
     def solve_native(self, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
         """The compiled solver alone, without the Clarabel fallback (tests and benchmarks)."""
         t0 = time.perf_counter()
-        if not _valid(self._pr, J, L2):
+        if not self._pr.valid(J, L2):
             return RawStage2Solution("invalid_input", self._zero, math.nan, time.perf_counter() - t0, 0)
         return self._solve_native(J, L2, t0)
 
@@ -294,7 +233,7 @@ class FastRegionStage2Solver(RegionStage2Solver):
         status = _STATUS.get(code, "unknown")
         it = int(self._info[0])
         self.last_iterations = it
-        if status not in _SOLUTION_STATUSES:
+        if status not in SOLUTION_STATUSES:
             return RawStage2Solution(status, self._zero, math.nan, time.perf_counter() - t0, it)
         nk = self._pr.n_inputs * self._pr.n_state
         dk = self._x[:nk].reshape(self._pr.n_inputs, self._pr.n_state).copy()
@@ -306,7 +245,7 @@ class FastRegionStage2Solver(RegionStage2Solver):
         return self._with_fallback(self.solve_native(J, L2), J, L2)
 
     def solve_with_terms(self, J: np.ndarray, L2: np.ndarray, PL2: np.ndarray, Q: np.ndarray) -> RawStage2Solution:
-        """``solve`` for (J, L2) already checked with ``stage2_region._valid``, given this tick's
+        """``solve`` for (J, L2) already checked with ``RegionStage2Problem.valid``, given this tick's
         ``RegionVerifier.sector_terms(L2)`` = (PL2, Q) of the same problem (the policy shares them)."""
         t0 = time.perf_counter()
         self._fill_terms(J, PL2, Q)
@@ -316,21 +255,12 @@ class FastRegionStage2Solver(RegionStage2Solver):
         return resolve_failed_native(self, sol, lambda: self._fallback.solve(J, L2), "fast region", stacklevel=4)
 
 
-@functools.cache
-def _warn_once(reason: str) -> None:
-    warnings.warn(
-        f"region stage-2 backend 'fast' unavailable ({reason}); using Clarabel direct",
-        FastSolverFallbackWarning,
-        stacklevel=4,
-    )
-
-
 def make_fast_region_solver(
-    problem: RegionStage2Problem, *, loader=load_region_native
+    problem: RegionStage2Problem, *, loader=lambda: load_native(REGION_LIBRARY)
 ) -> FastRegionStage2Solver | ClarabelRegionStage2Solver:
     """The compiled region backend if it can run here, else ClarabelRegionStage2Solver (warned once per reason)."""
     try:
         return FastRegionStage2Solver(problem, native=loader())
     except FastSolverUnavailable as exc:
-        _warn_once(str(exc))
+        warn_unavailable_once("region stage-2", str(exc))
         return ClarabelRegionStage2Solver(problem)

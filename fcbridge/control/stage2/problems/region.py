@@ -1,15 +1,31 @@
-"""The data of the per-tick ΔK problem inside the stage-1 region (fcbridge.control.stage2_region), and its conic layout.
+"""The stage-2 problem inside the stage-1 saturation region: its data, and its conic layout.
 
-The variables are x = (vec_r ΔK, τ, vec_r w) : (mN + 1 + mn,), w : (m, n) with w_ij ≥ |(K + ΔK − G)_ij| for
-j < n; the layout gives the linear rows A x ≤ b (box, τ cap, the |·| of the d̄ tightening, w cap), one
-second-order cone per input (the inclusion row) and the LMI of ‖K + ΔK‖₂ ≤ k_max. The solvers use r and k_max
-tightened by CONSTRAINT_TIGHTENING; the verifier never does.
+With P, T, G, c, r, d̄, k_max fixed by stage 1 (a SaturationRegion), K : (m, N) the base gain,
+J = J_K(x, u) : (N, N) and L2 = L2(x, u) : (N, m) at the current state (N = 2n, D = [I_n; 0])::
+
+    maximise τ − ρ‖ΔK‖²_F   over ΔK : (m, N), τ
+    s.t.  [[(J + L2ΔK)ᵀP + P(J + L2ΔK) + τP,  −P L2 + GᵀT], [·, −2T]] ⪯ 0          (sector LMI)
+          √c ‖(K + ΔK − G)_i‖_{P⁻¹} + d̄ᵀ|((K + ΔK − G) D)_i| ≤ r_i,  i = 1..m     (SOCs)
+          ‖K + ΔK‖₂ ≤ k_max,   |ΔK_ij| ≤ δ,   τ ≤ τ_max
+
+Because −2T ≺ 0 is constant, the sector LMI is, by the Schur complement, exactly
+
+    Hs + PL2 ΔK + ΔKᵀ (PL2)ᵀ + τP ⪯ 0,   Hs = JᵀP + PJ + C (2T)⁻¹ Cᵀ,   C = −P L2 + GᵀT,
+
+the N×N form of the frozen-time problem with H replaced by Hs. The conic backends solve it in the variables
+x = (vec_r ΔK, τ, vec_r w) : (mN + 1 + mn,), w : (m, n) with w_ij ≥ |(K + ΔK − G)_ij| for j < n (the |·| of
+the d̄ tightening, capped above so that the feasible set is bounded when some d̄_j = 0): the linear rows
+A x ≤ b (box, τ cap, the |·|, w cap), one second-order cone per input (the inclusion row) and the LMI of
+‖K + ΔK‖₂ ≤ k_max. The solvers use r and k_max tightened by CONSTRAINT_TIGHTENING so that an answer meeting a
+solver's own tolerance still passes the exact numpy verification (``stage2.verifier``), which never tightens
+and which every answer must pass before it is flown.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -29,7 +45,10 @@ class RegionStage2Problem:
     P_inv_root : (N, N) R with P⁻¹ = RᵀR (R = L⁻¹ for P = LLᵀ), so ‖a‖_{P⁻¹} = ‖R aᵀ‖;
     r_solve : (m,) and k_solve: the tightened r and k_max the solvers use;
     w_cap : (m, n) upper bound of the auxiliary w (|K − G|_ij + δ + 1: never active).
+    Its backends solve ``solve(J, L2)``.
     """
+
+    kind: ClassVar[str] = "region"
 
     region: SaturationRegion
     K: np.ndarray
@@ -60,6 +79,18 @@ class RegionStage2Problem:
     def n_vars(self) -> int:
         """mN + 1 + mn: ΔK, τ, w."""
         return self.n_inputs * self.n_state + 1 + self.n_inputs * self.n_dist
+
+    def valid(self, J: object, L2: object) -> bool:
+        """J : (N, N) and L2 : (N, m), both finite arrays."""
+        N, m = self.n_state, self.n_inputs
+        return (
+            isinstance(J, np.ndarray)
+            and isinstance(L2, np.ndarray)
+            and J.shape == (N, N)
+            and L2.shape == (N, m)
+            and bool(np.isfinite(J).all())
+            and bool(np.isfinite(L2).all())
+        )
 
     def sector_data(self, J: np.ndarray, L2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(Hs, PL2): Hs = JᵀP + PJ + C(2T)⁻¹Cᵀ : (N, N), C = −PL2 + GᵀT; PL2 = P L2 : (N, m)."""
