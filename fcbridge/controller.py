@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fcbridge.config import Config, ConfigError
+from fcbridge.config.model import Config
 from fcbridge.control.certificate import (
     certified_decay_rate_factored,
     inverse_cholesky_factor,
@@ -32,6 +32,7 @@ from fcbridge.control.stage2.problems.region import region_stage2_problem
 from fcbridge.gains import GainSet, paper_delta_k
 from fcbridge.plant import PlantModel
 from fcbridge.units import wrap_angle
+from fcbridge.validation import ConfigError
 
 # an estimated angular rate beyond this is a broken estimate, not an aircraft (rad/s)
 _MAX_STATE_RATE_RAD_S = 100.0

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import scipy.linalg
 
-from fcbridge.config import BaselineConfig, Config, ConfigError, PaperGainsConfig
+from fcbridge.config.control import BaselineConfig, PaperGainsConfig
+from fcbridge.config.model import Config
 from fcbridge.control import lqr
 from fcbridge.control.certificate import (
     certified_decay_rate,
@@ -34,6 +35,7 @@ from fcbridge.control.stage1.paper import design_paper_evp1, design_paper_evp1_h
 from fcbridge.control.stage1.result import Stage1Result
 from fcbridge.plant import FixedWingKinematic, PlantModel
 from fcbridge.units import wrap_angle
+from fcbridge.validation import ConfigError
 
 _log = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""The one-way layering: fcbridge never imports sim; the pure math never imports I/O modules."""
+"""The one-way layering: fcbridge never imports sim; the pure math never imports I/O modules; no import cycles, no re-exports."""
 
 import ast
 from pathlib import Path
@@ -98,3 +98,174 @@ def test_only_the_command_line_prints():
             if isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id == "print"
         ]
         assert not calls, f"{path.relative_to(ROOT)} prints at lines {calls}"
+
+
+# --- the import graph: no cycles (imports inside functions included), no re-export shims ---------------------
+
+# Modules still in an import cycle, in areas other branches are reshaping; one entry per module, to be emptied.
+CYCLE_ALLOWED = {
+    # link/transports: base.default_schemes imports udp/tcp/serial, which import base (helper "vehicle")
+    "fcbridge.link.transports.base",
+    "fcbridge.link.transports.serial",
+    "fcbridge.link.transports.stream",
+    "fcbridge.link.transports.tcp",
+    "fcbridge.link.transports.udp",
+    # sim/vehicle: config imports the personalities inside functions, they import config back (helper "vehicle")
+    "sim.vehicle.config",
+    "sim.vehicle.personalities",
+    "sim.vehicle.personalities.ardupilot",
+    "sim.vehicle.personalities.base",
+    "sim.vehicle.personalities.fcbridge",
+    "sim.vehicle.personalities.px4",
+}
+
+# Modules that still pass on names they import, and whose importers take those names from them; one entry per
+# re-exporting module, to be emptied as their owners' branches land.
+RE_EXPORT_ALLOWED = {
+    "fcbridge.config",  # a package face of 47 lines (over the 40 a face may have)
+    "fcbridge.daemon.profiles",  # a package face of 57 lines (helper "daemon")
+    "fcbridge.estimate.flight_path",  # the EKF's pure functions re-exported to fcbridge.estimate
+    "fcbridge.link.constants",  # `mavlink`, the pymavlink dialect (helper "vehicle")
+    "fcbridge.link.framing",  # the framing shims (helper "vehicle")
+    "fcbridge.link.transports",  # a package face of 42 lines (helper "vehicle")
+    "fcbridge.plant",  # GRAVITY_M_S2 of fcbridge.units
+    "sim.sweep.spec",  # the sweep's types (helper "evidence")
+}
+
+FACE_LINES = 40
+
+
+def _module_table(root: Path, tops=("fcbridge", "sim")) -> dict[str, Path]:
+    table = {}
+    for top in tops:
+        for path in (root / top).rglob("*.py"):
+            parts = list(path.relative_to(root).with_suffix("").parts)
+            table[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return table
+
+
+def _defined_names(path: Path) -> set[str]:
+    """Names a module binds at its top level other than by importing them (if/try blocks included)."""
+    names: set[str] = set()
+
+    def walk(body):
+        for n in body:
+            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                names.add(n.name)
+            elif isinstance(n, (ast.Assign, ast.AnnAssign, ast.AugAssign)):
+                for t in n.targets if isinstance(n, ast.Assign) else [n.target]:
+                    names.update(x.id for x in ast.walk(t) if isinstance(x, ast.Name))
+            elif isinstance(n, (ast.If, ast.Try, ast.With)):
+                walk(n.body)
+                walk(getattr(n, "orelse", []))
+                walk(getattr(n, "finalbody", []))
+                for h in getattr(n, "handlers", []):
+                    walk(h.body)
+
+    walk(ast.parse(path.read_text(encoding="utf-8")).body)
+    return names
+
+
+def _import_graph(root: Path):
+    """(edges, re-exports): module → the project modules it imports anywhere in its text; and every
+    (importer, source, name) where the importer takes a name from a module that does not define it."""
+    table = _module_table(root)
+    defined = {m: _defined_names(p) for m, p in table.items()}
+    edges: dict[str, set[str]] = {m: set() for m in table}
+    shims = []
+    for mod, path in table.items():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                for a in node.names:
+                    name = a.name
+                    while name and name not in table:
+                        name = name.rpartition(".")[0]
+                    if name:
+                        edges[mod].add(name)
+            elif isinstance(node, ast.ImportFrom):
+                src = node.module or ""
+                if node.level:
+                    base = mod.split(".") if path.name == "__init__.py" else mod.split(".")[:-1]
+                    src = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
+                if src not in table:
+                    continue
+                for a in node.names:
+                    if f"{src}.{a.name}" in table:
+                        edges[mod].add(f"{src}.{a.name}")
+                        continue
+                    edges[mod].add(src)
+                    if a.name != "*" and a.name not in defined[src]:
+                        shims.append((mod, src, a.name))
+        edges[mod].discard(mod)
+    return edges, shims
+
+
+def _cycles(edges: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan, iterative)."""
+    index, low, on, stack, out, counter = {}, {}, set(), [], [], [0]
+    for start in edges:
+        if start in index:
+            continue
+        work = [(start, iter(sorted(edges[start])))]
+        index[start] = low[start] = counter[0]
+        counter[0] += 1
+        stack.append(start)
+        on.add(start)
+        while work:
+            v, it = work[-1]
+            w = next(it, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = counter[0]
+                    counter[0] += 1
+                    stack.append(w)
+                    on.add(w)
+                    work.append((w, iter(sorted(edges[w]))))
+                elif w in on:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[v])
+            if low[v] == index[v]:
+                comp = []
+                while True:
+                    w = stack.pop()
+                    on.discard(w)
+                    comp.append(w)
+                    if w == v:
+                        break
+                if len(comp) > 1:
+                    out.append(sorted(comp))
+    return out
+
+
+def _is_face(path: Path) -> bool:
+    return path.name == "__init__.py" and path.read_text(encoding="utf-8").count("\n") < FACE_LINES
+
+
+def test_no_import_cycle_lazy_imports_included():
+    edges, _ = _import_graph(ROOT)
+    bad = [c for c in _cycles(edges) if not set(c) <= CYCLE_ALLOWED]
+    assert not bad, f"import cycles: {bad}"
+
+
+def test_a_name_is_imported_from_the_module_that_defines_it():
+    table = _module_table(ROOT)
+    _, shims = _import_graph(ROOT)
+    bad = [s for s in shims if not _is_face(table[s[1]]) and s[1] not in RE_EXPORT_ALLOWED]
+    assert not bad, f"(importer, re-exporting module, name): {bad}"
+
+
+def test_the_graph_checks_find_a_lazy_cycle_and_a_shim(tmp_path):
+    pkg = tmp_path / "fcbridge"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from fcbridge.b import helper\n\nVALUE = 1\n")
+    (pkg / "b.py").write_text("def helper():\n    from fcbridge.a import VALUE\n\n    return VALUE\n")
+    (pkg / "c.py").write_text("from fcbridge.a import helper\n")
+    (tmp_path / "sim").mkdir()
+    edges, shims = _import_graph(tmp_path)
+    assert _cycles(edges) == [["fcbridge.a", "fcbridge.b"]]
+    assert shims == [("fcbridge.c", "fcbridge.a", "helper")]

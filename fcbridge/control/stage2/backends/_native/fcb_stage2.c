@@ -5,7 +5,7 @@
  *                 |ΔK_ij| ≤ δ,   τ ≤ τ_max
  *
  * Variables x = (vec_r(ΔK), τ), n = m·N + 1, row-major: x[i·N + j] = ΔK_ij, x[m·N] = τ (the
- * layout of stage2_clarabel.py). As a minimisation: ½ xᵀQx + qᵀx with Q = 2ρ I on ΔK, q = −e_τ;
+ * layout of clarabel_backend.py). As a minimisation: ½ xᵀQx + qᵀx with Q = 2ρ I on ΔK, q = −e_τ;
  * linear slacks s = b − A x ≥ 0 (rows +ΔK_a ≤ δ, −ΔK_a ≤ δ, τ ≤ τ_max; p = 2mN + 1 of them) and
  * the LMI slack S = −H − F(x), F(x) = Σ_k x_k F_k, F_ij = g_i e_jᵀ + e_j g_iᵀ (g_i = G[:, i]),
  * F_τ = P.
@@ -38,16 +38,13 @@
 #include <math.h>
 #include <stddef.h>
 
+#include "fcb_linalg.h"
+
 #define FCB_STAGE2_ABI 2
 
 /* The solver body is written once for general (N, m) and instantiated twice: for (4, 2), the
  * fixed-wing problem, where the compiler sees constant sizes and unrolls the small loops, and
  * for any other size. */
-#if defined(__GNUC__) || defined(__clang__)
-#define FCB_INLINE static inline __attribute__((always_inline))
-#else
-#define FCB_INLINE static inline
-#endif
 
 /* Return codes. */
 #define FCB_SOLVED 0    /* gap and dual residual below tolerance */
@@ -72,63 +69,6 @@ long fcb_stage2_work_size(int N, int m)
     long n = (long)m * N + 1, p = 2L * m * N + 1;
     /* 16 N×N, 3 N×m, 2 m×m, 1 n×n (+1 factor), 6 n, 6 p */
     return 16L * N * N + 3L * N * m + 2L * m * m + 2L * n * n + 6L * n + 6L * p;
-}
-
-/* Cholesky A = L Lᵀ of the symmetric n×n A (lower triangle read); L lower with zeros above.
- * Returns 0 iff every pivot is positive and finite (A ≻ 0). */
-FCB_INLINE int chol_pd(int n, const double *A, double *L)
-{
-    for (int j = 0; j < n; ++j) {
-        double s = A[j * n + j];
-        for (int k = 0; k < j; ++k) s -= L[j * n + k] * L[j * n + k];
-        if (!(s > 0.0) || !isfinite(s)) return -1;
-        const double d = sqrt(s);
-        L[j * n + j] = d;
-        for (int i = j + 1; i < n; ++i) {
-            double r = A[i * n + j];
-            for (int k = 0; k < j; ++k) r -= L[i * n + k] * L[j * n + k];
-            L[i * n + j] = r / d;
-            L[j * n + i] = 0.0;
-        }
-    }
-    return 0;
-}
-
-/* Cholesky of the Newton matrix with tiny-pivot replacement: a pivot that rounding has driven to
- * below 1e-14 of its diagonal entry is set huge, zeroing the step along that direction instead
- * of failing (the usual safeguard for interior-point normal equations). −1 on non-finite. */
-FCB_INLINE int chol_newton(int n, const double *A, double *L)
-{
-    for (int j = 0; j < n; ++j) {
-        const double a = A[j * n + j];
-        double s = a;
-        for (int k = 0; k < j; ++k) s -= L[j * n + k] * L[j * n + k];
-        if (!isfinite(s)) return -1;
-        const double d = (s > 1e-14 * fabs(a) && s > 0.0) ? sqrt(s) : 1e64;
-        L[j * n + j] = d;
-        for (int i = j + 1; i < n; ++i) {
-            double r = A[i * n + j];
-            for (int k = 0; k < j; ++k) r -= L[i * n + k] * L[j * n + k];
-            L[i * n + j] = r / d;
-            L[j * n + i] = 0.0;
-        }
-    }
-    return 0;
-}
-
-/* Solve L Lᵀ y = b in place. */
-FCB_INLINE void chol_solve(int n, const double *L, double *b)
-{
-    for (int i = 0; i < n; ++i) {
-        double s = b[i];
-        for (int k = 0; k < i; ++k) s -= L[i * n + k] * b[k];
-        b[i] = s / L[i * n + i];
-    }
-    for (int i = n - 1; i >= 0; --i) {
-        double s = b[i];
-        for (int k = i + 1; k < n; ++k) s -= L[k * n + i] * b[k];
-        b[i] = s / L[i * n + i];
-    }
 }
 
 /* Li = L⁻¹ for lower-triangular L (N×N). */
@@ -228,14 +168,14 @@ FCB_INLINE double psd_step(int N, const double *Li, const double *dX, double cap
         /* is the cap itself feasible? */
         for (int r = 0; r < N; ++r)
             for (int c = 0; c < N; ++c) A[r * N + c] = (r == c ? 1.0 : 0.0) + cap * T[r * N + c];
-        if (chol_pd(N, A, La) == 0) return cap;
+        if (fcb_chol(N, A, La) == 0) return cap;
         hi = cap;
     }
     for (int it = 0; it < 10; ++it) {
         const double mid = 0.5 * (lo + hi);
         for (int r = 0; r < N; ++r)
             for (int c = 0; c < N; ++c) A[r * N + c] = (r == c ? 1.0 : 0.0) + mid * T[r * N + c];
-        if (chol_pd(N, A, La) == 0) lo = mid; else hi = mid;
+        if (fcb_chol(N, A, La) == 0) lo = mid; else hi = mid;
     }
     return lo;
 }
@@ -305,7 +245,7 @@ FCB_INLINE int solve_impl(const int N, const int m, const double *P, const doubl
 
     /* Strictly feasible start: ΔK = 0, τ0 = −(Gershgorin bound on λ_max(Lp⁻¹ H Lp⁻ᵀ)) − 1, so
      * that S = −H − τ0 P ⪰ P ≻ 0; τ0 < τ_max as well. */
-    if (chol_pd(N, P, Lp) != 0) return FCB_INVALID;
+    if (fcb_chol(N, P, Lp) != 0) return FCB_INVALID;
     tri_inv(N, Lp, Li);
     for (int r = 0; r < N; ++r)
         for (int c = 0; c < N; ++c) {
@@ -329,7 +269,7 @@ FCB_INLINE int solve_impl(const int N, const int m, const double *P, const doubl
     lin_slacks(nk, delta, tau_max, x, s);
     lmi_map(N, m, G, P, x, S);
     for (int k = 0; k < NN; ++k) S[k] = -H[k] - S[k];
-    if (chol_pd(N, S, L) != 0) return FCB_NUMERICAL;  /* only with overflow-sized data */
+    if (fcb_chol(N, S, L) != 0) return FCB_NUMERICAL;  /* only with overflow-sized data */
     tri_inv(N, L, Li);
     inv_from_tri_inv(N, Li, W);
 
@@ -378,7 +318,7 @@ FCB_INLINE int solve_impl(const int N, const int m, const double *P, const doubl
         const double mu = gap / theta;
 
         /* Z's factor (for its step length) */
-        if (chol_pd(N, Z, Lz) != 0) { status = FCB_NUMERICAL; break; }
+        if (fcb_chol(N, Z, Lz) != 0) { status = FCB_NUMERICAL; break; }
         tri_inv(N, Lz, Lzi);
 
         /* Schur complement M (HKM), plus Q + Aᵀ diag(z/s) A on the diagonal */
@@ -430,12 +370,12 @@ FCB_INLINE int solve_impl(const int N, const int m, const double *P, const doubl
                 M[nk * n + a] = YG[j * m + i];
             }
         M[nk * n + nk] = mtt + z[2 * nk] / s[2 * nk];
-        if (chol_newton(n, M, Lm) != 0) { status = FCB_NUMERICAL; break; }
+        if (fcb_chol_newton(n, M, Lm) != 0) { status = FCB_NUMERICAL; break; }
 
         /* predictor (affine scaling, σ = 0): rhs = −(Qx + q) */
         for (int a = 0; a < nk; ++a) dxa[a] = -2.0 * rho * x[a];
         dxa[nk] = 1.0;
-        chol_solve(n, Lm, dxa);
+        fcb_chol_solve(n, Lm, dxa);
         for (int a = 0; a < nk; ++a) { dsa[a] = -dxa[a]; dsa[nk + a] = dxa[a]; }
         dsa[2 * nk] = -dxa[nk];
         for (int k = 0; k < p; ++k) dza[k] = -z[k] - z[k] / s[k] * dsa[k];
@@ -466,7 +406,7 @@ FCB_INLINE int solve_impl(const int N, const int m, const double *P, const doubl
         for (int a = 0; a < nk; ++a) rhs[a] = -2.0 * rho * x[a] - (dz[a] - dz[nk + a]) - adj[a];
         rhs[nk] = 1.0 - dz[2 * nk] - adj[nk];
         for (int a = 0; a < n; ++a) dx[a] = rhs[a];
-        chol_solve(n, Lm, dx);
+        fcb_chol_solve(n, Lm, dx);
         for (int a = 0; a < nk; ++a) { ds[a] = -dx[a]; ds[nk + a] = dx[a]; }
         ds[2 * nk] = -dx[nk];
         for (int k = 0; k < p; ++k) dz[k] = dz[k] - z[k] - z[k] / s[k] * ds[k];
@@ -499,7 +439,7 @@ FCB_INLINE int solve_impl(const int N, const int m, const double *P, const doubl
             if (!pos) continue;
             lmi_map(N, m, G, P, rhs, T1);
             for (int k = 0; k < NN; ++k) T1[k] = -H[k] - T1[k];
-            if (chol_pd(N, T1, L) != 0) continue;
+            if (fcb_chol(N, T1, L) != 0) continue;
             ok = 1;
             break;
         }

@@ -1,4 +1,4 @@
-/* Log-barrier interior-point solver for the region stage-2 problem (stage2_region.py), compiled C.
+/* Log-barrier interior-point solver for the region stage-2 problem (stage2/problems/region.py), compiled C.
  *
  *     minimise    f0(x) = −x_τ + ρ Σ_{a<nk} x_a²                       (maximise τ − ρ‖ΔK‖²_F)
  *     subject to  b − A x ≥ 0                                           (p linear rows)
@@ -41,11 +41,7 @@
 #include <math.h>
 #include <stddef.h>
 
-#if defined(__GNUC__) || defined(__clang__)
-#define FCB_INLINE static inline __attribute__((always_inline))
-#else
-#define FCB_INLINE static inline
-#endif
+#include "fcb_linalg.h"
 
 #define FCB_REGION_ABI 1
 
@@ -110,68 +106,13 @@ typedef struct {
     int zn[MAXS], zc[MAXS][MAXV]; /* the columns of Z_i that are not zero */
 } prob_t;
 
-/* Cholesky A = L Lᵀ (lower triangle of A read); 0 iff A ≻ 0 with finite pivots. */
-FCB_INLINE int chol(int n, const double *A, double *L)
-{
-    for (int j = 0; j < n; ++j) {
-        double s = A[j * n + j];
-        for (int k = 0; k < j; ++k) s -= L[j * n + k] * L[j * n + k];
-        if (!(s > 0.0) || !isfinite(s)) return -1;
-        const double dd = sqrt(s);
-        L[j * n + j] = dd;
-        for (int i = j + 1; i < n; ++i) {
-            double r = A[i * n + j];
-            for (int k = 0; k < j; ++k) r -= L[i * n + k] * L[j * n + k];
-            L[i * n + j] = r / dd;
-            L[j * n + i] = 0.0;
-        }
-    }
-    return 0;
-}
-
-/* Cholesky of the Newton matrix with tiny-pivot replacement: at large t the barrier Hessian is
- * badly conditioned, and a pivot rounding has driven below 1e-14 of its diagonal entry is set huge,
- * zeroing the step along that direction instead of failing. −1 only on non-finite input. */
-FCB_INLINE int chol_newton(int n, const double *A, double *L)
-{
-    for (int j = 0; j < n; ++j) {
-        const double a = A[j * n + j];
-        double s = a;
-        for (int k = 0; k < j; ++k) s -= L[j * n + k] * L[j * n + k];
-        if (!isfinite(s)) return -1;
-        const double dd = (s > 1e-14 * fabs(a) && s > 0.0) ? sqrt(s) : 1e64;
-        L[j * n + j] = dd;
-        for (int i = j + 1; i < n; ++i) {
-            double r = A[i * n + j];
-            for (int k = 0; k < j; ++k) r -= L[i * n + k] * L[j * n + k];
-            L[i * n + j] = r / dd;
-            L[j * n + i] = 0.0;
-        }
-    }
-    return 0;
-}
-
-FCB_INLINE void chol_solve(int n, const double *L, double *b)
-{
-    for (int i = 0; i < n; ++i) {
-        double s = b[i];
-        for (int k = 0; k < i; ++k) s -= L[i * n + k] * b[k];
-        b[i] = s / L[i * n + i];
-    }
-    for (int i = n - 1; i >= 0; --i) {
-        double s = b[i];
-        for (int k = i + 1; k < n; ++k) s -= L[k * n + i] * b[k];
-        b[i] = s / L[i * n + i];
-    }
-}
-
 /* W = (L Lᵀ)⁻¹ by n solves. */
 FCB_INLINE void chol_inverse(int n, const double *L, double *W)
 {
     double e[MAXB];
     for (int c = 0; c < n; ++c) {
         for (int r = 0; r < n; ++r) e[r] = (r == c) ? 1.0 : 0.0;
-        chol_solve(n, L, e);
+        fcb_chol_solve(n, L, e);
         for (int r = 0; r < n; ++r) W[r * n + c] = e[r];
     }
 }
@@ -232,7 +173,7 @@ FCB_INLINE int lmi_logdet(const dims_t D, const prob_t *q, const int l, const in
 {
     double S[MAXB * MAXB], L[MAXB * MAXB];
     lmi_value(D, q, l, nb, x, S);
-    if (chol(nb, S, L) != 0) return -1;
+    if (fcb_chol(nb, S, L) != 0) return -1;
     for (int j = 0; j < nb; ++j) logacc_mul(acc, L[j * nb + j] * L[j * nb + j]);
     return 0;
 }
@@ -269,7 +210,7 @@ FCB_INLINE int lmi_feasible(const dims_t D, const prob_t *q, int l, const int nb
 {
     double S[MAXB * MAXB], L[MAXB * MAXB];
     lmi_value(D, q, l, nb, x, S);
-    return chol(nb, S, L) == 0;
+    return fcb_chol(nb, S, L) == 0;
 }
 
 /* LMI l's part of ∇φ and ∇²φ (nb passed as a constant by the callers, so its loops unroll). */
@@ -279,7 +220,7 @@ FCB_INLINE int lmi_grad_hess(const dims_t D, const prob_t *q, const int l, const
     const int nv = D.nv, nn = nb * nb;
     double S[MAXB * MAXB], L[MAXB * MAXB], W[MAXB * MAXB], AW[MAXV][MAXB * MAXB];
     lmi_value(D, q, l, nb, x, S);
-    if (chol(nb, S, L) != 0) return -1;
+    if (fcb_chol(nb, S, L) != 0) return -1;
     chol_inverse(nb, L, W);
     if (q->sparse[l]) {
         /* tr(W F_k) = Σ_(a,b) f_ab W_ba;  tr(W F_k W F_j) = Σ_(a,b)∈F_k Σ_(c,d)∈F_j f_ab f_cd W_bc W_da */
@@ -544,12 +485,12 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
         int flat = 0;
         for (;;) {
             if (newton >= max_newton) goto done;
-            if (grad_hess(D, &q, x, t, tau_index, g, H) != 0 || chol_newton(nv, H, Lh) != 0) {
+            if (grad_hess(D, &q, x, t, tau_index, g, H) != 0 || fcb_chol_newton(nv, H, Lh) != 0) {
                 status = FCB_R_NUMERICAL;
                 goto done;
             }
             for (int k = 0; k < nv; ++k) dx[k] = -g[k];
-            chol_solve(nv, Lh, dx);
+            fcb_chol_solve(nv, Lh, dx);
             lam2 = 0.0;
             for (int k = 0; k < nv; ++k) lam2 -= g[k] * dx[k];
             ++newton;
@@ -595,7 +536,7 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
         for (int k = 0; k < nv; ++k) dx[k] = 0.0;
         for (int a = 0; a < D.nk; ++a) dx[a] = -2.0 * rho * x[a];
         dx[tau_index] += 1.0;
-        chol_solve(nv, Lh, dx);
+        fcb_chol_solve(nv, Lh, dx);
         const double t_new = t * mu, phi0 = barrier(D, &q, x, t_new, tau_index);
         double step = (t_new - t);
         for (int h = 0; h < 30; ++h, step *= 0.5) {

@@ -1,0 +1,75 @@
+/* Dense linear algebra the compiled stage-2 solvers share: Cholesky factorisations and solves.
+ *
+ * Static inline functions (each solver's translation unit gets its own copy, so the compiler sees the
+ * same code it would for a local function); matrices are dense row-major doubles, n×n.
+ */
+
+#ifndef FCB_LINALG_H
+#define FCB_LINALG_H
+
+#include <math.h>
+
+#if defined(__GNUC__) || defined(__clang__)
+#define FCB_INLINE static inline __attribute__((always_inline))
+#else
+#define FCB_INLINE static inline
+#endif
+
+/* Cholesky A = L Lᵀ of the symmetric n×n A (lower triangle read); L lower with zeros above.
+ * Returns 0 iff every pivot is positive and finite (A ≻ 0). */
+FCB_INLINE int fcb_chol(int n, const double *A, double *L)
+{
+    for (int j = 0; j < n; ++j) {
+        double s = A[j * n + j];
+        for (int k = 0; k < j; ++k) s -= L[j * n + k] * L[j * n + k];
+        if (!(s > 0.0) || !isfinite(s)) return -1;
+        const double d = sqrt(s);
+        L[j * n + j] = d;
+        for (int i = j + 1; i < n; ++i) {
+            double r = A[i * n + j];
+            for (int k = 0; k < j; ++k) r -= L[i * n + k] * L[j * n + k];
+            L[i * n + j] = r / d;
+            L[j * n + i] = 0.0;
+        }
+    }
+    return 0;
+}
+
+/* Cholesky of the Newton matrix with tiny-pivot replacement: a pivot that rounding has driven to
+ * below 1e-14 of its diagonal entry is set huge, zeroing the step along that direction instead
+ * of failing (the usual safeguard for interior-point normal equations). −1 on non-finite. */
+FCB_INLINE int fcb_chol_newton(int n, const double *A, double *L)
+{
+    for (int j = 0; j < n; ++j) {
+        const double a = A[j * n + j];
+        double s = a;
+        for (int k = 0; k < j; ++k) s -= L[j * n + k] * L[j * n + k];
+        if (!isfinite(s)) return -1;
+        const double d = (s > 1e-14 * fabs(a) && s > 0.0) ? sqrt(s) : 1e64;
+        L[j * n + j] = d;
+        for (int i = j + 1; i < n; ++i) {
+            double r = A[i * n + j];
+            for (int k = 0; k < j; ++k) r -= L[i * n + k] * L[j * n + k];
+            L[i * n + j] = r / d;
+            L[j * n + i] = 0.0;
+        }
+    }
+    return 0;
+}
+
+/* Solve L Lᵀ y = b in place. */
+FCB_INLINE void fcb_chol_solve(int n, const double *L, double *b)
+{
+    for (int i = 0; i < n; ++i) {
+        double s = b[i];
+        for (int k = 0; k < i; ++k) s -= L[i * n + k] * b[k];
+        b[i] = s / L[i * n + i];
+    }
+    for (int i = n - 1; i >= 0; --i) {
+        double s = b[i];
+        for (int k = i + 1; k < n; ++k) s -= L[k * n + i] * b[k];
+        b[i] = s / L[i * n + i];
+    }
+}
+
+#endif /* FCB_LINALG_H */
