@@ -283,7 +283,7 @@ def load_gains(path: str | Path, plant: PlantModel) -> GainSet:
 
 def envelope_from_config(config: Config) -> EnvelopeSpec:
     """The envelope of [certificate] with its derived defaults, kept inside [limits] (module docstring of
-    region_design: outside the limits a value clip would act inside E, which the certificate does not model)."""
+    region.design: outside the limits a value clip would act inside E, which the certificate does not model)."""
     c, lim, sc = config.certificate, config.limits, config.scenario
     roll = c.roll_max_deg or lim.roll_max_deg
     if roll > lim.roll_max_deg:

@@ -1,4 +1,4 @@
-"""The sector-LMI helpers of fcbridge.control.region against brute-force constructions."""
+"""The sector-LMI helpers of fcbridge.control.region.certificate against brute-force constructions."""
 
 import math
 

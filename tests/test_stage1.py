@@ -1,4 +1,4 @@
-"""Tests for fcbridge.control.stage1: the paper EVPs' structural facts and the sound GEVP."""
+"""Tests for fcbridge.control.stage1 (sound, paper): the paper EVPs' structural facts and the sound GEVP."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Tests for fcbridge.control.stage2: verification, fallback policy and the paper EVP2 facts."""
+"""Tests for fcbridge.control.stage2 (frozen-time problem, registry, policy, paper EVP2): verification, fallback policy and the paper EVP2 facts."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Tests for the persistent Clarabel stage-2 solver (fcbridge.control.stage2_clarabel)."""
+"""Tests for the persistent Clarabel stage-2 solver (fcbridge.control.stage2.backends.clarabel_backend)."""
 
 from __future__ import annotations
 

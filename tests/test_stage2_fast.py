@@ -1,4 +1,4 @@
-"""Tests for the compiled stage-2 solver and its Clarabel fallback (fcbridge.control.stage2_fast)."""
+"""Tests for the compiled stage-2 solver and its Clarabel fallback (fcbridge.control.stage2.backends.native, native_frozen_time)."""
 
 from __future__ import annotations
 

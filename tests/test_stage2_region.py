@@ -1,4 +1,4 @@
-"""Tests for fcbridge.control.stage2_region: the region problem, its cvxpy backends, verifier and policy."""
+"""Tests for the region problem of fcbridge.control.stage2: the region problem, its cvxpy backends, verifier and policy."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Tests for the Clarabel-direct region stage-2 solver (fcbridge.control.stage2_region_clarabel)."""
+"""Tests for the Clarabel-direct region stage-2 solver (fcbridge.control.stage2.backends.clarabel_region)."""
 
 import math
 

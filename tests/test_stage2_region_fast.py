@@ -1,4 +1,4 @@
-"""Tests for the compiled region stage-2 solver (fcbridge.control.stage2_region_fast) against cvxpy and numpy."""
+"""Tests for the compiled region stage-2 solver (fcbridge.control.stage2.backends.native_region) against cvxpy and numpy."""
 
 import math
 import warnings

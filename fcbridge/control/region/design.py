@@ -23,10 +23,10 @@ The decay rate: β* is bisected as in the GEVP (the largest β for which any reg
 a tiny one always does when the sector LMIs are feasible), and the region is designed at β = f β*
 (f = beta_fraction from config): the region vanishes as β → β*, so rate is traded for size.
 
-Envelope (fcbridge.control.envelope): the LMIs are imposed at the corners of a box containing every (J, L2) the
+Envelope (fcbridge.control.region.envelope): the LMIs are imposed at the corners of a box containing every (J, L2) the
 flight envelope can produce, so they hold on the whole envelope; value rows keep E inside it.
 
-ISS (fcbridge.control.region_iss): the gain μ with limsup V ≤ μ‖d̄‖² for the designed P, T, G.
+ISS (fcbridge.control.region.iss): the gain μ with limsup V ≤ μ‖d̄‖² for the designed P, T, G.
 """
 
 from __future__ import annotations

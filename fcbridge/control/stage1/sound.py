@@ -1,6 +1,6 @@
 """Stage 1: the equilibrium gain design K = (Kp | Ki), paper-faithful EVPs and the sound GEVP.
 
-Paper-faithful (Sec. 3, eqs. EVP1 and EVP1_2, P = ε_P I; fcbridge.control.stage1_paper)::
+Paper-faithful (Sec. 3, eqs. EVP1 and EVP1_2, P = ε_P I; fcbridge.control.stage1.paper)::
 
     EVP1:    min λ  s.t.  L_K = L1 + L1ᵀ + L2 K + Kᵀ L2ᵀ ⪯ λ I
     EVP1_2:  min λ  s.t.  [[L_K, 0, I/ε_P], [*, −λI, 0], [*, *, −λI]] ≺ 0

@@ -60,7 +60,7 @@ class RegionGainCheck:
 def check_region_gain(
     problem: RegionStage2Problem, J: np.ndarray, L2: np.ndarray, delta_k: np.ndarray
 ) -> RegionGainCheck:
-    """Verify ΔK with fcbridge.control.region: sector rate of J + L2ΔK, inclusion rows of K + ΔK, ‖K + ΔK‖₂, box.
+    """Verify ΔK with fcbridge.control.region.certificate: sector rate of J + L2ΔK, inclusion rows of K + ΔK, ‖K + ΔK‖₂, box.
 
     The tolerances are rounding only: box δ(1 + 1e-9) + 1e-12, spectral norm k_max(1 + 1e-12);
     the inclusion margins must be ≥ 0 exactly.

@@ -1,6 +1,6 @@
 """Stage 2 (docs/design.md §4–5) by a tailored compiled interior-point method, with Clarabel direct as the fallback.
 
-The problem is the frozen-time one (``stage2.problems.frozen_time``) (P fixed, H : (N, N) symmetric, G : (N, m))::
+The frozen-time problem (``stage2.problems.frozen_time``; P fixed, H : (N, N) symmetric, G : (N, m))::
 
     maximise τ − ρ‖ΔK‖_F²   s.t.   H + G ΔK + ΔKᵀ Gᵀ + τ P ⪯ 0,   |ΔK_ij| ≤ δ,   τ ≤ τ_max
 
