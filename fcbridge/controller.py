@@ -288,7 +288,8 @@ def build_controller(
             problem = region_stage2_problem(region, gains.K, c.delta, c.rho)
             solver = make_solver(problem, c.backend)
         else:
-            frozen = frozen_time_problem(gains.P, plant.n_inputs, c.delta, c.rho)
+            # no region: the frozen-time problem, in the same gain budget ‖K + ΔK‖₂ ≤ design.k_max
+            frozen = frozen_time_problem(gains.P, plant.n_inputs, c.delta, c.rho, K=gains.K, k_max=config.design.k_max)
             solver = make_solver(frozen, c.backend)
         if c.fault_rate > 0:
             solver = FaultInjectingSolver(

@@ -86,7 +86,8 @@ class VerifiedFallbackPolicy:
 
 
 class CompensationPolicy(VerifiedFallbackPolicy):
-    """The frozen-time problem every tick: ``solver.solve(H, G)``, verified with ``verified_rate``, fallbacks."""
+    """The frozen-time problem every tick: ``solver.solve(H, G)``, verified with ``verified_rate`` (box, and the
+    norm bound when the problem has it), fallbacks."""
 
     def __init__(
         self,
@@ -113,9 +114,11 @@ class CompensationPolicy(VerifiedFallbackPolicy):
         if not pr.valid(J, L2):
             return Stage2Result("invalid_input", "zero_uncertified", zero, float("-inf"), math.nan, False, 0.0)
         H, G = pr.tick_data(J, L2)
-        P, delta, Li = pr.P, pr.delta, self._Li
+        P, delta, Li, K, k_max = pr.P, pr.delta, self._Li, pr.K, pr.k_max
         # ΔK = 0 in the verifier reproduces the rate of K alone exactly (H + 0 + 0 = H)
-        return self._decide(lambda: self._solver.solve(H, G), lambda dk: verified_rate(H, G, P, dk, delta, Li), zero)
+        return self._decide(
+            lambda: self._solver.solve(H, G), lambda dk: verified_rate(H, G, P, dk, delta, Li, K=K, k_max=k_max), zero
+        )
 
 
 class RegionCompensationPolicy(VerifiedFallbackPolicy):

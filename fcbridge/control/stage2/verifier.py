@@ -1,6 +1,7 @@
 """The numpy verdicts on a stage-2 answer K + ΔK at one state, which every answer must pass to be flown.
 
-Frozen-time problem (``verified_rate``): τ_cert = −λ_max(P^{-½}(H + GΔK + ΔKᵀGᵀ)P^{-½}) with the box |ΔK_ij| ≤ δ.
+Frozen-time problem (``verified_rate``): τ_cert = −λ_max(P^{-½}(H + GΔK + ΔKᵀGᵀ)P^{-½}) with the box |ΔK_ij| ≤ δ
+(and ‖K + ΔK‖₂ ≤ k_max when the problem has the bound).
 
 Region problem: with the problem's region (P, c, T, G, r, d̄, k_max) and box δ, ΔK passes when
 
@@ -25,16 +26,27 @@ __all__ = ["RegionGainCheck", "RegionVerifier", "check_region_gain", "region_ver
 
 
 def verified_rate(
-    H: np.ndarray, G: np.ndarray, P: np.ndarray, delta_k: np.ndarray, delta: float, P_factor: np.ndarray | None = None
+    H: np.ndarray,
+    G: np.ndarray,
+    P: np.ndarray,
+    delta_k: np.ndarray,
+    delta: float,
+    P_factor: np.ndarray | None = None,
+    *,
+    K: np.ndarray | None = None,
+    k_max: float | None = None,
 ) -> float:
     """Independent numpy certificate of a candidate ΔK: τ_cert with H + GΔK + ΔKᵀGᵀ + τ_cert P ⪯ 0.
 
-    Returns −inf if ΔK is non-finite, has the wrong shape, or leaves the box |ΔK_ij| ≤ δ.
+    Returns −inf if ΔK is non-finite, has the wrong shape, leaves the box |ΔK_ij| ≤ δ, or, given the base
+    gain K and k_max, has ‖K + ΔK‖₂ > k_max (rounding tolerance k_max·1e-12 only).
     P_factor: L⁻¹ of P = LLᵀ if already known (P is fixed for a policy's life).
     """
     if delta_k.shape != (G.shape[1], H.shape[0]) or not np.all(np.isfinite(delta_k)):
         return float("-inf")
     if np.any(np.abs(delta_k) > delta * (1.0 + 1e-9) + 1e-12):
+        return float("-inf")
+    if K is not None and k_max is not None and not float(np.linalg.norm(K + delta_k, 2)) <= k_max * (1.0 + 1e-12):
         return float("-inf")
     GdK = G @ delta_k
     if P_factor is not None:

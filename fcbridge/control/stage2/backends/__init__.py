@@ -18,25 +18,27 @@ __all__ = ["BACKENDS", "backend_names", "make_solver"]
 def _frozen_clarabel(pr: Any) -> Stage2Solver:
     from fcbridge.control.stage2.backends.clarabel_backend import ClarabelStage2Solver
 
-    return ClarabelStage2Solver(pr.P, pr.n_inputs, pr.delta, pr.rho, tau_max=pr.tau_max)
+    return ClarabelStage2Solver(pr.P, pr.n_inputs, pr.delta, pr.rho, tau_max=pr.tau_max, K=pr.K, k_max=pr.k_solve)
 
 
 def _frozen_fast(pr: Any) -> Stage2Solver:
-    from fcbridge.control.stage2.backends.native_frozen_time import make_fast_stage2_solver
+    from fcbridge.control.stage2.backends.native_frozen_time import make_fast_bounded_solver, make_fast_stage2_solver
 
+    if pr.K is not None:  # the norm bound: the compiled barrier method the region problem uses
+        return make_fast_bounded_solver(pr)
     return make_fast_stage2_solver(pr.P, pr.n_inputs, pr.delta, pr.rho, tau_max=pr.tau_max)
 
 
 def _frozen_cvxpy(pr: Any) -> Stage2Solver:
     from fcbridge.control.stage2.backends.cvxpy_backend import CvxpyStage2Solver
 
-    return CvxpyStage2Solver(pr.P, pr.n_inputs, pr.delta, pr.rho, tau_max=pr.tau_max)
+    return CvxpyStage2Solver(pr.P, pr.n_inputs, pr.delta, pr.rho, tau_max=pr.tau_max, K=pr.K, k_max=pr.k_solve)
 
 
 def _frozen_rebuild(pr: Any) -> Stage2Solver:
     from fcbridge.control.stage2.backends.cvxpy_backend import RebuiltStage2Solver
 
-    return RebuiltStage2Solver(pr.P, pr.n_inputs, pr.delta, pr.rho, tau_max=pr.tau_max)
+    return RebuiltStage2Solver(pr.P, pr.n_inputs, pr.delta, pr.rho, tau_max=pr.tau_max, K=pr.K, k_max=pr.k_solve)
 
 
 def _region_clarabel(pr: Any) -> Stage2Solver:

@@ -127,12 +127,15 @@ def _constraint_columns(
     svec_r: np.ndarray,
     svec_c: np.ndarray,
     svec_scale: np.ndarray,
+    norm_rows: int | None = None,
 ) -> tuple[list[int], list[int], list[float], list[int], list[int], list[float]]:
     """A in CSC (indptr, indices, data), built column by column so the position of every G-dependent value in
     A.data is known (g_pos), with its source in G (g_src, row-major G[r, i] → r·m + i) and factor (g_coef).
 
     Column (i, j) = ∂svec(GΔK + ΔKᵀGᵀ)/∂ΔK_ij = svec(g_i e_jᵀ + e_j g_iᵀ), g_i = G[:, i]: entry (r, j) is
     G[r, i] (·√2 off the diagonal) and entry (j, j) is 2 G[j, i]. The last column is τ: the cap row and svec(P).
+    With the norm bound, its block starts at row norm_rows: column (i, j) has −√2 at entry (i, m + j) of
+    svec([[k I_m, K + ΔK], [·, k I_N]]).
     """
     N = P.shape[0]
     indptr = [0]
@@ -153,6 +156,9 @@ def _constraint_columns(
                 g_coef.append(2.0 if r == j else _SQRT2)
                 indices.append(n_box + t)
                 data.append(0.0)
+            if norm_rows is not None:
+                indices.append(norm_rows + _svec_index(i, m + j))
+                data.append(-_SQRT2)
             indptr.append(len(data))
     indices.append(2 * n_dk)
     data.append(1.0)
@@ -161,6 +167,17 @@ def _constraint_columns(
         data.append(svec_scale[t] * P[svec_r[t], svec_c[t]])
     indptr.append(len(data))
     return indptr, indices, data, g_pos, g_src, g_coef
+
+
+def _norm_block(K: np.ndarray | None, k_max: float | None, m: int, N: int) -> np.ndarray:
+    """svec([[k I_m, K], [Kᵀ, k I_N]]), the constant of the norm bound's PSD rows (empty without the bound)."""
+    if K is None or k_max is None:
+        return np.zeros(0)
+    F0 = k_max * np.eye(m + N)
+    F0[:m, m:] = K
+    F0[m:, :m] = np.asarray(K).T
+    r, c = _svec_maps(m + N)
+    return np.where(r == c, 1.0, _SQRT2) * F0[r, c]
 
 
 class ClarabelStage2Solver:
@@ -186,6 +203,8 @@ class ClarabelStage2Solver:
         Representative data, (N, N) and (N, m), used only to build the
         problem (Clarabel's equilibration scaling is computed once from it and
         kept across updates).  Default: H = −P, G = P·I_(N×m) (the first m columns of P).
+    K, k_max : (m, N) ndarray and float, optional
+        The norm bound ‖K + ΔK‖₂ ≤ k_max, an extra PSD cone of size m + N with constant data.
 
     Raises
     ------
@@ -205,6 +224,8 @@ class ClarabelStage2Solver:
         settings: dict[str, Any] | None = None,
         H_nominal: np.ndarray | None = None,
         G_nominal: np.ndarray | None = None,
+        K: np.ndarray | None = None,
+        k_max: float | None = None,
     ) -> None:
         P = _checked_inputs(P, n_inputs, delta, rho, tau_max)
         N = P.shape[0]
@@ -226,15 +247,18 @@ class ClarabelStage2Solver:
         self._svec_flat = svec_r * N + svec_c
         self._svec_scale = np.where(svec_r == svec_c, 1.0, _SQRT2)
 
+        # the norm bound ‖K + ΔK‖₂ ≤ k_max as a PSD block of constant data after the sector rows
+        norm_b = _norm_block(K, k_max, m, N)
+        self._norm = norm_b.size
         indptr, indices, data, g_pos, g_src, g_coef = _constraint_columns(
-            P, m, n_dk, n_box, n_svec, svec_r, svec_c, self._svec_scale
+            P, m, n_dk, n_box, n_svec, svec_r, svec_c, self._svec_scale, n_box + n_svec if self._norm else None
         )
 
         self._A_data = np.array(data, dtype=float)
         self._g_pos = np.array(g_pos, dtype=np.intp)
         self._g_src = np.array(g_src, dtype=np.intp)
         self._g_coef = np.array(g_coef, dtype=float)
-        self._b = np.concatenate([np.full(2 * n_dk, self._delta), [self._tau_max], np.zeros(n_svec)])
+        self._b = np.concatenate([np.full(2 * n_dk, self._delta), [self._tau_max], np.zeros(n_svec), norm_b])
         self._psd_rows = slice(n_box, n_box + n_svec)
 
         H0, G0 = self._nominal_data(H_nominal, G_nominal)
@@ -262,7 +286,7 @@ class ClarabelStage2Solver:
         n_var = n_dk + 1
         A = sp.csc_matrix(
             (self._A_data.copy(), np.array(indices, dtype=np.int64), np.array(indptr, dtype=np.int64)),
-            shape=(n_box + n_svec, n_var),
+            shape=(n_box + n_svec + self._norm, n_var),
         )
         # ½ xᵀ P_c x = ρ‖ΔK‖_F²; upper triangle (diagonal) only, as Clarabel expects.
         if self._rho > 0.0:
@@ -272,6 +296,8 @@ class ClarabelStage2Solver:
         q = np.zeros(n_var)
         q[-1] = -1.0  # maximise τ ⇔ minimise −τ
         cones = [clarabel.NonnegativeConeT(n_box), clarabel.PSDTriangleConeT(self._N)]
+        if self._norm:
+            cones.append(clarabel.PSDTriangleConeT(self._m + self._N))
         solver = clarabel.DefaultSolver(Pc, q, A, self._b.copy(), cones, clarabel_settings)
         if not solver.is_data_update_allowed():
             raise ValueError("Clarabel does not allow data updates with these settings")

@@ -35,11 +35,28 @@ def _check(H: np.ndarray, G: np.ndarray, N: int, m: int) -> bool:
     )
 
 
+def _norm_rows(dK: cp.Variable, K: np.ndarray | None, k_max: float | None) -> list:
+    """‖K + ΔK‖₂ ≤ k_max when the frozen-time problem has the bound, else nothing."""
+    return [] if K is None or k_max is None else [cp.sigma_max(K + dK) <= k_max]
+
+
 class CvxpyStage2Solver:
-    """The sound stage-2 problem as a DPP cvxpy Problem: built once, H and G are Parameters."""
+    """The frozen-time problem as a DPP cvxpy Problem: built once, H and G are Parameters.
+
+    K, k_max: the norm bound ‖K + ΔK‖₂ ≤ k_max (the tightened one the problem gives the solvers), or None.
+    """
 
     def __init__(
-        self, P: np.ndarray, n_inputs: int, delta: float, rho: float, *, tau_max: float = 1e3, solver: str = "CLARABEL"
+        self,
+        P: np.ndarray,
+        n_inputs: int,
+        delta: float,
+        rho: float,
+        *,
+        tau_max: float = 1e3,
+        solver: str = "CLARABEL",
+        K: np.ndarray | None = None,
+        k_max: float | None = None,
     ) -> None:
         N = P.shape[0]
         self._N, self._m, self._solver = N, n_inputs, solver
@@ -51,7 +68,12 @@ class CvxpyStage2Solver:
         lmi = self._H + GdK + GdK.T + self._tau * P
         self._problem = cp.Problem(
             cp.Maximize(self._tau - rho * cp.sum_squares(self._dK)),
-            [0.5 * (lmi + lmi.T) << 0, cp.abs(self._dK) <= delta, self._tau <= tau_max],
+            [
+                0.5 * (lmi + lmi.T) << 0,
+                cp.abs(self._dK) <= delta,
+                self._tau <= tau_max,
+                *_norm_rows(self._dK, K, k_max),
+            ],
         )
 
     def solve(self, H: np.ndarray, G: np.ndarray) -> RawStage2Solution:
@@ -82,8 +104,19 @@ class CvxpyStage2Solver:
 class RebuiltStage2Solver:
     """The naive baseline: a fresh cvxpy Problem for every call (for benchmarks and cross-checks)."""
 
-    def __init__(self, P: np.ndarray, n_inputs: int, delta: float, rho: float, *, tau_max: float = 1e3) -> None:
+    def __init__(
+        self,
+        P: np.ndarray,
+        n_inputs: int,
+        delta: float,
+        rho: float,
+        *,
+        tau_max: float = 1e3,
+        K: np.ndarray | None = None,
+        k_max: float | None = None,
+    ) -> None:
         self._P, self._m, self._delta, self._rho, self._tau_max = P, n_inputs, delta, rho, tau_max
+        self._K, self._k_max = K, k_max
 
     def solve(self, H: np.ndarray, G: np.ndarray) -> RawStage2Solution:
         N = self._P.shape[0]
@@ -95,7 +128,12 @@ class RebuiltStage2Solver:
         lmi = symmetric(H) + G @ dK + (G @ dK).T + tau * self._P
         prob = cp.Problem(
             cp.Maximize(tau - self._rho * cp.sum_squares(dK)),
-            [0.5 * (lmi + lmi.T) << 0, cp.abs(dK) <= self._delta, tau <= self._tau_max],
+            [
+                0.5 * (lmi + lmi.T) << 0,
+                cp.abs(dK) <= self._delta,
+                tau <= self._tau_max,
+                *_norm_rows(dK, self._K, self._k_max),
+            ],
         )
         try:
             with warnings.catch_warnings():

@@ -43,9 +43,16 @@ from fcbridge.control.stage2.backends.native import (
 from fcbridge.control.stage2.problems.region import RegionStage2Problem
 from fcbridge.control.stage2.solution import SOLUTION_STATUSES, RawStage2Solution
 
-__all__ = ["FastRegionSettings", "FastRegionStage2Solver", "make_fast_region_solver", "start_point"]
+__all__ = [
+    "STATUS",
+    "FastRegionSettings",
+    "FastRegionStage2Solver",
+    "gain_map",
+    "make_fast_region_solver",
+    "start_point",
+]
 
-_STATUS = {
+STATUS = {
     0: "solved",
     1: "max_iterations",
     2: "numerical_error",
@@ -112,7 +119,7 @@ def _data_parts(pr: RegionStage2Problem) -> list[np.ndarray]:
     ]
 
 
-def _gain_map(m: int, N: int) -> np.ndarray:
+def gain_map(m: int, N: int) -> np.ndarray:
     """The constant map vec_r(PL2) → −vec(F_ij) : (mN·N², Nm), F_ij[r, c] = g_i[r] δ_jc + δ_jr g_i[c],
     g_i[r] = PL2[r, i]: the ΔK coefficients of the sector LMI as one matrix product per tick."""
     Mmap = np.zeros((m * N * N * N, N * m))
@@ -160,7 +167,7 @@ class FastRegionStage2Solver:
         off = sum(p.size for p in parts[:4])
         self._h_view = self._data[off : off + N * N]  # F0 of LMI 0 = −Hs
         self._g_view = self._data[off + N * N : off + N * N + nk * N * N]  # ΔK coefficients of LMI 0
-        self._Mmap = _gain_map(m, N)
+        self._Mmap = gain_map(m, N)
         s = settings or FastRegionSettings()
         opts = [pr.rho, s.t0, s.mu, s.gap_tol, s.newton_tol, float(s.max_newton), float(nk), s.loose_tol, s.stage_tol]
         if len(opts) != lib.n_options:
@@ -230,7 +237,7 @@ class FastRegionStage2Solver:
     def _run_native(self, t0: float) -> RawStage2Solution:
         self._x[:] = self._x0
         code = self._lib.solve(*self._ptrs)
-        status = _STATUS.get(code, "unknown")
+        status = STATUS.get(code, "unknown")
         it = int(self._info[0])
         self.last_iterations = it
         if status not in SOLUTION_STATUSES:
