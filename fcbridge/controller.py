@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fcbridge.config import Config, ConfigError
+from fcbridge.config.model import Config
 from fcbridge.control.certificate import (
     certified_decay_rate_factored,
     inverse_cholesky_factor,
@@ -24,13 +24,15 @@ from fcbridge.control.region.flags import (
     certificate_flags,
     flags_from_verified_rate,
 )
-from fcbridge.control.stage2.backends.cvxpy_backend import RegionCompensationPolicy, make_region_stage2_solver
+from fcbridge.control.stage2.backends import make_solver
 from fcbridge.control.stage2.faults import FaultInjectingSolver
-from fcbridge.control.stage2.policy import CompensationPolicy, VerifiedFallbackPolicy, make_stage2_solver
+from fcbridge.control.stage2.policy import CompensationPolicy, RegionCompensationPolicy, VerifiedFallbackPolicy
+from fcbridge.control.stage2.problems.frozen_time import frozen_time_problem
 from fcbridge.control.stage2.problems.region import region_stage2_problem
 from fcbridge.gains import GainSet, paper_delta_k
 from fcbridge.plant import PlantModel
 from fcbridge.units import wrap_angle
+from fcbridge.validation import ConfigError
 
 # an estimated angular rate beyond this is a broken estimate, not an aircraft (rad/s)
 _MAX_STATE_RATE_RAD_S = 100.0
@@ -301,9 +303,11 @@ def build_controller(
         if region is not None:
             # stage 2 inside the stage-1 region: sector LMI, level-set rows, ‖K + ΔK‖₂ ≤ k_max, box
             problem = region_stage2_problem(region, gains.K, c.delta, c.rho)
-            solver = make_region_stage2_solver(c.backend, problem)
+            solver = make_solver(problem, c.backend)
         else:
-            solver = make_stage2_solver(c.backend, gains.P, plant.n_inputs, c.delta, c.rho)
+            # no region: the frozen-time problem, in the same gain budget ‖K + ΔK‖₂ ≤ design.k_max
+            frozen = frozen_time_problem(gains.P, plant.n_inputs, c.delta, c.rho, K=gains.K, k_max=config.design.k_max)
+            solver = make_solver(frozen, c.backend)
         if c.fault_rate > 0:
             solver = FaultInjectingSolver(
                 solver,
@@ -317,7 +321,7 @@ def build_controller(
         if region is not None:
             policy = RegionCompensationPolicy(solver, problem, frac * region.beta, budget_s=budget)
         else:
-            policy = CompensationPolicy(solver, gains.P, c.delta, c.tau_min, budget_s=budget)
+            policy = CompensationPolicy(solver, frozen, c.tau_min, budget_s=budget)
         return Controller(
             plant, gains, limits, ref, compensation="online", policy=policy, tau_min=c.tau_min, tau_min_fraction=frac
         )

@@ -1,6 +1,9 @@
-"""The numpy verdict on a region stage-2 answer K + ΔK at one state, which every answer must pass to be flown.
+"""The numpy verdicts on a stage-2 answer K + ΔK at one state, which every answer must pass to be flown.
 
-With the problem's region (P, c, T, G, r, d̄, k_max) and box δ, ΔK passes when
+Frozen-time problem (``verified_rate``): τ_cert = −λ_max(P^{-½}(H + GΔK + ΔKᵀGᵀ)P^{-½}) with the box |ΔK_ij| ≤ δ
+(and ‖K + ΔK‖₂ ≤ k_max when the problem has the bound).
+
+Region problem: with the problem's region (P, c, T, G, r, d̄, k_max) and box δ, ΔK passes when
 
     r_i − √c ‖(K + ΔK − G)_i‖_{P⁻¹} − d̄ᵀ|((K + ΔK − G)D)_i| ≥ 0,   ‖K + ΔK‖₂ ≤ k_max,   |ΔK_ij| ≤ δ
 
@@ -15,11 +18,40 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fcbridge.control.certificate import certified_decay_rate_factored
+from fcbridge.control.certificate import certified_decay_rate, certified_decay_rate_factored
 from fcbridge.control.region.certificate import inclusion_margins, sector_decay_rate
 from fcbridge.control.stage2.problems.region import RegionStage2Problem
 
-__all__ = ["RegionGainCheck", "RegionVerifier", "check_region_gain", "region_verified_rate"]
+__all__ = ["RegionGainCheck", "RegionVerifier", "check_region_gain", "region_verified_rate", "verified_rate"]
+
+
+def verified_rate(
+    H: np.ndarray,
+    G: np.ndarray,
+    P: np.ndarray,
+    delta_k: np.ndarray,
+    delta: float,
+    P_factor: np.ndarray | None = None,
+    *,
+    K: np.ndarray | None = None,
+    k_max: float | None = None,
+) -> float:
+    """Independent numpy certificate of a candidate ΔK: τ_cert with H + GΔK + ΔKᵀGᵀ + τ_cert P ⪯ 0.
+
+    Returns −inf if ΔK is non-finite, has the wrong shape, leaves the box |ΔK_ij| ≤ δ, or, given the base
+    gain K and k_max, has ‖K + ΔK‖₂ > k_max (rounding tolerance k_max·1e-12 only).
+    P_factor: L⁻¹ of P = LLᵀ if already known (P is fixed for a policy's life).
+    """
+    if delta_k.shape != (G.shape[1], H.shape[0]) or not np.all(np.isfinite(delta_k)):
+        return float("-inf")
+    if np.any(np.abs(delta_k) > delta * (1.0 + 1e-9) + 1e-12):
+        return float("-inf")
+    if K is not None and k_max is not None and not float(np.linalg.norm(K + delta_k, 2)) <= k_max * (1.0 + 1e-12):
+        return float("-inf")
+    GdK = G @ delta_k
+    if P_factor is not None:
+        return certified_decay_rate_factored(H + GdK + GdK.T, P_factor)
+    return certified_decay_rate(H + GdK + GdK.T, P)
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,7 +72,7 @@ class RegionGainCheck:
 def check_region_gain(
     problem: RegionStage2Problem, J: np.ndarray, L2: np.ndarray, delta_k: np.ndarray
 ) -> RegionGainCheck:
-    """Verify ΔK with fcbridge.control.region: sector rate of J + L2ΔK, inclusion rows of K + ΔK, ‖K + ΔK‖₂, box.
+    """Verify ΔK with fcbridge.control.region.certificate: sector rate of J + L2ΔK, inclusion rows of K + ΔK, ‖K + ΔK‖₂, box.
 
     The tolerances are rounding only: box δ(1 + 1e-9) + 1e-12, spectral norm k_max(1 + 1e-12);
     the inclusion margins must be ≥ 0 exactly.
