@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import scipy.linalg
 
-from fcbridge.config import BaselineConfig, Config, ConfigError, PaperGainsConfig
+from fcbridge.config.control import BaselineConfig, PaperGainsConfig
+from fcbridge.config.model import Config
 from fcbridge.control import lqr
 from fcbridge.control.certificate import (
     certified_decay_rate,
@@ -34,6 +35,7 @@ from fcbridge.control.stage1.paper import design_paper_evp1, design_paper_evp1_h
 from fcbridge.control.stage1.result import Stage1Result
 from fcbridge.plant import FixedWingKinematic, PlantModel
 from fcbridge.units import wrap_angle
+from fcbridge.validation import ConfigError
 
 _log = logging.getLogger(__name__)
 
@@ -281,7 +283,7 @@ def load_gains(path: str | Path, plant: PlantModel) -> GainSet:
 
 def envelope_from_config(config: Config) -> EnvelopeSpec:
     """The envelope of [certificate] with its derived defaults, kept inside [limits] (module docstring of
-    region_design: outside the limits a value clip would act inside E, which the certificate does not model)."""
+    region.design: outside the limits a value clip would act inside E, which the certificate does not model)."""
     c, lim, sc = config.certificate, config.limits, config.scenario
     roll = c.roll_max_deg or lim.roll_max_deg
     if roll > lim.roll_max_deg:
@@ -319,6 +321,8 @@ def region_settings_from_config(config: Config) -> region_design.RegionDesignSet
         beta_fraction=c.beta_fraction,
         bisection_steps=c.bisection_steps,
         k_max=config.design.k_max,
+        dt_s=config.scenario.dt_s,
+        tau_min_fraction=c.tau_min_fraction,
     )
 
 
@@ -347,6 +351,8 @@ def design_region_from_config(config: Config, K: np.ndarray) -> region_design.Re
         s.bisection_steps,
         s.margin,
         s.k_max,
+        s.dt_s,
+        s.tau_min_fraction,
     )
     return _design_region_memo(K.tobytes(), K.shape, env, key, xi0.tobytes())
 
@@ -358,7 +364,7 @@ def _design_region_memo(
     """design_region for hashable inputs, remembered: the region is a pure function of (K, envelope,
     settings, ξ₀) and costs ≈ 1 s of SDPs, while a process may ask for the same one many times (a sweep's
     variants, a daemon rebuilding its controller, the tests)."""
-    rates, d_bar, beta_fraction, beta_max, steps, margin, k_max = settings_key
+    rates, d_bar, beta_fraction, beta_max, steps, margin, k_max, dt_s, tau_min_fraction = settings_key
     settings = region_design.RegionDesignSettings(
         rate_limits=np.array(rates),
         d_bar=np.array(d_bar),
@@ -367,6 +373,8 @@ def _design_region_memo(
         bisection_steps=steps,
         margin=margin,
         k_max=k_max,
+        dt_s=dt_s,
+        tau_min_fraction=tau_min_fraction,
     )
     K = np.frombuffer(K_bytes, dtype=float).reshape(K_shape).copy()
     return region_design.design_region(K, env, settings, np.frombuffer(xi0_bytes, dtype=float).copy())
