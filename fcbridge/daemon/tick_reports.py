@@ -9,7 +9,7 @@ import numpy as np
 
 from fcbridge.controller import Controller, ControlTick
 from fcbridge.daemon.outbox import Outbox
-from fcbridge.daemon.tick_record import certificate_state, is_fallback
+from fcbridge.daemon.tick_record import certificate_state, certificate_statustext, is_fallback
 from fcbridge.link.messages.housekeeping import NamedValueFloat, named_value_float_to_wire
 
 __all__ = ["TickReports"]
@@ -34,13 +34,7 @@ class TickReports:
         if cert != self._last_cert:
             self._last_cert = cert
             # the kinematic model's certificate; what is flown is always K + ΔK, certified or not
-            self.outbox.status(
-                6 if tk.certified else 5,
-                "FCB: certified (xi in E, sector LMI ok)"
-                if tk.certified
-                else f"FCB: UNCERTIFIED ({cert}), flying K+dK",
-                key="certificate",
-            )
+            self.outbox.status(*certificate_statustext(cert), key="certificate")
 
     def values(self, tk: ControlTick, controller: Controller, boot_ms: int) -> None:
         """τ, ‖ΔK‖, the solve time and Kp₁₁ as NAMED_VALUE_FLOAT, when a report is due."""
