@@ -138,7 +138,7 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
         signal.signal(s, on_signal)
     config = load_config(args.config, args.set)
     try:
-        from fcbridge.link.framing import SigningConfig
+        from fcbridge.link.signing import SigningConfig
 
         signing = (
             SigningConfig.from_passphrase_file(args.signing_passphrase_file) if args.signing_passphrase_file else None

@@ -13,7 +13,7 @@ from pathlib import Path
 from fcbridge.config import Config
 from fcbridge.daemon import ControllerDaemon, DaemonOptions
 from fcbridge.daemon.loop import open_link
-from fcbridge.link.transports import Datagram, Transport, TransportCounters
+from fcbridge.link.transports.base import Datagram, Transport, TransportCounters
 from fcbridge.orchestrate.defaults import READY_TIMEOUT_S, RUNS_DIR, companion_connect_url, companion_listen_url
 from fcbridge.orchestrate.options import RunOptions
 from fcbridge.orchestrate.sim_entry import RUN_OFFLINE, module_argv
@@ -111,7 +111,7 @@ def _checked_duration(config: Config, opts: RunOptions) -> float:
 def _signing(opts: RunOptions):
     if not opts.signing_passphrase_file:
         return None
-    from fcbridge.link.framing import SigningConfig
+    from fcbridge.link.signing import SigningConfig
 
     try:
         return SigningConfig.from_passphrase_file(opts.signing_passphrase_file)

@@ -15,11 +15,13 @@ from dataclasses import asdict
 from typing import Any
 
 from fcbridge.config import Config, ConfigError, load_config
-from fcbridge.link.framing import SigningConfig
+from fcbridge.link.signing import SigningConfig
 from sim.plants.aircraft import SimAircraft
 from sim.plants.registry import build_plant, get_plant, plant_names
-from sim.vehicle import NoiseConfig, VehicleConfig, VehicleReport, run_vehicle
+from sim.vehicle.config import NoiseConfig, VehicleConfig
+from sim.vehicle.pacers import run_vehicle
 from sim.vehicle.personalities import get_personality, personality_names
+from sim.vehicle.report import VehicleReport
 
 __all__ = ["main"]
 

@@ -263,7 +263,7 @@ def test_every_accepted_bound_builds_the_vehicle_config_its_parameter_table_and_
     from fcbridge.link.params import ParamTable
     from sim.plants.kinematic import aircraft_from_config
     from sim.serve import _parser, _vehicle_config
-    from sim.vehicle import vehicle_param_definitions
+    from sim.vehicle.config import vehicle_param_definitions
 
     for v in _ends(key)[0]:
         cfg = load_config(None, [*_CONTEXT.get(key, []), f"{key}={_text(v)}"])

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from fcbridge.link.framing import MavCodec
-from fcbridge.link.transports import TcpServer
+from fcbridge.link.transports.tcp import TcpServer
 
 pytestmark = pytest.mark.loopback
 

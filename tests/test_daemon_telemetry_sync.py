@@ -13,7 +13,7 @@ from fcbridge.daemon.telemetry_sync import (
     decode_telemetry,
     imu_load_factor_from_wire,
 )
-from fcbridge.link.framing import WireValueError
+from fcbridge.link.drops import WireValueError
 
 WRAP = 1 << 32
 

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from fcbridge.link.constants import mavlink
-from fcbridge.link.framing import MavCodec, SigningConfig, _frame_ends
+from fcbridge.link.framing import MavCodec, _frame_ends
 from fcbridge.link.fuzz import hostile_datagrams
+from fcbridge.link.signing import SigningConfig
 
 _KEY = SigningConfig.from_passphrase("fast path").secret_key
 

@@ -15,9 +15,10 @@ from fcbridge.config import Config
 from fcbridge.daemon import ControllerDaemon, DaemonOptions
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.fuzz import hostile_datagrams, hostile_stream
-from fcbridge.link.transports import TcpServer
+from fcbridge.link.transports.tcp import TcpServer
 from sim.plants.kinematic import aircraft_from_config
-from sim.vehicle import Link, VehicleConfig, VehicleCore
+from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.core import VehicleCore
 from support.fakes import CaptureLink
 from support.mavlink import engaged_telemetry
 

@@ -7,8 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from fcbridge.link.framing import DropReason, MavCodec, MessageTarget, SigningConfig, message_target
+from fcbridge.link.addressing import MessageTarget, message_target
+from fcbridge.link.drops import DropReason
+from fcbridge.link.framing import MavCodec
 from fcbridge.link.messages.targets import attitude_target_to_wire
+from fcbridge.link.signing import SigningConfig
 
 
 def roundtrip(msg, src=(1, 191), dst=(1, 1)):

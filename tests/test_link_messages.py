@@ -17,7 +17,8 @@ from fcbridge.link.constants import (
     PlaneMode,
     mavlink,
 )
-from fcbridge.link.framing import MavCodec, WireValueError
+from fcbridge.link.drops import WireValueError
+from fcbridge.link.framing import MavCodec
 from fcbridge.link.messages.housekeeping import (
     HeartbeatInfo,
     NamedValueFloat,

@@ -9,8 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v10 import ardupilotmega as mavlink1
 
-from fcbridge.link.framing import MavCodec, SigningConfig
+from fcbridge.link.framing import MavCodec
 from fcbridge.link.fuzz import hostile_datagrams
+from fcbridge.link.signing import SigningConfig
 
 MAX_FRAME = 280
 

@@ -10,21 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from fcbridge.link.transports import (
-    SUPPORTED_URLS,
-    SerialTransport,
-    SerialUrl,
-    TcpClient,
-    TcpServer,
-    TcpUrl,
-    Transport,
-    UdpEndpoint,
-    UdpUrl,
-    default_schemes,
-    open_transport,
-    parse_url,
-    wait_readable,
-)
+from fcbridge.link.transports.base import Transport, wait_readable
+from fcbridge.link.transports.registry import SUPPORTED_URLS, default_schemes, open_transport, parse_url
+from fcbridge.link.transports.serial import SerialTransport, SerialUrl
+from fcbridge.link.transports.tcp import TcpClient, TcpServer, TcpUrl
+from fcbridge.link.transports.udp import UdpEndpoint, UdpUrl
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -9,7 +9,9 @@ import time
 import pytest
 
 from fcbridge.link.framing import MavCodec
-from fcbridge.link.transports import SerialTransport, SerialUrl, open_transport, parse_serial_url, wait_readable
+from fcbridge.link.transports.base import wait_readable
+from fcbridge.link.transports.registry import open_transport
+from fcbridge.link.transports.serial import SerialTransport, SerialUrl, parse_serial_url
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a POSIX pseudo-terminal")
 

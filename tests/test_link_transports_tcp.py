@@ -9,7 +9,9 @@ import time
 import pytest
 
 from fcbridge.link.framing import MavCodec
-from fcbridge.link.transports import TcpClient, TcpServer, TcpUrl, open_transport, parse_tcp_url, wait_readable
+from fcbridge.link.transports.base import wait_readable
+from fcbridge.link.transports.registry import open_transport
+from fcbridge.link.transports.tcp import TcpClient, TcpServer, TcpUrl, parse_tcp_url
 
 pytestmark = pytest.mark.loopback
 

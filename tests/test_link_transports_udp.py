@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from fcbridge.link.transports import UdpEndpoint, UdpUrl, parse_udp_url, wait_readable
+from fcbridge.link.transports.base import wait_readable
+from fcbridge.link.transports.udp import UdpEndpoint, UdpUrl, parse_udp_url
 from support.fakes import FakeClock
 
 

@@ -13,13 +13,10 @@ from fcbridge.link.geometry import quaternion_from_euler
 from fcbridge.orchestrate.defaults import AUTOPILOTS
 from fcbridge.plant import GRAVITY_M_S2
 from sim.plants.kinematic import KinematicAircraft, KinematicAircraftConfig
-from sim.vehicle import Link, VehicleConfig, VehicleCore
-from sim.vehicle.personalities import (
-    Px4Mode,
-    get_personality,
-    personality_names,
-    px4_custom_mode,
-)
+from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.core import VehicleCore
+from sim.vehicle.personalities import get_personality, personality_names
+from sim.vehicle.personalities.px4 import Px4Mode, px4_custom_mode
 from sim.vehicle.pitch_loop import load_factor_for_pitch, loiter_bank_rad
 from sim.vehicle.telemetry import vehicle_uid
 

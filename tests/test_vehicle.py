@@ -24,7 +24,8 @@ from fcbridge.link.messages.targets import attitude_target_to_wire
 from fcbridge.link.messages.telemetry import global_position_from_wire
 from fcbridge.link.tlog import read_tlog
 from sim.plants.kinematic import KinematicAircraft, KinematicAircraftConfig
-from sim.vehicle import Link, StreamRates, VehicleConfig, VehicleCore
+from sim.vehicle.config import Link, StreamRates, VehicleConfig
+from sim.vehicle.core import VehicleCore
 from support.mavlink import ack, companion_client, drain, gcs_client, q_roll, wait_msg
 from support.mavproxy import MAVPROXY, mavproxy, quit_mavproxy, until_shown
 from support.processes import ServeProc as Vehicle
@@ -262,7 +263,7 @@ def test_core_load_factor_limits_clamp_to_ranges_that_cannot_cross():
 
 def run_lockstep_in_process(seed: int, steps: int, noise: float) -> tuple[list[bytes], Any]:
     """A synthetic daemon (P on χ and γ) flying the core in lockstep, no sockets."""
-    from sim.vehicle import NoiseConfig
+    from sim.vehicle.config import NoiseConfig
 
     h = Harness(lockstep=True, noise=NoiseConfig(seed=seed, attitude_std_rad=noise, velocity_std_m_s=noise))
     h.engage()
@@ -688,7 +689,7 @@ def test_mavproxy_session_arms_sets_guided_and_reads_params(procs, tmp_path, aut
 @pytest.mark.loopback
 @pytest.mark.timeout(20)
 def test_run_vehicle_in_a_thread_stops_on_event_and_flushes_tlog(tmp_path):
-    from sim.vehicle import run_vehicle
+    from sim.vehicle.pacers import run_vehicle
 
     tlog = tmp_path / "thread.tlog"
     stop = threading.Event()

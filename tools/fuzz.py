@@ -22,7 +22,8 @@ from fcbridge.daemon import ControllerDaemon, DaemonOptions
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.fuzz import hostile_datagrams
 from sim.plants.kinematic import aircraft_from_config
-from sim.vehicle import Link, VehicleConfig, VehicleCore
+from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.core import VehicleCore
 
 
 class _CaptureLink:

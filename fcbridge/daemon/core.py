@@ -65,7 +65,8 @@ from fcbridge.estimate import (
 )
 from fcbridge.gains import GainSet
 from fcbridge.link.constants import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID
-from fcbridge.link.framing import DropReason, MavCodec, WireValueError
+from fcbridge.link.drops import DropReason, WireValueError
+from fcbridge.link.framing import MavCodec
 from fcbridge.link.messages.housekeeping import (
     NamedValueFloat,
     command_ack_to_wire,

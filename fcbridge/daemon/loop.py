@@ -21,7 +21,8 @@ from fcbridge.gains import GainSet
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.params import ParamTable
 from fcbridge.link.tlog import TlogWriter
-from fcbridge.link.transports import Transport, open_transport
+from fcbridge.link.transports.base import Transport
+from fcbridge.link.transports.registry import open_transport
 from fcbridge.plant import FixedWingKinematic
 from fcbridge.summary import TickRecorder
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fcbridge.link.framing import SigningConfig
+from fcbridge.link.signing import SigningConfig
 
 __all__ = ["AUTOPILOT_CHOICES", "TELEMETRY_CHOICES", "DaemonOptions"]
 

@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from fcbridge.link.framing import WireValueError
+from fcbridge.link.drops import WireValueError
 from fcbridge.link.messages.telemetry import (
     AttitudeTelemetry,
     PositionTelemetry,

@@ -2,8 +2,7 @@
 
 ``MavCodec`` decodes datagrams (a fast path for a datagram that is exactly a run of frames, pymavlink's
 ``parse_char`` for anything else) and byte streams with one drop-and-count policy, stated in
-``fcbridge.link.drops``; the signing key it is given is ``fcbridge.link.signing.SigningConfig``. Those
-modules' names, and ``fcbridge.link.addressing``'s, are importable from here too.
+``fcbridge.link.drops``; the signing key it is given is ``fcbridge.link.signing.SigningConfig``.
 """
 
 from __future__ import annotations
@@ -14,29 +13,17 @@ import time
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
 
-from fcbridge.link.addressing import MessageTarget, message_target
 from fcbridge.link.constants import mavlink
 from fcbridge.link.drops import (
     _BAD_DATA_REASONS,
     DEFAULT_NONFINITE_ALLOWED,
     CodecCounters,
     DropReason,
-    WireValueError,
     _bad_data_reason,
 )
 from fcbridge.link.signing import SIGNING_EPOCH_UNIX_S, SigningConfig
 
-__all__ = [
-    "MAVLinkMessage",
-    "DropReason",
-    "WireValueError",
-    "CodecCounters",
-    "SigningConfig",
-    "DEFAULT_NONFINITE_ALLOWED",
-    "MavCodec",
-    "MessageTarget",
-    "message_target",
-]
+__all__ = ["MAVLinkMessage", "MavCodec"]
 
 _log = logging.getLogger(__name__)
 

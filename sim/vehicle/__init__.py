@@ -7,30 +7,5 @@
 # ``streams`` (the stream scheduler), ``measurement`` (the measured sample), ``telemetry`` (the message
 # builders), ``messages`` (which builder answers which message id), ``core`` (VehicleCore, sans-IO),
 # ``report`` (counters and the end-of-run report) and ``pacers`` (run_vehicle: the lockstep and real-time
-# drivers, the only sockets).
+# drivers, the only sockets). Each name is imported from the module that defines it.
 # The command line is ``python -m sim.serve``.
-
-from sim.vehicle.config import (
-    Link,
-    NoiseConfig,
-    StreamRates,
-    VehicleConfig,
-    vehicle_param_definitions,
-)
-from sim.vehicle.core import VehicleCore
-from sim.vehicle.pacers import run_vehicle
-from sim.vehicle.report import VehicleCounters, VehicleReport
-from sim.vehicle.routing import Outgoing
-
-__all__ = [
-    "Link",
-    "NoiseConfig",
-    "Outgoing",
-    "StreamRates",
-    "VehicleConfig",
-    "VehicleCore",
-    "VehicleCounters",
-    "VehicleReport",
-    "run_vehicle",
-    "vehicle_param_definitions",
-]

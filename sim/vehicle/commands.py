@@ -5,12 +5,13 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from collections.abc import Callable, Mapping, MutableMapping
+from collections.abc import Callable, Mapping
 
 from fcbridge.link.constants import mavlink
 from fcbridge.link.framing import MavCodec, MAVLinkMessage
 from fcbridge.link.params import ParamResult, ParamTable
 from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.counters import VehicleCounters
 from sim.vehicle.guided import GuidedTargets
 from sim.vehicle.personalities import get_personality
 from sim.vehicle.routing import Outbox
@@ -48,7 +49,7 @@ class CommandHandler:
         *,
         outbox: Outbox,
         codecs: Mapping[Link, MavCodec],
-        counts: MutableMapping[str, int],
+        counts: VehicleCounters,
         params: ParamTable,
         streams: StreamScheduler,
         guided: GuidedTargets,
@@ -115,7 +116,7 @@ class CommandHandler:
 
     def on_command(self, link: Link, msg: MAVLinkMessage, *, boot_s: float) -> None:
         """COMMAND_LONG or COMMAND_INT: act, acknowledge, then send the requested message."""
-        self._n["commands"] += 1
+        self._n.commands += 1
         cmd = int(msg.command)
         p = _command_params(msg)
         followup: MAVLinkMessage | None = None
@@ -140,7 +141,7 @@ class CommandHandler:
             followup, result = self._streams.message_interval(link, p[0]), _OK
         else:
             result = _UNSUPPORTED
-            self._n["commands_unsupported"] += 1
+            self._n.commands_unsupported += 1
         self._outbox.ack(link, msg, cmd, result)
         if followup is not None:
             self._outbox.send(link, followup)

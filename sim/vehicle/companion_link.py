@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import MutableMapping
 
 from fcbridge.link.constants import mavlink
 from fcbridge.link.params import ParamTable
+from sim.vehicle.counters import VehicleCounters
 from sim.vehicle.routing import Outbox
 
 __all__ = ["CompanionLinkWatch"]
@@ -21,9 +21,7 @@ class CompanionLinkWatch:
     counted. Nothing is lost before the companion was first heard. Times are the outbox's wall time.
     """
 
-    def __init__(
-        self, *, outbox: Outbox, params: ParamTable, counts: MutableMapping[str, int], log: logging.Logger
-    ) -> None:
+    def __init__(self, *, outbox: Outbox, params: ParamTable, counts: VehicleCounters, log: logging.Logger) -> None:
         self._outbox = outbox
         self._params = params
         self._n = counts
@@ -37,7 +35,7 @@ class CompanionLinkWatch:
             return
         if self._outbox.wall_s - self._rx_wall > self._params.value("CMP_TIMEOUT"):
             self.lost = True
-            self._n["companion_link_losses"] += 1
+            self._n.companion_link_losses += 1
             self._log.info("companion link lost")
             self._outbox.statustext(_MSG.MAV_SEVERITY_WARNING, "Companion link lost")
 

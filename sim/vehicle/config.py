@@ -7,9 +7,9 @@ import math
 from dataclasses import dataclass, field, fields
 
 from fcbridge.link.constants import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID, PlaneMode, mavlink
-from fcbridge.link.framing import SigningConfig
 from fcbridge.link.params import ParamDef, ParamType
-from fcbridge.link.transports import parse_url
+from fcbridge.link.signing import SigningConfig
+from fcbridge.link.transports.registry import parse_url
 from fcbridge.validation import (
     COMPANION_TIMEOUT_S,
     RATE_HZ,

@@ -6,21 +6,22 @@ import enum
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import fields
 
 from fcbridge.link.constants import mavlink
-from fcbridge.link.framing import CodecCounters, DropReason, MavCodec, MAVLinkMessage, WireValueError
+from fcbridge.link.drops import CodecCounters, DropReason, WireValueError
+from fcbridge.link.framing import MavCodec, MAVLinkMessage
 from fcbridge.link.messages.housekeeping import named_value_float_from_wire
 from fcbridge.link.params import ParamTable
 from sim.plants.aircraft import AircraftState, AttitudeCommand, SimAircraft
 from sim.vehicle.commands import CommandHandler
 from sim.vehicle.companion_link import CompanionLinkWatch
 from sim.vehicle.config import Link, VehicleConfig, vehicle_param_definitions
+from sim.vehicle.counters import VehicleCounters
 from sim.vehicle.guided import GuidedTargets
 from sim.vehicle.lockstep import LockstepState
 from sim.vehicle.messages import VehicleMessages, boot_ms
-from sim.vehicle.personalities import Personality, get_personality
-from sim.vehicle.report import VehicleCounters
+from sim.vehicle.personalities import get_personality
+from sim.vehicle.personalities.base import Personality
 from sim.vehicle.routing import Outbox, Outgoing, Router
 from sim.vehicle.streams import LockstepPhase, StreamScheduler
 from sim.vehicle.targeting import TargetHandler
@@ -109,7 +110,7 @@ class VehicleCore:
         self._aircraft = aircraft
         self._codecs = _link_codecs(config, wall_clock_unix)
         self._params = _vehicle_params(config)
-        self._n: dict[str, int] = {f.name: 0 for f in fields(VehicleCounters)}
+        self._n = VehicleCounters()
         self._boot_s = 0.0
         state = aircraft.state()
         self._cruise_m_s = config.cruise_airspeed_m_s if config.cruise_airspeed_m_s is not None else state.airspeed_m_s
@@ -212,11 +213,11 @@ class VehicleCore:
         return boot_ms(self._boot_s)
 
     def counters(self) -> VehicleCounters:
-        return VehicleCounters(**self._n)
+        return self._n.snapshot()
 
     def note_realtime_overrun(self) -> None:
         """The real-time driver fell too far behind the wall clock and resynchronised."""
-        self._n["realtime_overruns"] += 1
+        self._n.realtime_overruns += 1
 
     def codec_counters(self) -> dict[str, CodecCounters]:
         return {link.value: c.counters() for link, c in self._codecs.items()}
@@ -272,7 +273,7 @@ class VehicleCore:
         mode = self._targets.offboard_failsafe(self._boot_s)
         if mode is None:
             return
-        self._n["target_timeouts"] += 1
+        self._n.target_timeouts += 1
         _log.info("offboard lost: failsafe %s", mode.name)
         self._outbox.statustext(_MSG.MAV_SEVERITY_CRITICAL, f"Failsafe: offboard lost, {mode.name}"[:50])
         self._commands.change_mode(mode)
@@ -305,7 +306,7 @@ class VehicleCore:
         self._check_target_timeouts()
         state = self._aircraft.step(self._targets.command(boot_s), dt_s)
         self._telemetry.update(state)
-        self._n["physics_steps"] += 1
+        self._n.physics_steps += 1
         return self._outbox.take()
 
     def set_lockstep_active(self, active: bool) -> None:
@@ -328,7 +329,7 @@ class VehicleCore:
         """The step for the awaited time is done; vehicle time is now next_time_boot_ms."""
         self._boot_s = next_time_boot_ms / 1000.0
         self._lockstep.step_done()
-        self._n["lockstep_steps"] += 1
+        self._n.lockstep_steps += 1
 
     def shutdown(self, reason: str) -> list[Outgoing]:
         """Last words on both links: the ground station and the daemon learn the vehicle is going away."""
@@ -341,7 +342,7 @@ class VehicleCore:
         self._set_clock(boot_s, wall_s)
         waited = self._lockstep.suspend()
         self._guided.clear()
-        self._n["lockstep_timeouts"] += 1
+        self._n.lockstep_timeouts += 1
         _log.info("lockstep: no target for t=%s ms, falling back to wings level in real time", waited)
         self._outbox.statustext(_MSG.MAV_SEVERITY_WARNING, "Lockstep target timeout: wings level, real time")
         return self._outbox.take()

@@ -6,7 +6,8 @@ import math
 from dataclasses import dataclass
 
 from fcbridge.link.constants import NZ_TARGET_NAME, mavlink
-from fcbridge.link.framing import MAVLinkMessage, WireValueError
+from fcbridge.link.drops import WireValueError
+from fcbridge.link.framing import MAVLinkMessage
 from fcbridge.link.geometry import euler_from_quaternion
 from fcbridge.link.messages.housekeeping import NamedValueFloat
 from fcbridge.link.messages.targets import RollLoadTarget

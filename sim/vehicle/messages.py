@@ -8,8 +8,9 @@ from fcbridge.link.constants import mavlink
 from fcbridge.link.framing import MavCodec, MAVLinkMessage
 from sim.vehicle.commands import CommandHandler
 from sim.vehicle.config import Link
+from sim.vehicle.counters import VehicleCounters
 from sim.vehicle.guided import GuidedTargets
-from sim.vehicle.personalities import Personality
+from sim.vehicle.personalities.base import Personality
 from sim.vehicle.targeting import TargetHandler
 from sim.vehicle.telemetry import Telemetry
 
@@ -39,7 +40,7 @@ class VehicleMessages:
         targets: TargetHandler,
         guided: GuidedTargets,
         codecs: Mapping[Link, MavCodec],
-        counts: Mapping[str, int],
+        counts: VehicleCounters,
     ) -> None:
         self._p = personality
         self._telemetry = telemetry

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from fcbridge.link.tlog import TlogWriter
-from fcbridge.link.transports import Transport, open_transport, wait_readable
+from fcbridge.link.transports.base import Transport, wait_readable
+from fcbridge.link.transports.registry import open_transport
 from sim.plants.aircraft import SimAircraft
 from sim.vehicle.config import Link, VehicleConfig
 from sim.vehicle.core import VehicleCore

@@ -1,4 +1,4 @@
-"""The vehicle's counters and the report of a finished run."""
+"""The report of a finished run."""
 
 from __future__ import annotations
 
@@ -6,35 +6,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields, is_dataclass
 from typing import Any
 
-from fcbridge.link.framing import CodecCounters
-from fcbridge.link.transports import TransportCounters
+from fcbridge.link.drops import CodecCounters
+from fcbridge.link.transports.base import TransportCounters
 from sim.plants.aircraft import AircraftState
+from sim.vehicle.counters import VehicleCounters
 
-__all__ = ["VehicleCounters", "VehicleReport"]
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleCounters:
-    """What the vehicle counted; SYS_STATUS reports the totals (see VehicleCore.sys_status docs)."""
-
-    targets_received: int = 0
-    targets_accepted: int = 0
-    targets_ignored: int = 0
-    targets_invalid: int = 0
-    targets_clipped: int = 0
-    targets_stale: int = 0
-    wrong_target: int = 0
-    commands: int = 0
-    commands_unsupported: int = 0
-    forwarded_to_companion: int = 0
-    forwarded_to_gcs: int = 0
-    forward_rate_limited: int = 0
-    target_timeouts: int = 0
-    companion_link_losses: int = 0
-    physics_steps: int = 0
-    lockstep_steps: int = 0
-    lockstep_timeouts: int = 0
-    realtime_overruns: int = 0
+__all__ = ["VehicleReport"]
 
 
 @dataclass(frozen=True, slots=True)

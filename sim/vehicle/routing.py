@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Mapping, MutableMapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
-from fcbridge.link.framing import MavCodec, MAVLinkMessage, message_target
+from fcbridge.link.addressing import message_target
+from fcbridge.link.framing import MavCodec, MAVLinkMessage
 from fcbridge.link.messages.housekeeping import command_ack_to_wire, statustext_to_wire
 from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.counters import VehicleCounters
 
 __all__ = ["FORWARD_TO_GCS", "Outbox", "Outgoing", "Router"]
 
@@ -117,7 +119,7 @@ class Router:
     ``route`` forwards what should cross and says whether the vehicle itself should handle the frame.
     """
 
-    def __init__(self, config: VehicleConfig, outbox: Outbox, counts: MutableMapping[str, int]) -> None:
+    def __init__(self, config: VehicleConfig, outbox: Outbox, counts: VehicleCounters) -> None:
         self._cfg = config
         self._outbox = outbox
         self._n = counts
@@ -125,7 +127,10 @@ class Router:
 
     def _forward(self, link: Link, msg: MAVLinkMessage) -> None:
         if self._outbox.forward(link, msg):
-            self._n["forwarded_to_companion" if link is Link.COMPANION else "forwarded_to_gcs"] += 1
+            if link is Link.COMPANION:
+                self._n.forwarded_to_companion += 1
+            else:
+                self._n.forwarded_to_gcs += 1
 
     def _forward_allowed(self, msg: MAVLinkMessage) -> bool:
         """NAMED_VALUE_FLOAT reaches the GCS at most gcs_named_value_max_hz per (component, name).
@@ -140,7 +145,7 @@ class Router:
         last = self._nvf_forwarded.get(key)
         wall = self._outbox.wall_s
         if last is not None and wall - last < 1.0 / max_hz - 1e-9:
-            self._n["forward_rate_limited"] += 1
+            self._n.forward_rate_limited += 1
             return False
         self._nvf_forwarded[key] = wall
         return True
@@ -166,5 +171,5 @@ class Router:
             target.system_id in (0, cfg.system_id) and target.component_id in (0, cfg.component_id)
         )
         if not for_me and not forwarded:
-            self._n["wrong_target"] += 1
+            self._n.wrong_target += 1
         return for_me

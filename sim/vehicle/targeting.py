@@ -5,18 +5,20 @@ from __future__ import annotations
 import collections
 import enum
 import math
-from collections.abc import Mapping, MutableMapping
+from collections.abc import Mapping
 
 from fcbridge.link.constants import mavlink
-from fcbridge.link.framing import DropReason, MavCodec, MAVLinkMessage, WireValueError
+from fcbridge.link.drops import DropReason, WireValueError
+from fcbridge.link.framing import MavCodec, MAVLinkMessage
 from fcbridge.link.messages.targets import attitude_target_from_wire
 from fcbridge.link.params import ParamTable
 from sim.plants.aircraft import AttitudeCommand, SimAircraft
 from sim.vehicle.commands import CommandHandler
 from sim.vehicle.config import Link
+from sim.vehicle.counters import VehicleCounters
 from sim.vehicle.guided import GuidedLimits, GuidedTargets, angle_target_from_wire
 from sim.vehicle.lockstep import LockstepState
-from sim.vehicle.personalities import Personality, TargetHandling
+from sim.vehicle.personalities.base import Personality, TargetHandling
 from sim.vehicle.pitch_loop import load_factor_for_pitch, loiter_bank_rad
 from sim.vehicle.routing import Outbox
 from sim.vehicle.telemetry import Telemetry
@@ -47,7 +49,7 @@ class TargetHandler:
         telemetry: Telemetry,
         outbox: Outbox,
         codecs: Mapping[Link, MavCodec],
-        counts: MutableMapping[str, int],
+        counts: VehicleCounters,
         lockstep: LockstepState,
         cruise_m_s: float,
     ) -> None:
@@ -121,10 +123,10 @@ class TargetHandler:
             return
         if self._p.targets is not TargetHandling.ROLL_LOAD:
             # ArduPlane drops stale forced angles silently and navigates again; counted only
-            self._n["target_timeouts"] += len(self._guided.angles.expire(boot_s, self._forced_timeout()))
+            self._n.target_timeouts += len(self._guided.angles.expire(boot_s, self._forced_timeout()))
             return
         for text in self._guided.expire(boot_s, self._params.value("GUID_TIMEOUT")):
-            self._n["target_timeouts"] += 1
+            self._n.target_timeouts += 1
             self._outbox.statustext(_MSG.MAV_SEVERITY_WARNING, text)
 
     # ---------------------------------------------------------------- PX4 offboard signal
@@ -162,13 +164,13 @@ class TargetHandler:
 
     def on_target(self, link: Link, msg: MAVLinkMessage, boot_s: float) -> None:
         """SET_ATTITUDE_TARGET: refused unless engaged, valid and (in lockstep) for the awaited time; else held."""
-        self._n["targets_received"] += 1
+        self._n.targets_received += 1
         if self._p.targets is not TargetHandling.ROLL_LOAD:
             self._on_angle_target(link, msg, boot_s)
             return
         cmds = self._commands
         if not cmds.engaged:
-            self._n["targets_ignored"] += 1
+            self._n.targets_ignored += 1
             why = "not armed" if not cmds.armed else f"mode {cmds.mode.name}, not GUIDED"
             self._outbox.statustext(_MSG.MAV_SEVERITY_WARNING, f"Target ignored: {why}", key="target_ignored")
             return
@@ -178,20 +180,20 @@ class TargetHandler:
             )
         except WireValueError as exc:
             self._codecs[link].count_drop(DropReason.INVALID_VALUE)
-            self._n["targets_invalid"] += 1
+            self._n.targets_invalid += 1
             self._outbox.statustext(
                 _MSG.MAV_SEVERITY_WARNING, f"Target rejected: {exc.field} {exc.why}"[:50], key="target_invalid"
             )
             return
         lockstep = self._lockstep
         if lockstep.active and (lockstep.awaiting_ms is None or tgt.time_boot_ms != lockstep.awaiting_ms):
-            self._n["targets_stale"] += 1
+            self._n.targets_stale += 1
             return
         p = self._params
         limits = GuidedLimits(math.radians(p.value("ROLL_LIMIT_DEG")), p.value("NZ_LIM_MIN"), p.value("NZ_LIM_MAX"))
         if self._guided.accept(tgt, limits, boot_s):
-            self._n["targets_clipped"] += 1
-        self._n["targets_accepted"] += 1
+            self._n.targets_clipped += 1
+        self._n.targets_accepted += 1
         if lockstep.active:
             lockstep.ready = True
 
@@ -205,14 +207,14 @@ class TargetHandler:
             tgt = angle_target_from_wire(msg, self._p.targets)
         except WireValueError:
             self._codecs[link].count_drop(DropReason.INVALID_VALUE)
-            self._n["targets_invalid"] += 1
+            self._n.targets_invalid += 1
             return
         if self._p.offboard_loss_param is not None:
             self._setpoints_s.append(boot_s)
         if self._commands.mode is not self._p.guided_mode:
-            self._n["targets_ignored"] += 1
+            self._n.targets_ignored += 1
             return
         self._guided.angles.accept(tgt, boot_s)
         if tgt.thrust is not None:
             self._telemetry.throttle = tgt.thrust
-        self._n["targets_accepted"] += 1
+        self._n.targets_accepted += 1

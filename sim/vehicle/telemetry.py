@@ -10,7 +10,8 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from fcbridge.link.constants import mavlink
-from fcbridge.link.framing import CodecCounters, MAVLinkMessage
+from fcbridge.link.drops import CodecCounters
+from fcbridge.link.framing import MAVLinkMessage
 from fcbridge.link.messages.housekeeping import HeartbeatInfo, heartbeat_to_wire
 from fcbridge.link.messages.targets import attitude_target_report_to_wire
 from fcbridge.link.messages.telemetry import (
@@ -28,10 +29,11 @@ from fcbridge.link.messages.telemetry import (
 )
 from sim.plants.aircraft import AircraftState, AttitudeCommand
 from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.counters import VehicleCounters
 from sim.vehicle.measurement import Measured, measure, parked
 from sim.vehicle.personalities import get_personality
 
-__all__ = ["CAPABILITIES", "Measured", "Telemetry", "measure", "parked", "vehicle_uid"]
+__all__ = ["CAPABILITIES", "Telemetry", "vehicle_uid"]
 
 _EARTH_RADIUS_M = 6378137.0
 _MSG = mavlink
@@ -309,13 +311,13 @@ class Telemetry:
         mode: enum.IntEnum,
         armed: bool,
         codec: Mapping[Link, CodecCounters],
-        counts: Mapping[str, int],
+        counts: VehicleCounters,
         boot_s: float = 0.0,
     ) -> MAVLinkMessage:
         """SYS_STATUS with consistent sensor masks and the error counts (see VehicleCore's docstring)."""
         bad_c, bad_g = codec[Link.COMPANION].dropped_total, codec[Link.GCS].dropped_total
-        refused = counts["targets_ignored"] + counts["targets_invalid"] + counts["targets_stale"]
-        total = bad_c + bad_g + counts["wrong_target"] + refused
+        refused = counts.targets_ignored + counts.targets_invalid + counts.targets_stale
+        total = bad_c + bad_g + counts.wrong_target + refused
         frames = sum(c.frames_received for c in codec.values())
         drop_rate = int(min(10000, round(10000.0 * total / max(1, frames + total))))
         enabled = _SENSORS & ~_MSG.MAV_SYS_STATUS_GEOFENCE
@@ -339,7 +341,7 @@ class Telemetry:
             clip(total),
             clip(bad_c),
             clip(bad_g),
-            clip(counts["wrong_target"]),
+            clip(counts.wrong_target),
             clip(refused),
             0,
             0,

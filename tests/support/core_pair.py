@@ -18,7 +18,8 @@ import numpy as np
 from fcbridge.config import Config, load_config
 from fcbridge.daemon import DaemonCore, DaemonOptions
 from sim.plants.registry import build_aircraft
-from sim.vehicle import Link, VehicleConfig, VehicleCore
+from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.core import VehicleCore
 
 __all__ = ["ACCEPTANCE_START", "CoreFlight", "fly_cores", "held_max_deg"]
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from fcbridge.link.framing import MAVLinkMessage, WireValueError
+from fcbridge.link.drops import WireValueError
+from fcbridge.link.framing import MAVLinkMessage
 
 __all__ = ["need_finite", "round_clip", "finite_field", "wire_text"]
 

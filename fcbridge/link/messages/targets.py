@@ -5,13 +5,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from fcbridge.link.addressing import message_target
 from fcbridge.link.constants import (
     AUTOPILOT_COMPONENT_ID,
     THRUST_HOLD_CRUISE,
     TYPE_MASK_ROLL_LOAD,
     mavlink,
 )
-from fcbridge.link.framing import MAVLinkMessage, WireValueError, message_target
+from fcbridge.link.drops import WireValueError
+from fcbridge.link.framing import MAVLinkMessage
 from fcbridge.link.geometry import (
     euler_from_quaternion,
     load_factor_from_wind_pitch_rate,

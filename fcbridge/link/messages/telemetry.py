@@ -6,7 +6,8 @@ import math
 from dataclasses import dataclass
 
 from fcbridge.link.constants import mavlink
-from fcbridge.link.framing import MAVLinkMessage, WireValueError
+from fcbridge.link.drops import WireValueError
+from fcbridge.link.framing import MAVLinkMessage
 from fcbridge.link.messages._wire import finite_field, need_finite, round_clip
 
 __all__ = [

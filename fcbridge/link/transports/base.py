@@ -1,11 +1,11 @@
-"""The Transport protocol every MAVLink link implements, the URL-scheme registry, and select-based waiting."""
+"""The Transport protocol every MAVLink link implements, URL-parsing helpers, and select-based waiting."""
 
 from __future__ import annotations
 
 import math
 import select
 import socket
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -17,9 +17,6 @@ __all__ = [
     "TransportUrl",
     "Transport",
     "TransportFactory",
-    "default_schemes",
-    "parse_url",
-    "open_transport",
     "wait_readable",
     "split_scheme",
     "parse_host_port",
@@ -129,22 +126,6 @@ class TransportFactory(Protocol):
     def __call__(self, url: TransportUrl, **kwargs: object) -> Transport: ...
 
 
-def default_schemes() -> Mapping[str, TransportFactory]:
-    """The URL schemes fcbridge speaks; adding a transport is one class and one line here."""
-    # imported here, not at module level: the transport modules import this one
-    from fcbridge.link.transports.serial import SerialTransport
-    from fcbridge.link.transports.tcp import TcpClient, TcpServer
-    from fcbridge.link.transports.udp import UdpEndpoint
-
-    return {
-        "udpin": UdpEndpoint,
-        "udpout": UdpEndpoint,
-        "tcp": TcpClient,
-        "tcpin": TcpServer,
-        "serial": SerialTransport,
-    }
-
-
 def split_scheme(url: object, schemes: Sequence[str]) -> tuple[str, str]:
     """(scheme, rest) of ``SCHEME:REST``; ValueError naming the URL and the schemes known."""
     known = ", ".join(f"'{s}'" for s in schemes)
@@ -175,36 +156,6 @@ def parse_host_port(url: str, rest: str, *, lowest_port: int, example: str) -> t
     except (socket.gaierror, UnicodeError) as exc:
         raise ValueError(f"bad link URL {url!r}: cannot resolve host {host!r} ({exc})") from None
     return host, port
-
-
-def parse_url(url: str, schemes: Mapping[str, TransportFactory] | None = None) -> TransportUrl:
-    """Parse any supported link URL (``udpin:``, ``udpout:``, ``tcp:``, ``tcpin:``, ``serial:``).
-
-    Raises ValueError naming the URL and what is wrong with it (unknown scheme, missing or bad port,
-    unresolvable host, bad baud rate).
-    """
-    table = default_schemes() if schemes is None else schemes
-    scheme, _ = split_scheme(url, list(table))
-    return table[scheme].parse_url(url)
-
-
-def open_transport(
-    url: str | TransportUrl, schemes: Mapping[str, TransportFactory] | None = None, **kwargs: object
-) -> Transport:
-    """Open the transport a URL names; keyword options go to its class.
-
-    Every class takes ``clock``, ``max_datagram_bytes`` (the largest datagram, or the read size of a
-    stream) and ``peer_only`` (UDP: drop datagrams from anyone but the peer; a stream has one peer
-    anyway); the rest are per class (``peer_stale_s`` for UDP, ``backoff_*`` for the TCP client).
-
-    Raises ValueError for a bad URL and OSError (naming the URL) when it cannot be opened.
-    """
-    table = default_schemes() if schemes is None else schemes
-    if not isinstance(url, str):
-        return table[url.scheme](url, **kwargs)
-    # the class is chosen by the scheme as written: a parser may map it to another URL type
-    factory = table[split_scheme(url, list(table))[0]]
-    return factory(factory.parse_url(url), **kwargs)
 
 
 def wait_readable(transports: Sequence[Transport], timeout_s: float) -> list[Transport]:

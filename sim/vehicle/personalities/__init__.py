@@ -1,19 +1,11 @@
 """Autopilot personalities of the simulated vehicle (fcbridge, ardupilot, px4) and their registry."""
 
-from sim.vehicle.personalities.ardupilot import ARDUPILOT, ArduPlaneMode
-from sim.vehicle.personalities.base import Personality, TargetHandling
+from sim.vehicle.personalities.ardupilot import ARDUPILOT
+from sim.vehicle.personalities.base import Personality
 from sim.vehicle.personalities.fcbridge import FCBRIDGE
-from sim.vehicle.personalities.px4 import PX4, Px4Mode, px4_custom_mode
+from sim.vehicle.personalities.px4 import PX4
 
-__all__ = [
-    "ArduPlaneMode",
-    "Personality",
-    "Px4Mode",
-    "TargetHandling",
-    "get_personality",
-    "personality_names",
-    "px4_custom_mode",
-]
+__all__ = ["get_personality", "personality_names"]
 
 _ALL = {p.name: p for p in (FCBRIDGE, ARDUPILOT, PX4)}
 
