@@ -20,7 +20,7 @@ from sim.plants.aircraft import SimAircraft
 from sim.plants.registry import build_plant, get_plant, plant_names
 from sim.vehicle.config import NoiseConfig, VehicleConfig
 from sim.vehicle.pacers import run_vehicle
-from sim.vehicle.personalities import get_personality, personality_names
+from sim.vehicle.personalities import get_personality, personality_for, personality_names
 from sim.vehicle.report import VehicleReport
 
 __all__ = ["main"]
@@ -121,7 +121,7 @@ def _vehicle_config(args: argparse.Namespace, config: Config, signing: SigningCo
     ):
         if value is not None:
             optional[key] = value
-    return VehicleConfig(
+    vc = VehicleConfig(
         signing=signing,
         companion_url=args.listen,
         gcs_url=None if args.gcs.lower() == "none" else args.gcs,
@@ -138,6 +138,8 @@ def _vehicle_config(args: argparse.Namespace, config: Config, signing: SigningCo
         pitch_time_constant_s=config.actuation.pitch_time_constant_s,
         **optional,
     )
+    personality_for(vc)  # the autopilot's name and its lockstep capability
+    return vc
 
 
 def _aircraft(plant: str, config: Config) -> SimAircraft:

@@ -263,7 +263,8 @@ def test_every_accepted_bound_builds_the_vehicle_config_its_parameter_table_and_
     from fcbridge.link.params import ParamTable
     from sim.plants.kinematic import aircraft_from_config
     from sim.serve import _parser, _vehicle_config
-    from sim.vehicle.config import vehicle_param_definitions
+    from sim.vehicle.param_table import vehicle_param_definitions
+    from sim.vehicle.personalities import personality_for
 
     for v in _ends(key)[0]:
         cfg = load_config(None, [*_CONTEXT.get(key, []), f"{key}={_text(v)}"])
@@ -272,7 +273,7 @@ def test_every_accepted_bound_builds_the_vehicle_config_its_parameter_table_and_
         for mode in ([], ["--realtime"]):
             args = _parser().parse_args([*mode, "--gcs", "none", "--duration", repr(duration)])
             vc = _vehicle_config(args, cfg, None)
-            table = ParamTable(vehicle_param_definitions(vc))
+            table = ParamTable(vehicle_param_definitions(vc, personality_for(vc)))
             for d in table.definitions:  # every default inside its range, as the float32 the wire carries
                 stored = np.float32(table.value(d.name))
                 assert np.float32(d.min_value) <= stored <= np.float32(d.max_value), (key, v, d.name)

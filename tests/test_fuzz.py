@@ -17,8 +17,9 @@ from fcbridge.link.framing import MavCodec
 from fcbridge.link.fuzz import hostile_datagrams, hostile_stream
 from fcbridge.link.transports.tcp import TcpServer
 from sim.plants.kinematic import aircraft_from_config
-from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.config import VehicleConfig
 from sim.vehicle.core import VehicleCore
+from sim.vehicle.links import Link
 from support.fakes import CaptureLink
 from support.mavlink import engaged_telemetry
 

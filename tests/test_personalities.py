@@ -13,9 +13,10 @@ from fcbridge.link.geometry import quaternion_from_euler
 from fcbridge.orchestrate.defaults import AUTOPILOTS
 from fcbridge.plant import GRAVITY_M_S2
 from sim.plants.kinematic import KinematicAircraft, KinematicAircraftConfig
-from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.config import VehicleConfig
 from sim.vehicle.core import VehicleCore
-from sim.vehicle.personalities import get_personality, personality_names
+from sim.vehicle.links import Link
+from sim.vehicle.personalities import get_personality, personality_for, personality_names
 from sim.vehicle.personalities.px4 import Px4Mode, px4_custom_mode
 from sim.vehicle.pitch_loop import load_factor_for_pitch, loiter_bank_rad
 from sim.vehicle.telemetry import vehicle_uid
@@ -93,12 +94,12 @@ def test_the_cli_choices_are_the_registered_personalities():
 
 
 def test_only_the_fcbridge_personality_may_run_lockstep():
-    VehicleConfig(autopilot="fcbridge", lockstep=True)
+    personality_for(VehicleConfig(autopilot="fcbridge", lockstep=True))
     for name in ("ardupilot", "px4"):
         with pytest.raises(ConfigError, match="real time only"):
-            VehicleConfig(autopilot=name, lockstep=True)
+            personality_for(VehicleConfig(autopilot=name, lockstep=True))
     with pytest.raises(ConfigError, match="autopilot"):
-        VehicleConfig(autopilot="inav")
+        personality_for(VehicleConfig(autopilot="inav"))
 
 
 # -------------------------------------------------------------------------------- the pitch loop

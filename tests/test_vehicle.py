@@ -24,8 +24,9 @@ from fcbridge.link.messages.targets import attitude_target_to_wire
 from fcbridge.link.messages.telemetry import global_position_from_wire
 from fcbridge.link.tlog import read_tlog
 from sim.plants.kinematic import KinematicAircraft, KinematicAircraftConfig
-from sim.vehicle.config import Link, StreamRates, VehicleConfig
+from sim.vehicle.config import VehicleConfig
 from sim.vehicle.core import VehicleCore
+from sim.vehicle.links import Link, StreamRates
 from support.mavlink import ack, companion_client, drain, gcs_client, q_roll, wait_msg
 from support.mavproxy import MAVPROXY, mavproxy, quit_mavproxy, until_shown
 from support.processes import ServeProc as Vehicle

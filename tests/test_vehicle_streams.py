@@ -2,7 +2,10 @@
 
 from fcbridge.link.constants import mavlink
 from fcbridge.link.params import ParamTable
-from sim.vehicle.config import Link, VehicleConfig, vehicle_param_definitions
+from sim.vehicle.config import VehicleConfig
+from sim.vehicle.links import Link
+from sim.vehicle.param_table import vehicle_param_definitions
+from sim.vehicle.personalities import personality_for
 from sim.vehicle.streams import LockstepPhase, StreamScheduler
 
 _ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
@@ -10,7 +13,8 @@ _ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
 
 def _scheduler(lockstep: bool = False) -> StreamScheduler:
     cfg = VehicleConfig(gcs_url=None, lockstep=lockstep)
-    return StreamScheduler(cfg, ParamTable(vehicle_param_definitions(cfg)))
+    personality = personality_for(cfg)
+    return StreamScheduler(cfg, ParamTable(vehicle_param_definitions(cfg, personality)), personality)
 
 
 def _drain(s: StreamScheduler, wall: float, phase: LockstepPhase) -> None:

@@ -22,8 +22,9 @@ from fcbridge.daemon import ControllerDaemon, DaemonOptions
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.fuzz import hostile_datagrams
 from sim.plants.kinematic import aircraft_from_config
-from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.config import VehicleConfig
 from sim.vehicle.core import VehicleCore
+from sim.vehicle.links import Link
 
 
 class _CaptureLink:

@@ -6,19 +6,20 @@ import enum
 import logging
 import math
 from collections.abc import Callable, Mapping
+from typing import Protocol
 
-from fcbridge.link.constants import mavlink
+from fcbridge.link.constants import PlaneMode, mavlink
 from fcbridge.link.framing import MavCodec, MAVLinkMessage
 from fcbridge.link.params import ParamResult, ParamTable
-from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.config import VehicleConfig
 from sim.vehicle.counters import VehicleCounters
 from sim.vehicle.guided import GuidedTargets
-from sim.vehicle.personalities import get_personality
+from sim.vehicle.links import Link
 from sim.vehicle.routing import Outbox
 from sim.vehicle.streams import StreamScheduler
 from sim.vehicle.telemetry import Telemetry
 
-__all__ = ["CommandHandler"]
+__all__ = ["CommandHandler", "ModeRules"]
 
 _log = logging.getLogger(__name__)
 _MSG = mavlink
@@ -31,6 +32,26 @@ def _command_params(msg: MAVLinkMessage) -> list[float]:
     if msg.get_type() == "COMMAND_LONG":
         return p + [float(msg.param5), float(msg.param6), float(msg.param7)]
     return p + [float(msg.x), float(msg.y), float(msg.z)]
+
+
+class ModeRules(Protocol):
+    """What the command handler asks of the personality: its modes, how a request names one, and the answers.
+
+    guided_mode: targets are flown when armed in it. manual_mode: the pilot's. unknown_mode_result: MAV_RESULT
+    for a mode it does not know. boot_mode(configured): the mode at boot (fcbridge: the configured one).
+    mode_from_command: (param1, param2, param3) of MAV_CMD_DO_SET_MODE → mode, None if unknown.
+    mode_from_set_mode: (base_mode, custom_mode) of SET_MODE → mode, None if unknown.
+    """
+
+    guided_mode: enum.IntEnum
+    manual_mode: enum.IntEnum
+    unknown_mode_result: int
+
+    def boot_mode(self, configured: PlaneMode) -> enum.IntEnum: ...
+
+    def mode_from_command(self, p1: float, p2: float, p3: float) -> enum.IntEnum | None: ...
+
+    def mode_from_set_mode(self, base: int, custom: int) -> enum.IntEnum | None: ...
 
 
 class CommandHandler:
@@ -46,6 +67,7 @@ class CommandHandler:
     def __init__(
         self,
         config: VehicleConfig,
+        rules: ModeRules,
         *,
         outbox: Outbox,
         codecs: Mapping[Link, MavCodec],
@@ -65,12 +87,10 @@ class CommandHandler:
         self._guided = guided
         self._telemetry = telemetry
         self._message_for = message_for
-        self._personality = get_personality(config.autopilot)
+        self._personality = rules
         self._mode_gate = mode_gate
         self.armed = False
-        self.mode: enum.IntEnum = (
-            config.initial_mode if self._personality.name == "fcbridge" else self._personality.initial_mode
-        )
+        self.mode: enum.IntEnum = rules.boot_mode(config.initial_mode)
 
     @property
     def engaged(self) -> bool:

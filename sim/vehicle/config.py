@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass, field, fields
 
 from fcbridge.link.constants import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID, PlaneMode, mavlink
-from fcbridge.link.params import ParamDef, ParamType
 from fcbridge.link.signing import SigningConfig
 from fcbridge.link.transports.registry import parse_url
 from fcbridge.validation import (
@@ -22,92 +20,20 @@ from fcbridge.validation import (
     need_in_range,
     need_int,
 )
+from sim.vehicle.links import (
+    LINK_RATE_MAX,
+    STREAM_GROUPS,
+    Link,
+    StreamRates,
+)
 
-__all__ = [
-    "LINK_PARAM_PREFIX",
-    "LINK_RATE_MAX",
-    "MAX_STREAM_RATE_HZ",
-    "STREAM_GROUPS",
-    "Link",
-    "NoiseConfig",
-    "StreamGroup",
-    "StreamRates",
-    "VehicleConfig",
-    "vehicle_param_definitions",
-]
+__all__ = ["NoiseConfig", "VehicleConfig"]
 
 _MSG = mavlink
-MAX_STREAM_RATE_HZ = 1000.0
 _POS = Bound(0.0, math.inf, lo_open=True)
 _NONNEG = Bound(0.0, math.inf)
 # the lockstep wait for the daemon's target: past a minute a stalled daemon is not worth waiting for
 _LOCKSTEP_TIMEOUT_S = Bound(0.0, 60.0, lo_open=True, unit="s")
-
-
-class Link(str, enum.Enum):
-    """The vehicle's two MAVLink links."""
-
-    COMPANION = "companion"
-    GCS = "gcs"
-
-
-@dataclass(frozen=True, slots=True)
-class StreamRates:
-    """Per-link stream rates in Hz, grouped as ArduPilot's SRn_* parameters (0 = off).
-
-    raw_sensors_hz: SCALED_IMU. extended_status_hz: SYS_STATUS. position_hz: GLOBAL_POSITION_INT.
-    extra1_hz: ATTITUDE. extra2_hz: VFR_HUD. extra3_hz: SYSTEM_TIME, ATTITUDE_TARGET.
-    """
-
-    raw_sensors_hz: int = 2
-    extended_status_hz: int = 1
-    position_hz: int = 5
-    extra1_hz: int = 10
-    extra2_hz: int = 4
-    extra3_hz: int = 2
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            need_int(f"vehicle.stream_rates.{f.name}", getattr(self, f.name), Bound(0, MAX_STREAM_RATE_HZ))
-
-
-@dataclass(frozen=True, slots=True)
-class StreamGroup:
-    """One ArduPilot stream group: its MAV_DATA_STREAM id, SRn_ suffix, StreamRates field and message ids."""
-
-    stream_id: int
-    suffix: str
-    attr: str
-    message_ids: tuple[int, ...]
-
-
-# the groups as ArduPlane fills them (GCS_MAVLink_Plane.cpp stream tables), for the messages this vehicle has;
-# EXTENDED_SYS_STATE is in no Plane group we could confirm: it rides with SYS_STATUS here
-STREAM_GROUPS: tuple[StreamGroup, ...] = (
-    StreamGroup(_MSG.MAV_DATA_STREAM_RAW_SENSORS, "RAW_SENS", "raw_sensors_hz", (_MSG.MAVLINK_MSG_ID_SCALED_IMU,)),
-    StreamGroup(
-        _MSG.MAV_DATA_STREAM_EXTENDED_STATUS,
-        "EXT_STAT",
-        "extended_status_hz",
-        (_MSG.MAVLINK_MSG_ID_SYS_STATUS, _MSG.MAVLINK_MSG_ID_GPS_RAW_INT, _MSG.MAVLINK_MSG_ID_EXTENDED_SYS_STATE),
-    ),
-    StreamGroup(
-        _MSG.MAV_DATA_STREAM_POSITION,
-        "POSITION",
-        "position_hz",
-        (_MSG.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, _MSG.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
-    ),
-    StreamGroup(_MSG.MAV_DATA_STREAM_EXTRA1, "EXTRA1", "extra1_hz", (_MSG.MAVLINK_MSG_ID_ATTITUDE,)),
-    StreamGroup(_MSG.MAV_DATA_STREAM_EXTRA2, "EXTRA2", "extra2_hz", (_MSG.MAVLINK_MSG_ID_VFR_HUD,)),
-    StreamGroup(
-        _MSG.MAV_DATA_STREAM_EXTRA3,
-        "EXTRA3",
-        "extra3_hz",
-        (_MSG.MAVLINK_MSG_ID_SYSTEM_TIME, _MSG.MAVLINK_MSG_ID_ATTITUDE_TARGET, _MSG.MAVLINK_MSG_ID_BATTERY_STATUS),
-    ),
-)
-LINK_PARAM_PREFIX = {Link.GCS: "SR0_", Link.COMPANION: "SR1_"}
-LINK_RATE_MAX = {Link.GCS: 200, Link.COMPANION: 1000}
 
 
 @dataclass(frozen=True, slots=True)
@@ -206,7 +132,7 @@ class VehicleConfig:
     pitch_limit_min_deg: float = -25.0
 
     def __post_init__(self) -> None:
-        self._check_personality()
+        self._check_autopilot()
         for name, url in (("companion_url", self.companion_url), ("gcs_url", self.gcs_url)):
             if url is None and name == "gcs_url":
                 continue
@@ -273,19 +199,9 @@ class VehicleConfig:
             self.physics_rate_hz,
         )
 
-    def _check_personality(self) -> None:
-        from sim.vehicle.personalities import get_personality  # the personalities import this module
-
-        try:
-            personality = get_personality(self.autopilot)
-        except ValueError as exc:
-            raise ConfigError(f"vehicle.autopilot: {exc}") from None
-        need(
-            not self.lockstep or personality.lockstep_capable,
-            "vehicle.lockstep",
-            f"False for autopilot {self.autopilot!r} (it flies in real time only)",
-            self.lockstep,
-        )
+    def _check_autopilot(self) -> None:
+        # the name itself is checked where the personality is looked up (personalities.personality_for)
+        need(isinstance(self.autopilot, str) and bool(self.autopilot), "vehicle.autopilot", "a name", self.autopilot)
         need_in_range("vehicle.pitch_time_constant_s", self.pitch_time_constant_s, Bound(0.2, 1.0, unit="s"))
         need_in_range(
             "vehicle.pitch_limit_max_deg", self.pitch_limit_max_deg, Bound(0.0, 90.0, lo_open=True, unit="deg")
@@ -302,13 +218,11 @@ class VehicleConfig:
     def physics_substeps(self) -> int:
         return int(round(self.physics_rate_hz / self.control_rate_hz))
 
-    def rates_for(self, link: Link) -> StreamRates:
-        from sim.vehicle.personalities import get_personality
-
+    def rates_for(self, link: Link, defaults: StreamRates | None = None) -> StreamRates:
+        """The link's stream rates: the configured ones, else the personality's ``defaults``, else fcbridge's."""
         own = self.gcs_rates if link is Link.GCS else self.companion_rates
         if own is not None:
             return own
-        defaults = get_personality(self.autopilot).default_rates
         if defaults is not None:
             return defaults
         if link is Link.GCS:
@@ -317,80 +231,3 @@ class VehicleConfig:
         return StreamRates(
             raw_sensors_hz=r, extended_status_hz=1, position_hz=r, extra1_hz=r, extra2_hz=4, extra3_hz=10
         )
-
-
-def vehicle_param_definitions(config: VehicleConfig) -> tuple[ParamDef, ...]:
-    """The vehicle's parameters, defaults taken from the config."""
-    from sim.vehicle.personalities import get_personality
-
-    defs = [*_limit_param_definitions(config), *_stream_param_definitions(config)]
-    defs.extend(get_personality(config.autopilot).params(config))
-    return tuple(defs)
-
-
-def _limit_param_definitions(config: VehicleConfig) -> list[ParamDef]:
-    """The target limits and timeouts (ROLL_LIMIT_DEG, NZ_LIM_*, GUID_TIMEOUT, CMP_TIMEOUT)."""
-    real = ParamType.REAL32
-    return [
-        # the config's bounds, so a value the loader accepts is one PARAM_SET accepts and the reverse
-        ParamDef(
-            "ROLL_LIMIT_DEG",
-            real,
-            config.roll_limit_deg,
-            *bound_of("limits.roll_max_deg").closed(),
-            "Bank angle limit for GUIDED targets",
-            "deg",
-        ),
-        ParamDef(
-            "NZ_LIM_MIN",
-            real,
-            config.load_factor_min,
-            *bound_of("limits.load_factor_min").closed(),
-            "Minimum load factor for GUIDED targets",
-            "g",
-        ),
-        ParamDef(
-            "NZ_LIM_MAX",
-            real,
-            config.load_factor_max,
-            *bound_of("limits.load_factor_max").closed(),
-            "Maximum load factor for GUIDED targets",
-            "g",
-        ),
-        ParamDef(
-            "GUID_TIMEOUT",
-            real,
-            config.target_timeout_s,
-            *TARGET_TIMEOUT_S.closed(),
-            "Per-axis target timeout, then wings level",
-            "s",
-        ),
-        ParamDef(
-            "CMP_TIMEOUT",
-            real,
-            config.companion_timeout_s,
-            *COMPANION_TIMEOUT_S.closed(),
-            "Companion link-loss timeout",
-            "s",
-        ),
-    ]
-
-
-def _stream_param_definitions(config: VehicleConfig) -> list[ParamDef]:
-    """The per-link stream rates, ArduPilot's SRn_* (GCS link first, then the companion's)."""
-    defs = []
-    for link in (Link.GCS, Link.COMPANION):
-        rates = config.rates_for(link)
-        for group in STREAM_GROUPS:
-            defs.append(
-                ParamDef(
-                    LINK_PARAM_PREFIX[link] + group.suffix,
-                    ParamType.INT32,
-                    getattr(rates, group.attr),
-                    0,
-                    LINK_RATE_MAX[link],
-                    f"{link.value} link stream rate ({group.suffix})",
-                    "Hz",
-                )
-            )
-    return defs

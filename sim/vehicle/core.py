@@ -15,16 +15,18 @@ from fcbridge.link.params import ParamTable
 from sim.plants.aircraft import AircraftState, AttitudeCommand, SimAircraft
 from sim.vehicle.commands import CommandHandler
 from sim.vehicle.companion_link import CompanionLinkWatch
-from sim.vehicle.config import Link, VehicleConfig, vehicle_param_definitions
+from sim.vehicle.config import VehicleConfig
 from sim.vehicle.counters import VehicleCounters
 from sim.vehicle.guided import GuidedTargets
+from sim.vehicle.links import Link
 from sim.vehicle.lockstep import LockstepState
 from sim.vehicle.messages import VehicleMessages, boot_ms
-from sim.vehicle.personalities import get_personality
+from sim.vehicle.param_table import vehicle_params
+from sim.vehicle.personalities import personality_for
 from sim.vehicle.personalities.base import Personality
 from sim.vehicle.routing import Outbox, Outgoing, Router
 from sim.vehicle.streams import LockstepPhase, StreamScheduler
-from sim.vehicle.targeting import TargetHandler
+from sim.vehicle.targeting import TargetContext
 from sim.vehicle.telemetry import Telemetry
 
 __all__ = ["VehicleCore"]
@@ -39,17 +41,6 @@ def _link_codecs(config: VehicleConfig, wall_clock_unix: Callable[[], float]) ->
         link: MavCodec(config.system_id, config.component_id, signing=config.signing, wall_clock=wall_clock_unix)
         for link in Link
     }
-
-
-def _vehicle_params(config: VehicleConfig) -> ParamTable:
-    """The parameter table, with the cross-check that keeps NZ_LIM_MIN < NZ_LIM_MAX."""
-    return ParamTable(
-        vehicle_param_definitions(config),
-        validators={
-            "NZ_LIM_MIN": lambda v, cur: None if v < cur["NZ_LIM_MAX"] else "must be < NZ_LIM_MAX",
-            "NZ_LIM_MAX": lambda v, cur: None if v > cur["NZ_LIM_MIN"] else "must be > NZ_LIM_MIN",
-        },
-    )
 
 
 class VehicleCore:
@@ -106,22 +97,22 @@ class VehicleCore:
         frame_sink: Callable[[bytes], None] | None = None,
     ) -> None:
         self._cfg = config
-        self._p: Personality = get_personality(config.autopilot)
+        self._p: Personality = personality_for(config)
         self._aircraft = aircraft
         self._codecs = _link_codecs(config, wall_clock_unix)
-        self._params = _vehicle_params(config)
+        self._params = vehicle_params(config, self._p)
         self._n = VehicleCounters()
         self._boot_s = 0.0
         state = aircraft.state()
         self._cruise_m_s = config.cruise_airspeed_m_s if config.cruise_airspeed_m_s is not None else state.airspeed_m_s
-        # the collaborators: a personality would swap telemetry, streams, targets or commands
         self._outbox = Outbox(config, self._codecs, frame_sink=frame_sink)
         self._router = Router(config, self._outbox, self._n)
-        self._telemetry = Telemetry(config, state, wall_clock_unix=wall_clock_unix)
-        self._streams = StreamScheduler(config, self._params)
+        self._telemetry = Telemetry(config, state, self._p, wall_clock_unix=wall_clock_unix)
+        self._streams = StreamScheduler(config, self._params, self._p)
         self._guided = GuidedTargets()
         self._commands = CommandHandler(
             config,
+            self._p,
             outbox=self._outbox,
             codecs=self._codecs,
             counts=self._n,
@@ -133,21 +124,22 @@ class VehicleCore:
             mode_gate=self._mode_gate,
         )
         self._lockstep = LockstepState()
-        self._targets = TargetHandler(
-            self._p,
-            aircraft=aircraft,
-            params=self._params,
-            guided=self._guided,
-            commands=self._commands,
-            telemetry=self._telemetry,
-            outbox=self._outbox,
-            codecs=self._codecs,
-            counts=self._n,
-            lockstep=self._lockstep,
-            cruise_m_s=self._cruise_m_s,
+        self._targets = self._p.target_behaviour(
+            TargetContext(
+                aircraft=aircraft,
+                params=self._params,
+                guided=self._guided,
+                commands=self._commands,
+                telemetry=self._telemetry,
+                outbox=self._outbox,
+                codecs=self._codecs,
+                counts=self._n,
+                lockstep=self._lockstep,
+                cruise_m_s=self._cruise_m_s,
+            )
         )
         self._messages = VehicleMessages(
-            self._p,
+            echo_attitude_target=self._p.echo_attitude_target,
             telemetry=self._telemetry,
             commands=self._commands,
             targets=self._targets,
@@ -260,23 +252,22 @@ class VehicleCore:
     # ---------------------------------------------------------------- target timeouts
 
     def _check_target_timeouts(self) -> None:
-        if self._p.offboard_loss_param is not None:
-            self._check_offboard_loss()
+        self._check_failsafe()
         self._targets.expire(self._boot_s)
 
     def _mode_gate(self, mode: enum.IntEnum) -> str | None:
         """The target handler's refusal of a mode (PX4's OFFBOARD without an offboard signal), or None."""
         return self._targets.mode_refusal(mode, self._boot_s)
 
-    def _check_offboard_loss(self) -> None:
-        """In OFFBOARD, COM_OF_LOSS_T without a setpoint: the COM_OBL_RC_ACT failsafe mode."""
-        mode = self._targets.offboard_failsafe(self._boot_s)
-        if mode is None:
+    def _check_failsafe(self) -> None:
+        """The autopilot's own mode change (PX4: offboard lost → the COM_OBL_RC_ACT mode), told and counted."""
+        fs = self._targets.failsafe(self._boot_s)
+        if fs is None:
             return
         self._n.target_timeouts += 1
-        _log.info("offboard lost: failsafe %s", mode.name)
-        self._outbox.statustext(_MSG.MAV_SEVERITY_CRITICAL, f"Failsafe: offboard lost, {mode.name}"[:50])
-        self._commands.change_mode(mode)
+        _log.info("%s: failsafe %s", fs.reason, fs.mode.name)
+        self._outbox.statustext(_MSG.MAV_SEVERITY_CRITICAL, f"Failsafe: {fs.reason}, {fs.mode.name}"[:50])
+        self._commands.change_mode(fs.mode)
 
     # ---------------------------------------------------------------- public driver interface
 

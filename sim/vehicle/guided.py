@@ -12,9 +12,15 @@ from fcbridge.link.geometry import euler_from_quaternion
 from fcbridge.link.messages.housekeeping import NamedValueFloat
 from fcbridge.link.messages.targets import RollLoadTarget
 from sim.plants.aircraft import AttitudeCommand
-from sim.vehicle.personalities.base import TargetHandling
 
-__all__ = ["AngleTarget", "AngleTargets", "GuidedLimits", "GuidedTargets", "angle_target_from_wire"]
+__all__ = [
+    "AngleTarget",
+    "AngleTargets",
+    "GuidedLimits",
+    "GuidedTargets",
+    "arduplane_target_from_wire",
+    "px4_target_from_wire",
+]
 
 _MSG = mavlink
 _QUAT_NORM_TOL = 1e-3
@@ -34,42 +40,56 @@ class AngleTarget:
     thrust: float | None
 
 
-def angle_target_from_wire(msg: MAVLinkMessage, handling: TargetHandling) -> AngleTarget:
-    """SET_ATTITUDE_TARGET read as ArduPlane (ANGLES) or PX4 (ATTITUDE_THRUST) does; raises WireValueError.
+def _euler_from_q(msg: MAVLinkMessage, use: tuple[bool, bool, bool]) -> tuple[float | None, ...]:
+    """(roll, pitch, yaw) from q for the axes in use (None elsewhere); raises WireValueError for a bad q."""
+    if not any(use):
+        return (None, None, None)
+    name = msg.get_type()
+    q = [float(c) for c in msg.q]
+    if not all(math.isfinite(c) for c in q):
+        raise WireValueError(name, "q", q, "non-finite")
+    norm = math.sqrt(sum(c * c for c in q))
+    if abs(norm - 1.0) > _QUAT_NORM_TOL:
+        raise WireValueError(name, "q", q, "not a unit quaternion")
+    euler = euler_from_quaternion([c / norm for c in q])
+    return tuple(a if u else None for a, u in zip(euler, use))
 
-    ANGLES (GCS_MAVLINK_Plane::handle_set_attitude_target): with the attitude bit (7) clear, roll, pitch and
-    yaw all come from q; with it set, each axis whose rate bit (0, 1, 2) is clear still comes from q. Rates
-    are never used as rates. thrust if bit 6 is clear.
-    ATTITUDE_THRUST (PX4 mavlink_receiver.cpp): the whole attitude from q and thrust, where bit 6 set means
-    thrust 0 (all or nothing); a body-rate setpoint (bit 7 set) is not modelled and refused.
+
+def _thrust(msg: MAVLinkMessage, ignored: float | None) -> float | None:
+    """thrust in [0, 1] (negative → 0) unless bit 6 says ignore it, then ``ignored``; raises WireValueError."""
+    if int(msg.type_mask) & _MSG.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
+        return ignored
+    thrust = float(msg.thrust)
+    if not (math.isfinite(thrust) and -1.0 <= thrust <= 1.0):
+        raise WireValueError(msg.get_type(), "thrust", thrust, "outside [-1, 1]")
+    return max(0.0, thrust)
+
+
+def arduplane_target_from_wire(msg: MAVLinkMessage) -> AngleTarget:
+    """SET_ATTITUDE_TARGET as ArduPlane GUIDED reads it; raises WireValueError.
+
+    GCS_MAVLINK_Plane::handle_set_attitude_target: with the attitude bit (7) clear, roll, pitch and yaw all
+    come from q; with it set, each axis whose rate bit (0, 1, 2) is clear still comes from q. Rates are never
+    used as rates. thrust if bit 6 is clear.
     """
-    name, mask = msg.get_type(), int(msg.type_mask)
+    mask = int(msg.type_mask)
     ignore_att = bool(mask & _MSG.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
-    if handling is TargetHandling.ANGLES:
-        use = (not ignore_att or not mask & 1, not ignore_att or not mask & 2, not ignore_att or not mask & 4)
-    elif ignore_att:
-        raise WireValueError(name, "type_mask", mask, "body-rate setpoints are not modelled")
-    else:
-        use = (True, True, True)
-    angles: tuple[float | None, ...] = (None, None, None)
-    if any(use):
-        q = [float(c) for c in msg.q]
-        if not all(math.isfinite(c) for c in q):
-            raise WireValueError(name, "q", q, "non-finite")
-        norm = math.sqrt(sum(c * c for c in q))
-        if abs(norm - 1.0) > _QUAT_NORM_TOL:
-            raise WireValueError(name, "q", q, "not a unit quaternion")
-        euler = euler_from_quaternion([c / norm for c in q])
-        angles = tuple(a if u else None for a, u in zip(euler, use))
-    thrust: float | None = None
-    if not mask & _MSG.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
-        thrust = float(msg.thrust)
-        if not (math.isfinite(thrust) and -1.0 <= thrust <= 1.0):
-            raise WireValueError(name, "thrust", thrust, "outside [-1, 1]")
-        thrust = max(0.0, thrust)
-    elif handling is TargetHandling.ATTITUDE_THRUST:
-        thrust = 0.0
-    return AngleTarget(int(msg.time_boot_ms), angles[0], angles[1], angles[2], thrust)
+    use = (not ignore_att or not mask & 1, not ignore_att or not mask & 2, not ignore_att or not mask & 4)
+    angles = _euler_from_q(msg, use)
+    return AngleTarget(int(msg.time_boot_ms), angles[0], angles[1], angles[2], _thrust(msg, None))
+
+
+def px4_target_from_wire(msg: MAVLinkMessage) -> AngleTarget:
+    """SET_ATTITUDE_TARGET as PX4 OFFBOARD reads it; raises WireValueError.
+
+    PX4 mavlink_receiver.cpp: the whole attitude from q and thrust, where bit 6 set means thrust 0 (all or
+    nothing); a body-rate setpoint (bit 7 set) is not modelled and refused.
+    """
+    mask = int(msg.type_mask)
+    if mask & _MSG.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+        raise WireValueError(msg.get_type(), "type_mask", mask, "body-rate setpoints are not modelled")
+    angles = _euler_from_q(msg, (True, True, True))
+    return AngleTarget(int(msg.time_boot_ms), angles[0], angles[1], angles[2], _thrust(msg, 0.0))
 
 
 class AngleTargets:

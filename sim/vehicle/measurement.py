@@ -11,7 +11,7 @@ from fcbridge.units import wrap_angle
 from sim.plants.aircraft import AircraftState
 from sim.vehicle.config import NoiseConfig
 
-__all__ = ["Measured", "measure", "parked"]
+__all__ = ["Measured", "measure", "parked", "body_from_ned"]
 
 _NO_DRAWS = (0.0,) * 13  # measure() without noise: every σ·r term is 0.0 · 0.0, as with np.zeros(13)
 
@@ -92,3 +92,19 @@ def measure(s: AircraftState, noise: NoiseConfig, rng: np.random.Generator) -> M
         load_factor=s.load_factor + lf * r[12],
         flight_path_rad=math.atan2(-vd, math.hypot(vn, ve)),
     )
+
+
+def body_from_ned(v: tuple[float, float, float], roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """v_body = R_x(φ)ᵀ R_y(θ)ᵀ R_z(ψ)ᵀ v_ned (ZYX Euler)."""
+    n, e, d = v
+    cy, sy, cp, sp, cr, sr = (
+        math.cos(yaw),
+        math.sin(yaw),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(roll),
+        math.sin(roll),
+    )
+    x1, y1 = cy * n + sy * e, -sy * n + cy * e  # yaw
+    x2, z2 = cp * x1 - sp * d, sp * x1 + cp * d  # pitch
+    return x2, cr * y1 + sr * z2, -sr * y1 + cr * z2  # roll

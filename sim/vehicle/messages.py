@@ -7,11 +7,10 @@ from collections.abc import Mapping
 from fcbridge.link.constants import mavlink
 from fcbridge.link.framing import MavCodec, MAVLinkMessage
 from sim.vehicle.commands import CommandHandler
-from sim.vehicle.config import Link
 from sim.vehicle.counters import VehicleCounters
 from sim.vehicle.guided import GuidedTargets
-from sim.vehicle.personalities.base import Personality
-from sim.vehicle.targeting import TargetHandler
+from sim.vehicle.links import Link
+from sim.vehicle.targeting import TargetBehaviour
 from sim.vehicle.telemetry import Telemetry
 
 __all__ = ["VehicleMessages", "boot_ms"]
@@ -33,16 +32,16 @@ class VehicleMessages:
 
     def __init__(
         self,
-        personality: Personality,
         *,
+        echo_attitude_target: bool,
         telemetry: Telemetry,
         commands: CommandHandler,
-        targets: TargetHandler,
+        targets: TargetBehaviour,
         guided: GuidedTargets,
         codecs: Mapping[Link, MavCodec],
         counts: VehicleCounters,
     ) -> None:
-        self._p = personality
+        self._echo = echo_attitude_target
         self._telemetry = telemetry
         self._commands = commands
         self._targets = targets
@@ -105,6 +104,6 @@ class VehicleMessages:
         time_boot_ms of the last accepted target.
         """
         g = self._guided
-        if not self._p.echo_attitude_target or not self._commands.engaged or g.time_boot_ms is None:
+        if not self._echo or not self._commands.engaged or g.time_boot_ms is None:
             return None
         return self._telemetry.attitude_target(g.time_boot_ms, self._targets.command(boot_s), g.pitch_rad, g.yaw_rad)

@@ -15,8 +15,9 @@ from fcbridge.link.tlog import TlogWriter
 from fcbridge.link.transports.base import Transport, wait_readable
 from fcbridge.link.transports.registry import open_transport
 from sim.plants.aircraft import SimAircraft
-from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.config import VehicleConfig
 from sim.vehicle.core import VehicleCore
+from sim.vehicle.links import Link
 from sim.vehicle.report import VehicleReport
 from sim.vehicle.routing import Outgoing
 

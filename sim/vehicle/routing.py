@@ -10,8 +10,9 @@ from dataclasses import dataclass
 from fcbridge.link.addressing import message_target
 from fcbridge.link.framing import MavCodec, MAVLinkMessage
 from fcbridge.link.messages.housekeeping import command_ack_to_wire, statustext_to_wire
-from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.config import VehicleConfig
 from sim.vehicle.counters import VehicleCounters
+from sim.vehicle.links import Link
 
 __all__ = ["FORWARD_TO_GCS", "Outbox", "Outgoing", "Router"]
 

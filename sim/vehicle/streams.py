@@ -4,24 +4,26 @@ from __future__ import annotations
 
 import enum
 import math
+from typing import Protocol
 
 from fcbridge.link.constants import mavlink
 from fcbridge.link.framing import MAVLinkMessage
 from fcbridge.link.params import ParamTable
-from sim.vehicle.config import (
-    LINK_PARAM_PREFIX,
-    LINK_RATE_MAX,
-    MAX_STREAM_RATE_HZ,
-    Link,
-    VehicleConfig,
-)
-from sim.vehicle.personalities import get_personality
-from sim.vehicle.personalities.base import ON_REQUEST
+from sim.vehicle.config import VehicleConfig
+from sim.vehicle.links import LINK_PARAM_PREFIX, LINK_RATE_MAX, MAX_STREAM_RATE_HZ, Link, StreamGroup
 
-__all__ = ["LOCKSTEP_SET", "LockstepPhase", "StreamScheduler"]
+__all__ = ["LOCKSTEP_SET", "ON_REQUEST", "LockstepPhase", "StreamRules", "StreamScheduler"]
 
 _MSG = mavlink
 _ID_HEARTBEAT = _MSG.MAVLINK_MSG_ID_HEARTBEAT
+# messages a ground station may switch on by SET_MESSAGE_INTERVAL although no stream group sends them by default
+ON_REQUEST = (
+    _MSG.MAVLINK_MSG_ID_HOME_POSITION,
+    _MSG.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+    _MSG.MAVLINK_MSG_ID_SCALED_IMU,
+    _MSG.MAVLINK_MSG_ID_RAW_IMU,
+    _MSG.MAVLINK_MSG_ID_HIGHRES_IMU,
+)
 # the companion telemetry that lockstep sends itself, stamped with the awaited time
 LOCKSTEP_SET = (_MSG.MAVLINK_MSG_ID_ATTITUDE, _MSG.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, _MSG.MAVLINK_MSG_ID_SCALED_IMU)
 
@@ -32,6 +34,24 @@ class LockstepPhase(enum.Enum):
     IDLE = "idle"  # not stepping: the streams are capped at idle_telemetry_hz
     STEPPING = "stepping"  # the lockstep set replaces these streams
     FALLBACK = "fallback"  # engaged, flying in real time after a lockstep timeout: the streams as set
+
+
+class StreamRules(Protocol):
+    """What the scheduler asks of the personality.
+
+    stream_groups(): the groups, with this autopilot's IMU message. stamp_stagger_s: each stream's schedule is
+    offset by this much per message, so messages are sent (and stamped) at different times, as a real
+    autopilot's scheduler does (0 = all in phase). companion_default_off: messages not streamed on the
+    companion link until asked for. honours_request_data_stream: REQUEST_DATA_STREAM is honoured (PX4 ignores
+    it). unknown_interval_result: MAV_RESULT of SET_MESSAGE_INTERVAL for a message it cannot send.
+    """
+
+    stamp_stagger_s: float
+    companion_default_off: frozenset[int]
+    honours_request_data_stream: bool
+    unknown_interval_result: int
+
+    def stream_groups(self) -> tuple[StreamGroup, ...]: ...
 
 
 class StreamScheduler:
@@ -46,10 +66,10 @@ class StreamScheduler:
     sending (and stamping) every message at its own moment is kept.
     """
 
-    def __init__(self, config: VehicleConfig, params: ParamTable) -> None:
+    def __init__(self, config: VehicleConfig, params: ParamTable, rules: StreamRules) -> None:
         self._cfg = config
         self._params = params
-        self._personality = get_personality(config.autopilot)
+        self._personality = rules
         self._groups = self._personality.stream_groups()
         self._wall_s = -math.inf  # streams fall due at the first run
         self._interval: dict[Link, dict[int, float]] = {link: {} for link in Link}
@@ -148,7 +168,7 @@ class StreamScheduler:
         """REQUEST_DATA_STREAM: one group (or all) at rate_hz, capped at the link's maximum; stop = 0 Hz.
 
         Ignored by a personality that does not honour it (PX4)."""
-        if not self._personality.request_data_stream:
+        if not self._personality.honours_request_data_stream:
             return
         rate = min(rate_hz if start else 0, LINK_RATE_MAX[link])
         self.apply_group_rates(link, stream_id, float(rate))

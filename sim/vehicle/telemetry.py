@@ -6,6 +6,7 @@ import enum
 import hashlib
 import math
 from collections.abc import Callable, Mapping
+from typing import Protocol
 
 import numpy as np
 
@@ -28,12 +29,12 @@ from fcbridge.link.messages.telemetry import (
     vfr_hud_to_wire,
 )
 from sim.plants.aircraft import AircraftState, AttitudeCommand
-from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.config import VehicleConfig
 from sim.vehicle.counters import VehicleCounters
-from sim.vehicle.measurement import Measured, measure, parked
-from sim.vehicle.personalities import get_personality
+from sim.vehicle.links import Link
+from sim.vehicle.measurement import Measured, body_from_ned, measure, parked
 
-__all__ = ["CAPABILITIES", "Telemetry", "vehicle_uid"]
+__all__ = ["CAPABILITIES", "HeartbeatRules", "Telemetry", "vehicle_uid"]
 
 _EARTH_RADIUS_M = 6378137.0
 _MSG = mavlink
@@ -78,20 +79,15 @@ def vehicle_uid(system_id: int) -> tuple[int, list[int]]:
     return int.from_bytes(digest[:8], "little") or 1, list(digest[8:26])
 
 
-def _body_from_ned(v: tuple[float, float, float], roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
-    """v_body = R_x(φ)ᵀ R_y(θ)ᵀ R_z(ψ)ᵀ v_ned (ZYX Euler)."""
-    n, e, d = v
-    cy, sy, cp, sp, cr, sr = (
-        math.cos(yaw),
-        math.sin(yaw),
-        math.cos(pitch),
-        math.sin(pitch),
-        math.cos(roll),
-        math.sin(roll),
-    )
-    x1, y1 = cy * n + sy * e, -sy * n + cy * e  # yaw
-    x2, z2 = cp * x1 - sp * d, sp * x1 + cp * d  # pitch
-    return x2, cr * y1 + sr * z2, -sr * y1 + cr * z2  # roll
+class HeartbeatRules(Protocol):
+    """What the telemetry asks of the personality: HEARTBEAT.autopilot, its manual mode, and base_mode per mode."""
+
+    autopilot: int
+    manual_mode: enum.IntEnum
+
+    def base_flags(self, mode: enum.IntEnum) -> int:
+        """HEARTBEAT.base_mode of mode, without SAFETY_ARMED."""
+        ...
 
 
 class Telemetry:
@@ -105,9 +101,16 @@ class Telemetry:
     noise draws are unchanged, so a lockstep run from arming on is as before.
     """
 
-    def __init__(self, config: VehicleConfig, state: AircraftState, *, wall_clock_unix: Callable[[], float]) -> None:
+    def __init__(
+        self,
+        config: VehicleConfig,
+        state: AircraftState,
+        rules: HeartbeatRules,
+        *,
+        wall_clock_unix: Callable[[], float],
+    ) -> None:
         self._cfg = config
-        self._personality = get_personality(config.autopilot)
+        self._personality = rules
         self._unix = wall_clock_unix
         # the radius of the home's parallel, R cos(lat₀): east metres to longitude, computed once
         self._parallel_radius_m = _EARTH_RADIUS_M * math.cos(math.radians(config.home_latitude_deg))
@@ -191,7 +194,7 @@ class Telemetry:
     def raw_imu(self, boot_s: float) -> MAVLinkMessage:
         """RAW_IMU as ArduPilot sends IMU 0: time_usec, specific force in milli-g, gyro mrad/s, mag milligauss."""
         m, i16 = self.sample, 2**15 - 1
-        mag = _body_from_ned(_MAG_NED_G, m.roll_rad, m.pitch_rad, m.yaw_rad)
+        mag = body_from_ned(_MAG_NED_G, m.roll_rad, m.pitch_rad, m.yaw_rad)
         clip = lambda v: max(-i16, min(i16, round(v)))
         return _MSG.MAVLink_raw_imu_message(
             int(boot_s * 1e6),
@@ -209,7 +212,7 @@ class Telemetry:
     def highres_imu(self, boot_s: float) -> MAVLinkMessage:
         """HIGHRES_IMU as PX4 sends it: time_usec, specific force in m/s², gyro rad/s, mag gauss."""
         m, c = self.sample, self._cfg
-        mag = _body_from_ned(_MAG_NED_G, m.roll_rad, m.pitch_rad, m.yaw_rad)
+        mag = body_from_ned(_MAG_NED_G, m.roll_rad, m.pitch_rad, m.yaw_rad)
         alt = c.home_altitude_m - m.down_m
         pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
         q_hpa = 0.5 * 1.225 * m.airspeed_m_s**2 / 100.0

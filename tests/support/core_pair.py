@@ -18,8 +18,9 @@ import numpy as np
 from fcbridge.config import Config, load_config
 from fcbridge.daemon import DaemonCore, DaemonOptions
 from sim.plants.registry import build_aircraft
-from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.config import VehicleConfig
 from sim.vehicle.core import VehicleCore
+from sim.vehicle.links import Link
 
 __all__ = ["ACCEPTANCE_START", "CoreFlight", "fly_cores", "held_max_deg"]
 

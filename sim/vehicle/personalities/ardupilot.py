@@ -4,12 +4,17 @@ from __future__ import annotations
 
 import enum
 
-from fcbridge.link.constants import mavlink
+from fcbridge.link.constants import PlaneMode, mavlink
+from fcbridge.link.framing import MAVLinkMessage
 from fcbridge.link.params import ParamDef, ParamType
-from sim.vehicle.config import StreamRates, VehicleConfig
-from sim.vehicle.personalities.base import Personality, TargetHandling
+from sim.vehicle.angle_targets import AngleLimitParams, AngleTargetBehaviour
+from sim.vehicle.config import VehicleConfig
+from sim.vehicle.guided import AngleTarget, arduplane_target_from_wire
+from sim.vehicle.links import StreamGroup, StreamRates
+from sim.vehicle.personalities.base import stream_groups_with
+from sim.vehicle.targeting import TargetBehaviour, TargetContext
 
-__all__ = ["ARDUPILOT", "ArduPlaneMode"]
+__all__ = ["ArduPlaneMode", "ArduPlanePersonality", "ArduPlaneTargets"]
 
 # What is modelled, and what is not:
 # - SET_ATTITUDE_TARGET only in GUIDED, dropped silently elsewhere (armed or not, as ArduPlane stores it);
@@ -87,31 +92,58 @@ def _params(config: VehicleConfig) -> tuple[ParamDef, ...]:
     )
 
 
-ARDUPILOT = Personality(
-    name="ardupilot",
-    autopilot=_MSG.MAV_AUTOPILOT_ARDUPILOTMEGA,
-    initial_mode=ArduPlaneMode.MANUAL,
-    guided_mode=ArduPlaneMode.GUIDED,
-    manual_mode=ArduPlaneMode.MANUAL,
-    mode_from_command=_from_command,
-    mode_from_set_mode=_from_set_mode,
-    base_flags=_base_flags,  # type: ignore[arg-type]
-    unknown_mode_result=_MSG.MAV_RESULT_FAILED,
-    targets=TargetHandling.ANGLES,
-    forced_timeout_s=3.0,  # Plane::calc_nav_roll / calc_nav_pitch, hard-coded 3000 ms
-    lockstep_capable=False,
-    stamp_stagger_s=0.003,
-    imu_message_id=_MSG.MAVLINK_MSG_ID_RAW_IMU,
-    default_rates=StreamRates(
-        raw_sensors_hz=1, extended_status_hz=1, position_hz=1, extra1_hz=1, extra2_hz=1, extra3_hz=1
-    ),  # ArduPlane's SRn_* defaults
-    request_data_stream=True,
-    unknown_interval_result=_MSG.MAV_RESULT_FAILED,  # ArduPilot never answers DENIED here
-    echo_attitude_target=False,
-    warn_ignored_targets=False,
-    params=_params,
-    pitch_limit_params=("PTCH_LIM_MAX_DEG", "PTCH_LIM_MIN_DEG"),
-    pitch_tc_param="PTCH2SRV_TCONST",
-    loiter_radius_param="WP_LOITER_RAD",
-    loiter_modes=frozenset({ArduPlaneMode.CIRCLE, ArduPlaneMode.AUTO, ArduPlaneMode.RTL, ArduPlaneMode.LOITER}),
-)
+_NAMES = AngleLimitParams("PTCH_LIM_MAX_DEG", "PTCH_LIM_MIN_DEG", "PTCH2SRV_TCONST", "WP_LOITER_RAD")
+
+
+class ArduPlaneTargets(AngleTargetBehaviour):
+    """ArduPlane GUIDED: angles from q per its mask rules, each forced axis held 3 s, then it circles."""
+
+    names = _NAMES
+    loiter_modes = frozenset({ArduPlaneMode.CIRCLE, ArduPlaneMode.AUTO, ArduPlaneMode.RTL, ArduPlaneMode.LOITER})
+
+    def read(self, msg: MAVLinkMessage) -> AngleTarget:
+        return arduplane_target_from_wire(msg)
+
+    def forced_timeout_s(self) -> float:
+        return 3.0  # Plane::calc_nav_roll / calc_nav_pitch, hard-coded 3000 ms
+
+
+class ArduPlanePersonality:
+    """An ArduPlane in GUIDED as read from its sources (see the notes at the top of this module)."""
+
+    name = "ardupilot"
+    autopilot = _MSG.MAV_AUTOPILOT_ARDUPILOTMEGA
+    guided_mode = ArduPlaneMode.GUIDED
+    manual_mode = ArduPlaneMode.MANUAL
+    unknown_mode_result = _MSG.MAV_RESULT_FAILED
+    lockstep_capable = False
+    echo_attitude_target = False
+    stamp_stagger_s = 0.003
+    honours_request_data_stream = True
+    unknown_interval_result = _MSG.MAV_RESULT_FAILED  # ArduPilot never answers DENIED here
+    companion_default_off: frozenset[int] = frozenset()
+
+    def boot_mode(self, configured: PlaneMode) -> ArduPlaneMode:
+        return ArduPlaneMode.MANUAL
+
+    def mode_from_command(self, p1: float, p2: float, p3: float) -> ArduPlaneMode | None:
+        return _from_command(p1, p2, p3)
+
+    def mode_from_set_mode(self, base: int, custom: int) -> ArduPlaneMode | None:
+        return _from_set_mode(base, custom)
+
+    def base_flags(self, mode: enum.IntEnum) -> int:
+        return _base_flags(mode)  # type: ignore[arg-type]
+
+    def stream_groups(self) -> tuple[StreamGroup, ...]:
+        return stream_groups_with(_MSG.MAVLINK_MSG_ID_RAW_IMU, echo_attitude_target=False)
+
+    def default_rates(self) -> StreamRates:
+        # ArduPlane's SRn_* defaults
+        return StreamRates(raw_sensors_hz=1, extended_status_hz=1, position_hz=1, extra1_hz=1, extra2_hz=1, extra3_hz=1)
+
+    def params(self, config: VehicleConfig) -> tuple[ParamDef, ...]:
+        return _params(config)
+
+    def target_behaviour(self, ctx: TargetContext) -> TargetBehaviour:
+        return ArduPlaneTargets(ctx, ArduPlaneMode.GUIDED)

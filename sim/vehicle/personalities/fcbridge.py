@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
-from fcbridge.link.constants import PlaneMode, mavlink
-from sim.vehicle.personalities.base import Personality, TargetHandling
+import enum
 
-__all__ = ["FCBRIDGE", "plane_base_flags", "plane_mode"]
+from fcbridge.link.constants import PlaneMode, mavlink
+from fcbridge.link.params import ParamDef
+from sim.vehicle.config import VehicleConfig
+from sim.vehicle.links import StreamGroup, StreamRates
+from sim.vehicle.personalities.base import stream_groups_with
+from sim.vehicle.targeting import RollLoadTargets, TargetBehaviour, TargetContext
+
+__all__ = ["FcbridgePersonality", "plane_base_flags", "plane_mode"]
 
 _MSG = mavlink
 
@@ -36,33 +42,49 @@ def _from_set_mode(base: int, custom: int) -> PlaneMode | None:
     return plane_mode(custom) if base & _MSG.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
 
 
-FCBRIDGE = Personality(
-    name="fcbridge",
-    autopilot=_MSG.MAV_AUTOPILOT_ARDUPILOTMEGA,
-    initial_mode=PlaneMode.MANUAL,
-    guided_mode=PlaneMode.GUIDED,
-    manual_mode=PlaneMode.MANUAL,
-    mode_from_command=_from_command,
-    mode_from_set_mode=_from_set_mode,
-    base_flags=plane_base_flags,  # type: ignore[arg-type]
-    unknown_mode_result=_MSG.MAV_RESULT_DENIED,
-    targets=TargetHandling.ROLL_LOAD,
-    forced_timeout_s=None,
-    lockstep_capable=True,
-    stamp_stagger_s=0.0,
-    imu_message_id=_MSG.MAVLINK_MSG_ID_SCALED_IMU,
-    default_rates=None,
-    request_data_stream=True,
-    unknown_interval_result=_MSG.MAV_RESULT_DENIED,
-    echo_attitude_target=True,
-    warn_ignored_targets=True,
+class FcbridgePersonality:
+    """fcbridge's own simulator: ArduPlane mode numbers, roll + n_z targets, lockstep."""
+
+    name = "fcbridge"
+    autopilot = _MSG.MAV_AUTOPILOT_ARDUPILOTMEGA
+    guided_mode = PlaneMode.GUIDED
+    manual_mode = PlaneMode.MANUAL
+    unknown_mode_result = _MSG.MAV_RESULT_DENIED
+    lockstep_capable = True
+    echo_attitude_target = True
+    stamp_stagger_s = 0.0
+    honours_request_data_stream = True
+    unknown_interval_result = _MSG.MAV_RESULT_DENIED
     # the ground-station extras stay off the control link unless asked for: lockstep traffic as before
-    companion_default_off=frozenset(
+    companion_default_off = frozenset(
         {
             _MSG.MAVLINK_MSG_ID_GPS_RAW_INT,
             _MSG.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
             _MSG.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
             _MSG.MAVLINK_MSG_ID_BATTERY_STATUS,
         }
-    ),
-)
+    )
+
+    def boot_mode(self, configured: PlaneMode) -> PlaneMode:
+        return configured
+
+    def mode_from_command(self, p1: float, p2: float, p3: float) -> PlaneMode | None:
+        return _from_command(p1, p2, p3)
+
+    def mode_from_set_mode(self, base: int, custom: int) -> PlaneMode | None:
+        return _from_set_mode(base, custom)
+
+    def base_flags(self, mode: enum.IntEnum) -> int:
+        return plane_base_flags(mode)  # type: ignore[arg-type]
+
+    def stream_groups(self) -> tuple[StreamGroup, ...]:
+        return stream_groups_with(_MSG.MAVLINK_MSG_ID_SCALED_IMU, echo_attitude_target=True)
+
+    def default_rates(self) -> StreamRates | None:
+        return None
+
+    def params(self, config: VehicleConfig) -> tuple[ParamDef, ...]:
+        return ()
+
+    def target_behaviour(self, ctx: TargetContext) -> TargetBehaviour:
+        return RollLoadTargets(ctx)

@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import collections
 import enum
 import math
 
-from fcbridge.link.constants import mavlink
+from fcbridge.link.constants import PlaneMode, mavlink
+from fcbridge.link.framing import MAVLinkMessage
 from fcbridge.link.params import ParamDef, ParamType
-from sim.vehicle.config import StreamRates, VehicleConfig
-from sim.vehicle.personalities.base import Personality, TargetHandling
+from sim.vehicle.angle_targets import AngleLimitParams, AngleTargetBehaviour
+from sim.vehicle.config import VehicleConfig
+from sim.vehicle.guided import AngleTarget, px4_target_from_wire
+from sim.vehicle.links import StreamGroup, StreamRates
+from sim.vehicle.personalities.base import stream_groups_with
+from sim.vehicle.targeting import Failsafe, TargetBehaviour, TargetContext
 
-__all__ = ["PX4", "Px4Mode", "px4_custom_mode"]
+__all__ = ["Px4Mode", "Px4Personality", "Px4Targets", "px4_custom_mode"]
 
 # What is modelled, and what is not:
 # - OFFBOARD is refused (TEMPORARILY_REJECTED, STATUSTEXT "No offboard signal") unless the last three
@@ -109,33 +115,83 @@ def _params(config: VehicleConfig) -> tuple[ParamDef, ...]:
     )
 
 
-PX4 = Personality(
-    name="px4",
-    autopilot=_MSG.MAV_AUTOPILOT_PX4,
-    initial_mode=Px4Mode.MANUAL,
-    guided_mode=Px4Mode.OFFBOARD,
-    manual_mode=Px4Mode.MANUAL,
-    mode_from_command=_from_command,
-    mode_from_set_mode=_from_set_mode,
-    base_flags=_base_flags,  # type: ignore[arg-type]
-    unknown_mode_result=_MSG.MAV_RESULT_FAILED,
-    targets=TargetHandling.ATTITUDE_THRUST,
-    forced_timeout_s=math.inf,  # the last setpoint is flown until offboard is lost (then the failsafe mode)
-    lockstep_capable=False,
-    stamp_stagger_s=0.002,
-    imu_message_id=_MSG.MAVLINK_MSG_ID_HIGHRES_IMU,
-    default_rates=StreamRates(
-        raw_sensors_hz=2, extended_status_hz=1, position_hz=2, extra1_hz=2, extra2_hz=2, extra3_hz=1
-    ),  # low until asked for: the companion must SET_MESSAGE_INTERVAL
-    request_data_stream=False,  # handle_message_request_data_stream is empty in PX4
-    unknown_interval_result=_MSG.MAV_RESULT_FAILED,
-    echo_attitude_target=False,
-    warn_ignored_targets=False,
-    params=_params,
-    pitch_limit_params=("FW_P_LIM_MAX", "FW_P_LIM_MIN"),
-    pitch_tc_param="FW_P_TC",
-    loiter_radius_param="NAV_LOITER_RAD",
-    loiter_modes=frozenset({Px4Mode.AUTO_LOITER, Px4Mode.AUTO_RTL, Px4Mode.AUTO_LAND}),
-    offboard_loss_param="COM_OF_LOSS_T",
-    failsafe_mode=_failsafe_mode,  # type: ignore[arg-type]
-)
+class Px4Targets(AngleTargetBehaviour):
+    """PX4 OFFBOARD: the whole attitude and thrust, flown until offboard is lost; its offboard signal and failsafe."""
+
+    names = AngleLimitParams("FW_P_LIM_MAX", "FW_P_LIM_MIN", "FW_P_TC", "NAV_LOITER_RAD")
+    loiter_modes = frozenset({Px4Mode.AUTO_LOITER, Px4Mode.AUTO_RTL, Px4Mode.AUTO_LAND})
+
+    def __init__(self, ctx: TargetContext, guided_mode: enum.IntEnum) -> None:
+        super().__init__(ctx, guided_mode)
+        self._setpoints_s: collections.deque[float] = collections.deque(maxlen=3)
+
+    def read(self, msg: MAVLinkMessage) -> AngleTarget:
+        return px4_target_from_wire(msg)
+
+    def forced_timeout_s(self) -> float:
+        return math.inf  # the last setpoint is flown until offboard is lost (then the failsafe mode)
+
+    def note_setpoint(self, boot_s: float) -> None:
+        self._setpoints_s.append(boot_s)
+
+    def _offboard_signal(self, boot_s: float) -> bool:
+        """PX4's offboard signal: a setpoint within COM_OF_LOSS_T, and the last three faster than 2 Hz."""
+        t = self._setpoints_s
+        return len(t) == t.maxlen and boot_s - t[-1] <= self._c.params.value("COM_OF_LOSS_T") and t[-1] - t[0] < 1.0
+
+    def mode_refusal(self, mode: enum.IntEnum, boot_s: float) -> str | None:
+        """PX4 refuses OFFBOARD without an offboard signal (modeCheck.cpp: "No offboard signal")."""
+        if mode is self._guided_mode and not self._offboard_signal(boot_s):
+            return "Offboard not available: No offboard signal"
+        return None
+
+    def failsafe(self, boot_s: float) -> Failsafe | None:
+        """In OFFBOARD, COM_OF_LOSS_T without a setpoint: the COM_OBL_RC_ACT failsafe mode."""
+        c = self._c
+        if c.commands.mode is not self._guided_mode:
+            return None
+        last = self._setpoints_s[-1] if self._setpoints_s else -math.inf
+        if boot_s - last <= c.params.value("COM_OF_LOSS_T"):
+            return None
+        return Failsafe(_failsafe_mode(int(c.params.value("COM_OBL_RC_ACT"))), "offboard lost")
+
+
+class Px4Personality:
+    """A PX4 fixed wing in OFFBOARD as read from its sources (see the notes at the top of this module)."""
+
+    name = "px4"
+    autopilot = _MSG.MAV_AUTOPILOT_PX4
+    guided_mode = Px4Mode.OFFBOARD
+    manual_mode = Px4Mode.MANUAL
+    unknown_mode_result = _MSG.MAV_RESULT_FAILED
+    lockstep_capable = False
+    echo_attitude_target = False
+    stamp_stagger_s = 0.002
+    honours_request_data_stream = False  # handle_message_request_data_stream is empty in PX4
+    unknown_interval_result = _MSG.MAV_RESULT_FAILED
+    companion_default_off: frozenset[int] = frozenset()
+
+    def boot_mode(self, configured: PlaneMode) -> Px4Mode:
+        return Px4Mode.MANUAL
+
+    def mode_from_command(self, p1: float, p2: float, p3: float) -> Px4Mode | None:
+        return _from_command(p1, p2, p3)
+
+    def mode_from_set_mode(self, base: int, custom: int) -> Px4Mode | None:
+        return _from_set_mode(base, custom)
+
+    def base_flags(self, mode: enum.IntEnum) -> int:
+        return _base_flags(mode)  # type: ignore[arg-type]
+
+    def stream_groups(self) -> tuple[StreamGroup, ...]:
+        return stream_groups_with(_MSG.MAVLINK_MSG_ID_HIGHRES_IMU, echo_attitude_target=False)
+
+    def default_rates(self) -> StreamRates:
+        # low until asked for: the companion must SET_MESSAGE_INTERVAL
+        return StreamRates(raw_sensors_hz=2, extended_status_hz=1, position_hz=2, extra1_hz=2, extra2_hz=2, extra3_hz=1)
+
+    def params(self, config: VehicleConfig) -> tuple[ParamDef, ...]:
+        return _params(config)
+
+    def target_behaviour(self, ctx: TargetContext) -> TargetBehaviour:
+        return Px4Targets(ctx, Px4Mode.OFFBOARD)

@@ -1,0 +1,128 @@
+"""Angle targets as ArduPlane and PX4 fly them: angles from q in the guided mode, else the autopilot navigates."""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from fcbridge.link.drops import DropReason, WireValueError
+from fcbridge.link.framing import MAVLinkMessage
+from sim.plants.aircraft import AttitudeCommand
+from sim.vehicle.guided import AngleTarget
+from sim.vehicle.links import Link
+from sim.vehicle.pitch_loop import load_factor_for_pitch, loiter_bank_rad
+from sim.vehicle.targeting import Failsafe, TargetContext
+
+__all__ = ["AngleLimitParams", "AngleTargetBehaviour"]
+
+
+@dataclass(frozen=True, slots=True)
+class AngleLimitParams:
+    """The names of one autopilot's parameters the angle behaviour reads.
+
+    pitch_max / pitch_min: pitch target clip (deg). pitch_tc: the pitch attitude loop's time constant (s).
+    loiter_radius: the radius (m) whose coordinated bank the navigating modes circle at.
+    """
+
+    pitch_max: str
+    pitch_min: str
+    pitch_tc: str
+    loiter_radius: str
+
+
+class AngleTargetBehaviour:
+    """The targets of an angle personality: stored in its guided mode only, flown through the pitch loop.
+
+    Navigation is simplified to two behaviours: circling at the loiter bank (``loiter_modes``, and the guided
+    mode once its targets are older than the forced timeout) or wings level at
+    pitch 0. The pitch becomes n_z through the pitch loop, clipped to NZ_LIM_MIN / NZ_LIM_MAX; roll is the
+    plant's to follow. Subclasses read the wire (``read``), say how long a target holds (``forced_timeout_s``)
+    and add the autopilot's own refusals and failsafes.
+    """
+
+    names: AngleLimitParams
+    loiter_modes: frozenset[enum.IntEnum] = frozenset()
+
+    def __init__(self, ctx: TargetContext, guided_mode: enum.IntEnum) -> None:
+        self._c = ctx
+        self._guided_mode = guided_mode
+
+    # ---------------------------------------------------------------- what subclasses give
+
+    def read(self, msg: MAVLinkMessage) -> AngleTarget:
+        """The target as this autopilot reads SET_ATTITUDE_TARGET; raises WireValueError."""
+        raise NotImplementedError
+
+    def forced_timeout_s(self) -> float:
+        """How long an angle target is flown after it arrived."""
+        raise NotImplementedError
+
+    def note_setpoint(self, boot_s: float) -> None:
+        """A valid setpoint arrived (in any mode): PX4 counts it as its offboard signal."""
+
+    def mode_refusal(self, mode: enum.IntEnum, boot_s: float) -> str | None:
+        return None
+
+    def failsafe(self, boot_s: float) -> Failsafe | None:
+        return None
+
+    # ---------------------------------------------------------------- the command flown
+
+    def guided_angles(self, boot_s: float) -> tuple[float, float]:
+        """(roll, pitch) targets in the guided mode: the fresh ones, else loiter bank / pitch 0."""
+        angles, timeout = self._c.guided.angles, self.forced_timeout_s()
+        roll = angles.current("roll", boot_s, timeout)
+        pitch = angles.current("pitch", boot_s, timeout)
+        return (self._loiter_bank() if roll is None else roll), (0.0 if pitch is None else pitch)
+
+    def _loiter_bank(self) -> float:
+        return loiter_bank_rad(self._c.cruise_m_s, self._c.params.value(self.names.loiter_radius))
+
+    def command(self, boot_s: float) -> AttitudeCommand:
+        c, n = self._c, self.names
+        p, s = c.params, c.aircraft.state()
+        armed, mode = c.commands.armed, c.commands.mode
+        roll_limit = math.radians(p.value("ROLL_LIMIT_DEG"))
+        roll_t, pitch_t = 0.0, 0.0
+        if armed and mode is self._guided_mode:
+            roll_t, pitch_t = self.guided_angles(boot_s)
+        elif armed and mode in self.loiter_modes:
+            roll_t = self._loiter_bank()
+        roll_c = min(roll_limit, max(-roll_limit, roll_t))
+        pitch_c = min(math.radians(p.value(n.pitch_max)), max(math.radians(p.value(n.pitch_min)), pitch_t))
+        nz = load_factor_for_pitch(pitch_c, s.pitch_rad, s.flight_path_rad, roll_c, s.airspeed_m_s, p.value(n.pitch_tc))
+        nz = min(p.value("NZ_LIM_MAX"), max(p.value("NZ_LIM_MIN"), nz))
+        return AttitudeCommand(roll_rad=roll_c, load_factor=nz, airspeed_m_s=c.cruise_m_s)
+
+    # ---------------------------------------------------------------- timeouts and targets
+
+    def expire(self, boot_s: float) -> None:
+        """Stale forced angles are dropped silently (the autopilot navigates again); counted only."""
+        c = self._c
+        if not c.commands.engaged:
+            return
+        c.counts.target_timeouts += len(c.guided.angles.expire(boot_s, self.forced_timeout_s()))
+
+    def on_target(self, link: Link, msg: MAVLinkMessage, boot_s: float) -> None:
+        """Stored only in the guided mode, dropped silently otherwise (ArduPlane stores it armed or not)."""
+        c = self._c
+        c.counts.targets_received += 1
+        try:
+            tgt = self.read(msg)
+        except WireValueError:
+            c.codecs[link].count_drop(DropReason.INVALID_VALUE)
+            c.counts.targets_invalid += 1
+            return
+        self.note_setpoint(boot_s)
+        if c.commands.mode is not self._guided_mode:
+            c.counts.targets_ignored += 1
+            return
+        c.guided.angles.accept(tgt, boot_s)
+        self.accepted(tgt, boot_s)
+        c.counts.targets_accepted += 1
+
+    def accepted(self, tgt: AngleTarget, boot_s: float) -> None:
+        """A target was stored: its thrust, if any, is the throttle reported."""
+        if tgt.thrust is not None:
+            self._c.telemetry.throttle = tgt.thrust
