@@ -67,6 +67,13 @@ class AngleTargetBehaviour:
     def failsafe(self, boot_s: float) -> Failsafe | None:
         return None
 
+    def rudder(self, boot_s: float) -> float:
+        return 0.0
+
+    def rudder_roll_rad(self, boot_s: float) -> float:
+        """The bank the rudder's sideslip adds to the commanded one (0: the rudder is left to coordination)."""
+        return 0.0
+
     # ---------------------------------------------------------------- the command flown
 
     def guided_angles(self, boot_s: float) -> tuple[float, float]:
@@ -93,7 +100,9 @@ class AngleTargetBehaviour:
         pitch_c = min(math.radians(p.value(n.pitch_max)), max(math.radians(p.value(n.pitch_min)), pitch_t))
         nz = load_factor_for_pitch(pitch_c, s.pitch_rad, s.flight_path_rad, roll_c, s.airspeed_m_s, p.value(n.pitch_tc))
         nz = min(p.value("NZ_LIM_MAX"), max(p.value("NZ_LIM_MIN"), nz))
-        return AttitudeCommand(roll_rad=roll_c, load_factor=nz, airspeed_m_s=c.cruise_m_s)
+        # a forced rudder's sideslip rolls the aircraft past the commanded bank (beyond the limit: it is physics)
+        roll = roll_c + self.rudder_roll_rad(boot_s)
+        return AttitudeCommand(roll_rad=roll, load_factor=nz, airspeed_m_s=c.cruise_m_s)
 
     # ---------------------------------------------------------------- timeouts and targets
 

@@ -260,11 +260,10 @@ class VehicleCore:
         return self._targets.mode_refusal(mode, self._boot_s)
 
     def _check_failsafe(self) -> None:
-        """The autopilot's own mode change (PX4: offboard lost → the COM_OBL_RC_ACT mode), told and counted."""
+        """The autopilot's own mode change (PX4: offboard lost → the COM_OBL_RC_ACT mode; RC loss), told."""
         fs = self._targets.failsafe(self._boot_s)
         if fs is None:
             return
-        self._n.target_timeouts += 1
         _log.info("%s: failsafe %s", fs.reason, fs.mode.name)
         self._outbox.statustext(_MSG.MAV_SEVERITY_CRITICAL, f"Failsafe: {fs.reason}, {fs.mode.name}"[:50])
         self._commands.change_mode(fs.mode)

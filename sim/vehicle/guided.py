@@ -93,7 +93,7 @@ def px4_target_from_wire(msg: MAVLinkMessage) -> AngleTarget:
 
 
 class AngleTargets:
-    """Angle targets held per axis (roll, pitch, thrust), each with the vehicle time it arrived."""
+    """Angle targets held per axis (roll, pitch, thrust, and the forced yaw), each with the vehicle time it arrived."""
 
     _AXES = ("roll", "pitch", "thrust")
 
@@ -105,11 +105,17 @@ class AngleTargets:
         self._since: dict[str, float] = dict.fromkeys(self._AXES, -math.inf)
         self._timed_out: dict[str, bool] = dict.fromkeys(self._AXES, False)
         self.last_s = -math.inf  # the latest accepted target
+        # the forced yaw, kept apart from the flown axes: only ArduPlane's rudder reads it, and it never times out
+        # with a count (calc_nav_yaw_coordinated just stops using it)
+        self.yaw_rad: float | None = None
+        self.yaw_since_s = -math.inf
 
     def accept(self, tgt: AngleTarget, boot_s: float) -> None:
         for axis, v in zip(self._AXES, (tgt.roll_rad, tgt.pitch_rad, tgt.thrust)):
             if v is not None:
                 self._value[axis], self._since[axis], self._timed_out[axis] = v, boot_s, False
+        if tgt.yaw_rad is not None:
+            self.yaw_rad, self.yaw_since_s = tgt.yaw_rad, boot_s
         self.last_s = boot_s
 
     def current(self, axis: str, boot_s: float, timeout_s: float) -> float | None:

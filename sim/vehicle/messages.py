@@ -95,7 +95,23 @@ class VehicleMessages:
             return tm.battery_status(boot_s)
         if msg_id == _MSG.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return tm.extended_sys_state(self._commands.armed)
+        if msg_id == _MSG.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
+            return self._servo_output_raw(boot_s)
         return None
+
+    def _servo_output_raw(self, boot_s: float) -> MAVLinkMessage:
+        """SERVO_OUTPUT_RAW in ArduPlane's default channel order: aileron, elevator, throttle, rudder (µs).
+
+        Trim 1500 µs and ±500 µs full for the surfaces (only the rudder is modelled, the others sit at trim);
+        the throttle 1000–2000 µs, 1000 while disarmed.
+        """
+        armed = self._commands.armed
+        rudder = self._targets.rudder(boot_s) if armed else 0.0
+        throttle = self._telemetry.throttle if self._telemetry.throttle is not None else 0.5
+        thr_us = 1000 + round(1000.0 * throttle) if armed else 1000
+        return _MSG.MAVLink_servo_output_raw_message(
+            int(round(boot_s * 1e6)) & 0xFFFFFFFF, 0, 1500, 1500, thr_us, 1500 + round(500.0 * rudder), 0, 0, 0, 0
+        )
 
     def _attitude_target(self, boot_s: float) -> MAVLinkMessage | None:
         """The echo of the held target: only once a target was accepted in this GUIDED engagement.

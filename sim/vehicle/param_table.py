@@ -13,9 +13,10 @@ __all__ = ["vehicle_param_definitions", "vehicle_params"]
 
 def vehicle_param_definitions(config: VehicleConfig, personality: Personality) -> tuple[ParamDef, ...]:
     """The vehicle's parameters, defaults taken from the config and the personality."""
+    own = personality.params(config)
+    names = {d.name for d in own}  # a personality's own definition (ArduPlane's GUID_TIMEOUT) replaces the shared one
     defs = [*_limit_param_definitions(config), *_stream_param_definitions(config, personality.default_rates())]
-    defs.extend(personality.params(config))
-    return tuple(defs)
+    return (*(d for d in defs if d.name not in names), *own)
 
 
 def vehicle_params(config: VehicleConfig, personality: Personality) -> ParamTable:

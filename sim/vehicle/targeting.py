@@ -74,6 +74,10 @@ class TargetBehaviour(Protocol):
         """The mode the autopilot switches to on its own now (None: none)."""
         ...
 
+    def rudder(self, boot_s: float) -> float:
+        """The rudder deflection at boot_s as a fraction of full (−1..1, positive right; 0 = coordinated)."""
+        ...
+
 
 class RollLoadTargets:
     """fcbridge's targets: roll from q and n_z from the body pitch rate (or NZ_TGT), only when engaged.
@@ -109,6 +113,9 @@ class RollLoadTargets:
 
     def failsafe(self, boot_s: float) -> Failsafe | None:
         return None
+
+    def rudder(self, boot_s: float) -> float:
+        return 0.0
 
     def on_target(self, link: Link, msg: MAVLinkMessage, boot_s: float) -> None:
         """Refused unless engaged, valid and (in lockstep) for the awaited time; else held."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+import math
 
 from fcbridge.link.constants import PlaneMode, mavlink
 from fcbridge.link.framing import MAVLinkMessage
@@ -12,7 +13,8 @@ from sim.vehicle.config import VehicleConfig
 from sim.vehicle.guided import AngleTarget, arduplane_target_from_wire
 from sim.vehicle.links import StreamGroup, StreamRates
 from sim.vehicle.personalities.base import stream_groups_with
-from sim.vehicle.targeting import TargetBehaviour, TargetContext
+from sim.vehicle.rc_failsafe import RcLoss
+from sim.vehicle.targeting import Failsafe, TargetBehaviour, TargetContext
 
 __all__ = ["ArduPlaneMode", "ArduPlanePersonality", "ArduPlaneTargets"]
 
@@ -79,7 +81,7 @@ def _from_set_mode(base: int, custom: int) -> ArduPlaneMode | None:
 
 
 def _params(config: VehicleConfig) -> tuple[ParamDef, ...]:
-    real = ParamType.REAL32
+    real, int32 = ParamType.REAL32, ParamType.INT32
     # the names of ArduPlane 4.5+ (degrees); the older LIM_PITCH_MAX / LIM_PITCH_MIN (cdeg) are gone after
     # its boot-time conversion, and an unknown name is not answered, as ArduPilot does
     return (
@@ -89,9 +91,20 @@ def _params(config: VehicleConfig) -> tuple[ParamDef, ...]:
             "PTCH2SRV_TCONST", real, config.pitch_time_constant_s, 0.2, 1.0, "Pitch attitude loop time constant", "s"
         ),
         ParamDef("WP_LOITER_RAD", real, 60.0, 10.0, 1000.0, "Loiter radius (GUIDED without fresh targets)", "m"),
+        ParamDef("GUID_TIMEOUT", real, 3.0, 0.1, 10.0, "GUIDED attitude target timeout (master; 3 s before)", "s"),
+        ParamDef("FENCE_ACTION", int32, 1, 0, 7, "Fence action (0 report, 1 RTL, 6 Guided, 7 Guided thr pass)", ""),
+        ParamDef("ARSPD_FBW_MIN", real, 9.0, 5.0, 100.0, "Minimum airspeed", "m/s"),
+        ParamDef("THR_FAILSAFE", int32, 1, 0, 2, "Throttle (RC) failsafe", ""),
+        ParamDef("FS_SHORT_TIMEOUT", real, 1.5, 1.0, 100.0, "RC short failsafe delay (then CIRCLE)", "s"),
+        ParamDef("FS_LONG_TIMEOUT", real, 5.0, 1.0, 300.0, "RC long failsafe delay (then RTL)", "s"),
+        # the simulator's, not ArduPlane's: RC loss injection (SITL's name) and the rudder's roll coupling
+        ParamDef("SIM_RC_FAIL", int32, 0, 0, 2, "Simulated RC failure (0 none, 1 no pulses, 2 neutral)", ""),
+        ParamDef("SIM_RUD_ROLL_DEG", real, 10.0, 0.0, 30.0, "Bank from full rudder (sideslip, dihedral)", "deg"),
     )
 
 
+# calc_nav_yaw_coordinated: a forced yaw drives the rudder for 3000 ms, clipped to ±4500 cd (full deflection)
+_FORCED_YAW_S, _RUDDER_FULL_CD = 3.0, 4500.0
 _NAMES = AngleLimitParams("PTCH_LIM_MAX_DEG", "PTCH_LIM_MIN_DEG", "PTCH2SRV_TCONST", "WP_LOITER_RAD")
 
 
@@ -104,8 +117,44 @@ class ArduPlaneTargets(AngleTargetBehaviour):
     def read(self, msg: MAVLinkMessage) -> AngleTarget:
         return arduplane_target_from_wire(msg)
 
+    def __init__(self, ctx: TargetContext, guided_mode: enum.IntEnum) -> None:
+        super().__init__(ctx, guided_mode)
+        self._rc = RcLoss()
+
     def forced_timeout_s(self) -> float:
-        return 3.0  # Plane::calc_nav_roll / calc_nav_pitch, hard-coded 3000 ms
+        # Plane::calc_nav_roll / calc_nav_pitch: hard-coded 3000 ms up to 4.6, GUID_TIMEOUT (default 3 s) on master
+        return self._c.params.value("GUID_TIMEOUT")
+
+    def failsafe(self, boot_s: float) -> Failsafe | None:
+        """RC loss with THR_FAILSAFE on: CIRCLE after FS_SHORT_TIMEOUT, RTL after FS_LONG_TIMEOUT (armed, not MANUAL)."""
+        p, cmds = self._c.params, self._c.commands
+        lost = p.value("SIM_RC_FAIL") != 0 and p.value("THR_FAILSAFE") != 0
+        stage = self._rc.due(lost, boot_s, (p.value("FS_SHORT_TIMEOUT"), p.value("FS_LONG_TIMEOUT")))
+        if stage is None or not cmds.armed or cmds.mode in (ArduPlaneMode.MANUAL, ArduPlaneMode.RTL):
+            return None
+        if stage == 0:
+            return None if cmds.mode is ArduPlaneMode.CIRCLE else Failsafe(ArduPlaneMode.CIRCLE, "RC short")
+        return Failsafe(ArduPlaneMode.RTL, "RC long")
+
+    def rudder(self, boot_s: float) -> float:
+        """Plane::calc_nav_yaw_coordinated: in GUIDED, for 3 s after the last forced yaw, the rudder is
+        ``forced_rpy_cd.z`` — the yaw *angle* in centidegrees (−18000..18000) — clipped to ±4500 (full);
+        otherwise the yaw damper's turn coordination, modelled as centred."""
+        c = self._c
+        angles = c.guided.angles
+        if c.commands.mode is not self._guided_mode or angles.yaw_rad is None:
+            return 0.0
+        if not boot_s - angles.yaw_since_s < _FORCED_YAW_S:
+            return 0.0
+        yaw_cd = math.degrees(angles.yaw_rad) * 100.0
+        return min(_RUDDER_FULL_CD, max(-_RUDDER_FULL_CD, yaw_cd)) / _RUDDER_FULL_CD
+
+    def rudder_roll_rad(self, boot_s: float) -> float:
+        """The rudder's sideslip rolls the plane through its dihedral: SIM_RUD_ROLL_DEG of bank at full rudder,
+        in the rudder's direction (a simple yaw-roll coupling on the kinematic plant, which turns it)."""
+        if not self._c.commands.armed:
+            return 0.0
+        return self.rudder(boot_s) * math.radians(self._c.params.value("SIM_RUD_ROLL_DEG"))
 
 
 class ArduPlanePersonality:

@@ -14,6 +14,7 @@ from sim.vehicle.config import VehicleConfig
 from sim.vehicle.guided import AngleTarget, px4_target_from_wire
 from sim.vehicle.links import StreamGroup, StreamRates
 from sim.vehicle.personalities.base import stream_groups_with
+from sim.vehicle.rc_failsafe import RcLoss
 from sim.vehicle.targeting import Failsafe, TargetBehaviour, TargetContext
 
 __all__ = ["Px4Mode", "Px4Personality", "Px4Targets", "px4_custom_mode"]
@@ -112,6 +113,13 @@ def _params(config: VehicleConfig) -> tuple[ParamDef, ...]:
         ParamDef("FW_P_LIM_MIN", real, config.pitch_limit_min_deg, -90.0, 0.0, "Minimum pitch setpoint", "deg"),
         ParamDef("FW_P_TC", real, config.pitch_time_constant_s, 0.2, 1.0, "Pitch attitude time constant", "s"),
         ParamDef("NAV_LOITER_RAD", real, 80.0, 25.0, 1000.0, "Loiter radius (Hold, Return)", "m"),
+        ParamDef("COM_RCL_EXCEPT", int32, 0, 0, 7, "RC loss exceptions (bit 0 mission, 1 hold, 2 offboard)", ""),
+        ParamDef("COM_RC_IN_MODE", int32, 0, 0, 4, "RC input mode (4 = no RC checks)", ""),
+        ParamDef("COM_RC_LOSS_T", real, 0.5, 0.0, 35.0, "RC loss time threshold", "s"),
+        ParamDef("NAV_RCL_ACT", int32, 2, 0, 6, "RC loss action (2 Return, 1 Hold)", ""),
+        ParamDef("FW_AIRSPD_MIN", real, 10.0, 0.5, 40.0, "Minimum airspeed", "m/s"),
+        # the simulator's, not PX4's: RC loss injection (ArduPilot SITL's name, the same on both personalities)
+        ParamDef("SIM_RC_FAIL", int32, 0, 0, 2, "Simulated RC failure (0 none, 1 no pulses, 2 neutral)", ""),
     )
 
 
@@ -124,6 +132,7 @@ class Px4Targets(AngleTargetBehaviour):
     def __init__(self, ctx: TargetContext, guided_mode: enum.IntEnum) -> None:
         super().__init__(ctx, guided_mode)
         self._setpoints_s: collections.deque[float] = collections.deque(maxlen=3)
+        self._rc = RcLoss()
 
     def read(self, msg: MAVLinkMessage) -> AngleTarget:
         return px4_target_from_wire(msg)
@@ -146,14 +155,28 @@ class Px4Targets(AngleTargetBehaviour):
         return None
 
     def failsafe(self, boot_s: float) -> Failsafe | None:
-        """In OFFBOARD, COM_OF_LOSS_T without a setpoint: the COM_OBL_RC_ACT failsafe mode."""
+        """RC loss (NAV_RCL_ACT, unless COM_RC_IN_MODE 4 or OFFBOARD excepted by COM_RCL_EXCEPT bit 2); in
+        OFFBOARD, COM_OF_LOSS_T without a setpoint: the COM_OBL_RC_ACT failsafe mode (counted as a timeout)."""
         c = self._c
-        if c.commands.mode is not self._guided_mode:
-            return None
+        rc = self._rc_failsafe(boot_s)
+        if rc is not None or c.commands.mode is not self._guided_mode:
+            return rc
         last = self._setpoints_s[-1] if self._setpoints_s else -math.inf
         if boot_s - last <= c.params.value("COM_OF_LOSS_T"):
             return None
+        c.counts.target_timeouts += 1
         return Failsafe(_failsafe_mode(int(c.params.value("COM_OBL_RC_ACT"))), "offboard lost")
+
+    def _rc_failsafe(self, boot_s: float) -> Failsafe | None:
+        p, cmds = self._c.params, self._c.commands
+        checked = p.value("COM_RC_IN_MODE") != 4
+        lost = checked and p.value("SIM_RC_FAIL") != 0
+        if self._rc.due(lost, boot_s, (p.value("COM_RC_LOSS_T"),)) is None or not cmds.armed:
+            return None
+        if cmds.mode is self._guided_mode and int(p.value("COM_RCL_EXCEPT")) & 4:
+            return None
+        action = int(p.value("NAV_RCL_ACT"))
+        return Failsafe(Px4Mode.AUTO_LOITER if action == 1 else Px4Mode.AUTO_RTL, "RC lost")
 
 
 class Px4Personality:
