@@ -179,3 +179,55 @@ def test_px4_without_rc_checks_ignores_rc_loss():
     _set(c, "SIM_RC_FAIL", 1)
     c.run(1.0, step_s=0.01, every=_stream)
     assert c.core.mode is Px4Mode.OFFBOARD
+
+
+# -------------------------------------------------------------------------------- energy and the stall
+
+
+def _airspeed(c: Core) -> float:
+    out = c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_VFR_HUD)
+    return [m.airspeed for _, m in out if m.get_type() == "VFR_HUD"][0]
+
+
+def _pitch_for(c: Core, pitch_deg: float, seconds: float, mask: int = THR_IGNORE, thrust: float = 0.0) -> list:
+    """Targets at 10 Hz: wings level at pitch_deg; returns (airspeed, γ) after each 0.1 s."""
+    trace = []
+    for _ in range(int(round(seconds * 10))):
+        c.send(Link.COMPANION, c.target(0.0, math.radians(pitch_deg), mask, thrust))
+        c.run(0.1, step_s=0.01)
+        trace.append((_airspeed(c), c.core.aircraft_state.flight_path_rad))
+    return trace
+
+
+def test_ardupilot_climb_with_a_forced_pitch_bleeds_airspeed_until_the_wing_stalls_and_the_nose_drops():
+    c = Core("ardupilot")
+    _guided(c)
+    trace = _pitch_for(c, 15.0, 12.0)  # TECS holds the entry height: above it, the throttle is cut
+    v_min = c.core.params.value("ARSPD_FBW_MIN")
+    speeds = [v for v, _ in trace]
+    assert speeds[0] < 25.0 and min(speeds) < v_min  # the climb costs airspeed
+    assert max(g for _, g in trace) > math.radians(10.0)  # it did climb
+    assert trace[-1][1] < math.radians(5.0)  # stalled: n_z collapsed and the nose fell through, pitch target or not
+
+
+def test_ardupilot_descent_recovers_airspeed():
+    c = Core("ardupilot")
+    _guided(c)
+    trace = _pitch_for(c, -10.0, 4.0)
+    assert trace[-1][0] > 25.5
+
+
+def test_ardupilot_without_the_energy_model_holds_its_airspeed_in_a_climb():
+    c = Core("ardupilot")
+    _set(c, "SIM_ENERGY", 0)
+    _guided(c)
+    trace = _pitch_for(c, 15.0, 6.0)
+    assert {round(v, 3) for v, _ in trace} == {25.0}
+
+
+@pytest.mark.parametrize(("thrust", "faster"), [(1.0, True), (0.1, False)])
+def test_px4_airspeed_follows_the_setpoint_thrust(thrust, faster):
+    c = Core("px4")
+    _offboard(c)
+    trace = _pitch_for(c, 0.0, 3.0, mask=0, thrust=thrust)
+    assert (trace[-1][0] > 25.5) is faster and (trace[-1][0] < 24.5) is not faster

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from fcbridge.link.drops import DropReason, WireValueError
 from fcbridge.link.framing import MAVLinkMessage
 from sim.plants.aircraft import AttitudeCommand
+from sim.vehicle.energy import EnergyModel, stall_load_factor_max
 from sim.vehicle.guided import AngleTarget
 from sim.vehicle.links import Link
 from sim.vehicle.pitch_loop import load_factor_for_pitch, loiter_bank_rad
@@ -23,12 +24,14 @@ class AngleLimitParams:
 
     pitch_max / pitch_min: pitch target clip (deg). pitch_tc: the pitch attitude loop's time constant (s).
     loiter_radius: the radius (m) whose coordinated bank the navigating modes circle at.
+    min_airspeed: the minimum airspeed (m/s); the stall is 0.8 of it (sim.vehicle.energy).
     """
 
     pitch_max: str
     pitch_min: str
     pitch_tc: str
     loiter_radius: str
+    min_airspeed: str
 
 
 class AngleTargetBehaviour:
@@ -47,6 +50,34 @@ class AngleTargetBehaviour:
     def __init__(self, ctx: TargetContext, guided_mode: enum.IntEnum) -> None:
         self._c = ctx
         self._guided_mode = guided_mode
+        self._energy = EnergyModel(ctx.cruise_m_s, ctx.cruise_m_s)
+        self._mode: enum.IntEnum | None = None
+        self.height_target_m = 0.0  # TECS's height demand: where the guided mode was entered
+
+    def energy_on(self) -> bool:
+        """SIM_ENERGY: the airspeed follows thrust, drag and the climb, and the wing stalls (else V is held)."""
+        return self._c.params.value("SIM_ENERGY") != 0
+
+    def throttle(self, boot_s: float) -> float:
+        """The throttle the autopilot sets now (0..1); the subclass's rule (ArduPlane TECS, PX4 thrust)."""
+        raise NotImplementedError
+
+    def advance(self, dt_s: float, boot_s: float) -> None:
+        """One physics step of the energy model (airspeed reported in VFR_HUD, throttle as set)."""
+        c = self._c
+        s = c.aircraft.state()
+        if c.commands.mode is not self._mode:
+            self._mode = c.commands.mode
+            self.height_target_m = -s.down_m
+        if not (self.energy_on() and c.commands.armed):
+            return
+        throttle = self.throttle(boot_s)
+        self._energy.step(s.flight_path_rad, throttle, dt_s)
+        c.telemetry.throttle = throttle
+        c.telemetry.airspeed_m_s = self._energy.airspeed_m_s
+
+    def energy_height_error_m(self) -> float:
+        return self.height_target_m + self._c.aircraft.state().down_m
 
     # ---------------------------------------------------------------- what subclasses give
 
@@ -100,6 +131,8 @@ class AngleTargetBehaviour:
         pitch_c = min(math.radians(p.value(n.pitch_max)), max(math.radians(p.value(n.pitch_min)), pitch_t))
         nz = load_factor_for_pitch(pitch_c, s.pitch_rad, s.flight_path_rad, roll_c, s.airspeed_m_s, p.value(n.pitch_tc))
         nz = min(p.value("NZ_LIM_MAX"), max(p.value("NZ_LIM_MIN"), nz))
+        if self.energy_on():  # the wing gives no more than (V / V_stall)²: below the stall the nose drops
+            nz = min(nz, stall_load_factor_max(self._energy.airspeed_m_s, p.value(n.min_airspeed)))
         # a forced rudder's sideslip rolls the aircraft past the commanded bank (beyond the limit: it is physics)
         roll = roll_c + self.rudder_roll_rad(boot_s)
         return AttitudeCommand(roll_rad=roll, load_factor=nz, airspeed_m_s=c.cruise_m_s)

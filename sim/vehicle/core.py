@@ -295,6 +295,7 @@ class VehicleCore:
         self._set_clock(boot_s, wall_s)
         self._check_target_timeouts()
         state = self._aircraft.step(self._targets.command(boot_s), dt_s)
+        self._targets.advance(dt_s, boot_s)
         self._telemetry.update(state)
         self._n.physics_steps += 1
         return self._outbox.take()

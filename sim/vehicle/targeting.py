@@ -78,6 +78,10 @@ class TargetBehaviour(Protocol):
         """The rudder deflection at boot_s as a fraction of full (−1..1, positive right; 0 = coordinated)."""
         ...
 
+    def advance(self, dt_s: float, boot_s: float) -> None:
+        """One physics step done: the autopilot's own state (the energy model) moves on."""
+        ...
+
 
 class RollLoadTargets:
     """fcbridge's targets: roll from q and n_z from the body pitch rate (or NZ_TGT), only when engaged.
@@ -116,6 +120,9 @@ class RollLoadTargets:
 
     def rudder(self, boot_s: float) -> float:
         return 0.0
+
+    def advance(self, dt_s: float, boot_s: float) -> None:
+        return None
 
     def on_target(self, link: Link, msg: MAVLinkMessage, boot_s: float) -> None:
         """Refused unless engaged, valid and (in lockstep) for the awaited time; else held."""

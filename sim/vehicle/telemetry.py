@@ -120,6 +120,7 @@ class Telemetry:
         self._reported_gamma = self._sample.flight_path_rad
         self._reported_position: MAVLinkMessage | None = None  # sent, γ not decoded yet
         self.throttle: float | None = None  # the throttle last commanded (0..1, angle personalities), for VFR_HUD
+        self.airspeed_m_s: float | None = None  # an energy model's airspeed for VFR_HUD (None: the aircraft's)
 
     @property
     def sample(self) -> Measured:
@@ -292,7 +293,7 @@ class Telemetry:
         m = self.sample
         return vfr_hud_to_wire(
             HudTelemetry(
-                m.airspeed_m_s,
+                m.airspeed_m_s if self.airspeed_m_s is None or self.parked else self.airspeed_m_s,
                 math.hypot(m.v_north_m_s, m.v_east_m_s),
                 m.yaw_rad,
                 (0.5 if self.throttle is None else self.throttle) if armed else 0.0,

@@ -10,6 +10,7 @@ from fcbridge.link.framing import MAVLinkMessage
 from fcbridge.link.params import ParamDef, ParamType
 from sim.vehicle.angle_targets import AngleLimitParams, AngleTargetBehaviour
 from sim.vehicle.config import VehicleConfig
+from sim.vehicle.energy import tecs_throttle
 from sim.vehicle.guided import AngleTarget, arduplane_target_from_wire
 from sim.vehicle.links import StreamGroup, StreamRates
 from sim.vehicle.personalities.base import stream_groups_with
@@ -100,12 +101,13 @@ def _params(config: VehicleConfig) -> tuple[ParamDef, ...]:
         # the simulator's, not ArduPlane's: RC loss injection (SITL's name) and the rudder's roll coupling
         ParamDef("SIM_RC_FAIL", int32, 0, 0, 2, "Simulated RC failure (0 none, 1 no pulses, 2 neutral)", ""),
         ParamDef("SIM_RUD_ROLL_DEG", real, 10.0, 0.0, 30.0, "Bank from full rudder (sideslip, dihedral)", "deg"),
+        ParamDef("SIM_ENERGY", int32, 1, 0, 1, "Simulated airspeed from thrust, drag and climb; stall", ""),
     )
 
 
 # calc_nav_yaw_coordinated: a forced yaw drives the rudder for 3000 ms, clipped to ±4500 cd (full deflection)
 _FORCED_YAW_S, _RUDDER_FULL_CD = 3.0, 4500.0
-_NAMES = AngleLimitParams("PTCH_LIM_MAX_DEG", "PTCH_LIM_MIN_DEG", "PTCH2SRV_TCONST", "WP_LOITER_RAD")
+_NAMES = AngleLimitParams("PTCH_LIM_MAX_DEG", "PTCH_LIM_MIN_DEG", "PTCH2SRV_TCONST", "WP_LOITER_RAD", "ARSPD_FBW_MIN")
 
 
 class ArduPlaneTargets(AngleTargetBehaviour):
@@ -135,6 +137,13 @@ class ArduPlaneTargets(AngleTargetBehaviour):
         if stage == 0:
             return None if cmds.mode is ArduPlaneMode.CIRCLE else Failsafe(ArduPlaneMode.CIRCLE, "RC short")
         return Failsafe(ArduPlaneMode.RTL, "RC long")
+
+    def throttle(self, boot_s: float) -> float:
+        """A forced throttle (bit 6 clear) while fresh, else TECS toward the height where the mode was entered."""
+        forced = self._c.guided.angles.current("thrust", boot_s, self.forced_timeout_s())
+        if self._c.commands.mode is self._guided_mode and forced is not None:
+            return forced
+        return tecs_throttle(self.energy_height_error_m(), self._energy.airspeed_m_s, self._energy.trim_airspeed_m_s)
 
     def rudder(self, boot_s: float) -> float:
         """Plane::calc_nav_yaw_coordinated: in GUIDED, for 3 s after the last forced yaw, the rudder is

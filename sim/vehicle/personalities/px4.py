@@ -11,6 +11,7 @@ from fcbridge.link.framing import MAVLinkMessage
 from fcbridge.link.params import ParamDef, ParamType
 from sim.vehicle.angle_targets import AngleLimitParams, AngleTargetBehaviour
 from sim.vehicle.config import VehicleConfig
+from sim.vehicle.energy import tecs_throttle
 from sim.vehicle.guided import AngleTarget, px4_target_from_wire
 from sim.vehicle.links import StreamGroup, StreamRates
 from sim.vehicle.personalities.base import stream_groups_with
@@ -120,13 +121,14 @@ def _params(config: VehicleConfig) -> tuple[ParamDef, ...]:
         ParamDef("FW_AIRSPD_MIN", real, 10.0, 0.5, 40.0, "Minimum airspeed", "m/s"),
         # the simulator's, not PX4's: RC loss injection (ArduPilot SITL's name, the same on both personalities)
         ParamDef("SIM_RC_FAIL", int32, 0, 0, 2, "Simulated RC failure (0 none, 1 no pulses, 2 neutral)", ""),
+        ParamDef("SIM_ENERGY", int32, 1, 0, 1, "Simulated airspeed from thrust, drag and climb; stall", ""),
     )
 
 
 class Px4Targets(AngleTargetBehaviour):
     """PX4 OFFBOARD: the whole attitude and thrust, flown until offboard is lost; its offboard signal and failsafe."""
 
-    names = AngleLimitParams("FW_P_LIM_MAX", "FW_P_LIM_MIN", "FW_P_TC", "NAV_LOITER_RAD")
+    names = AngleLimitParams("FW_P_LIM_MAX", "FW_P_LIM_MIN", "FW_P_TC", "NAV_LOITER_RAD", "FW_AIRSPD_MIN")
     loiter_modes = frozenset({Px4Mode.AUTO_LOITER, Px4Mode.AUTO_RTL, Px4Mode.AUTO_LAND})
 
     def __init__(self, ctx: TargetContext, guided_mode: enum.IntEnum) -> None:
@@ -139,6 +141,13 @@ class Px4Targets(AngleTargetBehaviour):
 
     def forced_timeout_s(self) -> float:
         return math.inf  # the last setpoint is flown until offboard is lost (then the failsafe mode)
+
+    def throttle(self, boot_s: float) -> float:
+        """The setpoint's thrust in OFFBOARD (fill_thrust: thrust_body[0]); PX4's own TECS elsewhere."""
+        thrust = self._c.guided.angles.current("thrust", boot_s, self.forced_timeout_s())
+        if self._c.commands.mode is self._guided_mode and thrust is not None:
+            return thrust
+        return tecs_throttle(self.energy_height_error_m(), self._energy.airspeed_m_s, self._energy.trim_airspeed_m_s)
 
     def note_setpoint(self, boot_s: float) -> None:
         self._setpoints_s.append(boot_s)
