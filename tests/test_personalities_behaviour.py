@@ -231,3 +231,25 @@ def test_px4_airspeed_follows_the_setpoint_thrust(thrust, faster):
     _offboard(c)
     trace = _pitch_for(c, 0.0, 3.0, mask=0, thrust=thrust)
     assert (trace[-1][0] > 25.5) is faster and (trace[-1][0] < 24.5) is not faster
+
+
+def _change_altitude(c: Core, z: float, frame: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT) -> int:
+    msg = c.daemon.mav.command_int_encode(
+        1, 1, frame, mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE, 0, 0, 0, 0, 0, 0, 0, 0, z
+    )
+    return [m.result for _, m in c.send(Link.COMPANION, msg) if m.get_type() == "COMMAND_ACK"][0]
+
+
+def test_ardupilot_guided_change_altitude_moves_tecs_height_so_a_climb_keeps_its_throttle():
+    c = Core("ardupilot")
+    assert c.ack(400, 1) == 0
+    assert _change_altitude(c, 100.0) == mavlink.MAV_RESULT_FAILED  # GUIDED only
+    assert c.ack(176, 1, 15) == 0
+    assert _change_altitude(c, 0.0) == mavlink.MAV_RESULT_DENIED
+    assert _change_altitude(c, 100.0, frame=mavlink.MAV_FRAME_LOCAL_NED) == mavlink.MAV_RESULT_DENIED
+    assert _change_altitude(c, 300.0) == mavlink.MAV_RESULT_ACCEPTED  # 300 m above home: far above
+    kept = _pitch_for(c, 5.0, 4.0)
+    cut = Core("ardupilot")
+    _guided(cut)
+    lost = _pitch_for(cut, 5.0, 4.0)
+    assert kept[-1][0] > lost[-1][0] + 2.0  # with the height target above, TECS keeps the throttle up

@@ -66,15 +66,23 @@ class AngleTargetBehaviour:
         """One physics step of the energy model (airspeed reported in VFR_HUD, throttle as set)."""
         c = self._c
         s = c.aircraft.state()
-        if c.commands.mode is not self._mode:
-            self._mode = c.commands.mode
-            self.height_target_m = -s.down_m
+        self.track_mode()
         if not (self.energy_on() and c.commands.armed):
             return
         throttle = self.throttle(boot_s)
         self._energy.step(s.flight_path_rad, throttle, dt_s)
         c.telemetry.throttle = throttle
         c.telemetry.airspeed_m_s = self._energy.airspeed_m_s
+
+    def on_command(self, msg: MAVLinkMessage) -> int | None:
+        return None
+
+    def track_mode(self) -> None:
+        """A new mode: TECS's height demand is where it was entered (ModeGuided::_enter: the current location)."""
+        c = self._c
+        if c.commands.mode is not self._mode:
+            self._mode = c.commands.mode
+            self.height_target_m = -c.aircraft.state().down_m
 
     def energy_height_error_m(self) -> float:
         return self.height_target_m + self._c.aircraft.state().down_m

@@ -60,7 +60,8 @@ class CommandHandler:
     Every COMMAND_LONG / COMMAND_INT gets a COMMAND_ACK (ARM_DISARM, DO_SET_MODE, REQUEST_MESSAGE,
     GET_HOME_POSITION, REQUEST_AUTOPILOT_CAPABILITIES, SET/GET_MESSAGE_INTERVAL; else UNSUPPORTED),
     followed by the requested message, if any. Arming, disarming and a mode change drop the targets.
-    Mode numbers, their decoding and results are the personality's; ``mode_gate`` may refuse a mode
+    Mode numbers, their decoding and results are the personality's (``own_command`` answers the commands only
+    one autopilot knows, None for the rest); ``mode_gate`` may refuse a mode
     (PX4's OFFBOARD without a setpoint stream) with a reason, answered TEMPORARILY_REJECTED.
     """
 
@@ -78,6 +79,7 @@ class CommandHandler:
         telemetry: Telemetry,
         message_for: Callable[[Link, int], MAVLinkMessage | None],
         mode_gate: Callable[[enum.IntEnum], str | None] = lambda _mode: None,
+        own_command: Callable[[MAVLinkMessage], int | None] = lambda _msg: None,
     ) -> None:
         self._outbox = outbox
         self._codecs = codecs
@@ -89,6 +91,7 @@ class CommandHandler:
         self._message_for = message_for
         self._personality = rules
         self._mode_gate = mode_gate
+        self._own_command = own_command
         self.armed = False
         self.mode: enum.IntEnum = rules.boot_mode(config.initial_mode)
 
@@ -159,6 +162,8 @@ class CommandHandler:
             result = self._streams.set_message_interval(link, p[0], p[1])
         elif cmd == _MSG.MAV_CMD_GET_MESSAGE_INTERVAL:
             followup, result = self._streams.message_interval(link, p[0]), _OK
+        elif (own := self._own_command(msg)) is not None:
+            result = own
         else:
             result = _UNSUPPORTED
             self._n.commands_unsupported += 1

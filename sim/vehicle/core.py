@@ -122,22 +122,10 @@ class VehicleCore:
             telemetry=self._telemetry,
             message_for=self._message,
             mode_gate=self._mode_gate,
+            own_command=lambda msg: self._targets.on_command(msg),
         )
         self._lockstep = LockstepState()
-        self._targets = self._p.target_behaviour(
-            TargetContext(
-                aircraft=aircraft,
-                params=self._params,
-                guided=self._guided,
-                commands=self._commands,
-                telemetry=self._telemetry,
-                outbox=self._outbox,
-                codecs=self._codecs,
-                counts=self._n,
-                lockstep=self._lockstep,
-                cruise_m_s=self._cruise_m_s,
-            )
-        )
+        self._targets = self._p.target_behaviour(self._target_context(aircraft))
         self._messages = VehicleMessages(
             echo_attitude_target=self._p.echo_attitude_target,
             telemetry=self._telemetry,
@@ -148,6 +136,22 @@ class VehicleCore:
             counts=self._n,
         )
         self._companion = CompanionLinkWatch(outbox=self._outbox, params=self._params, counts=self._n, log=_log)
+
+    def _target_context(self, aircraft: SimAircraft) -> TargetContext:
+        """What the personality's target behaviour reads and writes."""
+        return TargetContext(
+            aircraft=aircraft,
+            params=self._params,
+            guided=self._guided,
+            commands=self._commands,
+            telemetry=self._telemetry,
+            outbox=self._outbox,
+            codecs=self._codecs,
+            counts=self._n,
+            lockstep=self._lockstep,
+            cruise_m_s=self._cruise_m_s,
+            home_altitude_m=self._cfg.home_altitude_m,
+        )
 
     # ---------------------------------------------------------------- state
 

@@ -41,6 +41,7 @@ class TargetContext:
     counts: VehicleCounters
     lockstep: LockstepState
     cruise_m_s: float
+    home_altitude_m: float  # AMSL, where NED down is 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,6 +81,10 @@ class TargetBehaviour(Protocol):
 
     def advance(self, dt_s: float, boot_s: float) -> None:
         """One physics step done: the autopilot's own state (the energy model) moves on."""
+        ...
+
+    def on_command(self, msg: MAVLinkMessage) -> int | None:
+        """A COMMAND_LONG / COMMAND_INT only this autopilot knows: its MAV_RESULT (None: not one of them)."""
         ...
 
 
@@ -122,6 +127,9 @@ class RollLoadTargets:
         return 0.0
 
     def advance(self, dt_s: float, boot_s: float) -> None:
+        return None
+
+    def on_command(self, msg: MAVLinkMessage) -> int | None:
         return None
 
     def on_target(self, link: Link, msg: MAVLinkMessage, boot_s: float) -> None:

@@ -105,6 +105,13 @@ def _params(config: VehicleConfig) -> tuple[ParamDef, ...]:
     )
 
 
+# MAV_FRAME → the altitude is AMSL (True) or above home (False)
+_ALT_FRAMES = {
+    _MSG.MAV_FRAME_GLOBAL: True,
+    _MSG.MAV_FRAME_GLOBAL_INT: True,
+    _MSG.MAV_FRAME_GLOBAL_RELATIVE_ALT: False,
+    _MSG.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: False,
+}
 # calc_nav_yaw_coordinated: a forced yaw drives the rudder for 3000 ms, clipped to ±4500 cd (full deflection)
 _FORCED_YAW_S, _RUDDER_FULL_CD = 3.0, 4500.0
 _NAMES = AngleLimitParams("PTCH_LIM_MAX_DEG", "PTCH_LIM_MIN_DEG", "PTCH2SRV_TCONST", "WP_LOITER_RAD", "ARSPD_FBW_MIN")
@@ -144,6 +151,20 @@ class ArduPlaneTargets(AngleTargetBehaviour):
         if self._c.commands.mode is self._guided_mode and forced is not None:
             return forced
         return tecs_throttle(self.energy_height_error_m(), self._energy.airspeed_m_s, self._energy.trim_airspeed_m_s)
+
+    def on_command(self, msg: MAVLinkMessage) -> int | None:
+        """MAV_CMD_GUIDED_CHANGE_ALTITUDE (COMMAND_INT, handle_command_int_guided_slew_commands): in GUIDED only
+        (else FAILED), z of −1 or 0 DENIED, z AMSL (GLOBAL) or above home (GLOBAL_RELATIVE_ALT): TECS's height."""
+        if msg.get_type() != "COMMAND_INT" or int(msg.command) != _MSG.MAV_CMD_GUIDED_CHANGE_ALTITUDE:
+            return None
+        if self._c.commands.mode is not self._guided_mode:
+            return _MSG.MAV_RESULT_FAILED
+        z, frame = float(msg.z), int(msg.frame)
+        if not math.isfinite(z) or z in (-1.0, 0.0) or frame not in _ALT_FRAMES:
+            return _MSG.MAV_RESULT_DENIED
+        self.track_mode()
+        self.height_target_m = z - self._c.home_altitude_m if _ALT_FRAMES[frame] else z
+        return _MSG.MAV_RESULT_ACCEPTED
 
     def rudder(self, boot_s: float) -> float:
         """Plane::calc_nav_yaw_coordinated: in GUIDED, for 3 s after the last forced yaw, the rudder is
