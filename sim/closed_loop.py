@@ -193,12 +193,18 @@ class Variant:
     calibration: None, or how a sweep tunes the variant on its calibration cases before flying it (a
     sim.sweep.calibrate method: "mean_dK" sets controller.delta_k_fixed, "tuned_PID" baseline.omega_n and
     baseline.zeta); such a variant flies only with those overrides, so only in a sweep with [calibration].
+    mean_of: for a "mean_dK" calibration, the online variant whose time-mean ΔK it holds fixed (calibrated by
+    flying that variant on the calibration cases; the sweep report pairs the two directly).
+    overrides: config overrides the variant always flies with (e.g. a stage-2 objective), after the case's.
+    A new variant is one entry of VARIANTS; its time-mean held fixed is a second one with mean_of set.
     """
 
     name: str
     gains: str
     compensation: str
     calibration: str | None = None
+    mean_of: str | None = None
+    overrides: tuple[str, ...] = ()
 
 
 # the controllers the sweep and tools/reproduce_paper.py compare, by name
@@ -213,7 +219,7 @@ VARIANTS: dict[str, Variant] = {
         Variant("decoupled_PID", "decoupled", "off"),
         # the baselines issue #12 asks online ΔK to beat: its own time-mean held fixed, a per-channel PID
         # tuned on the calibration cases under the same limits and ‖K‖₂ bound, and an LQR-designed PI
-        Variant("sound_K+mean_dK", "design", "fixed", calibration="mean_dK"),
+        Variant("sound_K+mean_dK", "design", "fixed", calibration="mean_dK", mean_of="sound_K+online_dK"),
         Variant("tuned_decoupled_PID", "decoupled", "off", calibration="tuned_PID"),
         Variant("lqr_PI", "lqr", "off"),
     )
@@ -232,15 +238,21 @@ class FlownRun:
 
 
 def fly(
-    config: Config, variant: Variant | None = None, *, plant: str = "kinematic", duration_s: float | None = None
+    config: Config,
+    variant: Variant | None = None,
+    *,
+    plant: str = "kinematic",
+    duration_s: float | None = None,
+    gains: GainSet | None = None,
 ) -> FlownRun:
     """The one chain: config → gains → controller → closed loop on a registered plant → metrics.
 
     variant picks the K (resolve_gains kind) and the ΔK (build_controller compensation); None flies the
-    config's own controller.gains and controller.compensation.
+    config's own controller.gains and controller.compensation. gains : the gain set resolve_gains gives for
+    this config and kind, already at hand (a sweep's design cache); None designs it here.
     """
     model = plant_from_config(config)
-    gain_set = resolve_gains(config, None if variant is None else variant.gains)
+    gain_set = gains if gains is not None else resolve_gains(config, None if variant is None else variant.gains)
     controller = build_controller(config, gain_set, model, None if variant is None else variant.compensation)
     rec = run_closed_loop(config, controller, duration_s=duration_s, plant=plant)
     stats = tick_statistics(

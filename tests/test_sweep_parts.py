@@ -1,5 +1,6 @@
 """sim.sweep multi-part files: each [[part]] plans its own cases on top of the file's tables, case_index counts over the
-file, results.csv gains a part column (only then), parts pair on one seed stream, and errors name the part."""
+file, results.csv gains a part column (only then), each part draws its own cases unless it says `same_cases_as`, and
+errors name the part."""
 
 import csv
 from pathlib import Path
@@ -61,13 +62,62 @@ def test_each_part_plans_its_cases_on_top_of_the_files_tables(tmp_path):
     assert [i["disturbance_level"] for i in inputs[4:]] == [0.5, 0.5, 1.0, 1.0]
     assert all(20.0 <= i["airspeed_m_s"] <= 22.0 for i in inputs[:4])
     assert all(30.0 <= i["airspeed_m_s"] <= 32.0 for i in inputs[4:])
-    # one seed stream: the first case of either part flies the same disturbance seed and χ0 draw
-    assert run_seed(runs[0].overrides) == run_seed(runs[4].overrides)
-    assert inputs[0]["course0_deg"] == inputs[4]["course0_deg"]
+    # a stream per part: no disturbance seed is shared between the parts, and they are pooled as distinct
+    assert not {run_seed(r.overrides) for r in runs[:4]} & {run_seed(r.overrides) for r in runs[4:]}
+    assert spec.distinct_parts == ("slow", "fast")
     assert runs[0].plant == runs[4].plant == "kinematic"
 
 
-def test_a_single_part_file_keeps_its_table_and_a_one_part_file_flies_the_same_cases(tmp_path):
+SHARED = f"""
+[sweep]
+base = "{BASE}"
+seed = 7
+samples = 3
+variants = ["sound_K"]
+
+[random.scenario]
+course0_deg = [-90.0, 90.0]
+
+[[part]]
+name = "plain"
+
+[[part]]
+name = "through"
+same_cases_as = "plain"
+[part.set.scenario]
+duration_s = 1.5
+[part.random.actuation]
+pitch_time_constant_s = [0.3, 0.8]
+"""
+
+
+def test_a_part_that_flies_another_parts_cases_says_so_and_is_not_pooled_with_it(tmp_path):
+    spec = sweep.load_sweep(write_sweep(tmp_path, SHARED))
+    assert [p.cases_of for p in spec.parts] == ["plain", "plain"] and spec.distinct_parts == ("plain",)
+    cases = sweep.plan_cases(spec)
+    plain, through = [dict(c.inputs) for c in cases[:3]], [dict(c.inputs) for c in cases[3:]]
+    assert [c.seed for c in cases[:3]] == [c.seed for c in cases[3:]]
+    assert [i["course0_deg"] for i in plain] == [i["course0_deg"] for i in through]
+    # its own key is drawn from its own stream, inside its range, and does not move the shared draws
+    taus = [i["actuation.pitch_time_constant_s"] for i in through]
+    assert all(0.3 <= t <= 0.8 for t in taus) and len(set(taus)) == 3
+    alone = sweep.load_sweep(write_sweep(tmp_path, SHARED.split('[[part]]\nname = "through"')[0], "alone.toml"))
+    assert [c.seed for c in sweep.plan_cases(alone)] == [c.seed for c in cases[:3]]
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        ('same_cases_as = "plain"', 'same_cases_as = "nowhere"'),
+        ("[part.set.scenario]\nduration_s = 1.5", "samples = 2\n[part.set.scenario]\nduration_s = 1.5"),
+    ],
+)
+def test_same_cases_as_must_name_an_earlier_part_with_the_same_draws(tmp_path, edit, message):
+    with pytest.raises(sweep.SweepConfigError, match="same_cases_as"):
+        sweep.load_sweep(write_sweep(tmp_path, SHARED.replace(edit, message)))
+
+
+def test_a_single_part_file_keeps_its_table_and_a_one_part_file_draws_on_its_parts_stream(tmp_path):
     head = PARTS.split("[[part]]")[0]
     single = head.replace("course0_deg = [-90.0, 90.0]", "course0_deg = [-90.0, 90.0]\nairspeed_m_s = [20.0, 22.0]")
     one = PARTS.split('[[part]]\nname = "fast"')[0]
@@ -76,14 +126,17 @@ def test_a_single_part_file_keeps_its_table_and_a_one_part_file_flies_the_same_c
     assert not a.multipart and b.multipart and [p.name for p in a.parts] == ["main"]
     assert "part" not in sweep.table_columns(a) and "part" in sweep.table_columns(b)
     ra, rb = sweep.plan_runs(a), sweep.plan_runs(b)
-    assert [(r.overrides, r.inputs) for r in ra] == [(r.overrides, r.inputs) for r in rb]
+    keys = [[o.split("=")[0] for o in r.overrides] for r in ra]
+    assert keys == [[o.split("=")[0] for o in r.overrides] for r in rb]
+    assert not {run_seed(r.overrides) for r in ra} & {run_seed(r.overrides) for r in rb}
     # the part's name is in its run ids (two parts may fly identical runs), a single-part file's are as always
     assert not {r.run_id for r in ra} & {r.run_id for r in rb}
 
 
 def test_two_identical_parts_still_have_distinct_run_ids(tmp_path):
     text = PARTS.replace('name = "fast"', 'name = "fast_copy"')
-    text += text[text.index('[[part]]\nname = "fast_copy"') :].replace("fast_copy", "fast_again")
+    again = text[text.index('[[part]]\nname = "fast_copy"') :].replace("fast_copy", "fast_again")
+    text += again.replace('name = "fast_again"', 'name = "fast_again"\nsame_cases_as = "fast_copy"')
     spec = sweep.load_sweep(write_sweep(tmp_path, text))
     runs = sweep.plan_runs(spec)
     copy = [r for r in runs if r.part == "fast_copy"]
@@ -143,7 +196,7 @@ def test_part_errors_name_the_file_the_part_and_the_key(tmp_path, edit, message)
     assert str(path) in str(err.value) and message in str(err.value)
 
 
-def test_the_evidence_sweep_file_is_valid_and_its_parts_pair_their_cases():
+def test_the_evidence_sweep_file_is_valid_and_only_its_autopilot_parts_share_cases():
     spec = sweep.load_sweep(ROOT / "config" / "evidence.toml")
     assert [p.name for p in spec.parts] == [
         "kinematic",
@@ -159,7 +212,13 @@ def test_the_evidence_sweep_file_is_valid_and_its_parts_pair_their_cases():
     assert len({r.run_id for r in runs}) == len(runs) == spec.n_runs
     seeds = {p.name: [run_seed(r.overrides) for r in runs if r.part == p.name] for p in spec.parts}
     assert seeds["kinematic"] == seeds["kinematic+autopilot"]
-    assert not set(seeds["kinematic"]) & {run_seed(c.run.overrides) for c in sweep.plan_calibration(spec)}
+    assert seeds["jsbsim+turbulence"] == seeds["jsbsim+turbulence+autopilot"]
+    assert spec.distinct_parts == ("kinematic", "jsbsim", "jsbsim+turbulence")
+    distinct = [set(seeds[p]) for p in spec.distinct_parts]
+    assert all(not a & b for i, a in enumerate(distinct) for b in distinct[i + 1 :])
+    assert all(p.n_cases >= 30 and len(set(seeds[p.name])) == p.n_cases for p in spec.parts)
+    calibration = {run_seed(c.run.overrides) for c in sweep.plan_calibration(spec)}
+    assert not set().union(*distinct) & calibration
 
 
 @pytest.mark.loopback

@@ -2,8 +2,9 @@
 
 Two calibrations, named by Variant.calibration:
 
-- ``mean_dK`` (sound_K+mean_dK): sound_K+online_dK flies every calibration case of the part; the constant
-  ΔK is the time-mean of the online ΔK over all their ticks, ΔK̄ = Σ_r Σ_k ΔK_r,k / Σ_r N_r : (m, 2n),
+- ``mean_dK`` (sound_K+mean_dK, and any variant with Variant.mean_of): its online variant (mean_of) flies
+  every calibration case of the part; the constant ΔK is the time-mean of the online ΔK over all the ticks of
+  the runs that had a region (a run without one never compensates: its ΔK ≈ 0 would dilute the mean), ΔK̄ = Σ_r Σ_k ΔK_r,k / Σ_r N_r : (m, 2n),
   flown as ``controller.delta_k_fixed`` with compensation "fixed".
 - ``tuned_PID`` (tuned_decoupled_PID): decoupled_PID flies every calibration case for each (ω_n, ζ) of the
   [calibration] grid and the part's configured pair; the pair with the least Σ_cases (ITAE e_χ + ITAE e_γ)
@@ -27,14 +28,14 @@ import numpy as np
 
 from fcbridge.config import BaselineConfig, Config, apply_overrides, config_from_dict
 from fcbridge.gains import decoupled_gains, plant_from_config
-from sim.closed_loop import VARIANTS
+from sim.closed_loop import VARIANTS, Variant
 from sim.sweep.plan import PART_COLUMN, Case, RunSpec, plan_cases, run_id
 from sim.sweep.plan import table_columns as _table_columns
 from sim.sweep.seeds import drawn
 from sim.sweep.spec import SweepPart, SweepSpec, _toml_literal
 
 __all__ = [
-    "FLOWN",
+    "flown_variant",
     "DELTA_K_COLUMNS",
     "CalibrationError",
     "CalibrationRun",
@@ -46,8 +47,17 @@ __all__ = [
     "calibration_json",
 ]
 
-# the variant each calibration flies on the calibration cases
-FLOWN = {"mean_dK": "sound_K+online_dK", "tuned_PID": "decoupled_PID"}
+
+def flown_variant(variant: Variant) -> Variant:
+    """The variant a calibration flies on the calibration cases: a mean_dK variant's online source
+    (Variant.mean_of), decoupled_PID for a tuned PID."""
+    if variant.calibration == "mean_dK":
+        if variant.mean_of is None:
+            raise ValueError(f"{variant.name}: a mean_dK calibration needs Variant.mean_of (its online variant)")
+        return VARIANTS[variant.mean_of]
+    return VARIANTS["decoupled_PID"]
+
+
 _M, _N2 = 2, 4  # ΔK : (m, 2n)
 DELTA_K_COLUMNS = tuple(f"delta_k_mean_{i}{j}" for i in range(_M) for j in range(_N2))
 _OBJECTIVE = "sum over the calibration cases of ITAE e_chi + ITAE e_gamma"
@@ -83,7 +93,7 @@ def calibration_columns(spec: SweepSpec) -> list[str]:
     at = cols.index(PART_COLUMN) + 1 if spec.multipart else cols.index("run_id") + 1
     cols[at:at] = ["calibrates", "trial"]
     end = cols.index("error")
-    cols[end:end] = ["ticks", *DELTA_K_COLUMNS]
+    cols[end:end] = ["ticks", "has_region", *DELTA_K_COLUMNS]
     return cols
 
 
@@ -149,14 +159,14 @@ def plan_calibration(spec: SweepSpec) -> list[CalibrationRun]:
     for part in spec.parts:
         mine = [c for c in cases if c.part.name == part.name]
         for variant in spec.calibrated_variants:
-            flown = VARIANTS[FLOWN[variant.calibration or ""]]
+            flown = flown_variant(variant)
             if variant.calibration == "mean_dK":
                 trials: list[tuple[str, ...]] = [()]
             else:
                 trials = [_trial(w, z) for w, z, _ in pid_candidates(spec, part, mine)[0]]
             for trial in trials:
                 for case in mine:
-                    overrides = case.overrides + trial
+                    overrides = case.overrides + flown.overrides + trial
                     run = RunSpec(
                         run_index=len(runs),
                         case_index=case.case_index,
@@ -173,14 +183,18 @@ def plan_calibration(spec: SweepSpec) -> list[CalibrationRun]:
     return runs
 
 
-def _mean_dk(rows: Sequence[Mapping[str, str]]) -> tuple[np.ndarray, int, int]:
-    """(ΔK̄ : (m, 2n), ticks, runs used): the tick-weighted mean of the runs' time-means, runs with errors left out."""
+def _mean_dk(rows: Sequence[Mapping[str, str]]) -> tuple[np.ndarray, int, int, int]:
+    """(ΔK̄ : (m, 2n), ticks, runs used, runs without a region): the tick-weighted mean of the time-means of the
+    runs that flew without an error and had a region (a run without one never compensates)."""
     ok = [r for r in rows if not r["error"]]
     if not ok:
-        raise CalibrationError("every sound_K+online_dK calibration run failed: no mean ΔK (see calibration.csv)")
-    ticks = np.array([int(r["ticks"]) for r in ok], dtype=float)
-    means = np.array([[float(r[c]) for c in DELTA_K_COLUMNS] for r in ok]).reshape(len(ok), _M, _N2)
-    return (ticks[:, None, None] * means).sum(axis=0) / ticks.sum(), int(ticks.sum()), len(ok)
+        raise CalibrationError("every online calibration run failed: no mean ΔK (see calibration.csv)")
+    used = [r for r in ok if r["has_region"] == "true"]
+    if not used:
+        raise CalibrationError("no online calibration run had a region: no mean ΔK (see calibration.csv)")
+    ticks = np.array([int(r["ticks"]) for r in used], dtype=float)
+    means = np.array([[float(r[c]) for c in DELTA_K_COLUMNS] for r in used]).reshape(len(used), _M, _N2)
+    return (ticks[:, None, None] * means).sum(axis=0) / ticks.sum(), int(ticks.sum()), len(used), len(ok) - len(used)
 
 
 def _itae(rows: Sequence[Mapping[str, str]]) -> float | None:
@@ -201,14 +215,16 @@ def calibrate(spec: SweepSpec, plan: Sequence[CalibrationRun], rows: Mapping[str
         doc: dict[str, Any] = {}
         for variant in spec.calibrated_variants:
             mine = [c for c in plan if c.run.part == part.name and c.calibrates == variant.name]
-            entry: dict[str, Any] = {"calibration": variant.calibration, "flown": FLOWN[variant.calibration or ""]}
+            entry: dict[str, Any] = {"calibration": variant.calibration, "flown": flown_variant(variant).name}
             if variant.calibration == "mean_dK":
-                dk, ticks, used = _mean_dk([rows[c.run.run_id] for c in mine])
+                dk, ticks, used, no_region = _mean_dk([rows[c.run.run_id] for c in mine])
                 value = dk.tolist()
                 ov: tuple[str, ...] = (f"controller.delta_k_fixed={_toml_literal(value)}",)
                 entry.update(
                     runs=len(mine),
-                    failed=len(mine) - used,
+                    used=used,
+                    without_region=no_region,
+                    failed=len(mine) - used - no_region,
                     ticks=ticks,
                     delta_k_fixed=value,
                     delta_k_norm_2=float(np.linalg.norm(dk, 2)),

@@ -18,6 +18,7 @@ PAIRED_LABELS = {
     "e_gamma_overshoot_pct": ("overshoot e_γ", 1.0, " pp"),
     "e_chi_final_abs_rad": ("final \\|e_χ\\|", _DEG, "°"),
     "e_gamma_final_abs_rad": ("final \\|e_γ\\|", _DEG, "°"),
+    "e_itae_sum": ("ITAE sum", 1.0, ""),
 }
 
 

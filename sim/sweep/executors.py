@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Iterator
 from typing import Any
@@ -10,9 +11,10 @@ import numpy as np
 
 from fcbridge.config import apply_overrides, config_from_dict
 from sim.closed_loop import fly
+from sim.sweep.design_cache import DesignCache
 from sim.sweep.plan import RunSpec
 
-__all__ = ["EXECUTOR_ERROR", "RunDiverged", "run_one", "local_pool", "dask_client"]
+__all__ = ["EXECUTOR_ERROR", "RunDiverged", "run_one", "run_group", "groups", "local_pool", "dask_client"]
 
 
 EXECUTOR_ERROR = "executor: "  # a run the executor lost (e.g. a killed worker): retried on resume
@@ -22,9 +24,20 @@ class RunDiverged(RuntimeError):
     """The closed loop produced a non-finite state or metric."""
 
 
-def _fly(run: RunSpec) -> dict[str, Any]:
+# one design cache per cache folder in each worker process: its memory outlives a task
+_CACHES: dict[str, DesignCache] = {}
+
+
+def _cache(folder: str) -> DesignCache:
+    if folder not in _CACHES:
+        _CACHES[folder] = DesignCache(folder)
+    return _CACHES[folder]
+
+
+def _fly(run: RunSpec, cache_dir: str | None) -> dict[str, Any]:
     config = config_from_dict(apply_overrides(run.base_data, run.overrides))
-    flown = fly(config, run.variant, plant=run.plant)
+    gains = None if cache_dir is None else _cache(cache_dir).gains(config, run.variant.gains)
+    flown = fly(config, run.variant, plant=run.plant, gains=gains)
     rec = flown.record
     bad = ~(np.all(np.isfinite(rec.x), axis=1) & np.all(np.isfinite(rec.u), axis=1))
     if np.any(bad):
@@ -48,8 +61,12 @@ def _fly(run: RunSpec) -> dict[str, Any]:
         out[key] = flown.stats[key]
     out["hold_ticks"] = int(rec.hold_ticks)
     out["alpha_trim_1_s"] = float(flown.gains.alpha)
+    applied = flown.gains.K[None, :, :] + rec.delta_k if rec.delta_k.shape[0] else flown.gains.K[None, :, :]
+    out["gain_norm_2_max"] = float(np.max(np.linalg.norm(applied, 2, axis=(1, 2))))
+    out["k_max"] = float(config.design.k_max)
     # what a calibration of sound_K+mean_dK needs (results.csv has no columns for them)
     out["ticks"] = int(rec.delta_k.shape[0])
+    out["has_region"] = flown.gains.region is not None
     mean_dk = rec.delta_k.mean(axis=0) if rec.delta_k.shape[0] else np.zeros(rec.delta_k.shape[1:])
     out.update({f"delta_k_mean_{i}{j}": float(mean_dk[i, j]) for i, j in np.ndindex(*mean_dk.shape)})
     return out
@@ -75,15 +92,29 @@ def _one_line(text: str, limit: int = 300) -> str:
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
-def run_one(run: RunSpec) -> dict[str, Any]:
-    """Fly one run and return its table row; any failure inside the run becomes the row's `error`."""
+def run_one(run: RunSpec, cache_dir: str | None = None) -> dict[str, Any]:
+    """Fly one run and return its table row; any failure inside the run becomes the row's `error`.
+    cache_dir : the design cache's folder (DesignCache; None: no cache, every run designs its own gains)."""
     row = _base_row(run)
     try:
-        row.update(_fly(run))
+        row.update(_fly(run, cache_dir))
         row["error"] = ""
     except Exception as exc:  # a failed run is a row, never a crashed sweep
         row["error"] = _one_line(f"{type(exc).__name__}: {exc}")
     return row
+
+
+def run_group(runs: list[RunSpec], cache_dir: str | None = None) -> list[dict[str, Any]]:
+    """run_one of each run, in order, in one worker: the runs of one case share its designs in memory."""
+    return [run_one(r, cache_dir) for r in runs]
+
+
+def groups(runs: list[RunSpec]) -> list[list[RunSpec]]:
+    """The runs by (part, case), in plan order: a case's variants share their design inputs."""
+    by: dict[tuple[str, int], list[RunSpec]] = {}
+    for r in runs:
+        by.setdefault((r.part, r.case_index), []).append(r)
+    return list(by.values())
 
 
 def _executor_error_row(run: RunSpec, exc: BaseException) -> dict[str, Any]:
@@ -92,26 +123,32 @@ def _executor_error_row(run: RunSpec, exc: BaseException) -> dict[str, Any]:
     return row
 
 
-def _iter_local(runs: list[RunSpec], workers: int, pool: Any = None) -> Iterator[dict[str, Any]]:
-    """Rows of runs as they finish on a process pool (a new one unless `pool`, which is left running)."""
+def _iter_local(
+    runs: list[RunSpec], workers: int, pool: Any = None, cache_dir: str | None = None
+) -> Iterator[dict[str, Any]]:
+    """Rows of runs as their case finishes on a process pool (a new one unless `pool`, which is left running)."""
     from concurrent.futures import as_completed
 
     own = pool is None
     pool = pool if pool is not None else local_pool(workers)
-    futures: dict[Any, RunSpec] = {}
+    futures: dict[Any, list[RunSpec]] = {}
     try:
-        futures = {pool.submit(run_one, r): r for r in runs}
+        futures = {pool.submit(run_group, g, cache_dir): g for g in groups(runs)}
         for fut in as_completed(futures):
             try:
-                yield fut.result()
+                yield from fut.result()
             except Exception as exc:  # e.g. BrokenProcessPool when a worker is killed
-                yield _executor_error_row(futures[fut], exc)
+                yield from (_executor_error_row(r, exc) for r in futures[fut])
     finally:
         if own:
             pool.shutdown(wait=True, cancel_futures=True)
         else:
             for fut in futures:
                 fut.cancel()
+
+
+def _group_key(runs: list[RunSpec]) -> str:
+    return hashlib.sha256(" ".join(r.run_id for r in runs).encode()).hexdigest()[:16]
 
 
 def local_pool(workers: int) -> Any:
@@ -138,7 +175,7 @@ def dask_client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
 
 
 def _iter_dask(
-    runs: list[RunSpec], workers: int, scheduler: str | None, client: Any = None
+    runs: list[RunSpec], workers: int, scheduler: str | None, client: Any = None, cache_dir: str | None = None
 ) -> Iterator[dict[str, Any]]:
     """Rows of runs as they finish on Dask (a new client unless `client`, which is left open)."""
     from distributed import as_completed
@@ -149,14 +186,17 @@ def _iter_dask(
         client, cluster = dask_client(workers, scheduler)
     futures: list[Any] = []
     try:
-        # the key is the run id, so resubmitting a run to a long-lived cluster reuses its result
-        futures = [client.submit(run_one, r, key=f"fcbridge-sweep-{r.run_id}", pure=False) for r in runs]
-        by_key = {f.key: r for f, r in zip(futures, runs)}
+        # the key names the case's run ids, so resubmitting a case to a long-lived cluster reuses its result
+        cases = groups(runs)
+        futures = [
+            client.submit(run_group, g, cache_dir, key=f"fcbridge-sweep-{_group_key(g)}", pure=False) for g in cases
+        ]
+        by_key = {f.key: g for f, g in zip(futures, cases)}
         for fut in as_completed(futures):
             try:
-                yield fut.result()
+                yield from fut.result()
             except Exception as exc:  # e.g. KilledWorker
-                yield _executor_error_row(by_key[fut.key], exc)
+                yield from (_executor_error_row(r, exc) for r in by_key[fut.key])
             fut.release()
     finally:
         if own:

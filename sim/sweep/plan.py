@@ -14,7 +14,7 @@ import numpy as np
 
 from fcbridge.config import ScenarioConfig, config_from_dict
 from sim.closed_loop import Variant
-from sim.sweep.seeds import case_values
+from sim.sweep.seeds import case_values, part_stream
 from sim.sweep.spec import SINGLE_PART, SweepPart, SweepSpec, _toml_literal
 
 __all__ = [
@@ -38,7 +38,16 @@ METRIC_COLUMNS = tuple(
     f"{sig}_{m}"
     for sig in SIGNALS
     for m in ("itae", "overshoot_pct", "peak_time_s", "final_abs_rad_s" if "dot" in sig else "final_abs_rad")
-) + ("converged", "certified_fraction", "saturated_fraction", "fallback_ticks", "hold_ticks", "alpha_trim_1_s")
+) + (
+    "converged",
+    "certified_fraction",
+    "saturated_fraction",
+    "fallback_ticks",
+    "hold_ticks",
+    "alpha_trim_1_s",
+    "gain_norm_2_max",  # max over the ticks of ‖K + ΔK‖₂
+    "k_max",  # design.k_max, the bound every applied gain must keep
+)
 RUN_COLUMNS = ("run_index", "case_index", "run_id", "variant", "gains", "compensation", "plant")
 PART_COLUMN = "part"  # after run_id, only in the tables of a file with [[part]]
 
@@ -146,7 +155,7 @@ def plan_cases(spec: SweepSpec, *, calibration: bool = False) -> list[Case]:
             point = tuple(part.grid[j][1][i] for j, i in enumerate(idx))
             for sample in range(samples):
                 values = dict(part.fixed)
-                values.update(case_values(seed, grid_keys, part.random, gi, point, sample, calibration=calibration))
+                values.update(_draws(spec, part, seed, grid_keys, gi, point, sample, calibration))
                 overrides = tuple(f"{k}={_toml_literal(v)}" for k, v in values.items())
                 scenario = {n: values.get(f"scenario.{n}", getattr(base.scenario, n)) for n in SCENARIO_INPUTS}
                 # with [[part]] a key another part sweeps shows this part's own (base) value
@@ -160,6 +169,30 @@ def plan_cases(spec: SweepSpec, *, calibration: bool = False) -> list[Case]:
     return cases
 
 
+def _draws(
+    spec: SweepSpec,
+    part: SweepPart,
+    seed: int,
+    grid_keys: list[str],
+    gi: int,
+    point: tuple[Any, ...],
+    sample: int,
+    calibration: bool,
+) -> dict[str, Any]:
+    """A case's drawn values: from its part's own stream, or (same_cases_as) the owner's draws of the owner's
+    keys with the part's other random keys drawn from its own stream (its own scenario.seed draw discarded)."""
+    stream = part.stream
+    if part.owns_cases:
+        return case_values(seed, grid_keys, part.random, gi, point, sample, calibration=calibration, stream=stream)
+    owner = next(q for q in spec.parts if q.name == part.cases_of)
+    values = case_values(seed, grid_keys, owner.random, gi, point, sample, calibration=calibration, stream=stream)
+    more = [r for r in part.random if r not in owner.random]
+    own = case_values(seed, [], more, gi, (), sample, calibration=calibration, stream=part_stream(part.name))
+    own.pop("scenario.seed")
+    values.update(own)
+    return values
+
+
 def plan_runs(spec: SweepSpec, calibrated: Mapping[tuple[str, str], tuple[str, ...]] | None = None) -> list[RunSpec]:
     """Every (case, variant) in a fixed order: parts, grid points (last key fastest), samples, variants.
 
@@ -169,7 +202,7 @@ def plan_runs(spec: SweepSpec, calibrated: Mapping[tuple[str, str], tuple[str, .
     runs: list[RunSpec] = []
     for case in plan_cases(spec):
         for variant in spec.variants:
-            overrides = case.overrides
+            overrides = case.overrides + variant.overrides
             if variant.calibration is not None:
                 key = (case.part.name, variant.name)
                 if calibrated is None or key not in calibrated:

@@ -119,8 +119,9 @@ def paired_plot(out: Path, comp: PairedComparison) -> None:
                 s = st.summary
                 ys.append(len(comp.variants) - 1 - i + off)
                 med.append(s.median * scale)
-                lo.append(s.ci_low * scale)
-                hi.append(s.ci_high * scale)
+                # an unbounded interval (n ≤ 5) is drawn as its median alone
+                lo.append((s.ci_low if math.isfinite(s.ci_low) else s.median) * scale)
+                hi.append((s.ci_high if math.isfinite(s.ci_high) else s.median) * scale)
             if ys and part is None:
                 # the pooled medians in figures too: a far-off variant squashes the others onto the zero line
                 for x, y in zip(med, ys):
@@ -146,7 +147,7 @@ def paired_plot(out: Path, comp: PairedComparison) -> None:
     if comp.parts:
         axes[0, 0].legend(fontsize=7, loc="best")
     fig.suptitle(
-        f"Paired against {comp.reference}: median difference per case with its 95 % bootstrap interval "
+        f"Paired against {comp.reference}: median difference per case with its exact 95 % interval "
         "(left of the dashed line: better than the reference)"
     )
     fig.tight_layout()

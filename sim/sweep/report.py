@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.sweep.columns import PAIRED_LABELS, column_floats, printed
+from sim.sweep.columns import column_floats, printed
 from sim.sweep.plots import distribution_plots, paired_plot
+from sim.sweep.report_paired import comparisons, paired_section
 from sim.sweep.spec import SweepSpec
-from sim.sweep.stats import PairedComparison, PairedStat, paired_against
 from sim.sweep.table import _cell
 
 __all__ = ["SweepOutcome", "write_report"]
@@ -80,13 +80,16 @@ def _describe_parts(spec: SweepSpec) -> list[str]:
         what = [f"{k} = {_cell(v)}" for k, v in part.fixed]
         what += [f"{k} ∈ {{{', '.join(_cell(v) for v in vs)}}}" for k, vs in part.grid]
         what += [f"{k} ~ U[{printed(lo)}, {printed(hi)}]" for k, lo, hi in part.random]
+        cases = "its own cases" if part.owns_cases else f"the cases of `{part.cases_of}`"
         lines.append(
             f"- `{part.name}`: plant {part.plant}, base {base}, {part.n_cases} cases "
-            f"({part.n_grid} grid points × {part.samples} samples)" + (f"; {'; '.join(what)}" if what else "")
+            f"({part.n_grid} grid points × {part.samples} samples, {cases})" + (f"; {'; '.join(what)}" if what else "")
         )
     lines += [
         "",
-        "Each case is flown by every variant with the same inputs and disturbance seed. "
+        "Each case is flown by every variant with the same inputs and disturbance seed; each study draws its "
+        "cases from a seed stream of its own, except a study that flies another's cases on purpose (it says so "
+        "above). "
         f"Converged: mean |e| over the last 2 s below {printed(spec.converged_deg)}° on both χ and γ "
         "(runs with errors count as not converged). The per-variant tables are per study: plants and "
         "scenarios differ between studies, so their runs are not pooled.",
@@ -139,88 +142,6 @@ def _variant_table(groups: dict[str, list[dict[str, str]]]) -> list[str]:
     return md
 
 
-def _same_k_and_p(spec: SweepSpec, reference: str) -> list[str]:
-    """The variants flown with the reference's K (hence its stage-1 P): their certified shares are comparable."""
-    ref = next((v for v in spec.variants if v.name == reference), None)
-    if ref is None:
-        return []
-    return [v.name for v in spec.variants if v.name != reference and v.gains == ref.gains]
-
-
-def _paired_rows(stats: list[PairedStat]) -> list[str]:
-    md = [
-        "| variant | metric | n | median diff [95 % CI] | win rate (W/T/L) | sign-test p | dropped (error / missing) |",
-        "|---|---|---:|---:|---:|---:|---:|",
-    ]
-    for st in stats:
-        label, scale, unit = PAIRED_LABELS.get(st.metric, (st.metric, 1.0, ""))
-        s = st.summary
-        md.append(
-            f"| {st.variant} | {label} | {s.n} | {printed(s.median * scale)}{unit} "
-            f"[{printed(s.ci_low * scale)}, {printed(s.ci_high * scale)}] | "
-            f"{printed(s.win_rate, '.2f')} ({s.wins}/{s.ties}/{s.losses}) | {printed(s.sign_p, '.2g')} | "
-            f"{st.dropped_error} / {st.dropped_missing} |"
-        )
-    return md
-
-
-def _paired_section(comp: PairedComparison, certified: PairedComparison | None) -> list[str]:
-    """The "Paired against sound_K" section of summary.md: one table per part (and one over all parts)."""
-    ref = comp.reference
-    md = ["", f"## Paired against {ref}", ""]
-    if not comp.reference_present:
-        md.append(
-            f"The reference variant {ref} is not in this sweep (or flew no case), so there is no paired "
-            f"comparison; add {ref} to `sweep.variants` to get one."
-        )
-        return md
-    if not comp.variants:
-        md.append(f"{ref} is the only variant in this sweep: there is nothing to pair it with.")
-        return md
-    md += [
-        f"Every variant against {ref} on the same cases (same inputs and disturbance seed), case by case: "
-        f"d = metric(variant) − metric({ref}); lower is better for every metric here, so d < 0 is a win. "
-        f"*median diff*: the median of d, with its 95 % percentile-bootstrap interval ({comp.n_resamples} "
-        "resamples of the cases, seeded from the sweep seed, so the same table gives the same interval"
-        + ("; the pooled table resamples within each part" if comp.parts else "")
-        + "). *win rate*: (wins + ties/2) / n, a tie (d = 0 exactly, as when neither overshoots) counting as half "
-        "a win; the wins / ties / losses follow. *sign-test p*: exact two-sided binomial sign test with the ties "
-        "dropped, not adjusted for the number of comparisons in the table. A case with an error or without a "
-        "finite value on either side is left out of that pair and counted under *dropped*. Overshoot differences "
-        "are in percentage points, final-error differences in degrees.",
-        "",
-    ]
-    by_part: dict[str | None, list[PairedStat]] = {}
-    for st in comp.stats:
-        by_part.setdefault(st.part, []).append(st)
-    for part in [*comp.parts, None]:
-        if comp.parts:
-            md += [f"### Part `{part}`" if part is not None else "### All parts pooled", ""]
-        md += [*_paired_rows(by_part.get(part, [])), ""]
-    md.append(
-        '**Certified %** is left out of these tables and of any ranking: each variant\'s "certified %" is '
-        "checked against its own Lyapunov matrix P, so the shares of variants with different K and P measure "
-        f"different things. They are compared only between variants with the same K and P, the ones flown with "
-        f"{ref}'s gains ({ref} against {ref}+online_dK or {ref}+mean_dK)"
-        + (":" if certified is not None and certified.stats else "; this sweep has no such pair.")
-    )
-    if certified is not None and certified.stats:
-        md += [
-            "",
-            f"| variant (same K and P as {ref}) | part | n | certified % diff, median [95 % CI] | "
-            "higher / tied / lower | sign-test p |",
-            "|---|---|---:|---:|---:|---:|",
-        ]
-        for st in certified.stats:
-            s = st.summary
-            md.append(
-                f"| {st.variant} | {'all' if st.part is None else st.part} | {s.n} | "
-                f"{printed(100 * s.median)} pp [{printed(100 * s.ci_low)}, {printed(100 * s.ci_high)}] | "
-                f"{s.losses}/{s.ties}/{s.wins} | {printed(s.sign_p, '.2g')} |"
-            )
-    return md
-
-
 def _worst_cases(spec: SweepSpec, groups: dict[str, list[dict[str, str]]]) -> list[str]:
     """The worst run per variant, with its swept inputs."""
     deg = 180.0 / math.pi
@@ -265,49 +186,25 @@ def write_report(
     executor: str = "local",
     workers: int = 0,
     scheduler: str | None = None,
-    n_resamples: int = 2000,
     plots: bool = True,
 ) -> None:
     """boxplots.png and cdfs.png (per-variant ITAE, overshoot, peak time, final error), paired.png (each variant
-    against sound_K, when it flew) and summary.md. n_resamples : bootstrap resamples per paired interval;
-    plots=False writes summary.md alone (the same tables, listing no PNG)."""
+    against sound_K, when it flew) and summary.md; plots=False writes summary.md alone (the same tables,
+    listing no PNG)."""
     groups = _by_variant(spec, rows)
     if plots:
         distribution_plots(out, groups)
-    comp, certified = _comparisons(spec, rows, n_resamples)
+    comp, direct, certified = comparisons(spec, rows, REFERENCE)
     paired_png = plots and comp.reference_present and bool(comp.variants)
     if paired_png:
         paired_plot(out, comp)
     md = ["# Sweep summary", "", *_describe(spec), ""]
     md += _variant_tables(spec, rows)
-    md += _paired_section(comp, certified)
+    md += paired_section(spec, comp, direct, certified)
     md += _worst_cases(spec, groups)
     md += _failures(rows)
     md += _files_and_timing(outcome, plots, paired_png, executor=executor, workers=workers, scheduler=scheduler)
     (out / "summary.md").write_text("\n".join(md), encoding="utf-8")
-
-
-def _comparisons(
-    spec: SweepSpec, rows: list[dict[str, str]], n_resamples: int
-) -> tuple[PairedComparison, PairedComparison | None]:
-    """Every variant paired against REFERENCE, and the certified shares of the variants with its K and P
-    (None when there are none, or the reference did not fly)."""
-    names = [v.name for v in spec.variants]
-    comp = paired_against(rows, REFERENCE, variants=names, n_resamples=n_resamples, seed=spec.seed)
-    same = _same_k_and_p(spec, REFERENCE)
-    certified = (
-        paired_against(
-            rows,
-            REFERENCE,
-            metrics=("certified_fraction",),
-            variants=[REFERENCE, *same],
-            n_resamples=n_resamples,
-            seed=spec.seed,
-        )
-        if same and comp.reference_present
-        else None
-    )
-    return comp, certified
 
 
 def _failures(rows: list[dict[str, str]]) -> list[str]:

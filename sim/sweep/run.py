@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from sim.sweep.calibrate import Calibration, calibrate, calibration_columns, calibration_json, plan_calibration
+from sim.sweep.design_cache import CACHE_FOLDER
 from sim.sweep.executors import _iter_dask, _iter_local, dask_client, local_pool
 from sim.sweep.plan import RunSpec, plan_runs, table_columns
 from sim.sweep.report import SweepOutcome, write_report
@@ -38,8 +39,8 @@ class _Executor:
     """The executor a sweep's calibration and evaluation share: the pool (or Dask client) starts on the first
     run that needs it and closes with the sweep."""
 
-    def __init__(self, kind: str, workers: int, scheduler: str | None) -> None:
-        self.kind, self.workers, self.scheduler = kind, workers, scheduler
+    def __init__(self, kind: str, workers: int, scheduler: str | None, cache_dir: str | None = None) -> None:
+        self.kind, self.workers, self.scheduler, self.cache_dir = kind, workers, scheduler, cache_dir
         self._pool: Any = None
         self._client: Any = None
         self._cluster: Any = None
@@ -48,10 +49,10 @@ class _Executor:
         if self.kind == "local":
             if self._pool is None:
                 self._pool = local_pool(self.workers)
-            return _iter_local(runs, self.workers, self._pool)
+            return _iter_local(runs, self.workers, self._pool, self.cache_dir)
         if self._client is None:
             self._client, self._cluster = dask_client(self.workers, self.scheduler)
-        return _iter_dask(runs, self.workers, self.scheduler, self._client)
+        return _iter_dask(runs, self.workers, self.scheduler, self._client, self.cache_dir)
 
     def __enter__(self) -> _Executor:
         return self
@@ -124,12 +125,18 @@ def run_calibration(
     workers: int = 2,
     scheduler: str | None = None,
     progress: bool = True,
+    design_cache: bool = True,
 ) -> CalibrationOutcome:
     """Fly the calibration runs not already in out_dir/calibration.csv and write calibration.json (the
     calibrated overrides per part and variant). A sweep without calibrated variants writes nothing.
-    Raises SweepConfigError for a foreign table and CalibrationError when a calibration has no value."""
-    with _Executor(executor, workers, scheduler) as ex:
+    Raises SweepConfigError for a foreign table and CalibrationError when a calibration has no value.
+    design_cache: remember each design in out_dir/design-cache (sim.sweep.design_cache), else design every run."""
+    with _Executor(executor, workers, scheduler, _cache_dir(Path(out_dir), design_cache)) as ex:
         return _calibrate(spec, Path(out_dir), ex, progress)
+
+
+def _cache_dir(out: Path, design_cache: bool) -> str | None:
+    return str((out / CACHE_FOLDER).resolve()) if design_cache else None
 
 
 def _calibrate(spec: SweepSpec, out: Path, ex: _Executor, progress: bool) -> CalibrationOutcome:
@@ -158,13 +165,16 @@ def run_sweep(
     scheduler: str | None = None,
     progress: bool = True,
     plots: bool = True,
+    design_cache: bool = True,
 ) -> SweepOutcome:
     """Calibrate the calibrated variants (calibration.csv, calibration.json), then run every planned run not
     already in out_dir/results.csv, streaming rows as they finish; then rewrite the table in plan order and
-    write the report (plots=False: summary.md without its PNGs). Raises SweepConfigError for a foreign table."""
+    write the report (plots=False: summary.md without its PNGs). design_cache: as run_calibration's (the same
+    results either way: a design is reused only for identical design inputs). Raises SweepConfigError for a
+    foreign table."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with _Executor(executor, workers, scheduler) as ex:
+    with _Executor(executor, workers, scheduler, _cache_dir(out, design_cache)) as ex:
         cal = _calibrate(spec, out, ex, progress)
         runs = plan_runs(spec, cal.calibration.overrides if cal.calibration is not None else None)
         ordered, ran, wall = _execute(runs, table_columns(spec), out / "results.csv", ex, progress, "sweep")

@@ -1,7 +1,5 @@
-"""The sweep file: sim/sweep TOML read and checked against the scenario config's own validation into a SweepSpec.
-
-The types it reads into (SweepSpec, SweepPart, CalibrationSpec, SweepConfigError) are sim.sweep.spec_types',
-re-exported here; the base digest the run ids hash is sim.sweep.digest's."""
+"""The sweep file: sim/sweep TOML read and checked against the scenario config's own validation into a SweepSpec
+(the types of sim.sweep.spec_types, re-exported here; the base digest the run ids hash is sim.sweep.digest's)."""
 
 from __future__ import annotations
 
@@ -43,7 +41,7 @@ DEFAULT_PID_ZETA = (0.6, 0.75, 0.9, 1.1)
 
 _SWEEP_KEYS = ("base", "seed", "samples", "plant", "variants", "converged_deg")
 _CALIBRATION_KEYS = ("seed", "samples", "pid_omega_n", "pid_zeta")
-_PART_KEYS = ("name", "base", "plant", "samples", "set", "grid", "random")
+_PART_KEYS = ("name", "base", "plant", "samples", "same_cases_as", "set", "grid", "random")
 _TABLES = ("sweep", "set", "grid", "random", "calibration", "part")
 _CASE_TABLES = ("set", "grid", "random")
 _MAX_RUNS = 1_000_000
@@ -253,12 +251,11 @@ def _check_calibration(
     cal: CalibrationSpec, seed: int, parts: tuple[SweepPart, ...], variants: tuple[Variant, ...], where: str
 ) -> None:
     """Calibration and evaluation cases never share a disturbance seed, in any part; the runs stay capped."""
-    # parts draw from the same streams (a case of one part pairs with the same case of another), so the
-    # (grid index, sample) pairs of all parts cover every seed the file flies
-    evaluation = {(gi, s) for part in parts for gi in range(part.n_grid) for s in range(part.samples)}
-    calibration = {(gi, s) for part in parts for gi in range(part.n_grid) for s in range(cal.samples)}
-    ev = {case_seed(seed, gi, s) for gi, s in evaluation}
-    shared = ev & {case_seed(cal.seed, gi, s, calibration=True) for gi, s in calibration}
+    # every (stream, grid index, sample) a part draws from, so every seed the file flies
+    evaluation = {(p.stream, gi, s) for p in parts for gi in range(p.n_grid) for s in range(p.samples)}
+    calibration = {(p.stream, gi, s) for p in parts for gi in range(p.n_grid) for s in range(cal.samples)}
+    ev = {case_seed(seed, gi, s, stream=st) for st, gi, s in evaluation}
+    shared = ev & {case_seed(cal.seed, gi, s, calibration=True, stream=st) for st, gi, s in calibration}
     if shared:
         raise SweepConfigError(
             f"{where}: calibration.seed = {cal.seed} draws calibration cases whose scenario.seed equals an "
@@ -331,10 +328,24 @@ def _parts(
         mine = {k for _, k, _, _ in own}
         entries = [e for e in shared if e[1] not in mine] + own
         fixed, grid, rand = _validated(base_data, entries, where)
-        parts.append(
-            SweepPart(name, base_path, base_data, base_digest(base_config), part_samples, part_plant, fixed, grid, rand)
+        part = SweepPart(
+            name, base_path, base_data, base_digest(base_config), part_samples, part_plant, fixed, grid, rand, name
         )
+        parts.append(_sharing(part, pd.get("same_cases_as"), parts, f"{prefix}same_cases_as", where))
     return tuple(parts)
+
+
+def _sharing(part: SweepPart, owner_name: Any, parts: list[SweepPart], key: str, where: str) -> SweepPart:
+    """The part with cases_of set to the earlier part it flies the cases of (same_cases_as): that part must
+    draw its own cases and have the same grid, samples and random ranges (the sharer may draw more keys)."""
+    if owner_name is None:
+        return part
+    owners = {q.name: q for q in parts if q.owns_cases}
+    _need(owner_name in owners, where, key, "the name of an earlier part that draws its own cases", owner_name)
+    owner = owners[owner_name]
+    same = owner.grid == part.grid and owner.samples == part.samples and set(owner.random) <= set(part.random)
+    _need(same, where, key, f"a part with the same grid, samples and random ranges as {owner_name}", owner_name)
+    return dataclasses.replace(part, cases_of=owner.name)
 
 
 def _validated(

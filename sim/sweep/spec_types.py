@@ -10,6 +10,7 @@ from typing import Any
 
 from fcbridge.validation import ConfigError
 from sim.closed_loop import Variant
+from sim.sweep.seeds import part_stream
 
 __all__ = ["SINGLE_PART", "CalibrationSpec", "SweepConfigError", "SweepPart", "SweepSpec"]
 
@@ -35,7 +36,9 @@ class CalibrationSpec:
 @dataclass(frozen=True, slots=True)
 class SweepPart:
     """One study of a sweep file (a [[part]], or the whole file without them): its base scenario, plant,
-    samples and case tables. fixed : [(key, value)], grid : [(key, values)], random : [(key, low, high)]."""
+    samples and case tables. fixed : [(key, value)], grid : [(key, values)], random : [(key, low, high)].
+    cases_of : the part whose cases this one flies (its own name unless the file says `same_cases_as`: then
+    its draws of that part's keys, and its disturbance seeds, are that part's, and the two are never pooled)."""
 
     name: str
     base_path: Path | None
@@ -46,10 +49,24 @@ class SweepPart:
     fixed: tuple[tuple[str, Any], ...]
     grid: tuple[tuple[str, tuple[Any, ...]], ...]
     random: tuple[tuple[str, float, float], ...]
+    cases_of: str = ""
 
     @property
     def swept_keys(self) -> tuple[str, ...]:
         return tuple(k for k, _ in self.grid) + tuple(k for k, _, _ in self.random)
+
+    @property
+    def stream(self) -> int | None:
+        """The seed stream the part's cases come from: None for a file without parts (its one stream), else
+        the stream of the part whose cases it flies."""
+        if self.name == SINGLE_PART and not self.cases_of:
+            return None
+        return part_stream(self.cases_of or self.name)
+
+    @property
+    def owns_cases(self) -> bool:
+        """Whether the part draws its own cases (False: it flies another part's, `same_cases_as`)."""
+        return self.cases_of in ("", self.name)
 
     @property
     def n_grid(self) -> int:
@@ -96,6 +113,11 @@ class SweepSpec:
     @property
     def n_runs(self) -> int:
         return self.n_cases * len(self.variants)
+
+    @property
+    def distinct_parts(self) -> tuple[str, ...]:
+        """The parts that draw their own cases: a pooled row over these holds every case once."""
+        return tuple(p.name for p in self.parts if p.owns_cases)
 
     @property
     def calibrated_variants(self) -> tuple[Variant, ...]:

@@ -1,23 +1,31 @@
-"""Paired statistics of a sweep: each variant against a reference on the same cases (median difference, bootstrap interval, win rate, sign test)."""
+"""Paired statistics of a sweep: a variant against a reference on the same cases (median difference with an exact
+distribution-free interval, win rate, exact sign test, Holm's correction over a family, effect in % and a power note)."""
 
 from __future__ import annotations
 
-import hashlib
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from fractions import Fraction
+from statistics import NormalDist
 
 import numpy as np
 
 __all__ = [
     "PAIRED_METRICS",
+    "RESOLVE_FRACTION",
     "DiffSummary",
     "PairedStat",
     "PairedComparison",
     "sign_test_p",
-    "bootstrap_median_interval",
+    "median_interval",
+    "holm",
+    "cases_needed",
     "summarise_differences",
     "paired_against",
+    "paired_pairs",
+    "with_holm",
 ]
 
 # lower is better for every one of them, so d < 0 is a win for the variant
@@ -30,17 +38,23 @@ PAIRED_METRICS = (
     "e_gamma_final_abs_rad",
 )
 
-# bootstrap index draws are made in blocks of about this many cells, so memory stays bounded for big sweeps
-_BLOCK_CELLS = 1 << 20
+# the power note: how many cases the observed spread needs to resolve a difference of this fraction of the
+# reference's median
+RESOLVE_FRACTION = 0.10
+_POWER = 0.80
 
 
 @dataclass(frozen=True, slots=True)
 class DiffSummary:
     """What a vector of paired differences d_i = metric(variant)_i − metric(reference)_i says.
 
-    n : pairs; median : median(d); ci_low, ci_high : percentile-bootstrap interval of the median at `level`;
-    wins, ties, losses : #(d_i < 0), #(d_i = 0), #(d_i > 0); win_rate : (wins + ties/2) / n (a tie is half
-    a win); sign_p : exact two-sided sign-test p-value with the ties dropped. NaN where n = 0.
+    n : pairs; median : median(d); ci_low, ci_high : the exact distribution-free interval of the median
+    (median_interval) at `level`, coverage : its exact coverage (≥ level; ±inf ends when n is too small for
+    any order-statistic interval); ref_median : the median of the reference's values over the same pairs (the
+    effect in % is 100 · median / |ref_median|); wins, ties, losses : #(d_i < 0), #(d_i = 0), #(d_i > 0);
+    win_rate : (wins + ties/2) / n; sign_p : exact two-sided sign test, ties dropped; holm_p : sign_p after
+    Holm's correction over the family it was reported in (with_holm; NaN until then); n_needed : cases_needed
+    for RESOLVE_FRACTION · |ref_median|. NaN where n = 0.
     """
 
     n: int
@@ -48,17 +62,37 @@ class DiffSummary:
     ci_low: float
     ci_high: float
     level: float
+    coverage: float
+    ref_median: float
     wins: int
     ties: int
     losses: int
     win_rate: float
     sign_p: float
+    holm_p: float
+    n_needed: float
+
+    @property
+    def median_pct(self) -> float:
+        """100 · median / |ref_median| (NaN for a zero or missing reference median)."""
+        return _pct(self.median, self.ref_median)
+
+    @property
+    def ci_pct(self) -> tuple[float, float]:
+        return _pct(self.ci_low, self.ref_median), _pct(self.ci_high, self.ref_median)
+
+
+def _pct(x: float, ref: float) -> float:
+    if not math.isfinite(ref) or ref == 0.0 or math.isnan(x):
+        return math.nan
+    return 100.0 * x / abs(ref)
 
 
 @dataclass(frozen=True, slots=True)
 class PairedStat:
-    """One (part, variant, metric) cell. part : the sweep part, None for all parts pooled; dropped_error : cases
-    with an error row on either side; dropped_missing : cases with no row or no finite value on either side."""
+    """One (part, variant, reference, metric) cell. part : the sweep part, None for the pooled cell (over the
+    parts in PairedComparison.pooled); dropped_error : cases with an error row on either side;
+    dropped_missing : cases with no row or no finite value on either side."""
 
     part: str | None
     variant: str
@@ -71,16 +105,17 @@ class PairedStat:
 
 @dataclass(frozen=True, slots=True)
 class PairedComparison:
-    """Every variant against the reference. reference_present : whether the reference flew in the sweep (if not,
-    stats is empty); parts : the sweep's parts in table order (() when it has a single part)."""
+    """Variants against references. reference : the common reference (or a label for mixed pairs);
+    reference_present : whether it flew (if not, stats is empty); parts : the sweep's parts in table order
+    (() when it has a single part); pooled : the parts whose cases the pooled cells hold (distinct cases)."""
 
     reference: str
     reference_present: bool
     variants: tuple[str, ...]
     parts: tuple[str, ...]
     metrics: tuple[str, ...]
-    n_resamples: int
     stats: tuple[PairedStat, ...]
+    pooled: tuple[str, ...] = ()
 
 
 def sign_test_p(wins: int, losses: int) -> float:
@@ -102,72 +137,93 @@ def sign_test_p(wins: int, losses: int) -> float:
     return min(1.0, 2 * tail / 2**n)
 
 
-def bootstrap_median_interval(
-    d: np.ndarray,
-    rng: np.random.Generator,
-    n_resamples: int = 2000,
-    level: float = 0.95,
-    strata: np.ndarray | None = None,
-) -> tuple[float, float]:
-    """Percentile-bootstrap interval of median(d).
+def median_interval(d: np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
+    """The exact distribution-free interval of the median of d : (n,), from its order statistics.
 
-    d : (n,). For b = 1..B (B = n_resamples): draw n indices with replacement (within each stratum, as many as
-    the stratum has, when strata : (n,) labels is given: the parts of a sweep are fixed by design, not drawn),
-    m_b = median(d[idx_b]); the interval is the (1 − level)/2 and (1 + level)/2 quantiles of m_1..m_B
-    (numpy's linear interpolation). For a constant d = c every m_b is c, so the interval is exactly [c, c].
-    Deterministic for a given rng state and input. (nan, nan) for n = 0.
+    With d_(1) ≤ … ≤ d_(n) and B ~ Bin(n, 1/2), P(d_(k) ≤ m ≤ d_(n+1−k)) = 1 − 2·P(B ≤ k − 1) for the true
+    median m of any continuous distribution; k is the largest with 2·P(B ≤ k − 1) ≤ 1 − level. Returns
+    (d_(k), d_(n+1−k), coverage = 1 − 2·P(B ≤ k − 1)), the coverage computed in integers. When even k = 1
+    covers less than `level` (n ≤ 5 at 95 %) the interval is (−inf, inf) with coverage 1; (nan, nan, nan) for n = 0.
     """
-    d = np.asarray(d, dtype=float)
+    d = np.sort(np.asarray(d, dtype=float))
     if d.ndim != 1:
         raise ValueError(f"d must be a vector (n,), got shape {d.shape}")
-    if n_resamples < 1:
-        raise ValueError(f"n_resamples must be ≥ 1, got {n_resamples}")
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must be in (0, 1), got {level}")
     n = d.size
     if n == 0:
-        return (math.nan, math.nan)
-    labels = np.zeros(n, dtype=int) if strata is None else np.asarray(strata)
-    if labels.shape != (n,):
-        raise ValueError(f"strata must have shape ({n},), got {labels.shape}")
-    groups = [np.flatnonzero(labels == s) for s in dict.fromkeys(labels.tolist())]
-    medians = np.empty(n_resamples)
-    block = max(1, _BLOCK_CELLS // n)
-    for start in range(0, n_resamples, block):
-        rows = min(block, n_resamples - start)
-        # idx : (rows, n), stratum by stratum so each resample keeps every stratum's size
-        idx = np.concatenate([g[rng.integers(0, g.size, size=(rows, g.size))] for g in groups], axis=1)
-        medians[start : start + rows] = np.median(d[idx], axis=1)
-    alpha = 1.0 - level
-    lo, hi = np.quantile(medians, [alpha / 2, 1.0 - alpha / 2])
-    return (float(lo), float(hi))
+        return (math.nan, math.nan, math.nan)
+    # 2·Σ_{j<k} C(n, j) ≤ (1 − level)·2ⁿ, compared exactly (level as the binary fraction it is)
+    alpha = (1 - Fraction(level)) * 2**n
+    k, tail = 0, 0
+    while k < (n + 1) // 2 and 2 * (tail + math.comb(n, k)) <= alpha:
+        tail += math.comb(n, k)
+        k += 1
+    if k == 0:
+        return (-math.inf, math.inf, 1.0)
+    return (float(d[k - 1]), float(d[n - k]), float(1 - Fraction(2 * tail, 2**n)))
 
 
-def summarise_differences(
-    d: np.ndarray,
-    rng: np.random.Generator,
-    n_resamples: int = 2000,
-    level: float = 0.95,
-    strata: np.ndarray | None = None,
-) -> DiffSummary:
-    """Median, bootstrap interval (bootstrap_median_interval), wins/ties/losses, win rate and sign-test p of d : (n,)."""
+def holm(p: Sequence[float]) -> list[float]:
+    """Holm's step-down adjustment of a family of m p-values, in the input order.
+
+    With p_(1) ≤ … ≤ p_(m): p̃_(i) = max_{j ≤ i} min(1, (m − j + 1)·p_(j)). Rejecting p̃ ≤ α controls the
+    family-wise error rate at α under any dependence. NaN entries are left out of the family and stay NaN.
+    """
+    idx = [i for i, x in enumerate(p) if not math.isnan(x)]
+    m = len(idx)
+    out = [math.nan] * len(p)
+    running = 0.0
+    for rank, i in enumerate(sorted(idx, key=lambda i: (p[i], i))):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        out[i] = running
+    return out
+
+
+def cases_needed(d: np.ndarray, delta: float, level: float = 0.95, power: float = _POWER) -> float:
+    """The cases a paired median comparison needs to resolve a shift `delta` at the spread d : (n,) shows.
+
+    A normal approximation of the sample median with a robust spread: σ̂ = 1.4826·MAD(d), se(median) ≈
+    1.2533·σ̂/√n, so n ≥ ((z_{1−(1−level)/2} + z_power) · 1.2533·σ̂ / |delta|)², and never below the smallest n
+    whose exact interval is bounded at `level` (6 at 95 %). NaN for delta = 0 or non-finite, or n < 2.
+    """
+    d = np.asarray(d, dtype=float)
+    if d.size < 2 or not math.isfinite(delta) or delta == 0.0:
+        return math.nan
+    sigma = 1.4826 * float(np.median(np.abs(d - np.median(d))))
+    z = NormalDist().inv_cdf(1.0 - (1.0 - level) / 2) + NormalDist().inv_cdf(power)
+    n_min = next(n for n in range(1, 64) if 2 / 2**n <= 1.0 - level)
+    return float(max(n_min, math.ceil((z * 1.2533 * sigma / abs(delta)) ** 2)))
+
+
+def summarise_differences(d: np.ndarray, ref: np.ndarray | None = None, level: float = 0.95) -> DiffSummary:
+    """Median, exact interval (median_interval), wins/ties/losses, win rate, sign-test p and power note of d : (n,);
+    ref : (n,) the reference's values on the same pairs (for the effect in % and the power note)."""
     d = np.asarray(d, dtype=float)
     if not np.all(np.isfinite(d)):
         raise ValueError("paired differences must be finite (drop the missing pairs first)")
+    ref_a = np.asarray(ref if ref is not None else [], dtype=float)
+    if ref is not None and ref_a.shape != d.shape:
+        raise ValueError(f"ref must have the shape of d {d.shape}, got {ref_a.shape}")
     wins, ties = int(np.sum(d < 0)), int(np.sum(d == 0))
     losses = d.size - wins - ties
-    lo, hi = bootstrap_median_interval(d, rng, n_resamples, level, strata)
+    lo, hi, cov = median_interval(d, level)
+    ref_med = float(np.median(ref_a)) if ref_a.size else math.nan
     return DiffSummary(
         n=int(d.size),
         median=float(np.median(d)) if d.size else math.nan,
         ci_low=lo,
         ci_high=hi,
         level=level,
+        coverage=cov,
+        ref_median=ref_med,
         wins=wins,
         ties=ties,
         losses=losses,
         win_rate=(wins + 0.5 * ties) / d.size if d.size else math.nan,
         sign_p=sign_test_p(wins, losses),
+        holm_p=math.nan,
+        n_needed=cases_needed(d, RESOLVE_FRACTION * abs(ref_med), level) if math.isfinite(ref_med) else math.nan,
     )
 
 
@@ -182,23 +238,16 @@ def _value(row: Mapping[str, str], metric: str) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _cell_rng(seed: int, part: str | None, variant: str, metric: str) -> np.random.Generator:
-    # one stream per cell, named by content: a cell's interval does not depend on which other cells are computed
-    tag = hashlib.sha256("\0".join(("*" if part is None else f"={part}", variant, metric)).encode()).digest()
-    return np.random.default_rng(np.random.SeedSequence([seed, int.from_bytes(tag[:16], "little")]))
+_Table = Mapping[tuple[str, str, int], Mapping[str, str]]
 
 
 def _pair(
-    table: Mapping[tuple[str, str, int], Mapping[str, str]],
-    part: str,
-    cases: Sequence[int],
-    variant: str,
-    reference: str,
-    metric: str,
-) -> tuple[np.ndarray, int, int]:
-    """d : (n,) over the cases of `part` both sides flew without error and with finite values, in case order;
-    the number of cases dropped for an error on either side, and for a missing row or value on either side."""
+    table: _Table, part: str, cases: Sequence[int], variant: str, reference: str, metric: str
+) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """(d, reference values) : (n,) over the cases of `part` both sides flew without error and with finite
+    values, in case order; the cases dropped for an error on either side, and for a missing row or value."""
     diffs: list[float] = []
+    refs: list[float] = []
     errored = missing = 0
     for c in cases:
         a, b = table.get((part, variant, c)), table.get((part, reference, c))
@@ -214,7 +263,58 @@ def _pair(
                 missing += 1
             else:
                 diffs.append(x - y)
-    return np.array(diffs, dtype=float), errored, missing
+                refs.append(y)
+    return np.array(diffs, dtype=float), np.array(refs, dtype=float), errored, missing
+
+
+def _table(rows: Sequence[Mapping[str, str]]) -> dict[tuple[str, str, int], Mapping[str, str]]:
+    table: dict[tuple[str, str, int], Mapping[str, str]] = {}
+    for r in rows:
+        key = (r.get("part", "") or "", r["variant"], int(r["case_index"]))
+        if key in table:
+            raise ValueError(f"two rows for part {key[0]!r}, variant {key[1]!r}, case {key[2]}")
+        table[key] = r
+    return table
+
+
+def paired_pairs(
+    rows: Sequence[Mapping[str, str]],
+    pairs: Sequence[tuple[str, str]],
+    *,
+    metrics: Sequence[str] = PAIRED_METRICS,
+    level: float = 0.95,
+    pooled: Sequence[str] | None = None,
+) -> tuple[tuple[str, ...], tuple[str, ...], tuple[PairedStat, ...]]:
+    """(parts shown, parts pooled, cells) of each (variant, reference) pair, paired by (part, case_index).
+
+    rows : results.csv rows (strings; `variant`, `case_index`, `error` and the metric columns; a `part` column
+    if the sweep has parts). For each pair, metric m and part p, over the cases of p where both rows exist,
+    neither has an error and both values are finite: d_i = m(variant)_i − m(reference)_i, summarised by
+    summarise_differences; the other cases are dropped and counted. With more than one part, a pooled cell
+    (part None) follows the per-part cells, over the parts in `pooled` only (default all): parts that fly the
+    same cases must not be pooled as if independent. A pair whose side is absent from rows gives no cells.
+    Cells come in the order pair, metric, part. Same rows → the same numbers, whatever the row order.
+    """
+    table = _table(rows)
+    parts = tuple(dict.fromkeys(p for p, _, _ in table))
+    seen = {v for _, v, _ in table}
+    shown = parts if len(parts) > 1 else ()
+    pool = tuple(parts if pooled is None else [p for p in parts if p in pooled])
+    cases = {p: sorted({c for q, _, c in table if q == p}) for p in parts}
+    stats: list[PairedStat] = []
+    for v, ref in pairs:
+        if v not in seen or ref not in seen:
+            continue
+        for m in metrics:
+            paired = {p: _pair(table, p, cases[p], v, ref, m) for p in parts}
+            for p in shown:
+                d, y, err, miss = paired[p]
+                stats.append(PairedStat(p, v, ref, m, summarise_differences(d, y, level), err, miss))
+            d_all = np.concatenate([paired[p][0] for p in pool]) if pool else np.zeros(0)
+            y_all = np.concatenate([paired[p][1] for p in pool]) if pool else np.zeros(0)
+            err, miss = sum(paired[p][2] for p in pool), sum(paired[p][3] for p in pool)
+            stats.append(PairedStat(None, v, ref, m, summarise_differences(d_all, y_all, level), err, miss))
+    return shown, (pool if shown else ()), tuple(stats)
 
 
 def paired_against(
@@ -223,46 +323,30 @@ def paired_against(
     *,
     metrics: Sequence[str] = PAIRED_METRICS,
     variants: Sequence[str] | None = None,
-    n_resamples: int = 2000,
     level: float = 0.95,
-    seed: int = 0,
+    pooled: Sequence[str] | None = None,
 ) -> PairedComparison:
-    """Every variant against `reference`, paired by (part, case_index), per part and over all parts.
-
-    rows : results.csv rows (strings; `variant`, `case_index`, `error` and the metric columns; a `part` column
-    if the sweep has parts, absent → one part). For each variant v ≠ reference, metric m and part p, over the
-    cases i of p where both rows exist, neither has an error and both values are finite:
-    d_i = m(v)_i − m(reference)_i, summarised by summarise_differences. The other cases are dropped and counted.
-    With more than one part, a pooled cell (part None) follows the per-part cells; its bootstrap resamples
-    within each part. variants : the variants and their order (default: as they first appear in rows).
-    Cells come in the order variant, metric, part. Same rows and seed → the same numbers, whatever the row order.
-    """
-    if n_resamples < 1:
-        raise ValueError(f"n_resamples must be ≥ 1, got {n_resamples}")
-    table: dict[tuple[str, str, int], Mapping[str, str]] = {}
-    for r in rows:
-        key = (r.get("part", "") or "", r["variant"], int(r["case_index"]))
-        if key in table:
-            raise ValueError(f"two rows for part {key[0]!r}, variant {key[1]!r}, case {key[2]}")
-        table[key] = r
-    parts = tuple(dict.fromkeys(p for p, _, _ in table))
-    seen = tuple(dict.fromkeys(v for _, v, _ in table))
+    """Every variant against `reference` (paired_pairs over (v, reference) for each v ≠ reference);
+    variants : the variants and their order (default: as they first appear in rows)."""
+    seen = tuple(dict.fromkeys(r["variant"] for r in rows))
     others = tuple(v for v in (seen if variants is None else variants) if v != reference)
-    shown_parts = parts if len(parts) > 1 else ()
     if reference not in seen:
-        return PairedComparison(reference, False, others, shown_parts, tuple(metrics), n_resamples, ())
-    cases = {p: sorted({c for q, _, c in table if q == p}) for p in parts}
-    stats: list[PairedStat] = []
-    for v in others:
-        for m in metrics:
-            pairs = [_pair(table, p, cases[p], v, reference, m) for p in parts]
-            if shown_parts:
-                for p, (d, err, miss) in zip(parts, pairs):
-                    s = summarise_differences(d, _cell_rng(seed, p, v, m), n_resamples, level)
-                    stats.append(PairedStat(p, v, reference, m, s, err, miss))
-            d_all = np.concatenate([d for d, _, _ in pairs])
-            strata = np.concatenate([np.full(d.size, i) for i, (d, _, _) in enumerate(pairs)])
-            s = summarise_differences(d_all, _cell_rng(seed, None, v, m), n_resamples, level, strata)
-            err, miss = sum(e for _, e, _ in pairs), sum(x for _, _, x in pairs)
-            stats.append(PairedStat(None, v, reference, m, s, err, miss))
-    return PairedComparison(reference, True, others, shown_parts, tuple(metrics), n_resamples, tuple(stats))
+        parts = tuple(dict.fromkeys(r.get("part", "") or "" for r in rows))
+        return PairedComparison(reference, False, others, parts if len(parts) > 1 else (), tuple(metrics), ())
+    shown, pool, stats = paired_pairs(
+        rows, [(v, reference) for v in others], metrics=metrics, level=level, pooled=pooled
+    )
+    return PairedComparison(reference, True, others, shown, tuple(metrics), stats, pool)
+
+
+def with_holm(comparisons: Sequence[PairedComparison]) -> list[PairedComparison]:
+    """The comparisons with holm_p set: Holm's correction (holm) over every sign test of all of them, one family."""
+    flat = [st for c in comparisons for st in c.stats]
+    adjusted = iter(holm([st.summary.sign_p if st.summary.n else math.nan for st in flat]))
+    out = []
+    for c in comparisons:
+        stats = tuple(
+            dataclasses.replace(st, summary=dataclasses.replace(st.summary, holm_p=next(adjusted))) for st in c.stats
+        )
+        out.append(dataclasses.replace(c, stats=stats))
+    return out
