@@ -254,6 +254,8 @@ CONFIG_BOUNDS: Mapping[str, Bound] = MappingProxyType(
         "autopilot.exit_mode": Bound(-1, 2**32 - 1, doc="-1: the mode before engaging"),
         # the offline plant's autopilot: PTCH2SRV_TCONST's own range (sim/vehicle/personalities/ardupilot.py)
         "actuation.pitch_time_constant_s": Bound(0.2, 1.0, unit="s", doc="pitch attitude loop time constant"),
+        "actuation.pitch_delay_s": Bound(0.0, 0.5, unit="s", doc="pitch target transport delay; 0 = none"),
+        "actuation.pitch_rate_max_deg_s": Bound(0.0, 720.0, unit="deg/s", doc="pitch rate limit; 0 = none"),
     }
 )
 

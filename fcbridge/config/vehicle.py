@@ -56,11 +56,15 @@ class ActuationConfig:
     mode: "direct" flies (φ_cmd, n_cmd) as commanded (the paper's u); "ardupilot" flies them as the
     loopback's ardupilot personality does: the daemon's n_z → θ outer loop ([autopilot]), then ArduPlane's
     first-order pitch attitude loop. pitch_time_constant_s: that loop's τ (PTCH2SRV_TCONST, 0.5 s; also the
-    simulated vehicle's, in the parameter's range 0.2–1 s).
+    simulated vehicle's, in the parameter's range 0.2–1 s). pitch_delay_s: a transport delay of the pitch
+    target before that loop acts on it (0: none); pitch_rate_max_deg_s: the loop's pitch-rate limit, |θ̇| ≤ it
+    (PTCH_RATE_MAX; 0: none). The daemon's own assumed τ is autopilot.pitch_time_constant_s, set apart.
     """
 
     mode: str = "direct"
     pitch_time_constant_s: float = 0.5
+    pitch_delay_s: float = 0.0
+    pitch_rate_max_deg_s: float = 0.0
 
     def __post_init__(self) -> None:
         need_choice("actuation.mode", self.mode, ACTUATION_MODES)

@@ -7,11 +7,15 @@ without the wire in between, once per control period dt:
     θ_cmd = PitchLoop.step(n_cmd, φ, θ, γ, dt)                 (the daemon's outer loop, [autopilot])
     φ_t   = clip(φ_cmd, ±roll_max)                             (the daemon's roll clip)
     θ_t   = clip(θ_cmd, PTCH_LIM_MIN, PTCH_LIM_MAX)            (the vehicle's pitch clip)
-    n_z   = clip(load_factor_for_pitch(θ_t, θ, γ, φ_t, V, τ), NZ_LIM_MIN, NZ_LIM_MAX)
-                                                               (ArduPlane's pitch attitude loop, θ̇ = (θ_t − θ)/τ)
+    θ_d   = θ_t delayed by round(actuation.pitch_delay_s / dt) control periods      (transport delay)
+    θ_e   = θ + clip(θ_d − θ, ±τ·θ̇_max)                      (PTCH_RATE_MAX: |θ̇| ≤ θ̇_max, 0 = none)
+    n_z   = clip(load_factor_for_pitch(θ_e, θ, γ, φ_t, V, τ), NZ_LIM_MIN, NZ_LIM_MAX)
+                                                               (ArduPlane's pitch attitude loop, θ̇ = (θ_e − θ)/τ)
 
 with φ, θ, γ, V the plant's state at the step's start (what the daemon measures and what the vehicle's
 physics step reads), τ = actuation.pitch_time_constant_s; the plant then flies (φ_t, n_z) over dt. The
+daemon's outer loop assumes its own τ (autopilot.pitch_time_constant_s): a study that draws τ, the delay and
+the rate limit per case measures the daemon against an autopilot that is not its design model. The
 PitchLoop starts bumpless at the state after reset (θ_cmd = θ), as the daemon does at engagement, and
 its pitch clip is narrowed to the vehicle's PTCH_LIM_* as the daemon does once it has read them.
 
@@ -27,6 +31,7 @@ ITAE within 2–3 % on the kinematic plant without disturbance, trajectories wit
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from fcbridge.config import Config
 from fcbridge.daemon.profiles.ardupilot import pitch_loop_config as profile_pitch_loop_config
@@ -75,6 +80,9 @@ class ArduPilotActuation:
         self._pitch_max_rad = math.radians(vc.pitch_limit_max_deg)
         self._nz_min, self._nz_max = vc.load_factor_min, vc.load_factor_max
         self.time_constant_s = vc.pitch_time_constant_s
+        self._delay_s = config.actuation.pitch_delay_s
+        self._rate_max_rad_s = math.radians(config.actuation.pitch_rate_max_deg_s)
+        self._delayed: deque[float] = deque()
         self._loop = self._new_loop(inner.state())
         self.pitch_target_rad = inner.state().pitch_rad
         self.load_factor_target = inner.state().load_factor
@@ -92,6 +100,7 @@ class ArduPilotActuation:
     def reset(self) -> AircraftState:
         state = self._inner.reset()
         self._loop = self._new_loop(state)
+        self._delayed.clear()
         self.pitch_target_rad, self.load_factor_target = state.pitch_rad, state.load_factor
         return state
 
@@ -104,10 +113,25 @@ class ArduPilotActuation:
         roll = min(max(command.roll_rad, -self._roll_max_rad), self._roll_max_rad)
         theta = self._loop.step(command.load_factor, s.roll_rad, s.pitch_rad, s.flight_path_rad, dt_s)
         theta = min(max(theta, self._pitch_min_rad), self._pitch_max_rad)
-        nz = load_factor_for_pitch(theta, s.pitch_rad, s.flight_path_rad, roll, s.airspeed_m_s, self.time_constant_s)
+        acted = self._acted_target(theta, s.pitch_rad, dt_s)
+        nz = load_factor_for_pitch(acted, s.pitch_rad, s.flight_path_rad, roll, s.airspeed_m_s, self.time_constant_s)
         nz = min(max(nz, self._nz_min), self._nz_max)
         self.pitch_target_rad, self.load_factor_target = theta, nz
         return self._inner.step(AttitudeCommand(roll, nz, command.airspeed_m_s), dt_s)
+
+    def _acted_target(self, theta_t: float, theta: float, dt_s: float) -> float:
+        """θ_e: the target delayed by round(delay / dt) periods (the start pitch until then), then held to
+        |θ_e − θ| ≤ τ·θ̇_max. With neither set it is θ_t itself."""
+        steps = int(round(self._delay_s / dt_s)) if self._delay_s > 0 else 0
+        if steps:
+            if not self._delayed:
+                self._delayed.extend([self.pitch_target_rad] * steps)
+            self._delayed.append(theta_t)
+            theta_t = self._delayed.popleft()
+        if self._rate_max_rad_s > 0:
+            step = self.time_constant_s * self._rate_max_rad_s
+            theta_t = theta + min(max(theta_t - theta, -step), step)
+        return theta_t
 
 
 def with_actuation(aircraft: SimAircraft, config: Config) -> SimAircraft:
