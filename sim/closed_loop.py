@@ -196,6 +196,8 @@ class Variant:
     mean_of: for a "mean_dK" calibration, the online variant whose time-mean ΔK it holds fixed (calibrated by
     flying that variant on the calibration cases; the sweep report pairs the two directly).
     overrides: config overrides the variant always flies with (e.g. a stage-2 objective), after the case's.
+    scheduled: a decoupled PID scheduled over airspeed as the sound K is: its ω_n lowered at each case's V to
+    the largest that keeps ‖K‖₂ ≤ design.k_max there (sim.sweep.schedule), ζ kept.
     A new variant is one entry of VARIANTS; its time-mean held fixed is a second one with mean_of set.
     """
 
@@ -205,6 +207,7 @@ class Variant:
     calibration: str | None = None
     mean_of: str | None = None
     overrides: tuple[str, ...] = ()
+    scheduled: bool = False
 
 
 # the controllers the sweep and tools/reproduce_paper.py compare, by name
@@ -220,8 +223,10 @@ VARIANTS: dict[str, Variant] = {
         # the baselines issue #12 asks online ΔK to beat: its own time-mean held fixed, a per-channel PID
         # tuned on the calibration cases under the same limits and ‖K‖₂ bound, and an LQR-designed PI
         Variant("sound_K+mean_dK", "design", "fixed", calibration="mean_dK", mean_of="sound_K+online_dK"),
-        Variant("tuned_decoupled_PID", "decoupled", "off", calibration="tuned_PID"),
+        Variant("scheduled_decoupled_PID", "decoupled", "off", scheduled=True),
+        Variant("tuned_decoupled_PID", "decoupled", "off", calibration="tuned_PID", scheduled=True),
         Variant("lqr_PI", "lqr", "off"),
+        Variant("tuned_lqr_PI", "lqr", "off", calibration="tuned_LQR"),
     )
 }
 

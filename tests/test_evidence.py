@@ -2,6 +2,7 @@
 and variant without errors on the local pool, writes the paired statistics, and a Dask LocalCluster gives the
 same bytes."""
 
+import csv
 import re
 from pathlib import Path
 
@@ -19,6 +20,7 @@ def _reduced(tmp_path: Path) -> Path:
     text = re.sub(r"(?m)^duration_s = [0-9.]+", "duration_s = 1.5", text)
     text = re.sub(r"(?m)^pid_omega_n = \[.*\]", "pid_omega_n = [0.6, 0.8]", text)
     text = re.sub(r"(?m)^pid_zeta = \[.*\]", "pid_zeta = [0.9]", text)
+    text = re.sub(r"(?m)^lqr_error_max_deg = \[.*\]", "lqr_error_max_deg = [45.0]", text)
     text = re.sub(r'(?m)^base = "([^"]+)"', lambda m: f'base = "{(CONFIG / m.group(1)).as_posix()}"', text)
     path = tmp_path / "evidence.toml"
     path.write_text(text, encoding="utf-8")
@@ -35,7 +37,19 @@ def test_the_reduced_evidence_sweep_flies_every_part_and_dask_gives_the_same_byt
     assert "Paired against sound_K" in summary
     for part in spec.parts:  # a per-variant table per study (plants differ: never pooled) and a paired table
         assert f"### Study `{part.name}`" in summary and f"### Part `{part.name}`" in summary
+    assert "## Online ΔK against its time-mean held fixed" in summary and "Holm p" in summary
+    # the autopilot studies fly the cases of the study above them: left out of the pooled rows, and said so
+    assert "### Pooled over distinct cases (`kinematic`, `jsbsim`, `jsbsim+turbulence`)" in summary
+    assert "`kinematic+autopilot` flies the cases of `kinematic`" in summary
     assert (local.out_dir / "paired.png").stat().st_size > 1000
+    # no variant, in any run, applies a gain beyond the bound
+    rows = list(csv.DictReader((local.out_dir / "results.csv").open(encoding="utf-8")))
+    over = [
+        (r["part"], r["variant"], r["gain_norm_2_max"])
+        for r in rows
+        if float(r["gain_norm_2_max"]) > float(r["k_max"]) * (1 + 1e-9)
+    ]
+    assert over == []
     dask = sweep.run_sweep(spec, tmp_path / "dask", executor="dask", workers=2, progress=False)
     assert dask.errors == 0
     for name in ("calibration.csv", "calibration.json", "results.csv"):

@@ -244,7 +244,7 @@ def test_the_tuned_pid_has_the_least_itae_on_the_calibration_cases_inside_the_ga
     assert all(r.overrides[-2:] == tuple(entry["overrides"]) for r in tuned)
 
 
-def test_a_pid_candidate_beyond_the_gain_bound_at_the_largest_airspeed_is_not_flown(tmp_path):
+def test_a_pid_candidate_beyond_the_gain_bound_is_scheduled_down_to_it_at_each_airspeed(tmp_path):
     # K = (V/g)(2ζω_n I | ω_n² I): ω_n = 1, ζ = 0.75 stays inside ‖K‖₂ ≤ 5 at 20 m/s, not at 30 m/s
     spec = sweep.load_sweep(
         write_sweep(
@@ -252,13 +252,28 @@ def test_a_pid_candidate_beyond_the_gain_bound_at_the_largest_airspeed_is_not_fl
             CAL.replace("pid_omega_n = [0.85]", "pid_omega_n = [1.0]").replace("pid_zeta = [0.8]", "pid_zeta = [0.75]"),
         )
     )
+    from fcbridge.config import apply_overrides, config_from_dict
     from sim.sweep.calibrate import pid_candidates
+    from sim.sweep.schedule import pid_gain_norm, scheduled_pid
 
     cases = sweep.plan_cases(spec, calibration=True)
     admissible, excluded = pid_candidates(spec, spec.parts[0], cases)
-    assert [(w, z) for w, z, _ in admissible] == [(0.6, 0.9)]
-    assert [(w, z) for w, z, _ in excluded] == [(1.0, 0.75)] and excluded[0][2] > 5.0
-    norm_30 = (30.0 / GRAVITY_M_S2) * np.hypot(2 * 0.75 * 1.0, 1.0)
-    assert excluded[0][2] == pytest.approx(norm_30, rel=1e-9)
+    assert [(w, z) for w, z, _ in admissible] == [(0.6, 0.9), (1.0, 0.75)] and excluded == []
+    assert all(k <= 5.0 for _, _, k in admissible)
     trials = {c.trial for c in sweep.plan_calibration(spec) if c.calibrates == "tuned_decoupled_PID"}
-    assert trials == {("baseline.omega_n=0.6", "baseline.zeta=0.9")}
+    assert ("baseline.omega_n=1.0", "baseline.zeta=0.75") in trials
+    for v, lowered in ((20.0, False), (30.0, True)):
+        cfg = config_from_dict(
+            apply_overrides({}, [f"scenario.airspeed_m_s={v}", "baseline.omega_n=1.0", "baseline.zeta=0.75"])
+        )
+        flown = scheduled_pid(cfg)
+        assert (flown.baseline.omega_n < 1.0) == lowered and flown.baseline.zeta == 0.75
+        norm = pid_gain_norm(flown, flown.baseline.omega_n, 0.75)
+        assert norm <= 5.0 and (not lowered or norm == pytest.approx(5.0, rel=1e-9))
+    # the closed form at 30 m/s: (V/g)·√((2ζω)² + ω⁴) = 5 at the scheduled ω
+    w = scheduled_pid(
+        config_from_dict(
+            apply_overrides({}, ["scenario.airspeed_m_s=30.0", "baseline.omega_n=1.0", "baseline.zeta=0.75"])
+        )
+    ).baseline.omega_n
+    assert (30.0 / GRAVITY_M_S2) * np.hypot(2 * 0.75 * w, w**2) == pytest.approx(5.0, rel=1e-6)

@@ -207,7 +207,7 @@ def test_the_evidence_sweep_file_is_valid_and_only_its_autopilot_parts_share_cas
     ]
     assert [p.plant for p in spec.parts] == ["kinematic", "kinematic", "jsbsim", "jsbsim", "jsbsim"]
     names = [v.name for v in spec.variants]
-    assert {"sound_K", "sound_K+online_dK", "sound_K+mean_dK", "tuned_decoupled_PID", "lqr_PI"} <= set(names)
+    assert {"sound_K", "sound_K+online_dK", "sound_K+mean_dK", "tuned_decoupled_PID", "tuned_lqr_PI"} <= set(names)
     runs = sweep.plan_runs(spec, {(p.name, v.name): () for p in spec.parts for v in spec.calibrated_variants})
     assert len({r.run_id for r in runs}) == len(runs) == spec.n_runs
     seeds = {p.name: [run_seed(r.overrides) for r in runs if r.part == p.name] for p in spec.parts}

@@ -1,16 +1,19 @@
 """Calibration: the runs that tune a sweep's calibrated variants on calibration cases, and the overrides they yield.
 
-Two calibrations, named by Variant.calibration:
+Three calibrations, named by Variant.calibration:
 
 - ``mean_dK`` (sound_K+mean_dK, and any variant with Variant.mean_of): its online variant (mean_of) flies
   every calibration case of the part; the constant ΔK is the time-mean of the online ΔK over all the ticks of
-  the runs that had a region (a run without one never compensates: its ΔK ≈ 0 would dilute the mean), ΔK̄ = Σ_r Σ_k ΔK_r,k / Σ_r N_r : (m, 2n),
-  flown as ``controller.delta_k_fixed`` with compensation "fixed".
-- ``tuned_PID`` (tuned_decoupled_PID): decoupled_PID flies every calibration case for each (ω_n, ζ) of the
-  [calibration] grid and the part's configured pair; the pair with the least Σ_cases (ITAE e_χ + ITAE e_γ)
-  is flown as ``baseline.omega_n``, ``baseline.zeta`` (ties go to the earlier candidate, the configured
-  pair first). A candidate is admissible only under the sound K's own bound ‖K‖₂ ≤ design.k_max, on every
-  calibration case and at the largest airspeed the part declares (K = (V/g)(2ζω_n I | ω_n² I) grows with V).
+  the runs that had a region (a run without one never compensates: its ΔK ≈ 0 would dilute the mean),
+  ΔK̄ = Σ_r Σ_k ΔK_r,k / Σ_r N_r : (m, 2n), flown as ``controller.delta_k_fixed`` with compensation "fixed".
+- ``tuned_PID`` (tuned_decoupled_PID): scheduled_decoupled_PID flies every calibration case for each (ω_n, ζ)
+  of the [calibration] grid and the part's configured pair; the pair with the least Σ_cases (ITAE e_χ + ITAE
+  e_γ) is flown as ``baseline.omega_n``, ``baseline.zeta`` (ties go to the earlier candidate, the configured
+  pair first). Scheduled over airspeed as the sound K is: at each case's V, ω_n is lowered to the largest that
+  keeps ‖K‖₂ ≤ design.k_max there (sim.sweep.schedule), so every candidate keeps the sound K's bound.
+- ``tuned_LQR`` (tuned_lqr_PI): lqr_PI flies every calibration case for each ``lqr.error_max_deg`` of
+  [calibration] lqr_error_max_deg and the configured one, chosen the same way; its R keeps ‖K‖₂ ≤ k_max at
+  each case's V by construction.
 
 The calibration cases come from the calibration seed stream (sim.sweep.seeds), never an evaluation case's.
 """
@@ -26,11 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from fcbridge.config import BaselineConfig, Config, apply_overrides, config_from_dict
-from fcbridge.gains import decoupled_gains, plant_from_config
+from fcbridge.config import Config, apply_overrides, config_from_dict
 from sim.closed_loop import VARIANTS, Variant
 from sim.sweep.plan import PART_COLUMN, Case, RunSpec, plan_cases, run_id
 from sim.sweep.plan import table_columns as _table_columns
+from sim.sweep.schedule import pid_gain_norm, scheduled_pid
 from sim.sweep.seeds import drawn
 from sim.sweep.spec import SweepPart, SweepSpec, _toml_literal
 
@@ -55,7 +58,9 @@ def flown_variant(variant: Variant) -> Variant:
         if variant.mean_of is None:
             raise ValueError(f"{variant.name}: a mean_dK calibration needs Variant.mean_of (its online variant)")
         return VARIANTS[variant.mean_of]
-    return VARIANTS["decoupled_PID"]
+    if variant.calibration == "tuned_LQR":
+        return VARIANTS["lqr_PI"]
+    return VARIANTS["scheduled_decoupled_PID"]
 
 
 _M, _N2 = 2, 4  # ΔK : (m, 2n)
@@ -118,18 +123,14 @@ def _airspeed_max(part: SweepPart) -> float:
     return _fixed_config(part).scenario.airspeed_m_s
 
 
-def _k_norm(config: Config, omega_n: float, zeta: float) -> float:
-    """‖K‖₂ of the decoupled PID (ω_n, ζ) at the config's trim."""
-    K = decoupled_gains(BaselineConfig(zeta=zeta, omega_n=omega_n), plant_from_config(config))
-    return float(np.linalg.norm(K, 2))
-
-
 def pid_candidates(
     spec: SweepSpec, part: SweepPart, cases: Sequence[Case]
 ) -> tuple[list[tuple[float, float, float]], list[tuple[float, float, float]]]:
     """(admissible, excluded) (ω_n, ζ, max ‖K‖₂) of the tuned PID in search order: the part's configured
-    pair, then the [calibration] grid (ω_n major); admissible: ‖K‖₂ ≤ design.k_max on every calibration case
-    and at the part's largest airspeed."""
+    pair, then the [calibration] grid (ω_n major). The PID is scheduled over airspeed (sim.sweep.schedule), so
+    every candidate keeps ‖K‖₂ ≤ design.k_max at each case's V and is admissible; max ‖K‖₂ is over the
+    calibration cases and the part's largest airspeed, after scheduling. excluded is empty (kept for the
+    calibration.json field)."""
     if spec.calibration is None:
         raise ValueError("pid_candidates: the sweep has no [calibration] table")
     configured = _fixed_config(part).baseline
@@ -138,12 +139,16 @@ def pid_candidates(
     configs = [_case_config(part, c.overrides) for c in cases]
     configs.append(_fixed_config(part, [f"scenario.airspeed_m_s={_airspeed_max(part)!r}"]))
     admissible: list[tuple[float, float, float]] = []
-    excluded: list[tuple[float, float, float]] = []
     for w, z in dict.fromkeys(pairs):
-        norms = [(_k_norm(c, w, z), c.design.k_max) for c in configs]
-        worst = max(n for n, _ in norms)
-        (admissible if all(n <= k_max for n, k_max in norms) else excluded).append((w, z, worst))
-    return admissible, excluded
+        flown = [_scheduled(c, w, z) for c in configs]
+        worst = max(pid_gain_norm(c, c.baseline.omega_n, z) for c in flown)
+        admissible.append((w, z, worst))
+    return admissible, []
+
+
+def _scheduled(config: Config, omega_n: float, zeta: float) -> Config:
+    base = dataclasses.replace(config.baseline, omega_n=omega_n, zeta=zeta)
+    return scheduled_pid(dataclasses.replace(config, baseline=base))
 
 
 def _trial(omega_n: float, zeta: float) -> tuple[str, ...]:
@@ -163,7 +168,7 @@ def plan_calibration(spec: SweepSpec) -> list[CalibrationRun]:
             if variant.calibration == "mean_dK":
                 trials: list[tuple[str, ...]] = [()]
             else:
-                trials = [_trial(w, z) for w, z, _ in pid_candidates(spec, part, mine)[0]]
+                trials = [t for t, _ in grid_trials(spec, part, variant)]
             for trial in trials:
                 for case in mine:
                     overrides = case.overrides + flown.overrides + trial
@@ -230,37 +235,50 @@ def calibrate(spec: SweepSpec, plan: Sequence[CalibrationRun], rows: Mapping[str
                     delta_k_norm_2=float(np.linalg.norm(dk, 2)),
                 )
             else:
-                cases = plan_cases(spec, calibration=True)
-                admissible, excluded = pid_candidates(spec, part, [c for c in cases if c.part.name == part.name])
-                scored = []
-                for w, z, k in admissible:
-                    trial = _trial(w, z)
-                    cost = _itae([rows[c.run.run_id] for c in mine if c.trial == trial])
-                    scored.append({"omega_n": w, "zeta": z, "k_norm_2_max": k, "itae": cost})
-                finite = [s for s in scored if s["itae"] is not None]
-                if not finite:
-                    raise CalibrationError(
-                        f"part {part.name}: no (omega_n, zeta) candidate of tuned_decoupled_PID flew every "
-                        "calibration case (see calibration.csv)"
-                    )
-                best = min(finite, key=lambda s: s["itae"])  # min keeps the first of equals
-                ov = _trial(best["omega_n"], best["zeta"])
-                base = _fixed_config(part).baseline
-                configured = [s for s in scored if (s["omega_n"], s["zeta"]) == (base.omega_n, base.zeta)]
-                entry.update(
-                    objective=_OBJECTIVE,
-                    # the configured pair's score (None if it breaks the ‖K‖₂ bound: then it was not flown)
-                    configured=configured[0] if configured else None,
-                    chosen=best,
-                    candidates=scored,
-                    excluded=[{"omega_n": w, "zeta": z, "k_norm_2_max": k} for w, z, k in excluded],
-                )
+                ov = _grid_entry(spec, part, variant, mine, rows, entry)
             entry["overrides"] = list(ov)
             overrides[(part.name, variant.name)] = ov
             doc[variant.name] = entry
         parts[part.name] = doc
     document = {"format": 1, "calibration": dataclasses.asdict(spec.calibration), "parts": parts}
     return Calibration(overrides=overrides, document=document)
+
+
+def grid_trials(spec: SweepSpec, part: SweepPart, variant: Variant) -> list[tuple[tuple[str, ...], dict[str, Any]]]:
+    """(trial overrides, what calibration.json says of the candidate) of a grid calibration in search order,
+    the part's configured value first: tuned_PID's (ω_n, ζ) (pid_candidates), tuned_LQR's lqr.error_max_deg."""
+    if spec.calibration is None:
+        raise ValueError("grid_trials: the sweep has no [calibration] table")
+    if variant.calibration == "tuned_LQR":
+        values = dict.fromkeys([_fixed_config(part).lqr.error_max_deg, *spec.calibration.lqr_error_max_deg])
+        return [((f"lqr.error_max_deg={e!r}",), {"error_max_deg": e}) for e in values]
+    cases = [c for c in plan_cases(spec, calibration=True) if c.part.name == part.name]
+    admissible, _ = pid_candidates(spec, part, cases)
+    return [(_trial(w, z), {"omega_n": w, "zeta": z, "k_norm_2_max": k}) for w, z, k in admissible]
+
+
+def _grid_entry(
+    spec: SweepSpec,
+    part: SweepPart,
+    variant: Variant,
+    mine: Sequence[CalibrationRun],
+    rows: Mapping[str, Mapping[str, str]],
+    entry: dict[str, Any],
+) -> tuple[str, ...]:
+    """The chosen trial of a grid calibration (least _OBJECTIVE; min keeps the first of equals), with the scores
+    written into entry."""
+    scored = []
+    trials = grid_trials(spec, part, variant)
+    for trial, info in trials:
+        scored.append({**info, "itae": _itae([rows[c.run.run_id] for c in mine if c.trial == trial])})
+    finite = [i for i, s in enumerate(scored) if s["itae"] is not None]
+    if not finite:
+        raise CalibrationError(
+            f"part {part.name}: no candidate of {variant.name} flew every calibration case (see calibration.csv)"
+        )
+    best = min(finite, key=lambda i: scored[i]["itae"])
+    entry.update(objective=_OBJECTIVE, configured=scored[0], chosen=scored[best], candidates=scored, excluded=[])
+    return trials[best][0]
 
 
 def calibration_json(calibration: Calibration) -> str:

@@ -13,6 +13,7 @@ from fcbridge.config import apply_overrides, config_from_dict
 from sim.closed_loop import fly
 from sim.sweep.design_cache import DesignCache
 from sim.sweep.plan import RunSpec
+from sim.sweep.schedule import scheduled_pid
 
 __all__ = ["EXECUTOR_ERROR", "RunDiverged", "run_one", "run_group", "groups", "local_pool", "dask_client"]
 
@@ -36,6 +37,8 @@ def _cache(folder: str) -> DesignCache:
 
 def _fly(run: RunSpec, cache_dir: str | None) -> dict[str, Any]:
     config = config_from_dict(apply_overrides(run.base_data, run.overrides))
+    if run.variant.scheduled:
+        config = scheduled_pid(config)
     gains = None if cache_dir is None else _cache(cache_dir).gains(config, run.variant.gains)
     flown = fly(config, run.variant, plant=run.plant, gains=gains)
     rec = flown.record

@@ -38,9 +38,10 @@ DEFAULT_VARIANTS = ("paper_K", "paper_K+paper_dK_fixed", "sound_K", "sound_K+onl
 # baseline's own pair is always a candidate too, so the tuned PID is never worse on the calibration cases)
 DEFAULT_PID_OMEGA_N = (0.4, 0.6, 0.8, 1.0, 1.2, 1.5)
 DEFAULT_PID_ZETA = (0.6, 0.75, 0.9, 1.1)
+_LQR = CalibrationSpec.__dataclass_fields__["lqr_error_max_deg"].default
 
 _SWEEP_KEYS = ("base", "seed", "samples", "plant", "variants", "converged_deg")
-_CALIBRATION_KEYS = ("seed", "samples", "pid_omega_n", "pid_zeta")
+_CALIBRATION_KEYS = ("seed", "samples", "pid_omega_n", "pid_zeta", "lqr_error_max_deg")
 _PART_KEYS = ("name", "base", "plant", "samples", "same_cases_as", "set", "grid", "random")
 _TABLES = ("sweep", "set", "grid", "random", "calibration", "part")
 _CASE_TABLES = ("set", "grid", "random")
@@ -237,14 +238,15 @@ def _calibration(doc: dict[str, Any], seed: int, variants: tuple[Variant, ...], 
     cseed = _checked(where, need_int, "calibration.seed", cal.get("seed", seed), bound_of("scenario.seed"))
     samples = _checked(where, need_int, "calibration.samples", cal.get("samples", 1), Bound(1, _MAX_RUNS))
     grids: list[tuple[float, ...]] = []
-    for key, default in (("pid_omega_n", DEFAULT_PID_OMEGA_N), ("pid_zeta", DEFAULT_PID_ZETA)):
+    keyed = (("pid_omega_n", DEFAULT_PID_OMEGA_N), ("pid_zeta", DEFAULT_PID_ZETA), ("lqr_error_max_deg", _LQR))
+    for key, default in keyed:
         vs = cal.get(key, list(default))
         _need(isinstance(vs, list) and len(vs) > 0, where, f"calibration.{key}", "a non-empty list of numbers", vs)
-        bound = bound_of(f"baseline.{key.removeprefix('pid_')}")
+        bound = bound_of(f"baseline.{key.removeprefix('pid_')}" if key.startswith("pid_") else "lqr.error_max_deg")
         grids.append(
             tuple(_checked(where, need_in_range, f"calibration.{key}[{i}]", v, bound) for i, v in enumerate(vs))
         )
-    return CalibrationSpec(seed=cseed, samples=samples, pid_omega_n=grids[0], pid_zeta=grids[1])
+    return CalibrationSpec(cseed, samples, grids[0], grids[1], grids[2])
 
 
 def _check_calibration(
@@ -262,11 +264,9 @@ def _check_calibration(
             f"evaluation case's ({len(shared)} shared, e.g. {min(shared)}): the calibration and evaluation "
             "seeds must be disjoint; choose another calibration.seed"
         )
-    per_case = sum(
-        1 if v.calibration == "mean_dK" else len(cal.pid_omega_n) * len(cal.pid_zeta) + 1
-        for v in variants
-        if v.calibration is not None
-    )
+    trials = {"mean_dK": 1, "tuned_PID": len(cal.pid_omega_n) * len(cal.pid_zeta) + 1}
+    trials["tuned_LQR"] = len(cal.lqr_error_max_deg) + 1
+    per_case = sum(trials[v.calibration] for v in variants if v.calibration is not None)
     n_cal = sum(part.n_grid for part in parts) * cal.samples * per_case
     _need(n_cal <= _MAX_RUNS, where, "the number of calibration runs", f"≤ {_MAX_RUNS}", n_cal)
 

@@ -25,12 +25,13 @@ SINGLE_PART = "main"  # the part name of a file without [[part]] (no part column
 @dataclass(frozen=True, slots=True)
 class CalibrationSpec:
     """[calibration]: the seed and the cases per grid point of every part's calibration stream, and the
-    (ω_n, ζ) grid tuned_decoupled_PID searches."""
+    (ω_n, ζ) grid tuned_decoupled_PID searches and the lqr.error_max_deg values tuned_lqr_PI searches."""
 
     seed: int
     samples: int
     pid_omega_n: tuple[float, ...]
     pid_zeta: tuple[float, ...]
+    lqr_error_max_deg: tuple[float, ...] = (15.0, 30.0, 45.0, 60.0)
 
 
 @dataclass(frozen=True, slots=True)
