@@ -151,7 +151,7 @@ def test_a_calibrated_sweep_flies_its_calibration_first_and_its_overrides_after(
     cal_rows = read_table(out / "calibration.csv")
     assert len(cal_rows) == 6 and all(r["error"] == "" for r in cal_rows)
     assert [r["calibrates"] for r in cal_rows] == ["sound_K+mean_dK"] * 2 + ["tuned_decoupled_PID"] * 4
-    assert {r["variant"] for r in cal_rows} == {"sound_K+online_dK", "decoupled_PID"}
+    assert {r["variant"] for r in cal_rows} == {"sound_K+online_dK", "scheduled_decoupled_PID"}
     rows = read_table(out / "results.csv")
     assert (outcome.total_runs, outcome.errors) == (6, 0) and "part" not in rows[0]
     doc = json.loads((out / "calibration.json").read_text(encoding="utf-8"))
@@ -204,12 +204,15 @@ def test_mean_dk_is_the_time_mean_of_the_online_dk_flown_on_the_calibration_case
     doc = json.loads((outcome.out_dir / "calibration.json").read_text(encoding="utf-8"))
     entry = doc["parts"]["main"]["sound_K+mean_dK"]
     part = spec.parts[0]
-    recorded = [
-        fly(config_from_dict(apply_overrides(part.base_data, c.overrides)), VARIANTS["sound_K+online_dK"]).record
+    flown = [
+        fly(config_from_dict(apply_overrides(part.base_data, c.overrides)), VARIANTS["sound_K+online_dK"])
         for c in sweep.plan_cases(spec, calibration=True)
     ]
+    # only the runs that had a region enter the mean (without one the online ΔK never moves)
+    recorded = [f.record for f in flown if f.gains.region is not None]
+    assert (entry["used"], entry["without_region"], entry["failed"]) == (len(recorded), 2 - len(recorded), 0)
     delta_k = np.concatenate([r.delta_k for r in recorded])
-    assert entry["ticks"] == delta_k.shape[0] == 400
+    assert entry["ticks"] == delta_k.shape[0] == 200 * len(recorded) > 0
     assert np.abs(delta_k).max() > 0  # the online ΔK moved: a mean of zeros would prove nothing
     np.testing.assert_allclose(entry["delta_k_fixed"], delta_k.mean(axis=0), rtol=1e-12, atol=1e-15)
     assert entry["overrides"] == [f"controller.delta_k_fixed={entry['delta_k_fixed']!r}"]

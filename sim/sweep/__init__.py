@@ -14,18 +14,23 @@
 # Each run is keyed by a run id hashed from everything that determines it (base scenario, plant,
 # variant, overrides), so rerunning with the same --out skips the runs already in results.csv.
 #
-# Calibrated variants (sound_K+mean_dK, tuned_decoupled_PID) are tuned first, on calibration cases drawn
+# Calibrated variants (sound_K+mean_dK, tuned_decoupled_PID, tuned_lqr_PI) are tuned first, on calibration cases drawn
 # from the same distributions on a seed stream of their own (SeedSequence([calibration seed, tag, grid
 # index, sample index])): the spec refuses a file whose calibration and evaluation disturbance seeds meet.
 # Calibration runs go through the same executor into calibration.csv (resumable like results.csv); the
 # calibrated overrides (calibration.json) join the evaluation runs' overrides, and so their run ids.
 # A file with [[part]] holds several studies (e.g. kinematic and JSBSim); results.csv then has a part column.
+# Each study draws its cases from a stream of its own ([seed, tag, part, grid index, sample]); one that flies
+# another's cases on purpose says `same_cases_as`, and the report pools only studies with cases of their own.
+# A worker flies a case's variants together and remembers each design (stage 1 and region) by a content key
+# of its inputs, in memory and in --out/design-cache, so a resumed sweep designs nothing twice.
 #
 # The modules, in the order a sweep meets them: ``spec`` (the sweep file → SweepSpec, the types of
 # ``spec_types`` and the base digest of ``digest``), ``seeds`` (the case seed streams), ``plan`` (cases,
 # RunSpec, the table's columns), ``calibrate`` (the calibration runs and the overrides they yield),
 # ``executors`` (run_one, the local pool and Dask), ``table`` (results.csv cells, resume, the atomic rewrite),
-# ``report`` (summary.md; its paired statistics come from ``stats``), ``plots`` (boxplots.png, cdfs.png,
+# ``design_cache`` and ``schedule`` (what a worker uses), ``report`` (summary.md; its paired sections are
+# ``report_paired``'s, their statistics ``stats``'), ``plots`` (boxplots.png, cdfs.png,
 # paired.png; ``columns`` holds what both read of results.csv), ``run`` (run_sweep, which ties them together)
 # and ``cli`` (main; ``__main__`` runs it).
 
