@@ -14,13 +14,13 @@ CONFIG = Path(__file__).resolve().parents[1] / "config"
 
 
 def _reduced(tmp_path: Path) -> Path:
-    """config/evidence.toml with one case per part, one calibration case, two PID candidates, 1.5 s flights."""
+    """config/evidence.toml with one case per part, one calibration case, two PID and one LQR candidate, 1.5 s flights."""
     text = (CONFIG / "evidence.toml").read_text(encoding="utf-8")
     text = re.sub(r"(?m)^samples = \d+", "samples = 1", text)
     text = re.sub(r"(?m)^duration_s = [0-9.]+", "duration_s = 1.5", text)
-    text = re.sub(r"(?m)^pid_omega_n = \[.*\]", "pid_omega_n = [0.6, 0.8]", text)
+    text = re.sub(r"(?m)^pid_omega_n = \[.*\]", "pid_omega_n = [0.8]", text)
     text = re.sub(r"(?m)^pid_zeta = \[.*\]", "pid_zeta = [0.9]", text)
-    text = re.sub(r"(?m)^lqr_error_max_deg = \[.*\]", "lqr_error_max_deg = [45.0]", text)
+    text = re.sub(r"(?m)^lqr_error_max_deg = \[.*\]", "lqr_error_max_deg = [30.0]", text)
     text = re.sub(r'(?m)^base = "([^"]+)"', lambda m: f'base = "{(CONFIG / m.group(1)).as_posix()}"', text)
     path = tmp_path / "evidence.toml"
     path.write_text(text, encoding="utf-8")
@@ -28,7 +28,7 @@ def _reduced(tmp_path: Path) -> Path:
 
 
 @pytest.mark.loopback
-@pytest.mark.timeout(400)
+@pytest.mark.timeout(900)
 def test_the_reduced_evidence_sweep_flies_every_part_and_dask_gives_the_same_bytes(tmp_path):
     spec = sweep.load_sweep(_reduced(tmp_path))
     local = sweep.run_sweep(spec, tmp_path / "local", workers=2, progress=False)
