@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fcbridge.config import Config, ConfigError
+from fcbridge.config.model import Config
 from fcbridge.control.certificate import (
     certified_decay_rate_factored,
     inverse_cholesky_factor,
@@ -24,13 +24,15 @@ from fcbridge.control.region.flags import (
     certificate_flags,
     flags_from_verified_rate,
 )
-from fcbridge.control.stage2.backends.cvxpy_backend import RegionCompensationPolicy, make_region_stage2_solver
+from fcbridge.control.stage2.backends import make_solver
 from fcbridge.control.stage2.faults import FaultInjectingSolver
-from fcbridge.control.stage2.policy import CompensationPolicy, VerifiedFallbackPolicy, make_stage2_solver
+from fcbridge.control.stage2.policy import CompensationPolicy, RegionCompensationPolicy, VerifiedFallbackPolicy
+from fcbridge.control.stage2.problems.frozen_time import frozen_time_problem
 from fcbridge.control.stage2.problems.region import region_stage2_problem
 from fcbridge.gains import GainSet, paper_delta_k
 from fcbridge.plant import PlantModel
 from fcbridge.units import wrap_angle
+from fcbridge.validation import ConfigError
 
 # an estimated angular rate beyond this is a broken estimate, not an aircraft (rad/s)
 _MAX_STATE_RATE_RAD_S = 100.0
@@ -44,7 +46,10 @@ class ControlTick:
     delta_k : (m, 2n) applied; tau: the stage-2 (frozen-time, unsaturated) rate of K + ΔK at this
     state (−inf if none); verified: that rate ≥ compensation.tau_min (the policy's acceptance, not a certificate);
     certified: the strict flag, the saturation-aware certificate holds for the gain applied (flags);
-    saturated_channels : (m,) a rate or value limit was active per input; status/source from stage 2."""
+    saturated_channels : (m,) a rate or value limit was active per input; status/source from stage 2;
+    u_held : (m,) u_k, the command held while the estimate was taken (the u of ξ̂ and of J);
+    k_applied : (m, 2n) K + ΔK, the gain of this tick's rate command and flags; x_hat : (n,) the estimate the
+    tick acted on."""
 
     ok: bool
     u: np.ndarray
@@ -62,6 +67,9 @@ class ControlTick:
     verified: bool = False
     flags: CertificateFlags | None = None
     saturated_channels: np.ndarray | None = None
+    u_held: np.ndarray | None = None
+    k_applied: np.ndarray | None = None
+    x_hat: np.ndarray | None = None
 
 
 def limits_from_config(config: Config) -> CommandLimits:
@@ -209,13 +217,7 @@ class Controller:
         Ka = K + dK
         # ξ̂ = (−f(x̂, u), ê): the certificate state at the estimate, with u the command being held
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
-        if self._share_rate and math.isfinite(tau):
-            # the verifier has just checked this very gain at this state: reuse its rate, rows and norm
-            flags = flags_from_verified_rate(self._region, xi, float(tau), self.certificate_tau_min)
-        else:
-            flags = certificate_flags(
-                self._region, Ka, closed_loop_jacobian(L1, L2, Ka), L2, xi, self.certificate_tau_min, self._factors
-            )
+        flags = self._flags(L1, L2, Ka, xi, x_dot, tau, dt_s)
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
         if not np.isfinite(step.u).all():
             return self._hold("non_finite_command", t0)
@@ -237,7 +239,24 @@ class Controller:
             bool(verified),
             flags,
             step.rate_limited | step.value_limited,
+            u.copy(),
+            Ka,
+            x.copy(),
         )
+
+    def _flags(
+        self, L1: np.ndarray, L2: np.ndarray, Ka: np.ndarray, xi: np.ndarray, x_dot: np.ndarray, tau: float, dt_s: float
+    ) -> CertificateFlags:
+        """The certificate flags of K + ΔK at this state; d̂ = ẋ̂ − f(x̂, u) = ẋ̂ + ξ̂[:n] is the estimate's
+        disturbance, which `certified` requires within d̄."""
+        d_hat = x_dot + xi[: x_dot.shape[0]]
+        if self._share_rate and math.isfinite(tau):
+            # the verifier has just checked this very gain at this state: reuse its rate, rows and norm
+            return flags_from_verified_rate(
+                self._region, xi, float(tau), self.certificate_tau_min, Ka, L1, L2, dt_s, self._factors, d_hat
+            )
+        J = closed_loop_jacobian(L1, L2, Ka)
+        return certificate_flags(self._region, Ka, J, L2, xi, self.certificate_tau_min, self._factors, L1, dt_s, d_hat)
 
     def _compensate(
         self, J: np.ndarray, L2: np.ndarray, n: int, m: int
@@ -284,9 +303,11 @@ def build_controller(
         if region is not None:
             # stage 2 inside the stage-1 region: sector LMI, level-set rows, ‖K + ΔK‖₂ ≤ k_max, box
             problem = region_stage2_problem(region, gains.K, c.delta, c.rho)
-            solver = make_region_stage2_solver(c.backend, problem)
+            solver = make_solver(problem, c.backend)
         else:
-            solver = make_stage2_solver(c.backend, gains.P, plant.n_inputs, c.delta, c.rho)
+            # no region: the frozen-time problem, in the same gain budget ‖K + ΔK‖₂ ≤ design.k_max
+            frozen = frozen_time_problem(gains.P, plant.n_inputs, c.delta, c.rho, K=gains.K, k_max=config.design.k_max)
+            solver = make_solver(frozen, c.backend)
         if c.fault_rate > 0:
             solver = FaultInjectingSolver(
                 solver,
@@ -300,7 +321,7 @@ def build_controller(
         if region is not None:
             policy = RegionCompensationPolicy(solver, problem, frac * region.beta, budget_s=budget)
         else:
-            policy = CompensationPolicy(solver, gains.P, c.delta, c.tau_min, budget_s=budget)
+            policy = CompensationPolicy(solver, frozen, c.tau_min, budget_s=budget)
         return Controller(
             plant, gains, limits, ref, compensation="online", policy=policy, tau_min=c.tau_min, tau_min_fraction=frac
         )
