@@ -1,7 +1,5 @@
-"""The sweep file: sim/sweep TOML read and checked against the scenario config's own validation into a SweepSpec.
-
-The types it reads into (SweepSpec, SweepPart, CalibrationSpec, SweepConfigError) are sim.sweep.spec_types',
-re-exported here; the base digest the run ids hash is sim.sweep.digest's."""
+"""The sweep file: sim/sweep TOML read and checked against the scenario config's own validation into a SweepSpec
+(the types of sim.sweep.spec_types, re-exported here; the base digest the run ids hash is sim.sweep.digest's)."""
 
 from __future__ import annotations
 
@@ -40,10 +38,11 @@ DEFAULT_VARIANTS = ("paper_K", "paper_K+paper_dK_fixed", "sound_K", "sound_K+onl
 # baseline's own pair is always a candidate too, so the tuned PID is never worse on the calibration cases)
 DEFAULT_PID_OMEGA_N = (0.4, 0.6, 0.8, 1.0, 1.2, 1.5)
 DEFAULT_PID_ZETA = (0.6, 0.75, 0.9, 1.1)
+_LQR = CalibrationSpec.__dataclass_fields__["lqr_error_max_deg"].default
 
 _SWEEP_KEYS = ("base", "seed", "samples", "plant", "variants", "converged_deg")
-_CALIBRATION_KEYS = ("seed", "samples", "pid_omega_n", "pid_zeta")
-_PART_KEYS = ("name", "base", "plant", "samples", "set", "grid", "random")
+_CALIBRATION_KEYS = ("seed", "samples", "pid_omega_n", "pid_zeta", "lqr_error_max_deg")
+_PART_KEYS = ("name", "base", "plant", "samples", "same_cases_as", "set", "grid", "random")
 _TABLES = ("sweep", "set", "grid", "random", "calibration", "part")
 _CASE_TABLES = ("set", "grid", "random")
 _MAX_RUNS = 1_000_000
@@ -239,37 +238,35 @@ def _calibration(doc: dict[str, Any], seed: int, variants: tuple[Variant, ...], 
     cseed = _checked(where, need_int, "calibration.seed", cal.get("seed", seed), bound_of("scenario.seed"))
     samples = _checked(where, need_int, "calibration.samples", cal.get("samples", 1), Bound(1, _MAX_RUNS))
     grids: list[tuple[float, ...]] = []
-    for key, default in (("pid_omega_n", DEFAULT_PID_OMEGA_N), ("pid_zeta", DEFAULT_PID_ZETA)):
+    keyed = (("pid_omega_n", DEFAULT_PID_OMEGA_N), ("pid_zeta", DEFAULT_PID_ZETA), ("lqr_error_max_deg", _LQR))
+    for key, default in keyed:
         vs = cal.get(key, list(default))
         _need(isinstance(vs, list) and len(vs) > 0, where, f"calibration.{key}", "a non-empty list of numbers", vs)
-        bound = bound_of(f"baseline.{key.removeprefix('pid_')}")
+        bound = bound_of(f"baseline.{key.removeprefix('pid_')}" if key.startswith("pid_") else "lqr.error_max_deg")
         grids.append(
             tuple(_checked(where, need_in_range, f"calibration.{key}[{i}]", v, bound) for i, v in enumerate(vs))
         )
-    return CalibrationSpec(seed=cseed, samples=samples, pid_omega_n=grids[0], pid_zeta=grids[1])
+    return CalibrationSpec(cseed, samples, grids[0], grids[1], grids[2])
 
 
 def _check_calibration(
     cal: CalibrationSpec, seed: int, parts: tuple[SweepPart, ...], variants: tuple[Variant, ...], where: str
 ) -> None:
     """Calibration and evaluation cases never share a disturbance seed, in any part; the runs stay capped."""
-    # parts draw from the same streams (a case of one part pairs with the same case of another), so the
-    # (grid index, sample) pairs of all parts cover every seed the file flies
-    evaluation = {(gi, s) for part in parts for gi in range(part.n_grid) for s in range(part.samples)}
-    calibration = {(gi, s) for part in parts for gi in range(part.n_grid) for s in range(cal.samples)}
-    ev = {case_seed(seed, gi, s) for gi, s in evaluation}
-    shared = ev & {case_seed(cal.seed, gi, s, calibration=True) for gi, s in calibration}
+    # every (stream, grid index, sample) a part draws from, so every seed the file flies
+    evaluation = {(p.stream, gi, s) for p in parts for gi in range(p.n_grid) for s in range(p.samples)}
+    calibration = {(p.stream, gi, s) for p in parts for gi in range(p.n_grid) for s in range(cal.samples)}
+    ev = {case_seed(seed, gi, s, stream=st) for st, gi, s in evaluation}
+    shared = ev & {case_seed(cal.seed, gi, s, calibration=True, stream=st) for st, gi, s in calibration}
     if shared:
         raise SweepConfigError(
             f"{where}: calibration.seed = {cal.seed} draws calibration cases whose scenario.seed equals an "
             f"evaluation case's ({len(shared)} shared, e.g. {min(shared)}): the calibration and evaluation "
             "seeds must be disjoint; choose another calibration.seed"
         )
-    per_case = sum(
-        1 if v.calibration == "mean_dK" else len(cal.pid_omega_n) * len(cal.pid_zeta) + 1
-        for v in variants
-        if v.calibration is not None
-    )
+    trials = {"mean_dK": 1, "tuned_PID": len(cal.pid_omega_n) * len(cal.pid_zeta) + 1}
+    trials["tuned_LQR"] = len(cal.lqr_error_max_deg) + 1
+    per_case = sum(trials[v.calibration] for v in variants if v.calibration is not None)
     n_cal = sum(part.n_grid for part in parts) * cal.samples * per_case
     _need(n_cal <= _MAX_RUNS, where, "the number of calibration runs", f"≤ {_MAX_RUNS}", n_cal)
 
@@ -331,10 +328,24 @@ def _parts(
         mine = {k for _, k, _, _ in own}
         entries = [e for e in shared if e[1] not in mine] + own
         fixed, grid, rand = _validated(base_data, entries, where)
-        parts.append(
-            SweepPart(name, base_path, base_data, base_digest(base_config), part_samples, part_plant, fixed, grid, rand)
+        part = SweepPart(
+            name, base_path, base_data, base_digest(base_config), part_samples, part_plant, fixed, grid, rand, name
         )
+        parts.append(_sharing(part, pd.get("same_cases_as"), parts, f"{prefix}same_cases_as", where))
     return tuple(parts)
+
+
+def _sharing(part: SweepPart, owner_name: Any, parts: list[SweepPart], key: str, where: str) -> SweepPart:
+    """The part with cases_of set to the earlier part it flies the cases of (same_cases_as): that part must
+    draw its own cases and have the same grid, samples and random ranges (the sharer may draw more keys)."""
+    if owner_name is None:
+        return part
+    owners = {q.name: q for q in parts if q.owns_cases}
+    _need(owner_name in owners, where, key, "the name of an earlier part that draws its own cases", owner_name)
+    owner = owners[owner_name]
+    same = owner.grid == part.grid and owner.samples == part.samples and set(owner.random) <= set(part.random)
+    _need(same, where, key, f"a part with the same grid, samples and random ranges as {owner_name}", owner_name)
+    return dataclasses.replace(part, cases_of=owner.name)
 
 
 def _validated(
