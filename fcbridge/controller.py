@@ -27,8 +27,10 @@ from fcbridge.control.region.flags import (
 from fcbridge.control.stage2.backends.cvxpy_backend import RegionCompensationPolicy, make_region_stage2_solver
 from fcbridge.control.stage2.faults import FaultInjectingSolver
 from fcbridge.control.stage2.policy import CompensationPolicy, VerifiedFallbackPolicy, make_stage2_solver
-from fcbridge.control.stage2.problems.region import region_stage2_problem
-from fcbridge.gains import GainSet, paper_delta_k
+from fcbridge.control.stage2.problems.region import RegionStage2Problem, region_stage2_problem
+from fcbridge.control.stage2.problems.tracking import TrackingProblem, TrackingSettings, tracking_problem
+from fcbridge.control.stage2.tracking_policy import TrackingCompensationPolicy, make_tracking_solver
+from fcbridge.gains import GainSet, lqr_design, paper_delta_k
 from fcbridge.plant import PlantModel
 from fcbridge.units import wrap_angle
 
@@ -104,6 +106,7 @@ class Controller:
             raise ValueError("fixed compensation needs fixed_delta_k")
         self.plant, self.limits, self.compensation = plant, limits, compensation
         self._policy, self._tau_min = policy, tau_min
+        self._tracking = isinstance(policy, TrackingCompensationPolicy)
         # the stated requirement behind lmi_ok: a tick's sector rate ≥ this fraction of the designed β
         self._tau_min_fraction = tau_min_fraction
         self._fixed = fixed_delta_k
@@ -205,10 +208,10 @@ class Controller:
         L1, L2 = closed_loop_blocks(self.plant.A(x, u), self.plant.B(x, u))
         K = self.gains.K
         J = closed_loop_jacobian(L1, L2, K)
-        dK, tau, verified, status, source, solve_time = self._compensate(J, L2, n, m)
-        Ka = K + dK
         # ξ̂ = (−f(x̂, u), ê): the certificate state at the estimate, with u the command being held
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
+        dK, tau, verified, status, source, solve_time = self._compensate(J, L2, xi, n, m)
+        Ka = K + dK
         if self._share_rate and math.isfinite(tau):
             # the verifier has just checked this very gain at this state: reuse its rate, rows and norm
             flags = flags_from_verified_rate(self._region, xi, float(tau), self.certificate_tau_min)
@@ -240,15 +243,15 @@ class Controller:
         )
 
     def _compensate(
-        self, J: np.ndarray, L2: np.ndarray, n: int, m: int
+        self, J: np.ndarray, L2: np.ndarray, xi: np.ndarray, n: int, m: int
     ) -> tuple[np.ndarray, float, bool, str, str, float]:
         """This tick's ΔK and its stage-2 rate: (ΔK, τ, verified, status, source, solve time).
 
-        Online: the policy's answer. Fixed or off: the constant (or zero) ΔK with its frozen rate for V = ẽᵀPẽ,
+        Online: the policy's answer (an error-dependent objective's policy also gets ξ̂ : (2n,)). Fixed or off: the constant (or zero) ΔK with its frozen rate for V = ẽᵀPẽ,
         τ = −λ_max(L⁻¹(J_dᵀP + PJ_d)L⁻ᵀ), J_d = J + L2ΔK, P = LLᵀ (−inf when P has no factor).
         """
         if self.compensation == "online":
-            res = self._policy.step(J, L2)
+            res = self._policy.step(J, L2, xi) if self._tracking else self._policy.step(J, L2)
             return res.delta_k, res.tau, res.verified, res.status, res.source, res.solve_time_s
         dK = self._fixed if self.compensation == "fixed" else np.zeros((m, 2 * n))
         P = self.gains.P
@@ -284,7 +287,16 @@ def build_controller(
         if region is not None:
             # stage 2 inside the stage-1 region: sector LMI, level-set rows, ‖K + ΔK‖₂ ≤ k_max, box
             problem = region_stage2_problem(region, gains.K, c.delta, c.rho)
-            solver = make_region_stage2_solver(c.backend, problem)
+            if c.objective == "decay":
+                solver = make_region_stage2_solver(c.backend, problem)
+            else:
+                tracking = _tracking_problem(config, plant, problem, frac * region.beta)
+                solver = make_tracking_solver(c.backend, tracking)
+        elif c.objective != "decay":
+            raise ConfigError(
+                f"compensation.objective = {c.objective!r} needs the stage-1 saturation region, which these gains "
+                'lack: use objective = "decay" or gains with a region'
+            )
         else:
             solver = make_stage2_solver(c.backend, gains.P, plant.n_inputs, c.delta, c.rho)
         if c.fault_rate > 0:
@@ -297,7 +309,9 @@ def build_controller(
                 timeout_s=2e-3 * c.solve_budget_ms,
             )
         policy: VerifiedFallbackPolicy
-        if region is not None:
+        if region is not None and c.objective != "decay":
+            policy = TrackingCompensationPolicy(solver, tracking, frac * region.beta, budget_s=budget)
+        elif region is not None:
             policy = RegionCompensationPolicy(solver, problem, frac * region.beta, budget_s=budget)
         else:
             policy = CompensationPolicy(solver, gains.P, c.delta, c.tau_min, budget_s=budget)
@@ -318,6 +332,22 @@ def build_controller(
             tau_min_fraction=frac,
         )
     return Controller(plant, gains, limits, ref, compensation="off", tau_min=c.tau_min, tau_min_fraction=frac)
+
+
+def _tracking_problem(config: Config, plant: PlantModel, base: RegionStage2Problem, tau_min: float) -> TrackingProblem:
+    """The error-dependent objective of compensation.objective over the region problem ``base``: S and W are the
+    Riccati solution and state weight of the [lqr] design (fcbridge.gains.lqr_design)."""
+    c = config.compensation
+    settings = TrackingSettings(
+        objective=c.objective,
+        step_s=c.tracking_step_s,
+        horizon_s=c.tracking_horizon_s,
+        horizon_steps=c.tracking_horizon_steps,
+        rho_error=c.tracking_rho_error,
+        trust_region=c.tracking_trust_region,
+    )
+    lqr = lqr_design(config, plant)
+    return tracking_problem(base, settings, lqr.S, lqr.Q, tau_min)
 
 
 def _configured_delta_k(config: Config, plant: PlantModel) -> np.ndarray:

@@ -7,9 +7,19 @@ from dataclasses import dataclass
 
 from fcbridge.config.checks import check_bounds, is_plain_finite
 from fcbridge.control.stage2.faults import FAULT_KINDS
-from fcbridge.validation import is_number, need, need_choice, need_finite, need_subset
+from fcbridge.validation import (
+    Bound,
+    is_number,
+    need,
+    need_choice,
+    need_finite,
+    need_in_range,
+    need_int,
+    need_subset,
+)
 
 __all__ = [
+    "COMPENSATION_OBJECTIVES",
     "LimitsConfig",
     "DesignConfig",
     "CompensationConfig",
@@ -53,11 +63,27 @@ class DesignConfig:
         check_bounds(self, "design")
 
 
+#: compensation.objective: "decay" maximises the certified rate τ − ρ‖ΔK‖²; the others are the error-dependent
+#: objectives of fcbridge.control.stage2.problems.tracking over the same constraint set.
+COMPENSATION_OBJECTIVES: tuple[str, ...] = ("decay", "cost_to_go", "horizon")
+
+_TRACKING_BOUNDS = {
+    "tracking_step_s": Bound(0.001, 10.0, unit="s", doc="h of the cost-to-go objective"),
+    "tracking_horizon_s": Bound(0.01, 20.0, unit="s", doc="the horizon objective's last sample"),
+    "tracking_rho_error": Bound(0.0, 1e6, doc="ρ_e on ‖ΔK‖²_F ‖ẽ‖²"),
+    "tracking_trust_region": Bound(0.0, 20.0, doc="box radius on ΔK of the tracking objectives (0: δ)"),
+}
+
+
 @dataclass(frozen=True, slots=True)
 class CompensationConfig:
     """Stage 2: δ box, ρ regulariser, τ_min accepted, backend (fast = compiled interior point, falling
     back to Clarabel if not built; clarabel direct; cvxpy DPP; rebuild),
-    the real-time solve budget, and fault injection for testing (fault_rate = 0: off)."""
+    the real-time solve budget, and fault injection for testing (fault_rate = 0: off).
+
+    objective: what stage 2 optimises over the region constraint set (COMPENSATION_OBJECTIVES); the tracking_*
+    fields are the error-dependent objectives' settings (fcbridge.control.stage2.problems.tracking): step h,
+    horizon length and samples, ρ_e, and the trust region (0: the box δ)."""
 
     delta: float = 2.0
     rho: float = 1e-4
@@ -67,10 +93,20 @@ class CompensationConfig:
     fault_rate: float = 0.0
     fault_kinds: tuple[str, ...] = FAULT_KINDS
     fault_seed: int = 0
+    objective: str = "decay"
+    tracking_step_s: float = 0.1
+    tracking_horizon_s: float = 2.0
+    tracking_horizon_steps: int = 20
+    tracking_rho_error: float = 1.0
+    tracking_trust_region: float = 0.0
 
     def __post_init__(self) -> None:
         check_bounds(self, "compensation")
         need_choice("compensation.backend", self.backend, ("clarabel", "fast", "cvxpy", "rebuild"))
+        need_choice("compensation.objective", self.objective, COMPENSATION_OBJECTIVES)
+        for name, bound in _TRACKING_BOUNDS.items():
+            need_in_range(f"compensation.{name}", getattr(self, name), bound)
+        need_int("compensation.tracking_horizon_steps", self.tracking_horizon_steps, Bound(1, 200))
         need_subset("compensation.fault_kinds", self.fault_kinds, FAULT_KINDS)
 
 

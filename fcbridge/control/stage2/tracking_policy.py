@@ -12,8 +12,8 @@ import math
 import numpy as np
 
 from fcbridge.control.stage2.backends.cvxpy_backend import RegionCompensationPolicy, _valid
-from fcbridge.control.stage2.problems.tracking import QuadraticObjective, TrackingProblem
 from fcbridge.control.stage2.policy import Stage2Result
+from fcbridge.control.stage2.problems.tracking import QuadraticObjective, TrackingProblem
 
 __all__ = ["TrackingCompensationPolicy", "make_tracking_solver"]
 
@@ -63,6 +63,4 @@ class TrackingCompensationPolicy(RegionCompensationPolicy):
         self.last_objective = objective
         verifier = self._verifier
         _, Q = verifier.sector_terms(L2)
-        return self._decide(
-            lambda: self._solver.solve(J, L2, objective), lambda dk: verifier.rate(J, L2, dk, Q), zero
-        )
+        return self._decide(lambda: self._solver.solve(J, L2, objective), lambda dk: verifier.rate(J, L2, dk, Q), zero)

@@ -23,10 +23,10 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
+from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
 from fcbridge.control.stage2.backends.clarabel_region import svec_maps
 from fcbridge.control.stage2.backends.tracking_cvxpy import valid_tracking_input
 from fcbridge.control.stage2.problems.tracking import QuadraticObjective, TrackingProblem
-from fcbridge.control.stage2.solution import RawStage2Solution
 
 __all__ = ["ClarabelTrackingSolver"]
 

@@ -18,8 +18,8 @@ import warnings
 import cvxpy as cp
 import numpy as np
 
+from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
 from fcbridge.control.stage2.problems.tracking import QuadraticObjective, TrackingProblem
-from fcbridge.control.stage2.solution import RawStage2Solution
 
 __all__ = ["CvxpyTrackingSolver", "objective_factor", "valid_tracking_input"]
 
