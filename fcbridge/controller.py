@@ -282,39 +282,7 @@ def build_controller(
         gains = dataclasses.replace(gains, region=None, region_vertices=None)
     frac = config.certificate.tau_min_fraction
     if comp == "online":
-        budget = 1e-3 * c.solve_budget_ms if enforce_budget else None
-        region = gains.region
-        if region is not None:
-            # stage 2 inside the stage-1 region: sector LMI, level-set rows, ‖K + ΔK‖₂ ≤ k_max, box
-            problem = region_stage2_problem(region, gains.K, c.delta, c.rho)
-            if c.objective == "decay":
-                solver = make_region_stage2_solver(c.backend, problem)
-            else:
-                tracking = _tracking_problem(config, plant, problem, frac * region.beta)
-                solver = make_tracking_solver(c.backend, tracking)
-        elif c.objective != "decay":
-            raise ConfigError(
-                f"compensation.objective = {c.objective!r} needs the stage-1 saturation region, which these gains "
-                'lack: use objective = "decay" or gains with a region'
-            )
-        else:
-            solver = make_stage2_solver(c.backend, gains.P, plant.n_inputs, c.delta, c.rho)
-        if c.fault_rate > 0:
-            solver = FaultInjectingSolver(
-                solver,
-                c.fault_rate,
-                c.fault_kinds,
-                np.random.default_rng(c.fault_seed),
-                delta=c.delta,
-                timeout_s=2e-3 * c.solve_budget_ms,
-            )
-        policy: VerifiedFallbackPolicy
-        if region is not None and c.objective != "decay":
-            policy = TrackingCompensationPolicy(solver, tracking, frac * region.beta, budget_s=budget)
-        elif region is not None:
-            policy = RegionCompensationPolicy(solver, problem, frac * region.beta, budget_s=budget)
-        else:
-            policy = CompensationPolicy(solver, gains.P, c.delta, c.tau_min, budget_s=budget)
+        policy = _online_policy(config, gains, plant, 1e-3 * c.solve_budget_ms if enforce_budget else None)
         return Controller(
             plant, gains, limits, ref, compensation="online", policy=policy, tau_min=c.tau_min, tau_min_fraction=frac
         )
@@ -332,6 +300,43 @@ def build_controller(
             tau_min_fraction=frac,
         )
     return Controller(plant, gains, limits, ref, compensation="off", tau_min=c.tau_min, tau_min_fraction=frac)
+
+
+def _online_policy(config: Config, gains: GainSet, plant: PlantModel, budget: float | None) -> VerifiedFallbackPolicy:
+    """The stage-2 policy of compensation = "online": inside the stage-1 region when the gains have one (decay or a
+    tracking objective, compensation.objective), else the frozen-time problem; faults injected when configured."""
+    c = config.compensation
+    frac = config.certificate.tau_min_fraction
+    region = gains.region
+    if region is not None:
+        # stage 2 inside the stage-1 region: sector LMI, level-set rows, ‖K + ΔK‖₂ ≤ k_max, box
+        problem = region_stage2_problem(region, gains.K, c.delta, c.rho)
+        if c.objective == "decay":
+            solver = make_region_stage2_solver(c.backend, problem)
+        else:
+            tracking = _tracking_problem(config, plant, problem, frac * region.beta)
+            solver = make_tracking_solver(c.backend, tracking)
+    elif c.objective != "decay":
+        raise ConfigError(
+            f"compensation.objective = {c.objective!r} needs the stage-1 saturation region, which these gains "
+            'lack: use objective = "decay" or gains with a region'
+        )
+    else:
+        solver = make_stage2_solver(c.backend, gains.P, plant.n_inputs, c.delta, c.rho)
+    if c.fault_rate > 0:
+        solver = FaultInjectingSolver(
+            solver,
+            c.fault_rate,
+            c.fault_kinds,
+            np.random.default_rng(c.fault_seed),
+            delta=c.delta,
+            timeout_s=2e-3 * c.solve_budget_ms,
+        )
+    if region is not None and c.objective != "decay":
+        return TrackingCompensationPolicy(solver, tracking, frac * region.beta, budget_s=budget)
+    if region is not None:
+        return RegionCompensationPolicy(solver, problem, frac * region.beta, budget_s=budget)
+    return CompensationPolicy(solver, gains.P, c.delta, c.tau_min, budget_s=budget)
 
 
 def _tracking_problem(config: Config, plant: PlantModel, base: RegionStage2Problem, tau_min: float) -> TrackingProblem:

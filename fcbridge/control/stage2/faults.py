@@ -56,13 +56,14 @@ class FaultInjectingSolver:
         self._delta, self._timeout_s = delta, timeout_s
         self.counts = _Counts()
 
-    def solve(self, H: np.ndarray, G: np.ndarray) -> RawStage2Solution:
-        """The inner solve, or with probability `rate` an injected fault; (H, G) may also be (J, L2)."""
+    def solve(self, H: np.ndarray, G: np.ndarray, *rest: object) -> RawStage2Solution:
+        """The inner solve, or with probability `rate` an injected fault; (H, G) may also be (J, L2), and ``rest``
+        (a tracking backend's objective) is passed on unchanged."""
         # imported here, not at the top: the config imports FAULT_KINDS and must not load the solver stack
         from fcbridge.control.stage2.backends.clarabel_backend import RawStage2Solution
 
         if self._rng.random() >= self._rate:
-            return self._inner.solve(H, G)
+            return self._inner.solve(H, G, *rest)
         self.counts.injected += 1
         kind = self._kinds[int(self._rng.integers(len(self._kinds)))]
         m, N = G.shape[1], H.shape[0]
@@ -71,7 +72,7 @@ class FaultInjectingSolver:
         if kind == "timeout":
             t0 = time.perf_counter()
             time.sleep(self._timeout_s)
-            raw = self._inner.solve(H, G)
+            raw = self._inner.solve(H, G, *rest)
             return RawStage2Solution(raw.status, raw.delta_k, raw.tau, time.perf_counter() - t0, raw.iterations)
         if kind == "infeasible":
             return RawStage2Solution("infeasible", np.zeros((m, N)), math.nan, 1e-4, 0)
