@@ -192,13 +192,16 @@ class Variant:
 
     calibration: None, or how a sweep tunes the variant on its calibration cases before flying it (a
     sim.sweep.calibrate method: "mean_dK" sets controller.delta_k_fixed, "tuned_PID" baseline.omega_n and
-    baseline.zeta); such a variant flies only with those overrides, so only in a sweep with [calibration].
+    baseline.zeta; "mean_tracking_dK" the time-mean of sound_K+tracking_dK's ΔK); such a variant flies only with
+    those overrides, so only in a sweep with [calibration].
+    overrides: config overrides ("key=value") the variant always flies with (e.g. compensation.objective).
     """
 
     name: str
     gains: str
     compensation: str
     calibration: str | None = None
+    overrides: tuple[str, ...] = ()
 
 
 # the controllers the sweep and tools/reproduce_paper.py compare, by name
@@ -216,6 +219,10 @@ VARIANTS: dict[str, Variant] = {
         Variant("sound_K+mean_dK", "design", "fixed", calibration="mean_dK"),
         Variant("tuned_decoupled_PID", "decoupled", "off", calibration="tuned_PID"),
         Variant("lqr_PI", "lqr", "off"),
+        # online ΔK with the error-dependent stage-2 objective (same constraint set and verifier), and its own
+        # time-mean over the calibration runs held fixed: the direct test of "online"
+        Variant("sound_K+tracking_dK", "design", "online", overrides=("compensation.objective=horizon",)),
+        Variant("sound_K+mean_tracking_dK", "design", "fixed", calibration="mean_tracking_dK"),
     )
 }
 

@@ -229,3 +229,37 @@ def test_every_certified_tick_of_a_tracking_run_rechecks_independently(objective
         assert pol.fallbacks > 0 and (pol.exceptions > 0 or pol.rejected > 0)
     else:
         assert pol.exceptions == 0
+
+
+def test_the_study_flies_the_tracking_variant_with_its_objective_and_holds_its_own_mean_fixed(tmp_path):
+    from pathlib import Path
+
+    from sim import sweep
+    from sim.sweep.calibrate import plan_calibration
+
+    base = (Path(__file__).resolve().parents[1] / "config" / "paper.toml").as_posix()
+    text = f"""
+[sweep]
+base = "{base}"
+seed = 7
+samples = 2
+variants = ["sound_K", "sound_K+tracking_dK", "sound_K+mean_tracking_dK"]
+
+[calibration]
+seed = 11
+samples = 2
+
+[set.scenario]
+duration_s = 2.0
+"""
+    path = tmp_path / "tracking.toml"
+    path.write_text(text, encoding="utf-8")
+    spec = sweep.load_sweep(path)
+    cal = plan_calibration(spec)
+    assert len(cal) == 2 and all(c.run.variant.name == "sound_K+tracking_dK" for c in cal)
+    assert all("compensation.objective=horizon" in c.run.overrides for c in cal)
+    runs = sweep.plan_runs(spec, {(p.name, "sound_K+mean_tracking_dK"): ("x=1",) for p in spec.parts})
+    by = {r.variant.name: r for r in runs}
+    assert "compensation.objective=horizon" in by["sound_K+tracking_dK"].overrides
+    assert "compensation.objective=horizon" not in by["sound_K"].overrides
+    assert by["sound_K+mean_tracking_dK"].overrides[-1] == "x=1"

@@ -1,10 +1,12 @@
 """Calibration: the runs that tune a sweep's calibrated variants on calibration cases, and the overrides they yield.
 
-Two calibrations, named by Variant.calibration:
+Three calibrations, named by Variant.calibration:
 
 - ``mean_dK`` (sound_K+mean_dK): sound_K+online_dK flies every calibration case of the part; the constant
   ΔK is the time-mean of the online ΔK over all their ticks, ΔK̄ = Σ_r Σ_k ΔK_r,k / Σ_r N_r : (m, 2n),
-  flown as ``controller.delta_k_fixed`` with compensation "fixed".
+  flown as ``controller.delta_k_fixed`` with compensation "fixed";
+- ``mean_tracking_dK`` (sound_K+mean_tracking_dK): the same with sound_K+tracking_dK flown (the online ΔK of
+  the error-dependent stage-2 objective);
 - ``tuned_PID`` (tuned_decoupled_PID): decoupled_PID flies every calibration case for each (ω_n, ζ) of the
   [calibration] grid and the part's configured pair; the pair with the least Σ_cases (ITAE e_χ + ITAE e_γ)
   is flown as ``baseline.omega_n``, ``baseline.zeta`` (ties go to the earlier candidate, the configured
@@ -47,7 +49,9 @@ __all__ = [
 ]
 
 # the variant each calibration flies on the calibration cases
-FLOWN = {"mean_dK": "sound_K+online_dK", "tuned_PID": "decoupled_PID"}
+FLOWN = {"mean_dK": "sound_K+online_dK", "mean_tracking_dK": "sound_K+tracking_dK", "tuned_PID": "decoupled_PID"}
+#: the methods that hold a flown variant's time-mean ΔK fixed
+MEAN_DK_METHODS = ("mean_dK", "mean_tracking_dK")
 _M, _N2 = 2, 4  # ΔK : (m, 2n)
 DELTA_K_COLUMNS = tuple(f"delta_k_mean_{i}{j}" for i in range(_M) for j in range(_N2))
 _OBJECTIVE = "sum over the calibration cases of ITAE e_chi + ITAE e_gamma"
@@ -150,13 +154,13 @@ def plan_calibration(spec: SweepSpec) -> list[CalibrationRun]:
         mine = [c for c in cases if c.part.name == part.name]
         for variant in spec.calibrated_variants:
             flown = VARIANTS[FLOWN[variant.calibration or ""]]
-            if variant.calibration == "mean_dK":
+            if variant.calibration in MEAN_DK_METHODS:
                 trials: list[tuple[str, ...]] = [()]
             else:
                 trials = [_trial(w, z) for w, z, _ in pid_candidates(spec, part, mine)[0]]
             for trial in trials:
                 for case in mine:
-                    overrides = case.overrides + trial
+                    overrides = case.overrides + flown.overrides + trial
                     run = RunSpec(
                         run_index=len(runs),
                         case_index=case.case_index,
@@ -202,7 +206,7 @@ def calibrate(spec: SweepSpec, plan: Sequence[CalibrationRun], rows: Mapping[str
         for variant in spec.calibrated_variants:
             mine = [c for c in plan if c.run.part == part.name and c.calibrates == variant.name]
             entry: dict[str, Any] = {"calibration": variant.calibration, "flown": FLOWN[variant.calibration or ""]}
-            if variant.calibration == "mean_dK":
+            if variant.calibration in MEAN_DK_METHODS:
                 dk, ticks, used = _mean_dk([rows[c.run.run_id] for c in mine])
                 value = dk.tolist()
                 ov: tuple[str, ...] = (f"controller.delta_k_fixed={_toml_literal(value)}",)

@@ -169,7 +169,7 @@ def plan_runs(spec: SweepSpec, calibrated: Mapping[tuple[str, str], tuple[str, .
     runs: list[RunSpec] = []
     for case in plan_cases(spec):
         for variant in spec.variants:
-            overrides = case.overrides
+            overrides = case.overrides + variant.overrides
             if variant.calibration is not None:
                 key = (case.part.name, variant.name)
                 if calibrated is None or key not in calibrated:

@@ -266,7 +266,7 @@ def _check_calibration(
             "seeds must be disjoint; choose another calibration.seed"
         )
     per_case = sum(
-        1 if v.calibration == "mean_dK" else len(cal.pid_omega_n) * len(cal.pid_zeta) + 1
+        1 if v.calibration in ("mean_dK", "mean_tracking_dK") else len(cal.pid_omega_n) * len(cal.pid_zeta) + 1
         for v in variants
         if v.calibration is not None
     )
