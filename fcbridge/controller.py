@@ -4,6 +4,7 @@ certificate flags of the gain actually applied."""
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import time
 from dataclasses import dataclass
@@ -33,6 +34,8 @@ from fcbridge.control.stage2.tracking_policy import TrackingCompensationPolicy, 
 from fcbridge.gains import GainSet, lqr_design, paper_delta_k
 from fcbridge.plant import PlantModel
 from fcbridge.units import wrap_angle
+
+_log = logging.getLogger(__name__)
 
 # an estimated angular rate beyond this is a broken estimate, not an aircraft (rad/s)
 _MAX_STATE_RATE_RAD_S = 100.0
@@ -316,12 +319,10 @@ def _online_policy(config: Config, gains: GainSet, plant: PlantModel, budget: fl
         else:
             tracking = _tracking_problem(config, plant, problem, frac * region.beta)
             solver = make_tracking_solver(c.backend, tracking)
-    elif c.objective != "decay":
-        raise ConfigError(
-            f"compensation.objective = {c.objective!r} needs the stage-1 saturation region, which these gains "
-            'lack: use objective = "decay" or gains with a region'
-        )
     else:
+        if c.objective != "decay":
+            # the tracking objectives live on the region's constraint set: without one, the frozen-time problem
+            _log.info("compensation.objective = %r needs a stage-1 region, these gains have none: decay", c.objective)
         solver = make_stage2_solver(c.backend, gains.P, plant.n_inputs, c.delta, c.rho)
     if c.fault_rate > 0:
         solver = FaultInjectingSolver(

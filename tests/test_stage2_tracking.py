@@ -184,12 +184,14 @@ def test_unknown_objective_is_a_config_error_naming_the_choices():
     assert load_config(None).compensation.objective == "decay"
 
 
-def test_a_tracking_objective_without_a_region_is_a_config_error():
+def test_a_tracking_objective_without_a_region_flies_the_frozen_time_decay_problem():
     import dataclasses
 
+    from fcbridge.control.stage2.policy import CompensationPolicy
+
     cfg = load_config(None, ["compensation.objective=horizon"])
-    with pytest.raises(ConfigError, match="region"):
-        build_controller(cfg, dataclasses.replace(GAINS, region=None, region_vertices=None), PLANT)
+    ctl = build_controller(cfg, dataclasses.replace(GAINS, region=None, region_vertices=None), PLANT)
+    assert type(ctl.policy) is CompensationPolicy
 
 
 def test_the_controller_hands_the_certificate_state_to_the_tracking_policy():
