@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fcbridge.config import Config, ConfigError
+from fcbridge.config.model import Config
 from fcbridge.control.certificate import (
     certified_decay_rate_factored,
     inverse_cholesky_factor,
@@ -25,15 +25,17 @@ from fcbridge.control.region.flags import (
     certificate_flags,
     flags_from_verified_rate,
 )
-from fcbridge.control.stage2.backends.cvxpy_backend import RegionCompensationPolicy, make_region_stage2_solver
+from fcbridge.control.stage2.backends import make_solver
 from fcbridge.control.stage2.faults import FaultInjectingSolver
-from fcbridge.control.stage2.policy import CompensationPolicy, VerifiedFallbackPolicy, make_stage2_solver
+from fcbridge.control.stage2.policy import CompensationPolicy, RegionCompensationPolicy, VerifiedFallbackPolicy
+from fcbridge.control.stage2.problems.frozen_time import frozen_time_problem
 from fcbridge.control.stage2.problems.region import RegionStage2Problem, region_stage2_problem
 from fcbridge.control.stage2.problems.tracking import TrackingProblem, TrackingSettings, tracking_problem
-from fcbridge.control.stage2.tracking_policy import TrackingCompensationPolicy, make_tracking_solver
+from fcbridge.control.stage2.tracking_policy import TrackingCompensationPolicy
 from fcbridge.gains import GainSet, lqr_design, paper_delta_k
 from fcbridge.plant import PlantModel
 from fcbridge.units import wrap_angle
+from fcbridge.validation import ConfigError
 
 _log = logging.getLogger(__name__)
 
@@ -315,15 +317,17 @@ def _online_policy(config: Config, gains: GainSet, plant: PlantModel, budget: fl
         # stage 2 inside the stage-1 region: sector LMI, level-set rows, ‖K + ΔK‖₂ ≤ k_max, box
         problem = region_stage2_problem(region, gains.K, c.delta, c.rho)
         if c.objective == "decay":
-            solver = make_region_stage2_solver(c.backend, problem)
+            solver = make_solver(problem, c.backend)
         else:
             tracking = _tracking_problem(config, plant, problem, frac * region.beta)
-            solver = make_tracking_solver(c.backend, tracking)
+            solver = make_solver(tracking, c.backend)
     else:
         if c.objective != "decay":
             # the tracking objectives live on the region's constraint set: without one, the frozen-time problem
             _log.info("compensation.objective = %r needs a stage-1 region, these gains have none: decay", c.objective)
-        solver = make_stage2_solver(c.backend, gains.P, plant.n_inputs, c.delta, c.rho)
+        # no region: the frozen-time problem, in the same gain budget ‖K + ΔK‖₂ ≤ design.k_max
+        frozen = frozen_time_problem(gains.P, plant.n_inputs, c.delta, c.rho, K=gains.K, k_max=config.design.k_max)
+        solver = make_solver(frozen, c.backend)
     if c.fault_rate > 0:
         solver = FaultInjectingSolver(
             solver,
@@ -337,7 +341,7 @@ def _online_policy(config: Config, gains: GainSet, plant: PlantModel, budget: fl
         return TrackingCompensationPolicy(solver, tracking, frac * region.beta, budget_s=budget)
     if region is not None:
         return RegionCompensationPolicy(solver, problem, frac * region.beta, budget_s=budget)
-    return CompensationPolicy(solver, gains.P, c.delta, c.tau_min, budget_s=budget)
+    return CompensationPolicy(solver, frozen, c.tau_min, budget_s=budget)
 
 
 def _tracking_problem(config: Config, plant: PlantModel, base: RegionStage2Problem, tau_min: float) -> TrackingProblem:

@@ -11,25 +11,11 @@ import math
 
 import numpy as np
 
-from fcbridge.control.stage2.backends.cvxpy_backend import RegionCompensationPolicy, _valid
-from fcbridge.control.stage2.policy import Stage2Result
+from fcbridge.control.stage2.policy import RegionCompensationPolicy
 from fcbridge.control.stage2.problems.tracking import QuadraticObjective, TrackingProblem
+from fcbridge.control.stage2.solution import Stage2Result
 
-__all__ = ["TrackingCompensationPolicy", "make_tracking_solver"]
-
-
-def make_tracking_solver(backend: str, problem: TrackingProblem):
-    """The tracking backend named like compensation.backend: "clarabel" (direct), "cvxpy" or "rebuild" (the cvxpy
-    reference) and "fast", which has no compiled kernel for a quadratic objective and uses Clarabel direct."""
-    if backend in ("fast", "clarabel"):
-        from fcbridge.control.stage2.backends.tracking_clarabel import ClarabelTrackingSolver
-
-        return ClarabelTrackingSolver(problem)
-    if backend in ("cvxpy", "rebuild"):
-        from fcbridge.control.stage2.backends.tracking_cvxpy import CvxpyTrackingSolver
-
-        return CvxpyTrackingSolver(problem)
-    raise ValueError(f"unknown stage-2 backend {backend!r}; expected clarabel, fast, cvxpy or rebuild")
+__all__ = ["TrackingCompensationPolicy"]
 
 
 class TrackingCompensationPolicy(RegionCompensationPolicy):
@@ -57,7 +43,7 @@ class TrackingCompensationPolicy(RegionCompensationPolicy):
         base = self._tracking.base
         zero = np.zeros((base.n_inputs, base.n_state))
         ok = isinstance(xi, np.ndarray) and xi.shape == (base.n_state,) and bool(np.isfinite(xi).all())
-        if not (ok and _valid(base, J, L2)):
+        if not (ok and base.valid(J, L2)):
             return Stage2Result("invalid_input", "zero_uncertified", zero, float("-inf"), math.nan, False, 0.0)
         objective = self._tracking.objective(J, L2, xi)
         self.last_objective = objective

@@ -228,6 +228,11 @@ class TrackingProblem:
     box: float
 
     @property
+    def kind(self) -> str:
+        """The backends' registry key (stage2.backends.BACKENDS)."""
+        return "tracking"
+
+    @property
     def n_vars(self) -> int:
         return self.base.n_vars
 
