@@ -4,13 +4,13 @@ certificate flags of the gain actually applied."""
 from __future__ import annotations
 
 import dataclasses
-import logging
 import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from fcbridge.compensation import online_policy
 from fcbridge.config.model import Config
 from fcbridge.control.certificate import (
     certified_decay_rate_factored,
@@ -25,19 +25,12 @@ from fcbridge.control.region.flags import (
     certificate_flags,
     flags_from_verified_rate,
 )
-from fcbridge.control.stage2.backends import make_solver
-from fcbridge.control.stage2.faults import FaultInjectingSolver
-from fcbridge.control.stage2.policy import CompensationPolicy, RegionCompensationPolicy, VerifiedFallbackPolicy
-from fcbridge.control.stage2.problems.frozen_time import frozen_time_problem
-from fcbridge.control.stage2.problems.region import RegionStage2Problem, region_stage2_problem
-from fcbridge.control.stage2.problems.tracking import TrackingProblem, TrackingSettings, tracking_problem
+from fcbridge.control.stage2.policy import RegionCompensationPolicy, VerifiedFallbackPolicy
 from fcbridge.control.stage2.tracking_policy import TrackingCompensationPolicy
-from fcbridge.gains import GainSet, lqr_design, paper_delta_k
+from fcbridge.gains import GainSet, paper_delta_k
 from fcbridge.plant import PlantModel
 from fcbridge.units import wrap_angle
 from fcbridge.validation import ConfigError
-
-_log = logging.getLogger(__name__)
 
 # an estimated angular rate beyond this is a broken estimate, not an aircraft (rad/s)
 _MAX_STATE_RATE_RAD_S = 100.0
@@ -51,7 +44,10 @@ class ControlTick:
     delta_k : (m, 2n) applied; tau: the stage-2 (frozen-time, unsaturated) rate of K + ΔK at this
     state (−inf if none); verified: that rate ≥ compensation.tau_min (the policy's acceptance, not a certificate);
     certified: the strict flag, the saturation-aware certificate holds for the gain applied (flags);
-    saturated_channels : (m,) a rate or value limit was active per input; status/source from stage 2."""
+    saturated_channels : (m,) a rate or value limit was active per input; status/source from stage 2;
+    u_held : (m,) u_k, the command held while the estimate was taken (the u of ξ̂ and of J);
+    k_applied : (m, 2n) K + ΔK, the gain of this tick's rate command and flags; x_hat : (n,) the estimate the
+    tick acted on."""
 
     ok: bool
     u: np.ndarray
@@ -69,6 +65,9 @@ class ControlTick:
     verified: bool = False
     flags: CertificateFlags | None = None
     saturated_channels: np.ndarray | None = None
+    u_held: np.ndarray | None = None
+    k_applied: np.ndarray | None = None
+    x_hat: np.ndarray | None = None
 
 
 def limits_from_config(config: Config) -> CommandLimits:
@@ -217,13 +216,7 @@ class Controller:
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
         dK, tau, verified, status, source, solve_time = self._compensate(J, L2, xi, n, m)
         Ka = K + dK
-        if self._share_rate and math.isfinite(tau):
-            # the verifier has just checked this very gain at this state: reuse its rate, rows and norm
-            flags = flags_from_verified_rate(self._region, xi, float(tau), self.certificate_tau_min)
-        else:
-            flags = certificate_flags(
-                self._region, Ka, closed_loop_jacobian(L1, L2, Ka), L2, xi, self.certificate_tau_min, self._factors
-            )
+        flags = self._flags(L1, L2, Ka, xi, x_dot, tau, dt_s)
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
         if not np.isfinite(step.u).all():
             return self._hold("non_finite_command", t0)
@@ -245,7 +238,24 @@ class Controller:
             bool(verified),
             flags,
             step.rate_limited | step.value_limited,
+            u.copy(),
+            Ka,
+            x.copy(),
         )
+
+    def _flags(
+        self, L1: np.ndarray, L2: np.ndarray, Ka: np.ndarray, xi: np.ndarray, x_dot: np.ndarray, tau: float, dt_s: float
+    ) -> CertificateFlags:
+        """The certificate flags of K + ΔK at this state; d̂ = ẋ̂ − f(x̂, u) = ẋ̂ + ξ̂[:n] is the estimate's
+        disturbance, which `certified` requires within d̄."""
+        d_hat = x_dot + xi[: x_dot.shape[0]]
+        if self._share_rate and math.isfinite(tau):
+            # the verifier has just checked this very gain at this state: reuse its rate, rows and norm
+            return flags_from_verified_rate(
+                self._region, xi, float(tau), self.certificate_tau_min, Ka, L1, L2, dt_s, self._factors, d_hat
+            )
+        J = closed_loop_jacobian(L1, L2, Ka)
+        return certificate_flags(self._region, Ka, J, L2, xi, self.certificate_tau_min, self._factors, L1, dt_s, d_hat)
 
     def _compensate(
         self, J: np.ndarray, L2: np.ndarray, xi: np.ndarray, n: int, m: int
@@ -287,7 +297,7 @@ def build_controller(
         gains = dataclasses.replace(gains, region=None, region_vertices=None)
     frac = config.certificate.tau_min_fraction
     if comp == "online":
-        policy = _online_policy(config, gains, plant, 1e-3 * c.solve_budget_ms if enforce_budget else None)
+        policy = online_policy(config, gains, plant, 1e-3 * c.solve_budget_ms if enforce_budget else None)
         return Controller(
             plant, gains, limits, ref, compensation="online", policy=policy, tau_min=c.tau_min, tau_min_fraction=frac
         )
@@ -305,59 +315,6 @@ def build_controller(
             tau_min_fraction=frac,
         )
     return Controller(plant, gains, limits, ref, compensation="off", tau_min=c.tau_min, tau_min_fraction=frac)
-
-
-def _online_policy(config: Config, gains: GainSet, plant: PlantModel, budget: float | None) -> VerifiedFallbackPolicy:
-    """The stage-2 policy of compensation = "online": inside the stage-1 region when the gains have one (decay or a
-    tracking objective, compensation.objective), else the frozen-time problem; faults injected when configured."""
-    c = config.compensation
-    frac = config.certificate.tau_min_fraction
-    region = gains.region
-    if region is not None:
-        # stage 2 inside the stage-1 region: sector LMI, level-set rows, ‖K + ΔK‖₂ ≤ k_max, box
-        problem = region_stage2_problem(region, gains.K, c.delta, c.rho)
-        if c.objective == "decay":
-            solver = make_solver(problem, c.backend)
-        else:
-            tracking = _tracking_problem(config, plant, problem, frac * region.beta)
-            solver = make_solver(tracking, c.backend)
-    else:
-        if c.objective != "decay":
-            # the tracking objectives live on the region's constraint set: without one, the frozen-time problem
-            _log.info("compensation.objective = %r needs a stage-1 region, these gains have none: decay", c.objective)
-        # no region: the frozen-time problem, in the same gain budget ‖K + ΔK‖₂ ≤ design.k_max
-        frozen = frozen_time_problem(gains.P, plant.n_inputs, c.delta, c.rho, K=gains.K, k_max=config.design.k_max)
-        solver = make_solver(frozen, c.backend)
-    if c.fault_rate > 0:
-        solver = FaultInjectingSolver(
-            solver,
-            c.fault_rate,
-            c.fault_kinds,
-            np.random.default_rng(c.fault_seed),
-            delta=c.delta,
-            timeout_s=2e-3 * c.solve_budget_ms,
-        )
-    if region is not None and c.objective != "decay":
-        return TrackingCompensationPolicy(solver, tracking, frac * region.beta, budget_s=budget)
-    if region is not None:
-        return RegionCompensationPolicy(solver, problem, frac * region.beta, budget_s=budget)
-    return CompensationPolicy(solver, frozen, c.tau_min, budget_s=budget)
-
-
-def _tracking_problem(config: Config, plant: PlantModel, base: RegionStage2Problem, tau_min: float) -> TrackingProblem:
-    """The error-dependent objective of compensation.objective over the region problem ``base``: S and W are the
-    Riccati solution and state weight of the [lqr] design (fcbridge.gains.lqr_design)."""
-    c = config.compensation
-    settings = TrackingSettings(
-        objective=c.objective,
-        step_s=c.tracking_step_s,
-        horizon_s=c.tracking_horizon_s,
-        horizon_steps=c.tracking_horizon_steps,
-        rho_error=c.tracking_rho_error,
-        trust_region=c.tracking_trust_region,
-    )
-    lqr = lqr_design(config, plant)
-    return tracking_problem(base, settings, lqr.S, lqr.Q, tau_min)
 
 
 def _configured_delta_k(config: Config, plant: PlantModel) -> np.ndarray:
