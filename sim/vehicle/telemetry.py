@@ -6,11 +6,13 @@ import enum
 import hashlib
 import math
 from collections.abc import Callable, Mapping
+from typing import Protocol
 
 import numpy as np
 
 from fcbridge.link.constants import mavlink
-from fcbridge.link.framing import CodecCounters, MAVLinkMessage
+from fcbridge.link.drops import CodecCounters
+from fcbridge.link.framing import MAVLinkMessage
 from fcbridge.link.messages.housekeeping import HeartbeatInfo, heartbeat_to_wire
 from fcbridge.link.messages.targets import attitude_target_report_to_wire
 from fcbridge.link.messages.telemetry import (
@@ -27,11 +29,12 @@ from fcbridge.link.messages.telemetry import (
     vfr_hud_to_wire,
 )
 from sim.plants.aircraft import AircraftState, AttitudeCommand
-from sim.vehicle.config import Link, VehicleConfig
-from sim.vehicle.measurement import Measured, measure, parked
-from sim.vehicle.personalities import get_personality
+from sim.vehicle.config import VehicleConfig
+from sim.vehicle.counters import VehicleCounters
+from sim.vehicle.links import Link
+from sim.vehicle.measurement import Measured, body_from_ned, measure, parked
 
-__all__ = ["CAPABILITIES", "Measured", "Telemetry", "measure", "parked", "vehicle_uid"]
+__all__ = ["CAPABILITIES", "HeartbeatRules", "Telemetry", "vehicle_uid"]
 
 _EARTH_RADIUS_M = 6378137.0
 _MSG = mavlink
@@ -76,20 +79,15 @@ def vehicle_uid(system_id: int) -> tuple[int, list[int]]:
     return int.from_bytes(digest[:8], "little") or 1, list(digest[8:26])
 
 
-def _body_from_ned(v: tuple[float, float, float], roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
-    """v_body = R_x(φ)ᵀ R_y(θ)ᵀ R_z(ψ)ᵀ v_ned (ZYX Euler)."""
-    n, e, d = v
-    cy, sy, cp, sp, cr, sr = (
-        math.cos(yaw),
-        math.sin(yaw),
-        math.cos(pitch),
-        math.sin(pitch),
-        math.cos(roll),
-        math.sin(roll),
-    )
-    x1, y1 = cy * n + sy * e, -sy * n + cy * e  # yaw
-    x2, z2 = cp * x1 - sp * d, sp * x1 + cp * d  # pitch
-    return x2, cr * y1 + sr * z2, -sr * y1 + cr * z2  # roll
+class HeartbeatRules(Protocol):
+    """What the telemetry asks of the personality: HEARTBEAT.autopilot, its manual mode, and base_mode per mode."""
+
+    autopilot: int
+    manual_mode: enum.IntEnum
+
+    def base_flags(self, mode: enum.IntEnum) -> int:
+        """HEARTBEAT.base_mode of mode, without SAFETY_ARMED."""
+        ...
 
 
 class Telemetry:
@@ -103,9 +101,16 @@ class Telemetry:
     noise draws are unchanged, so a lockstep run from arming on is as before.
     """
 
-    def __init__(self, config: VehicleConfig, state: AircraftState, *, wall_clock_unix: Callable[[], float]) -> None:
+    def __init__(
+        self,
+        config: VehicleConfig,
+        state: AircraftState,
+        rules: HeartbeatRules,
+        *,
+        wall_clock_unix: Callable[[], float],
+    ) -> None:
         self._cfg = config
-        self._personality = get_personality(config.autopilot)
+        self._personality = rules
         self._unix = wall_clock_unix
         # the radius of the home's parallel, R cos(lat₀): east metres to longitude, computed once
         self._parallel_radius_m = _EARTH_RADIUS_M * math.cos(math.radians(config.home_latitude_deg))
@@ -115,6 +120,7 @@ class Telemetry:
         self._reported_gamma = self._sample.flight_path_rad
         self._reported_position: MAVLinkMessage | None = None  # sent, γ not decoded yet
         self.throttle: float | None = None  # the throttle last commanded (0..1, angle personalities), for VFR_HUD
+        self.airspeed_m_s: float | None = None  # an energy model's airspeed for VFR_HUD (None: the aircraft's)
 
     @property
     def sample(self) -> Measured:
@@ -189,7 +195,7 @@ class Telemetry:
     def raw_imu(self, boot_s: float) -> MAVLinkMessage:
         """RAW_IMU as ArduPilot sends IMU 0: time_usec, specific force in milli-g, gyro mrad/s, mag milligauss."""
         m, i16 = self.sample, 2**15 - 1
-        mag = _body_from_ned(_MAG_NED_G, m.roll_rad, m.pitch_rad, m.yaw_rad)
+        mag = body_from_ned(_MAG_NED_G, m.roll_rad, m.pitch_rad, m.yaw_rad)
         clip = lambda v: max(-i16, min(i16, round(v)))
         return _MSG.MAVLink_raw_imu_message(
             int(boot_s * 1e6),
@@ -207,7 +213,7 @@ class Telemetry:
     def highres_imu(self, boot_s: float) -> MAVLinkMessage:
         """HIGHRES_IMU as PX4 sends it: time_usec, specific force in m/s², gyro rad/s, mag gauss."""
         m, c = self.sample, self._cfg
-        mag = _body_from_ned(_MAG_NED_G, m.roll_rad, m.pitch_rad, m.yaw_rad)
+        mag = body_from_ned(_MAG_NED_G, m.roll_rad, m.pitch_rad, m.yaw_rad)
         alt = c.home_altitude_m - m.down_m
         pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
         q_hpa = 0.5 * 1.225 * m.airspeed_m_s**2 / 100.0
@@ -287,7 +293,7 @@ class Telemetry:
         m = self.sample
         return vfr_hud_to_wire(
             HudTelemetry(
-                m.airspeed_m_s,
+                m.airspeed_m_s if self.airspeed_m_s is None or self.parked else self.airspeed_m_s,
                 math.hypot(m.v_north_m_s, m.v_east_m_s),
                 m.yaw_rad,
                 (0.5 if self.throttle is None else self.throttle) if armed else 0.0,
@@ -309,13 +315,13 @@ class Telemetry:
         mode: enum.IntEnum,
         armed: bool,
         codec: Mapping[Link, CodecCounters],
-        counts: Mapping[str, int],
+        counts: VehicleCounters,
         boot_s: float = 0.0,
     ) -> MAVLinkMessage:
         """SYS_STATUS with consistent sensor masks and the error counts (see VehicleCore's docstring)."""
         bad_c, bad_g = codec[Link.COMPANION].dropped_total, codec[Link.GCS].dropped_total
-        refused = counts["targets_ignored"] + counts["targets_invalid"] + counts["targets_stale"]
-        total = bad_c + bad_g + counts["wrong_target"] + refused
+        refused = counts.targets_ignored + counts.targets_invalid + counts.targets_stale
+        total = bad_c + bad_g + counts.wrong_target + refused
         frames = sum(c.frames_received for c in codec.values())
         drop_rate = int(min(10000, round(10000.0 * total / max(1, frames + total))))
         enabled = _SENSORS & ~_MSG.MAV_SYS_STATUS_GEOFENCE
@@ -339,7 +345,7 @@ class Telemetry:
             clip(total),
             clip(bad_c),
             clip(bad_g),
-            clip(counts["wrong_target"]),
+            clip(counts.wrong_target),
             clip(refused),
             0,
             0,
