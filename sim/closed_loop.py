@@ -260,6 +260,10 @@ VARIANTS: dict[str, Variant] = {
         Variant("tuned_decoupled_PID", "decoupled", "off", calibration="tuned_PID", scheduled=True),
         Variant("lqr_PI", "lqr", "off"),
         Variant("tuned_lqr_PI", "lqr", "off", calibration="tuned_LQR"),
+        # online ΔK with the error-dependent stage-2 objective (same constraint set and verifier), and its own
+        # time-mean over the calibration runs held fixed: the direct test of "online"
+        Variant("sound_K+tracking_dK", "design", "online", overrides=("compensation.objective=horizon",)),
+        Variant("sound_K+mean_tracking_dK", "design", "fixed", calibration="mean_dK", mean_of="sound_K+tracking_dK"),
     )
 }
 

@@ -65,6 +65,18 @@ def _region_rebuild(pr: Any) -> Stage2Solver:
     return RebuiltRegionStage2Solver(pr)
 
 
+def _tracking_clarabel(pr: Any) -> Stage2Solver:
+    from fcbridge.control.stage2.backends.tracking_clarabel import ClarabelTrackingSolver
+
+    return ClarabelTrackingSolver(pr)
+
+
+def _tracking_cvxpy(pr: Any) -> Stage2Solver:
+    from fcbridge.control.stage2.backends.tracking_cvxpy import CvxpyTrackingSolver
+
+    return CvxpyTrackingSolver(pr)
+
+
 #: (problem.kind, backend name) → factory(problem). "fast" falls back to Clarabel (warned once) where the
 #: compiled library cannot run; "rebuild" builds a fresh cvxpy problem per call (benchmarks, cross-checks).
 BACKENDS: dict[tuple[str, str], Callable[[Any], Stage2Solver]] = {
@@ -76,6 +88,11 @@ BACKENDS: dict[tuple[str, str], Callable[[Any], Stage2Solver]] = {
     ("region", "fast"): _region_fast,
     ("region", "cvxpy"): _region_cvxpy,
     ("region", "rebuild"): _region_rebuild,
+    # the tracking objectives have no compiled kernel yet: "fast" is Clarabel direct, "rebuild" the cvxpy reference
+    ("tracking", "clarabel"): _tracking_clarabel,
+    ("tracking", "fast"): _tracking_clarabel,
+    ("tracking", "cvxpy"): _tracking_cvxpy,
+    ("tracking", "rebuild"): _tracking_cvxpy,
 }
 
 
