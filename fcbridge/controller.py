@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fcbridge.compensation import online_policy
 from fcbridge.config.model import Config
 from fcbridge.control.certificate import (
     certified_decay_rate_factored,
@@ -24,11 +25,8 @@ from fcbridge.control.region.flags import (
     certificate_flags,
     flags_from_verified_rate,
 )
-from fcbridge.control.stage2.backends import make_solver
-from fcbridge.control.stage2.faults import FaultInjectingSolver
-from fcbridge.control.stage2.policy import CompensationPolicy, RegionCompensationPolicy, VerifiedFallbackPolicy
-from fcbridge.control.stage2.problems.frozen_time import frozen_time_problem
-from fcbridge.control.stage2.problems.region import region_stage2_problem
+from fcbridge.control.stage2.policy import RegionCompensationPolicy, VerifiedFallbackPolicy
+from fcbridge.control.stage2.tracking_policy import TrackingCompensationPolicy
 from fcbridge.gains import GainSet, paper_delta_k
 from fcbridge.plant import PlantModel
 from fcbridge.units import wrap_angle
@@ -112,6 +110,7 @@ class Controller:
             raise ValueError("fixed compensation needs fixed_delta_k")
         self.plant, self.limits, self.compensation = plant, limits, compensation
         self._policy, self._tau_min = policy, tau_min
+        self._tracking = isinstance(policy, TrackingCompensationPolicy)
         # the stated requirement behind lmi_ok: a tick's sector rate ≥ this fraction of the designed β
         self._tau_min_fraction = tau_min_fraction
         self._fixed = fixed_delta_k
@@ -213,10 +212,10 @@ class Controller:
         L1, L2 = closed_loop_blocks(self.plant.A(x, u), self.plant.B(x, u))
         K = self.gains.K
         J = closed_loop_jacobian(L1, L2, K)
-        dK, tau, verified, status, source, solve_time = self._compensate(J, L2, n, m)
-        Ka = K + dK
         # ξ̂ = (−f(x̂, u), ê): the certificate state at the estimate, with u the command being held
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
+        dK, tau, verified, status, source, solve_time = self._compensate(J, L2, xi, n, m)
+        Ka = K + dK
         flags = self._flags(L1, L2, Ka, xi, x_dot, tau, dt_s)
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
         if not np.isfinite(step.u).all():
@@ -259,15 +258,15 @@ class Controller:
         return certificate_flags(self._region, Ka, J, L2, xi, self.certificate_tau_min, self._factors, L1, dt_s, d_hat)
 
     def _compensate(
-        self, J: np.ndarray, L2: np.ndarray, n: int, m: int
+        self, J: np.ndarray, L2: np.ndarray, xi: np.ndarray, n: int, m: int
     ) -> tuple[np.ndarray, float, bool, str, str, float]:
         """This tick's ΔK and its stage-2 rate: (ΔK, τ, verified, status, source, solve time).
 
-        Online: the policy's answer. Fixed or off: the constant (or zero) ΔK with its frozen rate for V = ẽᵀPẽ,
+        Online: the policy's answer (an error-dependent objective's policy also gets ξ̂ : (2n,)). Fixed or off: the constant (or zero) ΔK with its frozen rate for V = ẽᵀPẽ,
         τ = −λ_max(L⁻¹(J_dᵀP + PJ_d)L⁻ᵀ), J_d = J + L2ΔK, P = LLᵀ (−inf when P has no factor).
         """
         if self.compensation == "online":
-            res = self._policy.step(J, L2)
+            res = self._policy.step(J, L2, xi) if self._tracking else self._policy.step(J, L2)
             return res.delta_k, res.tau, res.verified, res.status, res.source, res.solve_time_s
         dK = self._fixed if self.compensation == "fixed" else np.zeros((m, 2 * n))
         P = self.gains.P
@@ -298,30 +297,7 @@ def build_controller(
         gains = dataclasses.replace(gains, region=None, region_vertices=None)
     frac = config.certificate.tau_min_fraction
     if comp == "online":
-        budget = 1e-3 * c.solve_budget_ms if enforce_budget else None
-        region = gains.region
-        if region is not None:
-            # stage 2 inside the stage-1 region: sector LMI, level-set rows, ‖K + ΔK‖₂ ≤ k_max, box
-            problem = region_stage2_problem(region, gains.K, c.delta, c.rho)
-            solver = make_solver(problem, c.backend)
-        else:
-            # no region: the frozen-time problem, in the same gain budget ‖K + ΔK‖₂ ≤ design.k_max
-            frozen = frozen_time_problem(gains.P, plant.n_inputs, c.delta, c.rho, K=gains.K, k_max=config.design.k_max)
-            solver = make_solver(frozen, c.backend)
-        if c.fault_rate > 0:
-            solver = FaultInjectingSolver(
-                solver,
-                c.fault_rate,
-                c.fault_kinds,
-                np.random.default_rng(c.fault_seed),
-                delta=c.delta,
-                timeout_s=2e-3 * c.solve_budget_ms,
-            )
-        policy: VerifiedFallbackPolicy
-        if region is not None:
-            policy = RegionCompensationPolicy(solver, problem, frac * region.beta, budget_s=budget)
-        else:
-            policy = CompensationPolicy(solver, frozen, c.tau_min, budget_s=budget)
+        policy = online_policy(config, gains, plant, 1e-3 * c.solve_budget_ms if enforce_budget else None)
         return Controller(
             plant, gains, limits, ref, compensation="online", policy=policy, tau_min=c.tau_min, tau_min_fraction=frac
         )

@@ -37,7 +37,8 @@ from fcbridge.daemon.streams import StreamSetup
 from fcbridge.daemon.telemetry_sync import IMU_MESSAGES, TELEMETRY_MESSAGES, decode_telemetry
 from fcbridge.daemon.tick_source import LockstepSource, TickSource
 from fcbridge.link.constants import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID
-from fcbridge.link.framing import DropReason, MavCodec, WireValueError
+from fcbridge.link.drops import DropReason, WireValueError
+from fcbridge.link.framing import MavCodec
 from fcbridge.link.messages.housekeeping import statustext_to_wire
 from fcbridge.summary import TickRecorder
 

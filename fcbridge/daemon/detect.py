@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.daemon.profiles import profile_for_heartbeat
 from fcbridge.daemon.telemetry_sync import TELEMETRY_MESSAGES, TripletSync, decode_telemetry
-from fcbridge.link.framing import WireValueError
+from fcbridge.link.drops import WireValueError
 
 __all__ = ["DETECT_S", "ProfileDetector", "is_vehicle_heartbeat"]
 

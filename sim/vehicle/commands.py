@@ -5,19 +5,21 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from collections.abc import Callable, Mapping, MutableMapping
+from collections.abc import Callable, Mapping
+from typing import Protocol
 
-from fcbridge.link.constants import mavlink
+from fcbridge.link.constants import PlaneMode, mavlink
 from fcbridge.link.framing import MavCodec, MAVLinkMessage
 from fcbridge.link.params import ParamResult, ParamTable
-from sim.vehicle.config import Link, VehicleConfig
+from sim.vehicle.config import VehicleConfig
+from sim.vehicle.counters import VehicleCounters
 from sim.vehicle.guided import GuidedTargets
-from sim.vehicle.personalities import get_personality
+from sim.vehicle.links import Link
 from sim.vehicle.routing import Outbox
 from sim.vehicle.streams import StreamScheduler
 from sim.vehicle.telemetry import Telemetry
 
-__all__ = ["CommandHandler"]
+__all__ = ["CommandHandler", "ModeRules"]
 
 _log = logging.getLogger(__name__)
 _MSG = mavlink
@@ -32,29 +34,52 @@ def _command_params(msg: MAVLinkMessage) -> list[float]:
     return p + [float(msg.x), float(msg.y), float(msg.z)]
 
 
+class ModeRules(Protocol):
+    """What the command handler asks of the personality: its modes, how a request names one, and the answers.
+
+    guided_mode: targets are flown when armed in it. manual_mode: the pilot's. unknown_mode_result: MAV_RESULT
+    for a mode it does not know. boot_mode(configured): the mode at boot (fcbridge: the configured one).
+    mode_from_command: (param1, param2, param3) of MAV_CMD_DO_SET_MODE → mode, None if unknown.
+    mode_from_set_mode: (base_mode, custom_mode) of SET_MODE → mode, None if unknown.
+    """
+
+    guided_mode: enum.IntEnum
+    manual_mode: enum.IntEnum
+    unknown_mode_result: int
+
+    def boot_mode(self, configured: PlaneMode) -> enum.IntEnum: ...
+
+    def mode_from_command(self, p1: float, p2: float, p3: float) -> enum.IntEnum | None: ...
+
+    def mode_from_set_mode(self, base: int, custom: int) -> enum.IntEnum | None: ...
+
+
 class CommandHandler:
     """Holds armed / mode and answers commands, SET_MODE, parameters and missions on the link they came from.
 
     Every COMMAND_LONG / COMMAND_INT gets a COMMAND_ACK (ARM_DISARM, DO_SET_MODE, REQUEST_MESSAGE,
     GET_HOME_POSITION, REQUEST_AUTOPILOT_CAPABILITIES, SET/GET_MESSAGE_INTERVAL; else UNSUPPORTED),
     followed by the requested message, if any. Arming, disarming and a mode change drop the targets.
-    Mode numbers, their decoding and results are the personality's; ``mode_gate`` may refuse a mode
+    Mode numbers, their decoding and results are the personality's (``own_command`` answers the commands only
+    one autopilot knows, None for the rest); ``mode_gate`` may refuse a mode
     (PX4's OFFBOARD without a setpoint stream) with a reason, answered TEMPORARILY_REJECTED.
     """
 
     def __init__(
         self,
         config: VehicleConfig,
+        rules: ModeRules,
         *,
         outbox: Outbox,
         codecs: Mapping[Link, MavCodec],
-        counts: MutableMapping[str, int],
+        counts: VehicleCounters,
         params: ParamTable,
         streams: StreamScheduler,
         guided: GuidedTargets,
         telemetry: Telemetry,
         message_for: Callable[[Link, int], MAVLinkMessage | None],
         mode_gate: Callable[[enum.IntEnum], str | None] = lambda _mode: None,
+        own_command: Callable[[MAVLinkMessage], int | None] = lambda _msg: None,
     ) -> None:
         self._outbox = outbox
         self._codecs = codecs
@@ -64,12 +89,11 @@ class CommandHandler:
         self._guided = guided
         self._telemetry = telemetry
         self._message_for = message_for
-        self._personality = get_personality(config.autopilot)
+        self._personality = rules
         self._mode_gate = mode_gate
+        self._own_command = own_command
         self.armed = False
-        self.mode: enum.IntEnum = (
-            config.initial_mode if self._personality.name == "fcbridge" else self._personality.initial_mode
-        )
+        self.mode: enum.IntEnum = rules.boot_mode(config.initial_mode)
 
     @property
     def engaged(self) -> bool:
@@ -115,7 +139,7 @@ class CommandHandler:
 
     def on_command(self, link: Link, msg: MAVLinkMessage, *, boot_s: float) -> None:
         """COMMAND_LONG or COMMAND_INT: act, acknowledge, then send the requested message."""
-        self._n["commands"] += 1
+        self._n.commands += 1
         cmd = int(msg.command)
         p = _command_params(msg)
         followup: MAVLinkMessage | None = None
@@ -138,9 +162,11 @@ class CommandHandler:
             result = self._streams.set_message_interval(link, p[0], p[1])
         elif cmd == _MSG.MAV_CMD_GET_MESSAGE_INTERVAL:
             followup, result = self._streams.message_interval(link, p[0]), _OK
+        elif (own := self._own_command(msg)) is not None:
+            result = own
         else:
             result = _UNSUPPORTED
-            self._n["commands_unsupported"] += 1
+            self._n.commands_unsupported += 1
         self._outbox.ack(link, msg, cmd, result)
         if followup is not None:
             self._outbox.send(link, followup)
