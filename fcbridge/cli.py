@@ -123,7 +123,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_daemon(args: argparse.Namespace) -> int:
     import signal
 
-    from fcbridge.daemon import ControllerDaemon, DaemonOptions
+    from fcbridge.daemon.loop import ControllerDaemon
+    from fcbridge.daemon.options import DaemonOptions
     from fcbridge.daemon.phase import ExitReason
 
     holder: list = []

@@ -9,8 +9,7 @@ import numpy as np
 
 from fcbridge.units import GRAVITY_M_S2
 
-# GRAVITY_M_S2 is re-exported for callers that import it from here (fcbridge.units owns it)
-__all__ = ["PlantModel", "FixedWingKinematic", "GRAVITY_M_S2"]
+__all__ = ["PlantModel", "FixedWingKinematic"]
 
 
 class PlantModel(Protocol):

@@ -11,8 +11,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fcbridge.config import Config
-from fcbridge.daemon import ControllerDaemon, DaemonOptions
-from fcbridge.daemon.loop import open_link
+from fcbridge.daemon.loop import ControllerDaemon, open_link
+from fcbridge.daemon.options import DaemonOptions
 from fcbridge.daemon.phase import ExitReason
 from fcbridge.link.transports.base import Datagram, Transport, TransportCounters
 from fcbridge.orchestrate.defaults import READY_TIMEOUT_S, RUNS_DIR, companion_connect_url, companion_listen_url

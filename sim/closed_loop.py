@@ -10,7 +10,9 @@ import numpy as np
 
 from fcbridge.config import Config
 from fcbridge.controller import Controller, ControlTick, build_controller
-from fcbridge.estimate import EstimatorConfig, FlightPathEstimator, measurement_from_velocity
+from fcbridge.estimate.flight_path.config import EstimatorConfig
+from fcbridge.estimate.flight_path.estimator import FlightPathEstimator
+from fcbridge.estimate.flight_path.measurement import measurement_from_velocity
 from fcbridge.gains import GainSet, plant_from_config, resolve_gains
 from fcbridge.plant import FixedWingKinematic
 from fcbridge.summary import response_metrics as _signal_metrics

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from fcbridge.config import ConfigError, load_config
-from fcbridge.daemon.profiles import TargetInputs, autopilot_settings, make_profile
+from fcbridge.daemon.profiles import make_profile
+from fcbridge.daemon.profiles.base import TargetInputs, autopilot_settings
 from fcbridge.units import GRAVITY_M_S2
 from sim import sweep
 from sim.closed_loop import VARIANTS, fly

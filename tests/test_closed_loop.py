@@ -233,7 +233,8 @@ def test_on_the_default_sweep_every_certified_tick_rechecks_independently():
     from pathlib import Path
 
     from fcbridge.config import apply_overrides, config_from_dict
-    from sim.sweep import load_sweep, plan_runs
+    from sim.sweep.plan import plan_runs
+    from sim.sweep.spec import load_sweep
 
     spec = load_sweep(Path(__file__).resolve().parents[1] / "config" / "sweep.toml")
     runs = [r for r in plan_runs(spec) if r.variant.name in ("sound_K", "sound_K+online_dK")]

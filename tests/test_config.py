@@ -140,7 +140,8 @@ def restore_signals():
 @pytest.mark.parametrize("key", sorted(CONFIG_BOUNDS))
 def test_every_accepted_bound_starts_the_daemon_and_every_refused_one_exits_2(key, gains_file, capsys, restore_signals):
     from fcbridge.cli import main
-    from fcbridge.daemon import ControllerDaemon, DaemonOptions
+    from fcbridge.daemon.loop import ControllerDaemon
+    from fcbridge.daemon.options import DaemonOptions
 
     accepted, refused = _ends(key)
     context = (
@@ -289,7 +290,7 @@ def _trim_command(cfg: Config):
 
 
 def _jsbsim_bounds():
-    from sim.plants.jsbsim_plant import JSBSIM_SCENARIO_BOUNDS
+    from sim.plants.jsbsim_config import JSBSIM_SCENARIO_BOUNDS
 
     return JSBSIM_SCENARIO_BOUNDS
 

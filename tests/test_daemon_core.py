@@ -7,7 +7,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.config import load_config
-from fcbridge.daemon import ControllerDaemon, DaemonCore, DaemonOptions
+from fcbridge.daemon.core import DaemonCore
+from fcbridge.daemon.loop import ControllerDaemon
+from fcbridge.daemon.options import DaemonOptions
 from fcbridge.daemon.profiles.ardupilot import TYPE_MASK_ANGLES_ONLY
 from fcbridge.daemon.profiles.px4 import TYPE_MASK_ATTITUDE_THRUST
 from fcbridge.link.framing import MavCodec

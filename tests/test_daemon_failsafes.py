@@ -9,7 +9,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.config import ConfigError, load_config
-from fcbridge.daemon import DaemonCore, DaemonOptions
+from fcbridge.daemon.core import DaemonCore
+from fcbridge.daemon.options import DaemonOptions
 from support.mavlink_peer import PeerConfig, ScriptedAutopilot, run_session
 
 pytestmark = pytest.mark.loopback  # the sessions fly more than a unit test's ticks

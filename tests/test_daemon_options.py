@@ -3,7 +3,7 @@
 import pytest
 
 from fcbridge.config import ConfigError, load_config
-from fcbridge.daemon import DaemonOptions
+from fcbridge.daemon.options import DaemonOptions
 
 
 @pytest.mark.parametrize(

@@ -10,7 +10,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.config import ConfigError, load_config
-from fcbridge.daemon import ControllerDaemon, DaemonOptions
+from fcbridge.daemon.loop import ControllerDaemon
+from fcbridge.daemon.options import DaemonOptions
 from fcbridge.validation import CONFIG_BOUNDS, GAIN_ENTRY, RATE_HZ
 from support.fakes import CaptureLink
 

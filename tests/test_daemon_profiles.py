@@ -6,12 +6,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from fcbridge.daemon.profiles import (
-    AutopilotSettings,
-    TargetInputs,
-    make_profile,
-    profile_for_heartbeat,
-)
+from fcbridge.daemon.profiles import make_profile, profile_for_heartbeat
+from fcbridge.daemon.profiles.base import AutopilotSettings, TargetInputs
 from fcbridge.daemon.profiles.pitch_loop import PitchLoop, PitchLoopConfig
 from fcbridge.daemon.profiles.px4 import main_mode
 from fcbridge.link.framing import MavCodec

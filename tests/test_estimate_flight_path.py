@@ -8,17 +8,12 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from fcbridge.estimate import (
-    EstimatorConfig,
-    FlightPathEstimate,
-    FlightPathEstimator,
-    FlightPathMeasurement,
-    UpdateStatus,
-    measurement_from_velocity,
-    wrap_angle,
-)
 from fcbridge.estimate import flight_path as fp
+from fcbridge.estimate.flight_path.config import EstimatorConfig
+from fcbridge.estimate.flight_path.estimator import FlightPathEstimate, FlightPathEstimator, UpdateStatus
+from fcbridge.estimate.flight_path.measurement import FlightPathMeasurement, measurement_from_velocity
 from fcbridge.plant import FixedWingKinematic
+from fcbridge.units import wrap_angle
 from sim.plants.aircraft import AircraftState, AttitudeCommand
 from sim.plants.kinematic import KinematicAircraft, KinematicAircraftConfig, rk4_step
 

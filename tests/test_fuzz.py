@@ -12,7 +12,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fcbridge.config import Config
-from fcbridge.daemon import ControllerDaemon, DaemonOptions
+from fcbridge.daemon.loop import ControllerDaemon
+from fcbridge.daemon.options import DaemonOptions
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.fuzz import hostile_datagrams, hostile_stream
 from fcbridge.link.transports.tcp import TcpServer

@@ -13,19 +13,18 @@ import pytest
 from fcbridge.config import load_config
 from sim.closed_loop import Variant, fly
 from sim.plants.aircraft import AircraftState, AttitudeCommand
-from sim.plants.jsbsim_plant import (
-    JsbsimAircraft,
-    JsbsimAircraftConfig,
+from sim.plants.jsbsim_aircraft import JsbsimAircraft
+from sim.plants.jsbsim_config import JsbsimAircraftConfig, jsbsim_rate_for
+from sim.plants.jsbsim_inner_loops import (
     JsbsimInnerLoopGains,
     LoopIntegrators,
     LoopMeasurement,
     PidGains,
-    Props,
     inner_loops,
-    jsbsim_aircraft_from_config,
-    jsbsim_rate_for,
     pid_step,
 )
+from sim.plants.jsbsim_plant import jsbsim_aircraft_from_config
+from sim.plants.jsbsim_properties import Props
 
 pytestmark = pytest.mark.jsbsim
 

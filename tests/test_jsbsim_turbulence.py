@@ -16,14 +16,10 @@ import pytest
 from fcbridge.config import AtmosphereConfig, ConfigError, load_config
 from sim import sweep
 from sim.closed_loop import VARIANTS, fly
-from sim.plants.jsbsim_plant import (
-    TURBULENCE_LEVELS,
-    JsbsimAircraft,
-    JsbsimAircraftConfig,
-    Props,
-    atmosphere_fields,
-    jsbsim_aircraft_from_config,
-)
+from sim.plants.jsbsim_aircraft import JsbsimAircraft
+from sim.plants.jsbsim_config import TURBULENCE_LEVELS, JsbsimAircraftConfig
+from sim.plants.jsbsim_plant import atmosphere_fields, jsbsim_aircraft_from_config
+from sim.plants.jsbsim_properties import Props
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "config" / "jsbsim.toml"

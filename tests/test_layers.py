@@ -102,35 +102,8 @@ def test_only_the_command_line_prints():
 
 # --- the import graph: no cycles (imports inside functions included), no re-export shims ---------------------
 
-# Modules still in an import cycle, in areas other branches are reshaping; one entry per module, to be emptied.
-CYCLE_ALLOWED = {
-    # link/transports: base.default_schemes imports udp/tcp/serial, which import base (helper "vehicle")
-    "fcbridge.link.transports.base",
-    "fcbridge.link.transports.serial",
-    "fcbridge.link.transports.stream",
-    "fcbridge.link.transports.tcp",
-    "fcbridge.link.transports.udp",
-    # sim/vehicle: config imports the personalities inside functions, they import config back (helper "vehicle")
-    "sim.vehicle.config",
-    "sim.vehicle.personalities",
-    "sim.vehicle.personalities.ardupilot",
-    "sim.vehicle.personalities.base",
-    "sim.vehicle.personalities.fcbridge",
-    "sim.vehicle.personalities.px4",
-}
-
-# Modules that still pass on names they import, and whose importers take those names from them; one entry per
-# re-exporting module, to be emptied as their owners' branches land.
-RE_EXPORT_ALLOWED = {
-    "fcbridge.config",  # a package face of 47 lines (over the 40 a face may have)
-    "fcbridge.daemon.profiles",  # a package face of 57 lines (helper "daemon")
-    "fcbridge.estimate.flight_path",  # the EKF's pure functions re-exported to fcbridge.estimate
-    "fcbridge.link.constants",  # `mavlink`, the pymavlink dialect (helper "vehicle")
-    "fcbridge.link.framing",  # the framing shims (helper "vehicle")
-    "fcbridge.link.transports",  # a package face of 42 lines (helper "vehicle")
-    "fcbridge.plant",  # GRAVITY_M_S2 of fcbridge.units
-    "sim.sweep.spec",  # the sweep's types (helper "evidence")
-}
+# The config package's face: its public API, longer than FACE_LINES because it names every section's type.
+RE_EXPORT_ALLOWED = {"fcbridge.config"}
 
 FACE_LINES = 40
 
@@ -166,11 +139,27 @@ def _defined_names(path: Path) -> set[str]:
     return names
 
 
+def _external_names(path: Path, table: dict[str, Path]) -> set[str]:
+    """Names a module binds at its top level by importing them from outside fcbridge/ and sim/."""
+    names: set[str] = set()
+    for n in ast.parse(path.read_text(encoding="utf-8")).body:
+        if isinstance(n, ast.Import):
+            names.update(a.asname for a in n.names if a.asname and a.name.split(".")[0] not in ("fcbridge", "sim"))
+        elif (
+            isinstance(n, ast.ImportFrom) and not n.level and (n.module or "").split(".")[0] not in ("fcbridge", "sim")
+        ):
+            names.update(a.asname or a.name for a in n.names)
+    return names
+
+
 def _import_graph(root: Path):
     """(edges, re-exports): module → the project modules it imports anywhere in its text; and every
     (importer, source, name) where the importer takes a name from a module that does not define it."""
     table = _module_table(root)
     defined = {m: _defined_names(p) for m, p in table.items()}
+    # a name a module takes from outside the project (pymavlink's dialect as `mavlink`) has one project path
+    for m, p in table.items():
+        defined[m] |= _external_names(p, table)
     edges: dict[str, set[str]] = {m: set() for m in table}
     shims = []
     for mod, path in table.items():
@@ -246,7 +235,7 @@ def _is_face(path: Path) -> bool:
 
 def test_no_import_cycle_lazy_imports_included():
     edges, _ = _import_graph(ROOT)
-    bad = [c for c in _cycles(edges) if not set(c) <= CYCLE_ALLOWED]
+    bad = _cycles(edges)
     assert not bad, f"import cycles: {bad}"
 
 

@@ -173,7 +173,8 @@ def test_a_bad_lqr_value_is_a_config_error_naming_the_key(override, key, capsys)
     ],
 )
 def test_the_daemon_flies_lqr_gains_at_the_ends_of_the_lqr_bounds(overrides):
-    from fcbridge.daemon import ControllerDaemon, DaemonOptions
+    from fcbridge.daemon.loop import ControllerDaemon
+    from fcbridge.daemon.options import DaemonOptions
     from support.fakes import CaptureLink
 
     cfg = load_config(None, ["controller.gains=lqr", *overrides])

@@ -21,7 +21,7 @@ def test_defaults_are_the_mavproxy_and_companion_ports():
 
 def test_the_daemon_and_the_vehicle_default_to_the_same_urls():
     # their own defaults sit below orchestrate in the layers; this keeps them equal to the one place
-    from fcbridge.daemon import DaemonOptions
+    from fcbridge.daemon.options import DaemonOptions
     from sim.vehicle.config import VehicleConfig
 
     assert DaemonOptions().connect_url == defaults.COMPANION_CONNECT_URL

@@ -11,7 +11,7 @@ from fcbridge.config import ConfigError
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.geometry import quaternion_from_euler
 from fcbridge.orchestrate.defaults import AUTOPILOTS
-from fcbridge.plant import GRAVITY_M_S2
+from fcbridge.units import GRAVITY_M_S2
 from sim.plants.kinematic import KinematicAircraft, KinematicAircraftConfig
 from sim.vehicle.config import VehicleConfig
 from sim.vehicle.core import VehicleCore

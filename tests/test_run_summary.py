@@ -3,7 +3,8 @@
 import math
 
 from fcbridge.config import load_config
-from fcbridge.daemon import ControllerDaemon, DaemonOptions
+from fcbridge.daemon.loop import ControllerDaemon
+from fcbridge.daemon.options import DaemonOptions
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.messages.telemetry import AttitudeTelemetry, attitude_to_wire
 from fcbridge.run import _dropped

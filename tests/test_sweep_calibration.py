@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fcbridge.config import apply_overrides, config_from_dict
-from fcbridge.plant import GRAVITY_M_S2
+from fcbridge.units import GRAVITY_M_S2
 from sim import sweep
 from sim.sweep.seeds import CALIBRATION_TAG, case_seed
 from support.sweep_files import read_table, run_seed, write_sweep

@@ -76,7 +76,9 @@ from fcbridge.control.stage2.policy import CompensationPolicy, RegionCompensatio
 from fcbridge.control.stage2.problems.frozen_time import frozen_time_problem
 from fcbridge.control.stage2.problems.region import region_stage2_problem
 from fcbridge.controller import build_controller  # noqa: E402
-from fcbridge.estimate import EstimatorConfig, FlightPathEstimator, measurement_from_velocity  # noqa: E402
+from fcbridge.estimate.flight_path.config import EstimatorConfig
+from fcbridge.estimate.flight_path.estimator import FlightPathEstimator
+from fcbridge.estimate.flight_path.measurement import measurement_from_velocity
 from fcbridge.gains import design_from_config, plant_from_config, resolve_gains  # noqa: E402
 from fcbridge.link.constants import (  # noqa: E402
     AUTOPILOT_COMPONENT_ID,
@@ -386,7 +388,8 @@ def bench_daemon_replay(run_dir: Path, plant: str, cfg_args: list[str], repeats:
     recorded ones (``targets_identical``); that makes this a noise-free measure of the daemon's own work
     (decode, estimator, controller, encode) per tick, apart from the two processes' interplay.
     """
-    from fcbridge.daemon import DaemonCore, DaemonOptions
+    from fcbridge.daemon.core import DaemonCore
+    from fcbridge.daemon.options import DaemonOptions
     from fcbridge.link.tlog import read_tlog
     from fcbridge.orchestrate.sim_entry import default_scenario
 

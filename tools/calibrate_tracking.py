@@ -17,8 +17,8 @@ from pathlib import Path
 
 from fcbridge.config import apply_overrides, config_from_dict
 from sim.closed_loop import VARIANTS, fly
-from sim.sweep import load_sweep
 from sim.sweep.plan import plan_cases
+from sim.sweep.spec import load_sweep
 
 # the candidates, fixed before any case is flown
 CANDIDATES: tuple[tuple[str, ...], ...] = (

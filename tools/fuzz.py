@@ -18,7 +18,8 @@ import time
 import traceback
 
 from fcbridge.config import Config
-from fcbridge.daemon import ControllerDaemon, DaemonOptions
+from fcbridge.daemon.loop import ControllerDaemon
+from fcbridge.daemon.options import DaemonOptions
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.fuzz import hostile_datagrams
 from sim.plants.kinematic import aircraft_from_config

@@ -20,11 +20,12 @@ from fcbridge.daemon.flown_controller import FlownController
 from fcbridge.daemon.hold import StaleHold
 from fcbridge.daemon.outbox import Outbox
 from fcbridge.daemon.phase import Event, Phase, PhaseState
-from fcbridge.daemon.profiles import Profile
+from fcbridge.daemon.profiles.base import Profile
 from fcbridge.daemon.tick_record import record_row
 from fcbridge.daemon.tick_reports import TickReports
 from fcbridge.daemon.tick_source import LatestSource, LockstepSource, Tick, TickSource
-from fcbridge.estimate import EstimatorConfig, FlightPathEstimator
+from fcbridge.estimate.flight_path.config import EstimatorConfig
+from fcbridge.estimate.flight_path.estimator import FlightPathEstimator
 from fcbridge.summary import TickRecorder
 
 __all__ = ["ControlPath"]

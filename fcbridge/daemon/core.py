@@ -32,7 +32,8 @@ from fcbridge.daemon.link_watch import LinkWatch
 from fcbridge.daemon.options import DaemonOptions
 from fcbridge.daemon.outbox import Outbox
 from fcbridge.daemon.phase import Event, ExitReason, Phase, PhaseState
-from fcbridge.daemon.profiles import Profile, autopilot_settings, make_profile
+from fcbridge.daemon.profiles import make_profile
+from fcbridge.daemon.profiles.base import Profile, autopilot_settings
 from fcbridge.daemon.streams import StreamSetup
 from fcbridge.daemon.telemetry_sync import IMU_MESSAGES, TELEMETRY_MESSAGES, decode_telemetry
 from fcbridge.daemon.tick_source import LockstepSource, TickSource

@@ -20,7 +20,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from fcbridge.daemon.profiles import Profile
+from fcbridge.daemon.profiles.base import Profile
 from fcbridge.link.messages.housekeeping import arm_command_to_wire
 
 __all__ = ["Engagement"]

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from fcbridge.daemon.engagement import Engagement
 from fcbridge.daemon.outbox import Outbox
-from fcbridge.daemon.profiles import Profile
+from fcbridge.daemon.profiles.base import Profile
 
 __all__ = ["StaleHold"]
 

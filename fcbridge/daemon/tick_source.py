@@ -20,9 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from fcbridge.daemon.profiles import TargetInputs
+from fcbridge.daemon.profiles.base import TargetInputs
 from fcbridge.daemon.telemetry_sync import BootClock, LatestSamples, TripletSync
-from fcbridge.estimate import FlightPathEstimator, measurement_from_velocity
+from fcbridge.estimate.flight_path.estimator import FlightPathEstimator
+from fcbridge.estimate.flight_path.measurement import measurement_from_velocity
 from fcbridge.link.messages.telemetry import AttitudeTelemetry, PositionTelemetry
 
 __all__ = ["LatestSource", "LockstepSource", "Tick", "TickSource"]

@@ -5,18 +5,15 @@ The pure filter steps are reached as ``fcbridge.estimate.flight_path.predict`` /
 clash with future estimators.
 """
 
-from fcbridge.estimate.flight_path import (
-    EstimatorConfig,
-    FlightPathEstimate,
-    FlightPathEstimator,
+from fcbridge.estimate.flight_path.config import EstimatorConfig
+from fcbridge.estimate.flight_path.ekf import FlightPathModel, InnovationResult
+from fcbridge.estimate.flight_path.estimator import FlightPathEstimate, FlightPathEstimator, UpdateStatus
+from fcbridge.estimate.flight_path.measurement import (
     FlightPathMeasurement,
-    FlightPathModel,
-    InnovationResult,
-    UpdateStatus,
     measurement_from_velocity,
     measurement_problem,
-    wrap_angle,
 )
+from fcbridge.units import wrap_angle
 
 __all__ = [
     "EstimatorConfig",

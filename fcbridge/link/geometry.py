@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from fcbridge.plant import GRAVITY_M_S2
+from fcbridge.units import GRAVITY_M_S2
 
 __all__ = [
     "quaternion_from_euler",

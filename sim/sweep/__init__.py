@@ -51,7 +51,8 @@ from sim.sweep.plan import (
 )
 from sim.sweep.report import SweepOutcome, write_report
 from sim.sweep.run import CalibrationOutcome, run_calibration, run_sweep
-from sim.sweep.spec import DEFAULT_VARIANTS, CalibrationSpec, SweepConfigError, SweepPart, SweepSpec, load_sweep
+from sim.sweep.spec import DEFAULT_VARIANTS, load_sweep
+from sim.sweep.spec_types import CalibrationSpec, SweepConfigError, SweepPart, SweepSpec
 
 __all__ = [
     "SweepConfigError",

@@ -35,7 +35,8 @@ from sim.sweep.plan import PART_COLUMN, Case, RunSpec, plan_cases, run_id
 from sim.sweep.plan import table_columns as _table_columns
 from sim.sweep.schedule import pid_gain_norm, scheduled_pid
 from sim.sweep.seeds import drawn
-from sim.sweep.spec import SweepPart, SweepSpec, _toml_literal
+from sim.sweep.spec import _toml_literal
+from sim.sweep.spec_types import SweepPart, SweepSpec
 
 __all__ = [
     "flown_variant",

@@ -11,7 +11,8 @@ from fcbridge.validation import ConfigError
 from sim.sweep.calibrate import CalibrationError
 from sim.sweep.report import SweepOutcome
 from sim.sweep.run import run_sweep
-from sim.sweep.spec import SweepSpec, load_sweep
+from sim.sweep.spec import load_sweep
+from sim.sweep.spec_types import SweepSpec
 
 __all__ = ["main"]
 

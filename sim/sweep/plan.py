@@ -15,7 +15,8 @@ import numpy as np
 from fcbridge.config import ScenarioConfig, config_from_dict
 from sim.closed_loop import Variant
 from sim.sweep.seeds import case_values, part_stream
-from sim.sweep.spec import SINGLE_PART, SweepPart, SweepSpec, _toml_literal
+from sim.sweep.spec import _toml_literal
+from sim.sweep.spec_types import SINGLE_PART, SweepPart, SweepSpec
 
 __all__ = [
     "SIGNALS",

@@ -11,7 +11,7 @@ import numpy as np
 from sim.sweep.columns import column_floats, printed
 from sim.sweep.plots import distribution_plots, paired_plot
 from sim.sweep.report_paired import comparisons, paired_section
-from sim.sweep.spec import SweepSpec
+from sim.sweep.spec_types import SweepSpec
 from sim.sweep.table import _cell
 
 __all__ = ["SweepOutcome", "write_report"]

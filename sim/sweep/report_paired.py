@@ -7,7 +7,7 @@ import math
 from collections.abc import Mapping, Sequence
 
 from sim.sweep.columns import PAIRED_LABELS, printed
-from sim.sweep.spec import SweepSpec
+from sim.sweep.spec_types import SweepSpec
 from sim.sweep.stats import (
     PAIRED_METRICS,
     RESOLVE_FRACTION,

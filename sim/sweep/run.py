@@ -17,7 +17,7 @@ from sim.sweep.design_cache import CACHE_FOLDER
 from sim.sweep.executors import _iter_dask, _iter_local, dask_client, local_pool
 from sim.sweep.plan import RunSpec, plan_runs, table_columns
 from sim.sweep.report import SweepOutcome, write_report
-from sim.sweep.spec import SweepSpec
+from sim.sweep.spec_types import SweepSpec
 from sim.sweep.table import _cell, _read_table, _write_table
 
 __all__ = ["CalibrationOutcome", "run_calibration", "run_sweep"]

@@ -1,5 +1,5 @@
 """The sweep file: sim/sweep TOML read and checked against the scenario config's own validation into a SweepSpec
-(the types of sim.sweep.spec_types, re-exported here; the base digest the run ids hash is sim.sweep.digest's)."""
+(the types are sim.sweep.spec_types'; the base digest the run ids hash is sim.sweep.digest's)."""
 
 from __future__ import annotations
 
@@ -22,13 +22,9 @@ from sim.sweep.seeds import case_seed, drawn
 from sim.sweep.spec_types import SINGLE_PART, CalibrationSpec, SweepConfigError, SweepPart, SweepSpec
 
 __all__ = [
-    "SweepConfigError",
     "DEFAULT_VARIANTS",
     "DEFAULT_PID_OMEGA_N",
     "DEFAULT_PID_ZETA",
-    "CalibrationSpec",
-    "SweepPart",
-    "SweepSpec",
     "load_sweep",
 ]
 

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from sim.sweep.executors import EXECUTOR_ERROR
-from sim.sweep.spec import SweepConfigError
+from sim.sweep.spec_types import SweepConfigError
 
 __all__ = ["_cell", "_read_table", "_write_table"]  # package-internal: run.py and report.py
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fcbridge.plant import GRAVITY_M_S2
+from fcbridge.units import GRAVITY_M_S2
 
 __all__ = ["EnergyModel", "airspeed_rate", "stall_load_factor_max", "tecs_throttle"]
 

@@ -6,7 +6,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-from fcbridge.plant import GRAVITY_M_S2
+from fcbridge.units import GRAVITY_M_S2
 
 __all__ = ["ARDUPLANE_41_SITL", "PitchResponse", "PitchResponseModel", "load_factor_for_pitch", "loiter_bank_rad"]
 

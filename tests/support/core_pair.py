@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from fcbridge.config import Config, load_config
-from fcbridge.daemon import DaemonCore, DaemonOptions
+from fcbridge.daemon.core import DaemonCore
+from fcbridge.daemon.options import DaemonOptions
 from fcbridge.daemon.phase import ExitReason
 from sim.plants.registry import build_aircraft
 from sim.vehicle.config import VehicleConfig

@@ -1,8 +1,8 @@
 """The flight-path EKF, x = (χ, γ), its rate ẋ and the disturbance d: config, measurement, pure steps, estimator.
 
 `ekf` holds the pure `predict`/`update` (numpy only); `estimator` the thin stateful class around
-them; `config` and `measurement` the tuning and the telemetry sample. Every name is re-exported
-here, so ``fcbridge.estimate.flight_path.predict`` keeps working.
+them; `config` and `measurement` the tuning and the telemetry sample. This face names
+them all, ``fcbridge.estimate.flight_path.predict`` included.
 """
 
 from fcbridge.estimate.flight_path.config import EstimatorConfig

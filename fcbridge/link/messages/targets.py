@@ -21,7 +21,7 @@ from fcbridge.link.geometry import (
     wind_pitch_rate_from_load_factor,
 )
 from fcbridge.link.messages._wire import need_finite
-from fcbridge.plant import GRAVITY_M_S2
+from fcbridge.units import GRAVITY_M_S2
 
 __all__ = [
     "RollLoadTarget",
