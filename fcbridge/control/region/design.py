@@ -26,7 +26,11 @@ a tiny one always does when the sector LMIs are feasible), and the region is des
 Envelope (fcbridge.control.region.envelope): the LMIs are imposed at the corners of a box containing every (J, L2) the
 flight envelope can produce, so they hold on the whole envelope; value rows keep E inside it.
 
-ISS (fcbridge.control.region.iss): the gain μ with limsup V ≤ μ‖d̄‖² for the designed P, T, G.
+ISS (fcbridge.control.region.iss): the gain μ with limsup V ≤ μ‖d̄‖² for the designed P, T, G, and the
+two-channel gain μ_s (d on the plant, d̂ in the controller) that the `certified` flag uses.
+
+Sampled data (fcbridge.control.region.sampled_data): with dt_s > 0 the discrete sector LMI of the staircase loop
+is checked at the corners of the envelope; a rate below τ_min = tau_min_fraction β refuses the design.
 """
 
 from __future__ import annotations
@@ -47,7 +51,8 @@ from fcbridge.control.region.certificate import (
     value_margins,
 )
 from fcbridge.control.region.envelope import EnvelopeSpec, envelope_vertices, value_constraints, vertex_blocks
-from fcbridge.control.region.iss import iss_gain
+from fcbridge.control.region.iss import iss_gain, iss_gain_split
+from fcbridge.control.region.sampled_data import sampled_check
 from fcbridge.units import GRAVITY_M_S2
 
 __all__ = ["RegionDesign", "RegionDesignSettings", "design_region", "level_for", "region_checks"]
@@ -67,6 +72,8 @@ class RegionDesignSettings:
     bisection_steps: int = 10
     margin: float = 1e-6
     k_max: float = 5.0
+    dt_s: float = 0.0
+    tau_min_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         r = np.asarray(self.rate_limits, dtype=float)
@@ -77,6 +84,8 @@ class RegionDesignSettings:
             raise ValueError("d_bar must be a finite (n,) array ≥ 0")
         if not (0 < self.beta_fraction < 1):
             raise ValueError(f"beta_fraction must lie in (0, 1), got {self.beta_fraction}")
+        if not (math.isfinite(self.dt_s) and self.dt_s >= 0):
+            raise ValueError(f"dt_s must be finite and ≥ 0 (0: no sampled-data check), got {self.dt_s}")
         object.__setattr__(self, "rate_limits", r)
         object.__setattr__(self, "d_bar", d)
 
@@ -88,7 +97,8 @@ class RegionDesign:
     region: the certificate (None if infeasible); vertices : (v, 5) rows (sin γ, sec²φ, n_z sin φ, cos φ, V);
     beta_star: the largest rate with any region; start_scale α: α ξ₀ is on ∂E (≥ 1: start inside E);
     v_start = ξ₀ᵀPξ₀; iss_ok: μ‖d̄‖² ≤ c; d_bar_scale_max: the largest s with the ISS level of s d̄ ≤ c(s d̄);
-    check_ok: every LMI at every vertex and every inclusion row re-checked by numpy.
+    check_ok: every LMI at every vertex and every inclusion row re-checked by numpy (and, with dt_s > 0, the
+    sampled-data rate ≥ τ_min); d_bar_scale_max_split: as d_bar_scale_max for the two-channel level 2μ_s‖d̄‖².
     """
 
     status: str
@@ -104,6 +114,7 @@ class RegionDesign:
     max_vertex_eig: float
     solve_time_s: float
     notes: tuple[str, ...] = field(default_factory=tuple)
+    d_bar_scale_max_split: float = 0.0
 
     @property
     def start_inside(self) -> bool:
@@ -221,6 +232,7 @@ def _finish(K, X, W, s, blocks, H, b, settings: RegionDesignSettings, beta: floa
     T = 1.0 / s
     c = level_for(K, P, G, settings.rate_limits, settings.d_bar, H, b)
     mu, beta_iss = iss_gain(blocks, K, P, T, G, beta)
+    mu_split, beta_split = iss_gain_split(blocks, K, P, T, G, beta)
     region = SaturationRegion(
         P=P,
         level=c,
@@ -233,21 +245,25 @@ def _finish(K, X, W, s, blocks, H, b, settings: RegionDesignSettings, beta: floa
         d_bar=settings.d_bar,
         mu=mu,
         k_max=settings.k_max,
+        mu_split=mu_split,
+        iss_beta=beta_split,
     )
     return region, beta_iss
 
 
-def _d_bar_scale_max(K: np.ndarray, region: SaturationRegion) -> float:
-    """The largest s with μ s²‖d̄‖² ≤ c(s d̄) (bisection; c shrinks as the disturbance share grows)."""
+def _d_bar_scale_max(K: np.ndarray, region: SaturationRegion, split: bool = False) -> float:
+    """The largest s with μ s²‖d̄‖² ≤ c(s d̄) (bisection; c shrinks as the disturbance share grows);
+    split: with the two-channel level 2 μ_s s²‖d̄‖²."""
     dd = float(region.d_bar @ region.d_bar)
-    if dd == 0 or not math.isfinite(region.mu):
+    mu = 2.0 * region.mu_split if split else region.mu
+    if dd == 0 or not math.isfinite(mu):
         return math.inf if dd == 0 else 0.0
 
     def ok(s: float) -> bool:
         c = level_for(
             K, region.P, region.G, region.rate_limits, s * region.d_bar, region.value_rows, region.value_bounds
         )
-        return region.mu * s * s * dd <= c and c > 0
+        return mu * s * s * dd <= c and c > 0
 
     lo, hi = 0.0, 1.0
     while ok(hi) and hi < 1e6:
@@ -345,8 +361,12 @@ def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettin
     if region.level <= 0:
         ok = False
         notes.append("the disturbance's share of the rate limits leaves no sector region: level 0")
+    region, refusal = sampled_check(region, K, blocks, settings.dt_s, settings.tau_min_fraction)
+    notes += [refusal] if refusal is not None else []
+    sampled_ok = refusal is None
+    status = "optimal" if ok and sampled_ok else ("check_failed" if not ok else "sampled_rate_below_tau_min")
     return RegionDesign(
-        "optimal" if ok else "check_failed",
+        status,
         region,
         vertices,
         beta_star,
@@ -355,8 +375,9 @@ def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettin
         v_start,
         beta_iss,
         _d_bar_scale_max(K, region),
-        ok,
+        ok and sampled_ok,
         worst,
         time.perf_counter() - t0,
         tuple(notes),
+        _d_bar_scale_max(K, region, split=True),
     )
