@@ -2,9 +2,9 @@
 
 Every claim of the region is rechecked with fcbridge.verify_math, never with fcbridge.control: the vertices are
 the envelope's corners (recomputed from design.json's envelope), the sector LMI holds at each at rate β, E lies
-inside the sector region of each rate limit and inside the value limits (whose bounds are recomputed from the
-envelope), τ_min is the configured fraction of β, the two-channel ISS LMI holds at each corner with the stated
-(β', μ_s) and the stated level and verdict follow from them, and the sampled-data rate at dt is ≥ τ_min.
+inside the sector region of each rate limit and inside the value limits (the roll and γ rows recomputed from
+the envelope, the load-factor rows shown to lie under the exact n_z bounds), τ_min is the configured fraction
+of β, the two-channel ISS LMI holds at each corner with the stated (β', μ_s) and the stated level and verdict follow from them, and the sampled-data rate at dt is ≥ τ_min.
 """
 
 from __future__ import annotations
@@ -88,15 +88,48 @@ def _vertex_failures(doc: dict, d: DesignData) -> list[str]:
     return []
 
 
-def _value_bounds(env: dict, g: float) -> np.ndarray:
-    """|ξ₀| ≤ (g/V_max) tan φ_max, |ξ₁| ≤ (g/V_max) min(n_max cos φ_max − 1, cos γ_max − max(n_min, 0)),
-    |ξ₃| ≤ γ_max − |γ_ref| (the rows of E inside the envelope)."""
-    k = g / env["airspeed_max_m_s"]
-    nz = min(
-        env["load_factor_max"] * math.cos(env["roll_max_rad"]) - 1.0,
-        math.cos(env["flight_path_max_rad"]) - max(env["load_factor_min"], 0.0),
-    )
-    return np.array([k * math.tan(env["roll_max_rad"]), k * nz, env["flight_path_max_rad"] - abs(env["gamma_ref_rad"])])
+def _box_rows(env: dict, g: float) -> tuple[np.ndarray, np.ndarray]:
+    """The first two rows: |ξ₀| ≤ (g/V_max) tan φ_max (the roll limit), |ξ₃| ≤ γ_max − |γ_ref| (the γ range)."""
+    H = np.zeros((2, 4))
+    H[0, 0] = H[1, 3] = 1.0
+    b = np.array([g / env["airspeed_max_m_s"] * math.tan(env["roll_max_rad"])])
+    return H, np.append(b, env["flight_path_max_rad"] - abs(env["gamma_ref_rad"]))
+
+
+def _below(lines: list[tuple[float, float]], h, lip: float, t_max: float) -> bool:
+    """min_j (a_j − s_j t) ≤ h(t) on all of [0, t_max]: on a grid of spacing Δ with the Lipschitz margin L Δ/2."""
+    if not lines:
+        return False
+    a, s = np.array(lines).T
+    t = np.linspace(0.0, t_max, 40001)
+    d = np.min(a[:, None] - s[:, None] * t, axis=0) - h(t)
+    return bool(np.all(s >= 0) and float(np.max(d)) + (lip + float(np.max(s))) * t[1] / 2 <= 0)
+
+
+def _load_factor_failures(H: np.ndarray, b: np.ndarray, env: dict, g: float) -> list[str]:
+    """Rows past the first two keep n_z ∈ [n_min, n_max]: with t = tan φ, q = Vγ̇/g, n_z cos φ = cos γ + q, each
+    row is (±s, −1, 0, 0) ≤ k a, both signs present (q + s|t| ≤ a), or (0, 1, 0, ±s k) ≤ k(a − s|γ_ref|) (−q +
+    s|γ| ≤ a), k = g/V_max, a > 0, and the lines lie under n_max/√(1 + t²) − 1 on |t| ≤ tan φ_max resp.
+    cos γ − max(n_min, 0) on |γ| ≤ γ_max."""
+    k, gr = g / env["airspeed_max_m_s"], abs(env["gamma_ref_rad"])
+    up, lo, bad = [], [], []
+    pairs = {(round(float(r[0]), 12), round(float(r[3]), 12), round(float(bj), 12)) for r, bj in zip(H, b)}
+    for j, (r, bj) in enumerate(zip(H, b)):
+        mirror = (round(-float(r[0]), 12), round(-float(r[3]), 12), round(float(bj), 12)) in pairs
+        if r[1] == -1.0 and r[2] == r[3] == 0.0 and bj > 0 and mirror:
+            up.append((bj / k, abs(float(r[0]))))
+        elif r[1] == 1.0 and r[0] == r[2] == 0.0 and bj > 0 and mirror:
+            s = abs(float(r[3])) / k
+            lo.append((bj / k + s * gr, s))
+        else:
+            bad.append(j + 2)
+    out = [f"value row {j}: not an envelope row" for j in bad]
+    n_hi, n_lo = env["load_factor_max"], max(env["load_factor_min"], 0.0)
+    if not _below(up, lambda t: n_hi / np.sqrt(1 + t * t) - 1, 0.385 * n_hi, math.tan(env["roll_max_rad"])):
+        out.append("value rows: the upper load-factor rows do not keep n_z ≤ n_max")
+    if not _below(lo, lambda y: np.cos(y) - n_lo, 1.0, env["flight_path_max_rad"]):
+        out.append("value rows: the lower load-factor rows do not keep n_z ≥ n_min")
+    return out
 
 
 def _row_failures(doc: dict, d: DesignData) -> list[str]:
@@ -105,12 +138,17 @@ def _row_failures(doc: dict, d: DesignData) -> list[str]:
     lhs = math.sqrt(d.c) * vm.p_norm_rows(KG, d.P) + np.abs(KG[:, :2]) @ d.d_bar
     for i in np.flatnonzero(lhs > d.rate_limits * (1 + _REL_TOL)):
         out.append(f"inclusion row {i}: √c‖(K − G)_i‖ + d̄ share = {lhs[i]:.6g} > r_i = {d.rate_limits[i]:.6g}")
-    H = np.zeros((3, 4))
-    H[0, 0] = H[1, 1] = H[2, 3] = 1.0
-    b = _value_bounds(doc["envelope"], d.g)
     vc = doc["region"]["value_constraints"]
-    if not (np.allclose(vc["rows"], H) and np.allclose(vc["bounds"], b, rtol=1e-12, atol=0)):
-        out.append("value rows: design.json's rows or bounds are not the envelope's")
+    H = np.array(vc["rows"], dtype=float).reshape(-1, 4)
+    b = np.array(vc["bounds"], dtype=float).reshape(-1)
+    H_box, b_box = _box_rows(doc["envelope"], d.g)
+    if (
+        H.shape[0] != b.shape[0]
+        or H.shape[0] < 3
+        or not (np.allclose(H[:2], H_box) and np.allclose(b[:2], b_box, rtol=1e-12, atol=0))
+    ):
+        return out + ["value rows: design.json's roll and γ rows are not the envelope's"]
+    out += _load_factor_failures(H[2:], b[2:], doc["envelope"], d.g)
     lhs_v = math.sqrt(d.c) * vm.p_norm_rows(H, d.P)
     for j in np.flatnonzero(lhs_v > b * (1 + _REL_TOL)):
         out.append(f"value row {j}: √c‖h_j‖ = {lhs_v[j]:.6g} > b_j = {b[j]:.6g}")

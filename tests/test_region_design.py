@@ -15,6 +15,7 @@ from fcbridge.control.region.certificate import (
 from fcbridge.control.region.design import RegionDesignSettings, design_region, level_for
 from fcbridge.control.region.envelope import EnvelopeSpec, envelope_vertices, value_constraints, vertex_blocks
 from fcbridge.plant import FixedWingKinematic
+from fcbridge.units import GRAVITY_M_S2
 
 K_SOUND = join_gains(3.774 * np.eye(2), 2.490 * np.eye(2))
 ENV = EnvelopeSpec(math.radians(45), math.radians(50), 0.0, 3.0, 25.0, 25.0)
@@ -101,16 +102,34 @@ def test_the_roll_row_is_exactly_the_roll_limit():
     assert abs(H[0] @ xi) > b[0]
 
 
-def test_the_load_factor_row_keeps_n_z_inside_its_limits():
+def test_the_load_factor_rows_keep_n_z_inside_its_limits_at_every_airspeed_up_to_the_fastest():
     H, b = value_constraints(ENV)
     rng = np.random.default_rng(2)
-    for _ in range(2000):
-        phi = rng.uniform(-1, 1) * ENV.roll_max_rad
-        gam = rng.uniform(-1, 1) * ENV.flight_path_max_rad
+    inside = 0
+    for _ in range(20000):
+        phi = rng.uniform(-1.1, 1.1) * ENV.roll_max_rad
+        gam = rng.uniform(-1.1, 1.1) * ENV.flight_path_max_rad
         nz = rng.uniform(-1.0, 5.0)
-        xi = _xi(np.array([0.0, gam]), np.array([phi, nz]))
-        if abs(H[1] @ xi) <= b[1]:
+        V = rng.uniform(0.6, 1.0) * ENV.airspeed_max_m_s
+        k = GRAVITY_M_S2 / V  # ξ = (−χ̇, −γ̇, e_χ, e_γ) from the plant equations at airspeed V
+        xi = np.array([-k * math.tan(phi), -k * (nz * math.cos(phi) - math.cos(gam)), 0.0, -gam])
+        if np.all(np.abs(H @ xi) <= b):
+            inside += 1
             assert ENV.load_factor_min <= nz <= ENV.load_factor_max
+            assert abs(phi) <= ENV.roll_max_rad and abs(gam) <= ENV.flight_path_max_rad
+    assert inside > 1000
+
+
+def test_the_load_factor_rows_follow_the_relation_not_a_box():
+    """Level flight, wings level: n_z = 1.9 passes the rows, which a box |ξ₁| ≤ (g/V) min(n_max cos φ_max − 1,
+    cos γ_max − n_min) (n_z ≤ 1.64 here) would not; rows are two-sided for a centred E, so −q ≤ cos γ caps
+    q = n_z − 1 at 1 in level flight; n_z beyond n_max never passes."""
+    H, b = value_constraints(ENV)
+    box = min(ENV.load_factor_max * math.cos(ENV.roll_max_rad) - 1, math.cos(ENV.flight_path_max_rad))
+    assert 1.0 + box < 1.9
+    for nz in (1.0, 1.9):
+        assert np.all(np.abs(H @ _xi(np.zeros(2), np.array([0.0, nz]))) <= b)
+    assert not np.all(np.abs(H @ _xi(np.zeros(2), np.array([0.0, 1.01 * ENV.load_factor_max]))) <= b)
 
 
 def test_the_start_is_reported_outside_the_region_with_its_scale(design):

@@ -77,6 +77,13 @@ def _perturb_t(doc):
     doc["region"]["T"][1] *= 1.01
 
 
+def _loosen_load_factor_rows(doc):
+    """Both rows of the first upper load-factor line raised 10 %: then near φ = 0 the lines allow an n_z above
+    n_max, while every margin of E only grows."""
+    doc["region"]["value_constraints"]["bounds"][2] *= 1.1
+    doc["region"]["value_constraints"]["bounds"][3] *= 1.1
+
+
 @pytest.mark.parametrize(
     ("change", "named"),
     [
@@ -85,6 +92,7 @@ def _perturb_t(doc):
         (_perturb_g, "sector LMI"),
         (_raise_c, "value row"),
         (_perturb_t, "sector LMI"),
+        (_loosen_load_factor_rows, "value rows"),
     ],
 )
 def test_an_altered_design_json_fails_verify_and_the_designs_own_check(near_trim, tmp_path, change, named, capsys):
@@ -93,9 +101,10 @@ def test_an_altered_design_json_fails_verify_and_the_designs_own_check(near_trim
     assert not rep.ok and any(f.startswith(named) for f in rep.failures), rep.failures
     assert cli_main(["verify", str(tmp_path / "altered")]) == 1
     assert f"FAILED: {named}" in capsys.readouterr().out
-    if change is _move_vertex:
+    if change in (_move_vertex, _loosen_load_factor_rows):
         # P, T, G, c are untouched, so the region itself still holds: the design's own check rebuilds the
-        # vertices from the envelope (resolve_gains) and never flies a stored list; verify names the list
+        # vertices from the envelope (resolve_gains) and never flies a stored list; verify names the list (the
+        # same for the value rows: the controller compares a stored region's rows with the envelope's own)
         return
     # the design's own re-check of a stored region refuses the same document
     with pytest.raises(ConfigError):
