@@ -78,10 +78,12 @@ def _perturb_t(doc):
 
 
 def _loosen_load_factor_rows(doc):
-    """Both rows of the first upper load-factor line raised 10 %: then near φ = 0 the lines allow an n_z above
-    n_max, while every margin of E only grows."""
-    doc["region"]["value_constraints"]["bounds"][2] *= 1.1
-    doc["region"]["value_constraints"]["bounds"][3] *= 1.1
+    """Every upper load-factor row (the rows with −1 on ξ₁) raised 10 %: then at the roll limit the rows allow an
+    n_z above n_max, while every margin of E only grows."""
+    vc = doc["region"]["value_constraints"]
+    for j, row in enumerate(vc["rows"]):
+        if row[1] == -1.0:
+            vc["bounds"][j] *= 1.1
 
 
 @pytest.mark.parametrize(

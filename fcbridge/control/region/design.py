@@ -11,7 +11,8 @@ because K is fixed, and the level normalised to c = 1 inside the SDP::
     [[η, ξ₀ᵀ], [ξ₀, X]] ⪰ 0,   minimise η                            (the objective, see below)
 
 ρᵢ = rᵢ − d̄ᵀ|((K − G)D)ᵢ| is the rate limit less the disturbance's share (G from a first pass); the level
-is then recomputed in closed form with numpy from the final P, T, G, so the inclusion rows hold exactly.
+is then recomputed in closed form with numpy from the final P, T, G (level_for), so the inclusion rows hold
+exactly, with 1 % of each rᵢ left unused at K for stage 2's ΔK to start from.
 
 Objective: along the scenario's initial direction ξ₀ (not volume). The question the flight asks is
 "is the start inside a region of attraction, and if not how far along the way is it": minimising η makes
@@ -135,10 +136,13 @@ def level_for(
     d_bar: np.ndarray,
     value_rows: np.ndarray,
     value_bounds: np.ndarray,
+    stage2_slack: float = 0.01,
 ) -> float:
-    """The largest c with every inclusion and value margin ≥ 0 (closed form); 0 if none."""
+    """The largest c with every inclusion and value margin ≥ 0 (closed form); 0 if none. The inclusion rows
+    keep stage2_slack r_i of each rate limit unused at K: stage 2's ΔK needs a strict interior to start from
+    (its interior-point method starts at ΔK = 0), and c set by a rate row with no slack leaves it none."""
     KG = K - G
-    rho = rate_limits - _disturbance_share(K, G, d_bar)
+    rho = (1.0 - stage2_slack) * rate_limits - _disturbance_share(K, G, d_bar)
     if np.any(rho <= 0):
         return 0.0
     rows = np.vstack([KG, value_rows])
