@@ -7,10 +7,10 @@ from collections.abc import Mapping
 from fcbridge.link.constants import mavlink
 from fcbridge.link.framing import MavCodec, MAVLinkMessage
 from sim.vehicle.commands import CommandHandler
-from sim.vehicle.config import Link
+from sim.vehicle.counters import VehicleCounters
 from sim.vehicle.guided import GuidedTargets
-from sim.vehicle.personalities import Personality
-from sim.vehicle.targeting import TargetHandler
+from sim.vehicle.links import Link
+from sim.vehicle.targeting import TargetBehaviour
 from sim.vehicle.telemetry import Telemetry
 
 __all__ = ["VehicleMessages", "boot_ms"]
@@ -32,16 +32,16 @@ class VehicleMessages:
 
     def __init__(
         self,
-        personality: Personality,
         *,
+        echo_attitude_target: bool,
         telemetry: Telemetry,
         commands: CommandHandler,
-        targets: TargetHandler,
+        targets: TargetBehaviour,
         guided: GuidedTargets,
         codecs: Mapping[Link, MavCodec],
-        counts: Mapping[str, int],
+        counts: VehicleCounters,
     ) -> None:
-        self._p = personality
+        self._echo = echo_attitude_target
         self._telemetry = telemetry
         self._commands = commands
         self._targets = targets
@@ -95,7 +95,23 @@ class VehicleMessages:
             return tm.battery_status(boot_s)
         if msg_id == _MSG.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return tm.extended_sys_state(self._commands.armed)
+        if msg_id == _MSG.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
+            return self._servo_output_raw(boot_s)
         return None
+
+    def _servo_output_raw(self, boot_s: float) -> MAVLinkMessage:
+        """SERVO_OUTPUT_RAW in ArduPlane's default channel order: aileron, elevator, throttle, rudder (µs).
+
+        Trim 1500 µs and ±500 µs full for the surfaces (only the rudder is modelled, the others sit at trim);
+        the throttle 1000–2000 µs, 1000 while disarmed.
+        """
+        armed = self._commands.armed
+        rudder = self._targets.rudder(boot_s) if armed else 0.0
+        throttle = self._telemetry.throttle if self._telemetry.throttle is not None else 0.5
+        thr_us = 1000 + round(1000.0 * throttle) if armed else 1000
+        return _MSG.MAVLink_servo_output_raw_message(
+            int(round(boot_s * 1e6)) & 0xFFFFFFFF, 0, 1500, 1500, thr_us, 1500 + round(500.0 * rudder), 0, 0, 0, 0
+        )
 
     def _attitude_target(self, boot_s: float) -> MAVLinkMessage | None:
         """The echo of the held target: only once a target was accepted in this GUIDED engagement.
@@ -104,6 +120,6 @@ class VehicleMessages:
         time_boot_ms of the last accepted target.
         """
         g = self._guided
-        if not self._p.echo_attitude_target or not self._commands.engaged or g.time_boot_ms is None:
+        if not self._echo or not self._commands.engaged or g.time_boot_ms is None:
             return None
         return self._telemetry.attitude_target(g.time_boot_ms, self._targets.command(boot_s), g.pitch_rad, g.yaw_rad)

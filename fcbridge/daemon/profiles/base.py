@@ -10,7 +10,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.config import Config
 
-__all__ = ["AutopilotSettings", "Profile", "TargetInputs", "autopilot_settings", "set_mode_command"]
+__all__ = [
+    "AutopilotSettings",
+    "Profile",
+    "Safety",
+    "TargetInputs",
+    "autopilot_settings",
+    "level_attitude_target",
+    "set_mode_command",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +94,44 @@ def set_mode_command(target_system: int, target_component: int, custom_mode: int
     )
 
 
+def level_attitude_target(
+    time_boot_ms: int, target_system: int, target_component: int, type_mask: int, thrust: float
+) -> Any:
+    """SET_ATTITUDE_TARGET for wings level at the trim attitude: q = (1, 0, 0, 0), body rates ignored."""
+    return mavlink.MAVLink_set_attitude_target_message(
+        int(time_boot_ms) & 0xFFFFFFFF,
+        target_system,
+        target_component,
+        type_mask,
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+        float(thrust),
+    )
+
+
+class Safety(Protocol):
+    """An autopilot's own safety logic as the daemon must respect it (fcbridge.daemon.profiles.safety).
+
+    ``refusal``: why the daemon must not engage (from a parameter read), else None; ``checked``: the
+    parameters that decide it are in; ``parameter_wait_s``: how long engagement waits for them otherwise; ``guided_timeout_s``: how long the
+    autopilot flies a forced target without a new one (None: no such limit).
+    """
+
+    parameter_names: tuple[str, ...]
+    parameter_wait_s: float
+    refusal: str | None
+    checked: bool
+    guided_timeout_s: float | None
+
+    def on_parameter(self, name: str, value: float) -> list[str]: ...
+
+    def is_manual(self, custom_mode: int) -> bool: ...
+
+    def safe_mode(self, which: str) -> int: ...
+
+
 class Profile(Protocol):
     """An autopilot as seen by the daemon: its engaged mode, its IMU message, how targets are sent.
 
@@ -93,6 +139,12 @@ class Profile(Protocol):
     ``lockstep``: the peer stamps a telemetry set with one time and steps on targets (fcbridge only).
     ``imu_message_id``: the IMU message requested at link-up. ``streams_first_s``: how long the
     target stream must have run before the mode switch (PX4 refuses OFFBOARD otherwise).
+    ``parameter_names``: the autopilot parameters read at link-up; ``on_parameter`` takes each value the
+    autopilot reports and returns the warnings to tell the ground station.
+    ``safety``: the autopilot's pilot and safe modes and the parameters read before engaging (`Safety`).
+    ``level_targets``: wings level at trim pitch, what the daemon holds with on stale telemetry.
+    ``restore_mode_command``: the command leaving the vehicle in a mode on exit, or None when the
+    profile never commands a mode on exit (fcbridge's simulator).
     """
 
     name: str
@@ -100,19 +152,23 @@ class Profile(Protocol):
     lockstep: bool
     imu_message_id: int
     streams_first_s: float
+    parameter_names: tuple[str, ...]
 
     def in_engaged_mode(self, custom_mode: int) -> bool: ...
 
     def mode_command(self, target_system: int, target_component: int) -> Any: ...
 
-    def restore_mode_command(self, target_system: int, target_component: int, custom_mode: int) -> Any: ...
+    def restore_mode_command(self, target_system: int, target_component: int, custom_mode: int) -> Any | None: ...
 
     def mode_name(self, custom_mode: int) -> str: ...
 
     def reset(self, pitch_rad: float, flight_path_rad: float) -> None: ...
 
-    def set_limits(
-        self, roll_max_rad: float | None, pitch_min_rad: float | None, pitch_max_rad: float | None
-    ) -> None: ...
+    def on_parameter(self, name: str, value: float) -> list[str]: ...
+
+    @property
+    def safety(self) -> Safety: ...
 
     def targets(self, inputs: TargetInputs) -> list[Any]: ...
+
+    def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]: ...

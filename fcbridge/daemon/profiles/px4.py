@@ -24,9 +24,11 @@ from fcbridge.daemon.profiles.ardupilot import pitch_loop_config
 from fcbridge.daemon.profiles.base import (
     AutopilotSettings,
     TargetInputs,
+    level_attitude_target,
     set_mode_command,
 )
 from fcbridge.daemon.profiles.pitch_loop import PitchLoop
+from fcbridge.daemon.profiles.safety import Px4Safety
 from fcbridge.link.geometry import quaternion_from_euler
 
 __all__ = ["PX4_OFFBOARD_MAIN_MODE", "TYPE_MASK_ATTITUDE_THRUST", "Px4Profile"]
@@ -52,10 +54,11 @@ class Px4Profile:
     engaged_mode_name = "OFFBOARD"
     lockstep = False
     imu_message_id = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU  # m/s²
-    limit_params: tuple[str, ...] = ()
+    parameter_names: tuple[str, ...] = ()
 
     def __init__(self, settings: AutopilotSettings | None = None) -> None:
         self.settings = settings or AutopilotSettings()
+        self.safety = Px4Safety()
         self.streams_first_s = self.settings.offboard_lead_s
         self._pitch = PitchLoop(pitch_loop_config(self.settings), airspeed_m_s=25.0)
         self.roll_max_rad = math.radians(self.settings.roll_max_deg)
@@ -80,6 +83,14 @@ class Px4Profile:
     def set_limits(self, roll_max_rad: float | None, pitch_min_rad: float | None, pitch_max_rad: float | None) -> None:
         if roll_max_rad is not None:
             self.roll_max_rad = min(math.radians(self.settings.roll_max_deg), roll_max_rad)
+
+    def on_parameter(self, name: str, value: float) -> list[str]:
+        return []
+
+    def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]:
+        """Wings level at trim pitch with the configured thrust (an attitude setpoint counts only with thrust)."""
+        t = float(self.settings.thrust)
+        return [level_attitude_target(time_boot_ms, target_system, target_component, TYPE_MASK_ATTITUDE_THRUST, t)]
 
     def targets(self, inputs: TargetInputs) -> list[Any]:
         i = inputs
