@@ -77,6 +77,15 @@ def _perturb_t(doc):
     doc["region"]["T"][1] *= 1.01
 
 
+def _loosen_load_factor_rows(doc):
+    """Every upper load-factor row (the rows with −1 on ξ₁) raised 10 %: then at the roll limit the rows allow an
+    n_z above n_max, while every margin of E only grows."""
+    vc = doc["region"]["value_constraints"]
+    for j, row in enumerate(vc["rows"]):
+        if row[1] == -1.0:
+            vc["bounds"][j] *= 1.1
+
+
 @pytest.mark.parametrize(
     ("change", "named"),
     [
@@ -85,6 +94,7 @@ def _perturb_t(doc):
         (_perturb_g, "sector LMI"),
         (_raise_c, "value row"),
         (_perturb_t, "sector LMI"),
+        (_loosen_load_factor_rows, "value rows"),
     ],
 )
 def test_an_altered_design_json_fails_verify_and_the_designs_own_check(near_trim, tmp_path, change, named, capsys):
@@ -93,9 +103,10 @@ def test_an_altered_design_json_fails_verify_and_the_designs_own_check(near_trim
     assert not rep.ok and any(f.startswith(named) for f in rep.failures), rep.failures
     assert cli_main(["verify", str(tmp_path / "altered")]) == 1
     assert f"FAILED: {named}" in capsys.readouterr().out
-    if change is _move_vertex:
+    if change in (_move_vertex, _loosen_load_factor_rows):
         # P, T, G, c are untouched, so the region itself still holds: the design's own check rebuilds the
-        # vertices from the envelope (resolve_gains) and never flies a stored list; verify names the list
+        # vertices from the envelope (resolve_gains) and never flies a stored list; verify names the list (the
+        # same for the value rows: the controller compares a stored region's rows with the envelope's own)
         return
     # the design's own re-check of a stored region refuses the same document
     with pytest.raises(ConfigError):
