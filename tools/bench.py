@@ -18,6 +18,10 @@ ratios are comparable on a noisy machine (this one varies about 2× between pass
   sound P and K (T = 0.3 I, G = 0.2 K, c half the largest level K's rows allow, d̄ = 0.25, k_max =
   7.5); the region's source is in the JSON. Same methods but "default"; --quick uses every fifth
   state here (cvxpy rebuilt per call costs ≈ 50 ms).
+* stage2_tracking_<objective>.<method>: ``TrackingCompensationPolicy.step`` (the tick's objective from ξ̂, the
+  solve, the region verification) per call over ticks of the same trajectory, for the tracking objectives
+  cost_to_go and horizon: cvxpy (the reference), clarabel_direct and fast (the compiled barrier method); decay_fast
+  is the region policy with the compiled solver on the same states, interleaved, for the ratio in one run.
 * tick: estimator update + Controller.tick (stage 2 + PID) + encoding of the SET_ATTITUDE_TARGET
   and NZ_TGT frames with fcbridge.link's MavCodec, replaying the same trajectory's measurements.
 * stage1_s: the sound stage-1 design (bisection) of the config.
@@ -72,12 +76,17 @@ from fcbridge.control.stage2.backends.cvxpy_backend import (
 )
 from fcbridge.control.stage2.backends.native_frozen_time import FastStage2Solver, make_fast_stage2_solver
 from fcbridge.control.stage2.backends.native_region import FastRegionStage2Solver, make_fast_region_solver  # noqa: E402
+from fcbridge.control.stage2.backends.native_tracking import FastTrackingSolver, make_fast_tracking_solver
+from fcbridge.control.stage2.backends.tracking_clarabel import ClarabelTrackingSolver
+from fcbridge.control.stage2.backends.tracking_cvxpy import CvxpyTrackingSolver
 from fcbridge.control.stage2.policy import CompensationPolicy, RegionCompensationPolicy
 from fcbridge.control.stage2.problems.frozen_time import frozen_time_problem
 from fcbridge.control.stage2.problems.region import region_stage2_problem
+from fcbridge.control.stage2.problems.tracking import TrackingSettings, tracking_problem
+from fcbridge.control.stage2.tracking_policy import TrackingCompensationPolicy
 from fcbridge.controller import build_controller  # noqa: E402
 from fcbridge.estimate import EstimatorConfig, FlightPathEstimator, measurement_from_velocity  # noqa: E402
-from fcbridge.gains import design_from_config, plant_from_config, resolve_gains  # noqa: E402
+from fcbridge.gains import design_from_config, lqr_design, plant_from_config, resolve_gains  # noqa: E402
 from fcbridge.link.constants import (  # noqa: E402
     AUTOPILOT_COMPONENT_ID,
     COMPANION_COMPONENT_ID,
@@ -96,6 +105,7 @@ from sim.closed_loop import run_closed_loop  # noqa: E402
 
 METHODS = ("rebuild", "dpp", "clarabel_direct", "fast", "default")
 REGION_METHODS = ("rebuild", "dpp", "clarabel_direct", "fast")
+TRACKING_METHODS = ("cvxpy", "clarabel_direct", "fast")
 
 
 def _pcts(ms: np.ndarray) -> dict[str, float]:
@@ -121,6 +131,58 @@ def trajectory_states(config: Config, count: int) -> tuple[np.ndarray, np.ndarra
     rec = run_closed_loop(config, build_controller(config, gains, plant))
     idx = np.linspace(0, rec.x.shape[0] - 2, count).round().astype(int)
     return rec.x[idx], rec.u[idx], rec
+
+
+def bench_stage2_tracking(config: Config, rec: Any, count: int) -> dict[str, Any]:
+    """TrackingCompensationPolicy.step (objective + solve + verify) per method for each tracking objective over
+    `count` ticks of the trajectory (x, u, ξ̂), interleaved with the decay fast solver (RegionCompensationPolicy
+    with the compiled region solver) on the same states, so that their ratio comes from one run."""
+    gains, plant, c = resolve_gains(config), plant_from_config(config), config.compensation
+    region, tau_min, _ = design_region(config)
+    base = region_stage2_problem(region, gains.K, c.delta, c.rho)
+    lqr = lqr_design(config, plant)
+    idx = np.linspace(0, rec.xi.shape[0] - 1, count).round().astype(int)
+    data = []
+    for k in idx:
+        L1, L2 = closed_loop_blocks(plant.A(rec.x[k], rec.u[k]), plant.B(rec.x[k], rec.u[k]))
+        data.append((closed_loop_jacobian(L1, L2, gains.K), L2, np.asarray(rec.xi[k], dtype=float)))
+    decay = RegionCompensationPolicy(make_fast_region_solver(base), base, tau_min)
+    out: dict[str, Any] = {"tracking_states": len(data)}
+    for objective in ("cost_to_go", "horizon"):
+        pr = tracking_problem(base, TrackingSettings(objective), lqr.S, lqr.Q, tau_min)
+        fast = make_fast_tracking_solver(pr)
+        solvers = {"cvxpy": CvxpyTrackingSolver(pr), "clarabel_direct": ClarabelTrackingSolver(pr), "fast": fast}
+        pols = {k: TrackingCompensationPolicy(s, pr, tau_min) for k, s in solvers.items()}
+        M = (*TRACKING_METHODS, "decay_fast")
+        times = {k: np.zeros(len(data)) for k in M}
+        values = {k: np.zeros(len(data)) for k in TRACKING_METHODS}
+        verified = {k: 0 for k in M}
+        for i, (J, L2, xi) in enumerate(data):
+            for k in M[i % len(M) :] + M[: i % len(M)]:
+                t0 = time.perf_counter()
+                res = decay.step(J, L2) if k == "decay_fast" else pols[k].step(J, L2, xi)
+                times[k][i] = 1e3 * (time.perf_counter() - t0)
+                verified[k] += bool(res.verified)
+                if k != "decay_fast":
+                    x = np.zeros(pr.n_vars)
+                    x[: res.delta_k.size] = res.delta_k.ravel()
+                    values[k][i] = pols[k].last_objective.value(x)
+        r = {k: {**_pcts(times[k]), "verified_fraction": verified[k] / len(data)} for k in M}
+        ref = values["cvxpy"]
+        r["objective_agreement_rel_vs_cvxpy"] = {
+            k: float(np.max(np.abs(values[k] - ref) / np.maximum(np.abs(ref), 1e-12)))
+            for k in ("clarabel_direct", "fast")
+        }
+        p50 = {k: r[k]["p50_ms"] for k in M}
+        r["ratios"] = {
+            "cvxpy_over_fast": p50["cvxpy"] / p50["fast"],
+            "clarabel_direct_over_fast": p50["clarabel_direct"] / p50["fast"],
+            "fast_over_decay_fast": p50["fast"] / p50["decay_fast"],
+        }
+        r["fast_native"] = isinstance(fast, FastTrackingSolver)
+        r["fast_native_failures"] = int(getattr(fast, "native_failures", 0))
+        out[f"stage2_tracking_{objective}"] = r
+    return out
 
 
 def _solvers(config: Config, P: np.ndarray, m: int) -> tuple[dict[str, Any], list[str]]:
@@ -717,6 +779,25 @@ def table(doc: dict[str, Any]) -> str:
     lines.append(
         f"τ agreement (max relative |Δτ| vs dpp): {doc['tau_agreement_region']:.2e}; region: {doc['region_source']}"
     )
+    for objective in ("cost_to_go", "horizon"):
+        r = doc[f"stage2_tracking_{objective}"]
+        lines.append("")
+        lines.append(
+            f"{'tracking ' + objective:<24}{'p50 ms':>10}{'p99 ms':>10}{'max ms':>10}{'verified':>10}"
+            f"   ({doc['tracking_states']} states)"
+        )
+        for k in (*TRACKING_METHODS, "decay_fast"):
+            q = r[k]
+            lines.append(
+                f"{k:<24}{q['p50_ms']:>10.3f}{q['p99_ms']:>10.3f}{q['max_ms']:>10.3f}{100 * q['verified_fraction']:>9.1f}%"
+            )
+        lines.append(
+            "ratios (p50): "
+            + ", ".join(f"{k} {v:.2f}×" for k, v in r["ratios"].items())
+            + "; objective agreement vs cvxpy: "
+            + ", ".join(f"{k} {v:.1e}" for k, v in r["objective_agreement_rel_vs_cvxpy"].items())
+            + f"; fast native failures {r['fast_native_failures']}"
+        )
     t, tf = doc["tick"], doc.get("tick_fast")
     lines.append(
         f"whole tick (estimator + stage 2 + PID + encode), default: p50 {t['p50_ms']:.3f} ms, "
@@ -789,6 +870,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     s2r = bench_stage2_region(config, xs[::5] if args.quick else xs, us[::5] if args.quick else us)
     notes += s2r.pop("notes")
+    s2t = bench_stage2_tracking(config, rec, 100 if args.quick else 300)
     tick = bench_tick(config, rec, config.compensation.backend)
     tick_fast = bench_tick(config, rec, "fast")
 
@@ -827,6 +909,7 @@ def main(argv: list[str] | None = None) -> int:
         "trajectory_s": float(rec.t[-1]),
         **s2r,
         "region_fast_over_frozen_fast_p50": s2r["stage2_region"]["fast"]["p50_ms"] / p50["fast"],
+        **s2t,
         "tick": tick,
         "tick_fast": tick_fast,
         "stage1_s": stage1_s,

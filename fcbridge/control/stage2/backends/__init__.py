@@ -71,6 +71,12 @@ def _tracking_clarabel(pr: Any) -> Stage2Solver:
     return ClarabelTrackingSolver(pr)
 
 
+def _tracking_fast(pr: Any) -> Stage2Solver:
+    from fcbridge.control.stage2.backends.native_tracking import make_fast_tracking_solver
+
+    return make_fast_tracking_solver(pr)
+
+
 def _tracking_cvxpy(pr: Any) -> Stage2Solver:
     from fcbridge.control.stage2.backends.tracking_cvxpy import CvxpyTrackingSolver
 
@@ -88,9 +94,8 @@ BACKENDS: dict[tuple[str, str], Callable[[Any], Stage2Solver]] = {
     ("region", "fast"): _region_fast,
     ("region", "cvxpy"): _region_cvxpy,
     ("region", "rebuild"): _region_rebuild,
-    # the tracking objectives have no compiled kernel yet: "fast" is Clarabel direct, "rebuild" the cvxpy reference
     ("tracking", "clarabel"): _tracking_clarabel,
-    ("tracking", "fast"): _tracking_clarabel,
+    ("tracking", "fast"): _tracking_fast,
     ("tracking", "cvxpy"): _tracking_cvxpy,
     ("tracking", "rebuild"): _tracking_cvxpy,
 }

@@ -27,6 +27,7 @@ from fcbridge.control.stage2.solution import SOLUTION_STATUSES, RawStage2Solutio
 __all__ = [
     "FROZEN_TIME_LIBRARY",
     "REGION_LIBRARY",
+    "TRACKING_LIBRARY",
     "FastSolverFallbackWarning",
     "FastSolverUnavailable",
     "LibrarySpec",
@@ -78,6 +79,16 @@ REGION_LIBRARY = LibrarySpec(
     "fcb_region_abi_version",
     (("solve", "fcb_region_solve", "ppppp", ctypes.c_int), ("data_size", "fcb_region_data_size", "p", ctypes.c_long)),
     (("n_options", "fcb_region_n_options"), ("n_info", "fcb_region_n_info"), ("n_dims", "fcb_region_n_dims")),
+)
+TRACKING_LIBRARY = LibrarySpec(
+    "_fcb_stage2_tracking",
+    1,
+    "fcb_tracking_abi_version",
+    (
+        ("solve", "fcb_tracking_solve", "ppppp", ctypes.c_int),
+        ("data_size", "fcb_tracking_data_size", "p", ctypes.c_long),
+    ),
+    (("n_options", "fcb_tracking_n_options"), ("n_info", "fcb_tracking_n_info"), ("n_dims", "fcb_tracking_n_dims")),
 )
 
 

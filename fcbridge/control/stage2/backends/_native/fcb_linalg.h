@@ -1,4 +1,4 @@
-/* Dense linear algebra the compiled stage-2 solvers share: Cholesky factorisations and solves.
+/* Dense linear algebra the compiled stage-2 solvers share: Cholesky factorisations and solves, quadratic forms.
  *
  * Static inline functions (each solver's translation unit gets its own copy, so the compiler sees the
  * same code it would for a local function); matrices are dense row-major doubles, n×n.
@@ -69,6 +69,42 @@ FCB_INLINE void fcb_chol_solve(int n, const double *L, double *b)
         double s = b[i];
         for (int k = i + 1; k < n; ++k) s -= L[k * n + i] * b[k];
         b[i] = s / L[i * n + i];
+    }
+}
+
+/* ½xᵀQx + qᵀx + c for the dense n×n Q. */
+FCB_INLINE double fcb_quad_value(int n, const double *Q, const double *q, double c, const double *x)
+{
+    double f = c;
+    for (int i = 0; i < n; ++i) {
+        double s = 0.0;
+        for (int j = 0; j < n; ++j) s += Q[i * n + j] * x[j];
+        f += x[i] * (0.5 * s + q[i]);
+    }
+    return f;
+}
+
+/* g = t (Qx + q) and H = t Q: the gradient and Hessian of t (½xᵀQx + qᵀx). */
+FCB_INLINE void fcb_quad_grad_hess(int n, const double *Q, const double *q, const double *x, double t, double *g,
+                                   double *H)
+{
+    for (int i = 0; i < n; ++i) {
+        double s = q[i];
+        for (int j = 0; j < n; ++j) {
+            s += Q[i * n + j] * x[j];
+            H[i * n + j] = t * Q[i * n + j];
+        }
+        g[i] = t * s;
+    }
+}
+
+/* d = −(Qx + q): minus the gradient of ½xᵀQx + qᵀx. */
+FCB_INLINE void fcb_quad_descent(int n, const double *Q, const double *q, const double *x, double *d)
+{
+    for (int i = 0; i < n; ++i) {
+        double s = q[i];
+        for (int j = 0; j < n; ++j) s += Q[i * n + j] * x[j];
+        d[i] = -s;
     }
 }
 

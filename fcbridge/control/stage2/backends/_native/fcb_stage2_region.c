@@ -45,6 +45,18 @@
 
 #define FCB_REGION_ABI 1
 
+/* FCB_QUADRATIC (defined by fcb_stage2_tracking.c before including this file) builds the same method for
+ * the objective ½xᵀQx + qᵀx + c (data appended after the LMIs) under the fcb_tracking_ names; without
+ * it the preprocessed code is the region solver's alone. */
+#ifdef FCB_QUADRATIC
+#define FCB_FN(name) fcb_tracking_##name
+#define FCB_QUAD_ARG , const int quad
+#else
+#define FCB_FN(name) fcb_region_##name
+#define FCB_ABI FCB_REGION_ABI
+#define FCB_QUAD_ARG
+#endif
+
 #define MAXV 32  /* variables */
 #define MAXP 96  /* linear rows */
 #define MAXS 4   /* cones */
@@ -65,21 +77,25 @@ enum { RO_RHO, RO_T0, RO_MU, RO_GAP_TOL, RO_NEWTON_TOL, RO_MAX_NEWTON, RO_TAU_IN
 enum { RI_NEWTON, RI_OUTER, RI_GAP, RI_T, RI_DECREMENT, RI_COUNT };
 enum { D_NV, D_NK, D_P, D_NS, D_D, D_NB0, D_NB1, D_COUNT };
 
-int fcb_region_abi_version(void) { return FCB_REGION_ABI; }
-int fcb_region_n_options(void) { return RO_COUNT; }
-int fcb_region_n_info(void) { return RI_COUNT; }
-int fcb_region_n_dims(void) { return D_COUNT; }
+int FCB_FN(abi_version)(void) { return FCB_ABI; }
+int FCB_FN(n_options)(void) { return RO_COUNT; }
+int FCB_FN(n_info)(void) { return RI_COUNT; }
+int FCB_FN(n_dims)(void) { return D_COUNT; }
 
 /* Doubles in the data vector for the given dims (−1 if out of range). Layout, all row-major:
  * A (p·nv), b (p), Z (ns·d·nv), z0 (ns·d), F0_0 (nb0²), F_0 (nv·nb0²), F0_1 (nb1²), F_1 (nv·nb1²). */
-long fcb_region_data_size(const int *dims)
+long FCB_FN(data_size)(const int *dims)
 {
     const int nv = dims[D_NV], nk = dims[D_NK], p = dims[D_P], ns = dims[D_NS], d = dims[D_D];
     const int b0 = dims[D_NB0], b1 = dims[D_NB1];
     if (nv < 1 || nv > MAXV || nk < 0 || nk >= nv || p < 0 || p > MAXP || ns < 0 || ns > MAXS || d < 2 ||
         d > MAXD || b0 < 1 || b0 > MAXB || b1 < 1 || b1 > MAXB)
         return -1;
-    return (long)p * nv + p + (long)ns * d * nv + (long)ns * d + (long)b0 * b0 * (nv + 1) + (long)b1 * b1 * (nv + 1);
+    return (long)p * nv + p + (long)ns * d * nv + (long)ns * d + (long)b0 * b0 * (nv + 1) + (long)b1 * b1 * (nv + 1)
+#ifdef FCB_QUADRATIC
+           + (long)nv * nv + nv + 1 /* Q (nv²), q (nv), c */
+#endif
+        ;
 }
 
 /* The sizes, passed by value so that the instance for the fixed-wing sizes sees constants. */
@@ -104,6 +120,11 @@ typedef struct {
     double spv[2][MAXV][MAXSP];
     double ZJZ[MAXS][MAXV * MAXV];
     int zn[MAXS], zc[MAXS][MAXV]; /* the columns of Z_i that are not zero */
+#ifdef FCB_QUADRATIC
+    int quad; /* 1: the objective ½xᵀQx + qᵀx + c; 0: the region's (phase I) */
+    const double *Qo, *qo;
+    double co;
+#endif
 } prob_t;
 
 /* W = (L Lᵀ)⁻¹ by n solves. */
@@ -152,6 +173,9 @@ FCB_INLINE double soc_value(const dims_t D, const prob_t *q, int i, const double
 
 FCB_INLINE double objective(const dims_t D, const prob_t *q, const double *x, int tau_index)
 {
+#ifdef FCB_QUADRATIC
+    if (q->quad) return fcb_quad_value(D.nv, q->Qo, q->qo, q->co, x);
+#endif
     double f = -x[tau_index];
     for (int a = 0; a < D.nk; ++a) f += q->rho * x[a] * x[a];
     return f;
@@ -212,6 +236,35 @@ FCB_INLINE int lmi_feasible(const dims_t D, const prob_t *q, int l, const int nb
     lmi_value(D, q, l, nb, x, S);
     return fcb_chol(nb, S, L) == 0;
 }
+
+#ifdef FCB_QUADRATIC
+/* The quadratic objective's start: x itself if strictly feasible; else τ midway between its floor (the
+ * largest b/a of the rows −a τ ≤ b, a > 0) and the largest τ keeping LMI 0 at this ΔK, found by bisection
+ * (no other row involves τ alone). 0 when LMI 0 fails just above the floor (the caller's phase I). */
+FCB_INLINE int tracking_start(const dims_t D, const prob_t *q, double *x, int tau_index)
+{
+    if (isfinite(barrier(D, q, x, 1.0, tau_index))) return 1;
+    double lo = -INFINITY, hi = INFINITY;
+    for (int r = 0; r < D.p; ++r) {
+        if (q->nnz[r] != 1 || q->idx[r][0] != tau_index) continue;
+        const double v = q->b[r] / q->val[r][0];
+        if (q->val[r][0] < 0.0 && v > lo) lo = v;
+        if (q->val[r][0] > 0.0 && v < hi) hi = v;
+    }
+    if (!isfinite(lo)) return 0;
+    if (!isfinite(hi)) hi = lo + 1e3;
+    double a = lo + 1e-9 * (fabs(lo) > 1.0 ? fabs(lo) : 1.0), c = hi;
+    x[tau_index] = a;
+    if (!(a < c) || !lmi_feasible(D, q, 0, D.nb0, x)) return 0;
+    for (int k = 0; k < 40; ++k) {
+        x[tau_index] = 0.5 * (a + c);
+        if (lmi_feasible(D, q, 0, D.nb0, x)) a = x[tau_index];
+        else c = x[tau_index];
+    }
+    x[tau_index] = lo + 0.5 * (a - lo);
+    return isfinite(barrier(D, q, x, 1.0, tau_index));
+}
+#endif
 
 /* LMI l's part of ∇φ and ∇²φ (nb passed as a constant by the callers, so its loops unroll). */
 FCB_INLINE int lmi_grad_hess(const dims_t D, const prob_t *q, const int l, const int nb, const double *x, double *g,
@@ -319,11 +372,18 @@ FCB_INLINE int grad_hess(const dims_t D, const prob_t *q, const double *x, doubl
     const int nv = D.nv;
     for (int k = 0; k < nv; ++k) g[k] = 0.0;
     for (int k = 0; k < nv * nv; ++k) H[k] = 0.0;
-    for (int a = 0; a < D.nk; ++a) {
-        g[a] = 2.0 * t * q->rho * x[a];
-        H[a * nv + a] = 2.0 * t * q->rho;
+#ifdef FCB_QUADRATIC
+    if (q->quad)
+        fcb_quad_grad_hess(nv, q->Qo, q->qo, x, t, g, H);
+    else
+#endif
+    {
+        for (int a = 0; a < D.nk; ++a) {
+            g[a] = 2.0 * t * q->rho * x[a];
+            H[a * nv + a] = 2.0 * t * q->rho;
+        }
+        g[tau_index] -= t;
     }
-    g[tau_index] -= t;
     for (int r = 0; r < D.p; ++r) {
         double s = q->b[r];
         for (int e = 0; e < q->nnz[r]; ++e) s -= q->val[r][e] * x[q->idx[r][e]];
@@ -362,7 +422,7 @@ FCB_INLINE int grad_hess(const dims_t D, const prob_t *q, const double *x, doubl
 }
 
 FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, const double *opts, double *x,
-                          double *info)
+                          double *info FCB_QUAD_ARG)
 {
     for (long k = 0; k < size; ++k)
         if (!isfinite(data[k])) return FCB_R_INVALID;
@@ -388,6 +448,12 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
     q.F[0] = q.F0[0] + D.nb0 * D.nb0;
     q.F0[1] = q.F[0] + (size_t)nv * D.nb0 * D.nb0;
     q.F[1] = q.F0[1] + D.nb1 * D.nb1;
+#ifdef FCB_QUADRATIC
+    q.quad = quad;
+    q.Qo = q.F[1] + (size_t)nv * D.nb1 * D.nb1;
+    q.qo = q.Qo + (size_t)nv * nv;
+    q.co = q.qo[nv];
+#endif
     for (int r = 0; r < D.p; ++r) {
         q.nnz[r] = 0;
         for (int k = 0; k < nv; ++k) {
@@ -459,6 +525,10 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
             }
     }
 
+#ifdef FCB_QUADRATIC
+    if (quad && !tracking_start(D, &q, x, tau_index)) return FCB_R_INFEASIBLE_START;
+    if (!quad)
+#endif
     /* Start: τ below its own upper row, then decreased until LMI 0 holds strictly. */
     for (int r = 0; r < D.p; ++r)
         if (q.nnz[r] == 1 && q.idx[r][0] == tau_index && q.val[r][0] > 0.0) {
@@ -466,6 +536,9 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
             if (x[tau_index] > cap - 1.0) x[tau_index] = cap - 1.0;
         }
     const double guess = x[tau_index];
+#ifdef FCB_QUADRATIC
+    if (!quad)
+#endif
     for (int k = 0; k < 64 && !lmi_feasible(D, &q, 0, D.nb0, x); ++k) x[tau_index] = guess - ldexp(1.0, k);
     if (!isfinite(barrier(D, &q, x, 1.0, tau_index))) return FCB_R_INFEASIBLE_START;
 
@@ -533,9 +606,16 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
         /* predictor along the central path x*(t): t∇f0 + ∇B = 0 gives (d/dt) x*(t) = −H_t⁻¹∇f0, with H_t the
          * Hessian just factored at this x; step (μ − 1)t along it, halved until strictly feasible and
          * lowering φ at the new t (else no predictor: the centring starts from x as before) */
-        for (int k = 0; k < nv; ++k) dx[k] = 0.0;
-        for (int a = 0; a < D.nk; ++a) dx[a] = -2.0 * rho * x[a];
-        dx[tau_index] += 1.0;
+#ifdef FCB_QUADRATIC
+        if (q.quad)
+            fcb_quad_descent(nv, q.Qo, q.qo, x, dx);
+        else
+#endif
+        {
+            for (int k = 0; k < nv; ++k) dx[k] = 0.0;
+            for (int a = 0; a < D.nk; ++a) dx[a] = -2.0 * rho * x[a];
+            dx[tau_index] += 1.0;
+        }
         fcb_chol_solve(nv, Lh, dx);
         const double t_new = t * mu, phi0 = barrier(D, &q, x, t_new, tau_index);
         double step = (t_new - t);
@@ -565,6 +645,7 @@ done:
     return status;
 }
 
+#ifndef FCB_QUADRATIC
 int fcb_region_solve(const int *dims, const double *data, const double *opts, double *x, double *info)
 {
     if (!dims || !data || !opts || !x || !info) return FCB_R_INVALID;
@@ -579,3 +660,4 @@ int fcb_region_solve(const int *dims, const double *data, const double *opts, do
     }
     return solve_impl(D, size, data, opts, x, info);
 }
+#endif

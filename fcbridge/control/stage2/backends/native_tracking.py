@@ -1,0 +1,173 @@
+"""The tracking stage-2 problem by the compiled log-barrier method (_native/fcb_stage2_tracking.c), Clarabel as fallback.
+
+The C solver is the region method (``native_region``) compiled for the objective ½xᵀQx + qᵀx + c: the data
+buffer is the region solver's, with the tracking problem's linear rows (the box at min(δ, trust), then
+−τ ≤ −τ_floor), followed by Q (nv², row-major), q (nv) and c, the tick's QuadraticObjective as the solvers
+see it (scaled so that f(0) = 1). Per call the sector LMI's constant and ΔK coefficients (as in
+``native_region``) and the objective are written into the buffer, then one ctypes call.
+
+Start: ΔK = 0 with τ midway between τ_floor and the decay rate K itself certifies at this state; where K
+alone is slower than τ_floor the C code first maximises τ over the same set (phase I) and starts from there.
+The barrier iterates are strictly feasible, so the answer passes the numpy verifier with a positive margin.
+
+As with the region backend (the loader and fallback are ``native``'s): without the library
+``make_fast_tracking_solver`` warns once (FastSolverFallbackWarning) and returns Clarabel direct, and a solve
+the native code cannot finish (including a set with no point above τ_floor, where phase I finds no start) is
+re-solved by Clarabel in the same call and counted in ``native_failures``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fcbridge.control.stage2.backends.native import (
+    TRACKING_LIBRARY,
+    FastSolverUnavailable,
+    NativeLibrary,
+    load_native,
+    resolve_failed_native,
+    warn_unavailable_once,
+)
+from fcbridge.control.stage2.backends.native_region import STATUS, FastRegionSettings, gain_map, start_point
+from fcbridge.control.stage2.backends.tracking_clarabel import ClarabelTrackingSolver
+from fcbridge.control.stage2.backends.tracking_cvxpy import valid_tracking_input
+from fcbridge.control.stage2.problems.tracking import QuadraticObjective, TrackingProblem
+from fcbridge.control.stage2.solution import SOLUTION_STATUSES, RawStage2Solution
+
+__all__ = ["TRACKING_SETTINGS", "FastTrackingSolver", "make_fast_tracking_solver"]
+
+#: the region schedule with a tighter gap: the objective's f(0) = 1 makes ν/t an absolute bound on f − f*
+TRACKING_SETTINGS = FastRegionSettings(gap_tol=1e-9, loose_tol=1e-7)
+
+
+def _data_parts(pr: TrackingProblem) -> list[np.ndarray]:
+    """The blocks of the compiled solver's data buffer: ``native_region``'s order with the tracking rows, then
+    the objective's Q, q and c (zeros here, filled per tick)."""
+    base = pr.base
+    N, nk, nv = base.n_state, base.n_inputs * base.n_state, base.n_vars
+    A, b = pr.linear_rows()
+    F0s, Fs = base.spectral_lmi()
+    Fsec = np.zeros((nv, N, N))
+    Fsec[nk] = -base.region.P
+    cones = base.cone_rows()
+    return [
+        A.ravel(),
+        b,
+        np.concatenate([Z.ravel() for Z, _ in cones]),
+        np.concatenate([z0 for _, z0 in cones]),
+        np.zeros(N * N),
+        Fsec.ravel(),
+        F0s.ravel(),
+        Fs.ravel(),
+        np.zeros(nv * nv + nv + 1),
+    ]
+
+
+class FastTrackingSolver:
+    """Tracking backend "fast": ``solve(J, L2, objective)`` by the compiled barrier method, Clarabel direct for
+    what it cannot finish. Raises FastSolverUnavailable when the library cannot be loaded or the problem exceeds
+    its sizes. One instance per thread (it owns its buffers)."""
+
+    def __init__(
+        self,
+        problem: TrackingProblem,
+        *,
+        settings: FastRegionSettings | None = None,
+        native: NativeLibrary | None = None,
+    ) -> None:
+        pr = self._pr = problem
+        base = pr.base
+        self._fallback = ClarabelTrackingSolver(pr)
+        lib = native if native is not None else load_native(TRACKING_LIBRARY)
+        m, N = base.n_inputs, base.n_state
+        nk, nv = m * N, base.n_vars
+        parts = _data_parts(pr)
+        self._dims = np.array([nv, nk, parts[1].size, m, N + 1, N, m + N], dtype=np.intc)
+        size = int(lib.data_size(self._dims.ctypes.data))
+        if size < 0:
+            raise FastSolverUnavailable(f"problem sizes {self._dims.tolist()} exceed the compiled solver's limits")
+        self._data = np.ascontiguousarray(np.concatenate(parts))
+        if self._data.size != size:
+            raise FastSolverUnavailable(
+                f"{lib.path.name} expects {size} data values, the wrapper has {self._data.size}"
+            )
+        off = sum(p.size for p in parts[:4])
+        self._h_view = self._data[off : off + N * N]
+        self._g_view = self._data[off + N * N : off + N * N + nk * N * N]
+        self._Q_view = self._data[size - nv * nv - nv - 1 : size - nv - 1]
+        self._q_view = self._data[size - nv - 1 : size - 1]
+        self._Mmap = gain_map(m, N)
+        s = settings or TRACKING_SETTINGS
+        opts = [base.rho, s.t0, s.mu, s.gap_tol, s.newton_tol, float(s.max_newton), float(nk), s.loose_tol, s.stage_tol]
+        if len(opts) != lib.n_options:
+            raise FastSolverUnavailable(f"{lib.path.name} expects {lib.n_options} options: rebuild it")
+        self._opts = np.array(opts, dtype=float)
+        self._x0 = start_point(base)
+        self._x = self._x0.copy()
+        self._info = np.zeros(lib.n_info)
+        self._ptrs = tuple(a.ctypes.data for a in (self._dims, self._data, self._opts, self._x, self._info))
+        self._lib = lib
+        self._zero = np.zeros((m, N))
+        self._zero.flags.writeable = False
+        self.native_failures = 0
+        self.last_iterations = 0
+
+    @property
+    def problem(self) -> TrackingProblem:
+        return self._pr
+
+    @property
+    def library_path(self) -> Path:
+        return self._lib.path
+
+    @property
+    def last_info(self) -> dict[str, float]:
+        """Newton steps (both phases), outer stages, final ν/t, t and decrement of the last native call."""
+        return dict(zip(("newton", "outer", "gap", "t", "decrement"), map(float, self._info)))
+
+    def _fill(self, J: np.ndarray, L2: np.ndarray, objective: QuadraticObjective) -> None:
+        Hs, PL2 = self._pr.base.sector_data(J, L2)
+        self._h_view[:] = -(0.5 * (Hs + Hs.T)).ravel()
+        np.matmul(self._Mmap, PL2.ravel(), out=self._g_view)
+        self._Q_view[:] = objective.Q.ravel()
+        self._q_view[:] = objective.q
+        self._data[-1] = objective.constant
+
+    def solve_native(self, J: np.ndarray, L2: np.ndarray, objective: QuadraticObjective) -> RawStage2Solution:
+        """The compiled solver alone, without the Clarabel fallback (tests and benchmarks)."""
+        t0 = time.perf_counter()
+        if not valid_tracking_input(self._pr, J, L2, objective):
+            return RawStage2Solution("invalid_input", self._zero, math.nan, time.perf_counter() - t0, 0)
+        self._fill(J, L2, objective)
+        self._x[:] = self._x0
+        status = STATUS.get(self._lib.solve(*self._ptrs), "unknown")
+        it = self.last_iterations = int(self._info[0])
+        if status not in SOLUTION_STATUSES:
+            return RawStage2Solution(status, self._zero, math.nan, time.perf_counter() - t0, it)
+        base = self._pr.base
+        nk = base.n_inputs * base.n_state
+        dk = self._x[:nk].reshape(base.n_inputs, base.n_state).copy()
+        dk.flags.writeable = False
+        return RawStage2Solution(status, dk, float(self._x[nk]), time.perf_counter() - t0, it)
+
+    def solve(self, J: np.ndarray, L2: np.ndarray, objective: QuadraticObjective) -> RawStage2Solution:
+        """Solve (never raises); the answer is NOT verified: see TrackingCompensationPolicy."""
+        sol = self.solve_native(J, L2, objective)
+        return resolve_failed_native(
+            self, sol, lambda: self._fallback.solve(J, L2, objective), "fast tracking", stacklevel=3
+        )
+
+
+def make_fast_tracking_solver(
+    problem: TrackingProblem, *, loader=lambda: load_native(TRACKING_LIBRARY)
+) -> FastTrackingSolver | ClarabelTrackingSolver:
+    """The compiled tracking backend if it can run here, else ClarabelTrackingSolver (warned once per reason)."""
+    try:
+        return FastTrackingSolver(problem, native=loader())
+    except FastSolverUnavailable as exc:
+        warn_unavailable_once("tracking stage-2", str(exc))
+        return ClarabelTrackingSolver(problem)
