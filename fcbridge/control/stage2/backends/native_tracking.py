@@ -40,8 +40,9 @@ from fcbridge.control.stage2.solution import SOLUTION_STATUSES, RawStage2Solutio
 
 __all__ = ["TRACKING_SETTINGS", "FastTrackingSolver", "make_fast_tracking_solver"]
 
-#: the region schedule with a tighter gap: the objective's f(0) = 1 makes ν/t an absolute bound on f − f*
-TRACKING_SETTINGS = FastRegionSettings(gap_tol=1e-9, loose_tol=1e-7)
+#: the region schedule with a tighter gap (the objective's f(0) = 1 makes ν/t an absolute bound on f − f*), a later
+#: start and looser intermediate centring (fewer Newton steps on the trajectories of tests/test_stage2_tracking_fast.py)
+TRACKING_SETTINGS = FastRegionSettings(t0=1000.0, gap_tol=1e-9, loose_tol=1e-7, stage_tol=1.0)
 
 
 def _data_parts(pr: TrackingProblem) -> list[np.ndarray]:

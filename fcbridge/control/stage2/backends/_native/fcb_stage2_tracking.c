@@ -11,7 +11,8 @@
  * Start: the caller's x (ΔK = 0, w strictly above |K − G|) with τ midway between τ_floor and the largest τ
  * that keeps the sector LMI at ΔK = 0. Where even τ just above τ_floor breaks it (K alone is slower than
  * the floor at this state), phase I runs the region method on the same data with the floor row relaxed,
- * maximising τ (ρ = 0), and the quadratic stage starts from its answer if that clears the floor; else the
+ * maximising τ (ρ = 0, to a loose gap), and the quadratic stage starts from its answer, τ moved halfway down to
+ * the floor (LMI 0 only gains slack), if that answer clears the floor; else the
  * call returns FCB_R_INFEASIBLE_START (the problem is infeasible or too close to it) and the caller hands it
  * to Clarabel. info[RI_NEWTON] counts the Newton steps of both phases.
  *
@@ -26,6 +27,7 @@
 #define MAXDATA                                                                                                  \
     (MAXP * MAXV + MAXP + MAXS * MAXD * MAXV + MAXS * MAXD + 2 * MAXB * MAXB * (MAXV + 1) + MAXV * MAXV + MAXV + 1)
 #define PHASE1_RELAXED 1e6 /* the floor row's bound in phase I: τ > −1e6 */
+#define PHASE1_GAP 1e-3    /* phase I's gap tolerance */
 
 FCB_INLINE int floor_row(const dims_t D, const double *A, int r, int tau_index)
 {
@@ -55,12 +57,15 @@ FCB_INLINE int solve_two_phase(const dims_t D, const long size, const double *da
     if (!isfinite(floor)) return FCB_R_INFEASIBLE_START;
     for (int k = 0; k < RO_COUNT; ++k) popt[k] = opts[k];
     popt[RO_RHO] = 0.0;
+    popt[RO_GAP_TOL] = PHASE1_GAP; /* a start, not an answer: stop well inside */
+    popt[RO_LOOSE_TOL] = 10.0 * PHASE1_GAP;
     for (int k = 0; k < D.nv; ++k) x[k] = x0[k];
     const int st1 = solve_impl(D, size, buf, popt, x, info1, 0);
     if ((st1 != FCB_R_SOLVED && st1 != FCB_R_ALMOST) || !(x[tau_index] > floor)) {
         info[RI_NEWTON] = info1[RI_NEWTON];
         return FCB_R_INFEASIBLE_START;
     }
+    x[tau_index] = floor + 0.5 * (x[tau_index] - floor); /* away from LMI 0's boundary: −τP only adds slack */
     const int st2 = solve_impl(D, size, data, opts, x, info, 1);
     info[RI_NEWTON] += info1[RI_NEWTON];
     return st2;
