@@ -9,6 +9,7 @@ from fcbridge.daemon.profiles.base import (
     TargetInputs,
     set_mode_command,
 )
+from fcbridge.daemon.profiles.safety import SimulatorSafety
 from fcbridge.link.constants import NZ_TARGET_NAME, PlaneMode
 from fcbridge.link.messages.housekeeping import (
     NamedValueFloat,
@@ -31,9 +32,11 @@ class FcbridgeProfile:
     lockstep = True
     imu_message_id = 26  # SCALED_IMU
     streams_first_s = 0.0
+    parameter_names: tuple[str, ...] = ()
 
     def __init__(self, settings: AutopilotSettings | None = None) -> None:
         self.settings = settings or AutopilotSettings()
+        self.safety = SimulatorSafety()
 
     def in_engaged_mode(self, custom_mode: int) -> bool:
         return custom_mode == PlaneMode.GUIDED
@@ -41,8 +44,9 @@ class FcbridgeProfile:
     def mode_command(self, target_system: int, target_component: int) -> Any:
         return set_mode_command(target_system, target_component, int(PlaneMode.GUIDED))
 
-    def restore_mode_command(self, target_system: int, target_component: int, custom_mode: int) -> Any:
-        return set_mode_command(target_system, target_component, custom_mode)
+    def restore_mode_command(self, target_system: int, target_component: int, custom_mode: int) -> Any | None:
+        """None: the simulator's session ends with the daemon, so no mode is commanded on exit."""
+        return None
 
     def mode_name(self, custom_mode: int) -> str:
         try:
@@ -53,8 +57,13 @@ class FcbridgeProfile:
     def reset(self, pitch_rad: float, flight_path_rad: float) -> None:
         """Nothing to reset: the load factor goes on the wire as it is."""
 
-    def set_limits(self, roll_max_rad: float | None, pitch_min_rad: float | None, pitch_max_rad: float | None) -> None:
-        """The simulator applies the daemon's own limits."""
+    def on_parameter(self, name: str, value: float) -> list[str]:
+        """No autopilot parameters are read: the simulator applies the daemon's own limits."""
+        return []
+
+    def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]:
+        """None: the simulator's telemetry comes in lockstep, it never goes stale under a live link."""
+        return []
 
     def targets(self, inputs: TargetInputs) -> list[Any]:
         i = inputs
