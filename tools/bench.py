@@ -19,7 +19,7 @@ ratios are comparable on a noisy machine (this one varies about 2× between pass
   7.5); the region's source is in the JSON. Same methods but "default"; --quick uses every fifth
   state here (cvxpy rebuilt per call costs ≈ 50 ms).
 * stage2_tracking_<objective>.<method>: ``TrackingCompensationPolicy.step`` (the tick's objective from ξ̂, the
-  solve, the region verification) per call over ticks of the same trajectory, for the tracking objectives
+  solve, the region verification; solve_only_*: the backend's solve time within it) per call over ticks of the same trajectory, for the tracking objectives
   cost_to_go and horizon: cvxpy (the reference), clarabel_direct and fast (the compiled barrier method); decay_fast
   is the region policy with the compiled solver on the same states, interleaved, for the ratio in one run.
 * tick: estimator update + Controller.tick (stage 2 + PID) + encoding of the SET_ATTITUDE_TARGET
@@ -155,6 +155,7 @@ def bench_stage2_tracking(config: Config, rec: Any, count: int) -> dict[str, Any
         pols = {k: TrackingCompensationPolicy(s, pr, tau_min) for k, s in solvers.items()}
         M = (*TRACKING_METHODS, "decay_fast")
         times = {k: np.zeros(len(data)) for k in M}
+        solve_ms = {k: np.zeros(len(data)) for k in M}
         values = {k: np.zeros(len(data)) for k in TRACKING_METHODS}
         verified = {k: 0 for k in M}
         for i, (J, L2, xi) in enumerate(data):
@@ -162,12 +163,16 @@ def bench_stage2_tracking(config: Config, rec: Any, count: int) -> dict[str, Any
                 t0 = time.perf_counter()
                 res = decay.step(J, L2) if k == "decay_fast" else pols[k].step(J, L2, xi)
                 times[k][i] = 1e3 * (time.perf_counter() - t0)
+                solve_ms[k][i] = 1e3 * res.solve_time_s
                 verified[k] += bool(res.verified)
                 if k != "decay_fast":
                     x = np.zeros(pr.n_vars)
                     x[: res.delta_k.size] = res.delta_k.ravel()
                     values[k][i] = pols[k].last_objective.value(x)
         r = {k: {**_pcts(times[k]), "verified_fraction": verified[k] / len(data)} for k in M}
+        for k in M:  # the backend's solve alone (the policy's solve_time_s), inside the step above
+            r[k]["solve_only_p50_ms"] = float(np.percentile(solve_ms[k], 50))
+            r[k]["solve_only_p99_ms"] = float(np.percentile(solve_ms[k], 99))
         ref = values["cvxpy"]
         r["objective_agreement_rel_vs_cvxpy"] = {
             k: float(np.max(np.abs(values[k] - ref) / np.maximum(np.abs(ref), 1e-12)))
@@ -745,6 +750,32 @@ def _fmt(v: Any, unit: str = "") -> str:
     return f"{v}{unit}"
 
 
+def tracking_lines(doc: dict[str, Any]) -> list[str]:
+    """The table's lines of the tracking objectives (bench_stage2_tracking's keys in ``doc``)."""
+    lines: list[str] = []
+    for objective in ("cost_to_go", "horizon"):
+        r = doc[f"stage2_tracking_{objective}"]
+        lines.append("")
+        lines.append(
+            f"{'tracking ' + objective:<24}{'p50 ms':>10}{'p99 ms':>10}{'max ms':>10}{'verified':>10}"
+            f"   ({doc['tracking_states']} states)"
+        )
+        for k in (*TRACKING_METHODS, "decay_fast"):
+            q = r[k]
+            lines.append(
+                f"{k:<24}{q['p50_ms']:>10.3f}{q['p99_ms']:>10.3f}{q['max_ms']:>10.3f}{100 * q['verified_fraction']:>9.1f}%"
+                f"   (solve alone p50 {q['solve_only_p50_ms']:.3f}, p99 {q['solve_only_p99_ms']:.3f})"
+            )
+        lines.append(
+            "ratios (p50): "
+            + ", ".join(f"{k} {v:.2f}×" for k, v in r["ratios"].items())
+            + "; objective agreement vs cvxpy: "
+            + ", ".join(f"{k} {v:.1e}" for k, v in r["objective_agreement_rel_vs_cvxpy"].items())
+            + f"; fast native failures {r['fast_native_failures']}"
+        )
+    return lines
+
+
 def table(doc: dict[str, Any]) -> str:
     lines = [
         f"fcbridge benchmark ({doc['mode']}, {doc['stage2_states']} stage-2 states from a "
@@ -779,25 +810,7 @@ def table(doc: dict[str, Any]) -> str:
     lines.append(
         f"τ agreement (max relative |Δτ| vs dpp): {doc['tau_agreement_region']:.2e}; region: {doc['region_source']}"
     )
-    for objective in ("cost_to_go", "horizon"):
-        r = doc[f"stage2_tracking_{objective}"]
-        lines.append("")
-        lines.append(
-            f"{'tracking ' + objective:<24}{'p50 ms':>10}{'p99 ms':>10}{'max ms':>10}{'verified':>10}"
-            f"   ({doc['tracking_states']} states)"
-        )
-        for k in (*TRACKING_METHODS, "decay_fast"):
-            q = r[k]
-            lines.append(
-                f"{k:<24}{q['p50_ms']:>10.3f}{q['p99_ms']:>10.3f}{q['max_ms']:>10.3f}{100 * q['verified_fraction']:>9.1f}%"
-            )
-        lines.append(
-            "ratios (p50): "
-            + ", ".join(f"{k} {v:.2f}×" for k, v in r["ratios"].items())
-            + "; objective agreement vs cvxpy: "
-            + ", ".join(f"{k} {v:.1e}" for k, v in r["objective_agreement_rel_vs_cvxpy"].items())
-            + f"; fast native failures {r['fast_native_failures']}"
-        )
+    lines += tracking_lines(doc)
     t, tf = doc["tick"], doc.get("tick_fast")
     lines.append(
         f"whole tick (estimator + stage 2 + PID + encode), default: p50 {t['p50_ms']:.3f} ms, "
