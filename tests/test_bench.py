@@ -48,6 +48,14 @@ def test_quick_bench_emits_json_with_every_key(tmp_path: Path) -> None:
     assert doc["tau_agreement_region"] <= 1e-5
     assert doc["region_states"] >= 50
     assert isinstance(doc["tau_agreement"], float)
+    assert "tracking horizon" in proc.stdout
+    for objective in ("cost_to_go", "horizon"):
+        r = doc[f"stage2_tracking_{objective}"]
+        for method in ("cvxpy", "clarabel_direct", "fast", "decay_fast"):
+            assert isinstance(r[method]["p50_ms"], float) and isinstance(r[method]["solve_only_p99_ms"], float)
+        assert set(r["ratios"]) == {"cvxpy_over_fast", "clarabel_direct_over_fast", "fast_over_decay_fast"}
+        assert max(r["objective_agreement_rel_vs_cvxpy"].values()) <= 1e-6
+        assert r["fast_native"] is True and r["fast_native_failures"] == 0
     assert set(doc["tick"]) >= {"p50_ms", "p99_ms"}
     assert isinstance(doc["stage1_s"], float)
     assert set(doc["lockstep"]) >= {"kinematic_rtf", "jsbsim_rtf"}  # a value, or null with a note

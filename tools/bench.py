@@ -883,7 +883,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     s2r = bench_stage2_region(config, xs[::5] if args.quick else xs, us[::5] if args.quick else us)
     notes += s2r.pop("notes")
-    s2t = bench_stage2_tracking(config, rec, 100 if args.quick else 300)
+    s2t = bench_stage2_tracking(config, rec, 50 if args.quick else 300)
     tick = bench_tick(config, rec, config.compensation.backend)
     tick_fast = bench_tick(config, rec, "fast")
 
