@@ -127,7 +127,11 @@ def test_a_px4_like_peer_gets_the_setpoint_stream_before_offboard_and_attitude_w
     offboard = [t for t, d in _commands(peer, mavlink.MAV_CMD_DO_SET_MODE) if int(d[2]) == 6]
     assert offboard and offboard[0] >= first_target + 1.0 - 1e-9 and peer.offboard_refused == 0
     tg = _targets(s)
-    assert all(m.type_mask == TYPE_MASK_ATTITUDE_THRUST and m.thrust == pytest.approx(0.6) for m in tg)
+    assert all(m.type_mask == TYPE_MASK_ATTITUDE_THRUST for m in tg)
+    # thrust 0 until the first EXTENDED_SYS_STATE says in the air, the configured thrust from then on
+    thrusts = [round(m.thrust, 6) for m in tg]
+    k = thrusts.index(0.6)
+    assert set(thrusts[:k]) <= {0.0} and set(thrusts[k:]) == {0.6} and k < len(thrusts) // 10
     # the stream never pauses for more than 0.5 s once started (PX4 needs > 2 Hz)
     times = np.array([t for t, _ in peer.targets])
     assert np.diff(times).max() < 0.5

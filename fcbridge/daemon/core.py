@@ -14,7 +14,6 @@ ticks (fcbridge.daemon.tick_source: lockstep sets or latest samples) take fcbrid
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Callable
 from typing import Any
 
@@ -33,6 +32,7 @@ from fcbridge.daemon.options import DaemonOptions
 from fcbridge.daemon.outbox import Outbox
 from fcbridge.daemon.phase import Event, ExitReason, Phase, PhaseState
 from fcbridge.daemon.profiles import Profile, autopilot_settings, make_profile
+from fcbridge.daemon.profiles.base import vehicle_report_warnings
 from fcbridge.daemon.streams import StreamSetup
 from fcbridge.daemon.telemetry_sync import IMU_MESSAGES, TELEMETRY_MESSAGES, decode_telemetry
 from fcbridge.daemon.tick_source import LockstepSource, TickSource
@@ -257,7 +257,7 @@ class DaemonCore:
                 self.outbox.send_each(self.streams.on_ack(msg, *self._ids()))
         elif name in TELEMETRY_MESSAGES and from_vehicle:
             self._on_telemetry(msg, name, now)
-        elif name == "PARAM_VALUE" and from_vehicle:
+        elif name in ("PARAM_VALUE", "EXTENDED_SYS_STATE") and from_vehicle:
             self._on_vehicle_param(msg)
         elif name in _REQUESTS:
             self.gcs.handle_request(msg, name, src_sys, src_comp)
@@ -295,12 +295,9 @@ class DaemonCore:
             self.streams.on_message(int(msg.get_msgId()), now)
 
     def _on_vehicle_param(self, msg: Any) -> None:
-        """A parameter the profile asked for at link-up (ArduPlane's limits, say)."""
-        pid = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
-        if self.profile is not None and math.isfinite(msg.param_value):
-            name, value = pid.rstrip("\x00"), float(msg.param_value)
-            for text in self.profile.on_parameter(name, value) + self.profile.safety.on_parameter(name, value):
-                self._status(4, text, key=text)
+        """A parameter the profile asked for at link-up (ArduPlane's limits, say), or the landed state (PX4)."""
+        for text in vehicle_report_warnings(self.profile, msg) if self.profile is not None else []:
+            self._status(4, text, key=text)
 
     def _on_link_ready(self) -> None:
         """Link up (or back) with a known profile: ask for the streams and the profile's parameters."""

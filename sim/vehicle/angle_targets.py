@@ -97,6 +97,10 @@ class AngleTargetBehaviour:
         """How long an angle target is flown after it arrived."""
         raise NotImplementedError
 
+    def on_ground(self) -> bool:
+        """Reported on the ground even while armed (EXTENDED_SYS_STATE); the scenario flies from arming."""
+        return False
+
     def note_setpoint(self, boot_s: float) -> None:
         """A valid setpoint arrived (in any mode): PX4 counts it as its offboard signal."""
 

@@ -79,6 +79,10 @@ class TargetBehaviour(Protocol):
         """The rudder deflection at boot_s as a fraction of full (−1..1, positive right; 0 = coordinated)."""
         ...
 
+    def on_ground(self) -> bool:
+        """Reported on the ground (EXTENDED_SYS_STATE) even while armed."""
+        ...
+
     def advance(self, dt_s: float, boot_s: float) -> None:
         """One physics step done: the autopilot's own state (the energy model) moves on."""
         ...
@@ -125,6 +129,9 @@ class RollLoadTargets:
 
     def rudder(self, boot_s: float) -> float:
         return 0.0
+
+    def on_ground(self) -> bool:
+        return False
 
     def advance(self, dt_s: float, boot_s: float) -> None:
         return None

@@ -284,9 +284,9 @@ class Telemetry:
         )
 
     @staticmethod
-    def extended_sys_state(armed: bool) -> MAVLinkMessage:
-        """EXTENDED_SYS_STATE: in the air while armed (flying), on the ground (parked) otherwise."""
-        landed = _MSG.MAV_LANDED_STATE_IN_AIR if armed else _MSG.MAV_LANDED_STATE_ON_GROUND
+    def extended_sys_state(in_air: bool) -> MAVLinkMessage:
+        """EXTENDED_SYS_STATE: in the air (armed and flying), on the ground (parked, or held there) otherwise."""
+        landed = _MSG.MAV_LANDED_STATE_IN_AIR if in_air else _MSG.MAV_LANDED_STATE_ON_GROUND
         return _MSG.MAVLink_extended_sys_state_message(_MSG.MAV_VTOL_STATE_UNDEFINED, landed)
 
     def hud(self, armed: bool) -> MAVLinkMessage:

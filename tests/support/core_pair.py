@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,8 +59,14 @@ def fly_cores(
     plant: str = "kinematic",
     latency_s: float = 0.001,
     step_s: float = 0.002,
+    vehicle_params: dict[str, float] | None = None,
+    events: dict[float, Callable[[VehicleCore], None]] | None = None,
+    sent: list[tuple[float, bytes]] | None = None,
 ) -> CoreFlight:
-    """Fly ``duration_s`` engaged (the daemon's --duration) and return the flight; ``sets`` are --set overrides."""
+    """Fly ``duration_s`` engaged (the daemon's --duration) and return the flight; ``sets`` are --set overrides.
+
+    ``vehicle_params``: the vehicle's parameters set before link-up; ``events``: {time: callable(vehicle)};
+    ``sent``: filled with (time, datagram) of everything the daemon sent."""
     config = load_config(None, [*ACCEPTANCE_START, *sets])
     rate = 1.0 / config.scenario.dt_s
     vehicle = VehicleCore(
@@ -77,6 +83,9 @@ def fly_cores(
         build_aircraft(plant, config),
         wall_clock_unix=lambda: WALL,
     )
+    for name, value in (vehicle_params or {}).items():
+        vehicle.params.set(name, value)
+    pending = sorted((events or {}).items())
     daemon = DaemonCore(
         config,
         DaemonOptions(autopilot=autopilot, auto_engage=True, duration_s=duration_s, enforce_solve_budget=False),
@@ -98,6 +107,8 @@ def fly_cores(
     gamma_hist: list[float] = []
     for k in range(n_steps):
         now = k * step_s
+        while pending and now >= pending[0][0]:
+            pending.pop(0)[1](vehicle)
         out = []
         if vehicle.armed and now >= next_phys - 1e-9:
             out += vehicle.step_physics(dt_phys, boot_s=next_phys, wall_s=now)
@@ -123,6 +134,8 @@ def fly_cores(
         rc = daemon.poll(now)
         for frames in daemon.take_outgoing():
             post(now + latency_s, "vehicle", b"".join(frames))
+            if sent is not None:
+                sent.append((now, b"".join(frames)))
         if rc is not None:
             break
     engaged = daemon.engaged_at_s is not None

@@ -65,6 +65,8 @@ class PeerConfig:
     parked_until_armed: bool = False
     # more parameters it answers PARAM_REQUEST_READ for (name → value), beside LIM_ROLL_CD
     params: dict[str, float] = field(default_factory=lambda: {"FENCE_ACTION": 0.0})
+    # PX4: EXTENDED_SYS_STATE with each HEARTBEAT, in the air unless ``landed`` (a plane still on the ground)
+    landed: bool = False
 
 
 @dataclass
@@ -263,6 +265,10 @@ class ScriptedAutopilot:
                 mavlink.MAV_TYPE_FIXED_WING, ap, base, self.mode, mavlink.MAV_STATE_ACTIVE, 3
             )
             out.append((now + self._latency(), self.codec.encode(hb)))
+            if self.cfg.autopilot == "px4":
+                landed = mavlink.MAV_LANDED_STATE_ON_GROUND if self.cfg.landed else mavlink.MAV_LANDED_STATE_IN_AIR
+                ess = mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
+                out.append((now + self._latency(), self.codec.encode(ess)))
         for mid, s in self.streams.items():
             if now < s.next_s:
                 continue

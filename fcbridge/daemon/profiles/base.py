@@ -18,6 +18,7 @@ __all__ = [
     "autopilot_settings",
     "level_attitude_target",
     "set_mode_command",
+    "vehicle_report_warnings",
 ]
 
 
@@ -116,7 +117,9 @@ class Safety(Protocol):
 
     ``refusal``: why the daemon must not engage (from a parameter read), else None; ``checked``: the
     parameters that decide it are in; ``parameter_wait_s``: how long engagement waits for them otherwise; ``guided_timeout_s``: how long the
-    autopilot flies a forced target without a new one (None: no such limit).
+    autopilot flies a forced target without a new one (None: no such limit);
+    ``airborne``: the vehicle's EXTENDED_SYS_STATE says in the air (``on_landed_state`` takes it; a profile
+    sending thrust sends 0 otherwise).
     """
 
     parameter_names: tuple[str, ...]
@@ -124,6 +127,9 @@ class Safety(Protocol):
     refusal: str | None
     checked: bool
     guided_timeout_s: float | None
+    airborne: bool
+
+    def on_landed_state(self, landed_state: int) -> list[str]: ...
 
     def on_parameter(self, name: str, value: float) -> list[str]: ...
 
@@ -172,3 +178,15 @@ class Profile(Protocol):
     def targets(self, inputs: TargetInputs) -> list[Any]: ...
 
     def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]: ...
+
+
+def vehicle_report_warnings(profile: Profile, msg: Any) -> list[str]:
+    """What a PARAM_VALUE (the profile's and its safety's parameters) or an EXTENDED_SYS_STATE (the landed
+    state) tells the profile, as the warnings for the ground station; a non-finite value is ignored."""
+    if msg.get_type() == "EXTENDED_SYS_STATE":
+        return profile.safety.on_landed_state(int(msg.landed_state))
+    pid = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
+    name, value = pid.rstrip("\x00"), float(msg.param_value)
+    if not math.isfinite(value):
+        return []
+    return profile.on_parameter(name, value) + profile.safety.on_parameter(name, value)

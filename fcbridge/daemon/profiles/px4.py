@@ -89,7 +89,7 @@ class Px4Profile:
 
     def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]:
         """Wings level at trim pitch with the configured thrust (an attitude setpoint counts only with thrust)."""
-        t = float(self.settings.thrust)
+        t = self.thrust()
         return [level_attitude_target(time_boot_ms, target_system, target_component, TYPE_MASK_ATTITUDE_THRUST, t)]
 
     def targets(self, inputs: TargetInputs) -> list[Any]:
@@ -108,6 +108,10 @@ class Px4Profile:
                 0.0,
                 0.0,
                 0.0,
-                float(self.settings.thrust),
+                self.thrust(),
             )
         ]
+
+    def thrust(self) -> float:
+        """The configured thrust once the vehicle reports itself in the air, else 0 (never spin up on the ground)."""
+        return float(self.settings.thrust) if self.safety.airborne else 0.0

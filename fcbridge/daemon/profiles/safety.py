@@ -19,6 +19,8 @@ import math
 
 __all__ = ["ARDUPLANE_FENCE_GUIDED", "ArduPlaneSafety", "Px4Safety", "SimulatorSafety"]
 
+from fcbridge.daemon.profiles.px4_checks import PX4_PRECONDITION_PARAMS, Px4Preconditions
+
 _log = logging.getLogger(__name__)
 
 ARDUPLANE_FENCE_GUIDED = {6: "Guided", 7: "GuidedThrottlePass"}
@@ -55,6 +57,11 @@ class ArduPlaneSafety:
             _log.info("autopilot GUID_TIMEOUT = %g s", value)
         return []
 
+    airborne = True  # ArduPlane takes the daemon's angles only; TECS keeps the throttle
+
+    def on_landed_state(self, landed_state: int) -> list[str]:
+        return []
+
     def is_manual(self, custom_mode: int) -> bool:
         return custom_mode in _ARDUPLANE_MANUAL
 
@@ -74,18 +81,27 @@ class SimulatorSafety(ArduPlaneSafety):
 
 
 class Px4Safety:
-    """PX4: no parameter blocks engagement (the OFFBOARD preconditions are warnings); Hold or RTL as the safe mode."""
+    """PX4: no parameter blocks engagement (the OFFBOARD preconditions are warnings, `Px4Preconditions`);
+    Hold or RTL as the safe mode; thrust only once EXTENDED_SYS_STATE says in the air (``airborne``)."""
 
-    parameter_names: tuple[str, ...] = ()
+    parameter_names = PX4_PRECONDITION_PARAMS
     parameter_wait_s = 0.0
 
     def __init__(self) -> None:
         self.refusal: str | None = None
         self.checked = True
         self.guided_timeout_s: float | None = None
+        self.preconditions = Px4Preconditions()
+
+    @property
+    def airborne(self) -> bool:
+        return self.preconditions.airborne
+
+    def on_landed_state(self, landed_state: int) -> list[str]:
+        return self.preconditions.on_landed_state(landed_state)
 
     def on_parameter(self, name: str, value: float) -> list[str]:
-        return []
+        return self.preconditions.on_parameter(name, value)
 
     def is_manual(self, custom_mode: int) -> bool:
         return (int(custom_mode) >> 16) & 0xFF in (1, 5, 7)

@@ -122,6 +122,7 @@ def _params(config: VehicleConfig) -> tuple[ParamDef, ...]:
         # the simulator's, not PX4's: RC loss injection (ArduPilot SITL's name, the same on both personalities)
         ParamDef("SIM_RC_FAIL", int32, 0, 0, 2, "Simulated RC failure (0 none, 1 no pulses, 2 neutral)", ""),
         ParamDef("SIM_ENERGY", int32, 1, 0, 1, "Simulated airspeed from thrust, drag and climb; stall", ""),
+        ParamDef("SIM_LANDED", int32, 0, 0, 1, "Simulated: EXTENDED_SYS_STATE on the ground while 1 (0: a throw)", ""),
     )
 
 
@@ -148,6 +149,10 @@ class Px4Targets(AngleTargetBehaviour):
         if self._c.commands.mode is self._guided_mode and thrust is not None:
             return thrust
         return tecs_throttle(self.energy_height_error_m(), self._energy.airspeed_m_s, self._energy.trim_airspeed_m_s)
+
+    def on_ground(self) -> bool:
+        """SIM_LANDED 1: the plane is reported on the ground, armed or not (a hand launch before the throw)."""
+        return self._c.params.value("SIM_LANDED") != 0
 
     def note_setpoint(self, boot_s: float) -> None:
         self._setpoints_s.append(boot_s)
