@@ -252,6 +252,11 @@ CONFIG_BOUNDS: Mapping[str, Bound] = MappingProxyType(
         "autopilot.max_lead_deg": Bound(0.1, 30.0, unit="deg"),
         "autopilot.pitch_time_constant_s": Bound(0.0, 2.0, unit="s", doc="τ the rate feed-forward assumes; 0 = off"),
         "autopilot.exit_mode": Bound(-1, 2**32 - 1, doc="-1: the mode before engaging"),
+        "autopilot.airspeed_gain": Bound(0.0, 1.0, unit="1/(m/s)", doc="PX4 thrust per m/s of airspeed error"),
+        "autopilot.airspeed_integral_gain": Bound(0.0, 1.0, unit="1/m", doc="PX4 thrust per m/s·s"),
+        "autopilot.thrust_min": Bound(0.0, 0.5, doc="PX4 thrust floor of the airspeed loop"),
+        "autopilot.thrust_max": Bound(0.5, 1.0, doc="PX4 thrust ceiling of the airspeed loop"),
+        "autopilot.airspeed_trim_m_s": Bound(0.0, 100.0, unit="m/s", doc="0: FW_AIRSPD_TRIM, else the scenario's"),
         "autopilot.hold_s": Bound(0.1, 30.0, unit="s", doc="wings level on stale telemetry before the safe mode"),
         # the offline plant's autopilot: PTCH2SRV_TCONST's own range (sim/vehicle/personalities/ardupilot.py)
         "actuation.pitch_time_constant_s": Bound(0.2, 1.0, unit="s", doc="pitch attitude loop time constant"),

@@ -160,7 +160,10 @@ def test_ardupilot_roll_is_clipped_to_the_autopilots_limit():
 def test_px4_targets_are_attitude_and_the_configured_thrust():
     p = make_profile("px4", AutopilotSettings(thrust=0.65))
     (m,) = _wire(p.targets(_inputs()))
-    assert m.type_mask == 7 and m.thrust == pytest.approx(0.65)
+    assert m.type_mask == 7 and m.thrust == 0.0  # not reported in the air yet
+    p.safety.on_landed_state(mavlink.MAV_LANDED_STATE_IN_AIR)
+    (m,) = _wire(p.targets(_inputs()))
+    assert m.thrust == pytest.approx(0.65)  # no airspeed measured yet: the trim thrust
     assert p.in_engaged_mode(6 << 16) and not p.in_engaged_mode(3 << 16)
     cmd = p.mode_command(3, 1)
     assert (cmd.command, cmd.param1, cmd.param2) == (mavlink.MAV_CMD_DO_SET_MODE, 1, 6)

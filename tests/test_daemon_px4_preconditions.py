@@ -98,4 +98,4 @@ def test_engage_on_the_ground_sends_thrust_0_until_the_vehicle_is_in_the_air():
     before = [th for t, th in thrusts if t < throw_s]
     after = [th for t, th in thrusts if t > throw_s + 1.5]  # EXTENDED_SYS_STATE streams at 1 Hz
     assert len(before) > 100 and set(before) == {0.0}
-    assert after and all(th == pytest.approx(0.6) for th in after)
+    assert after and all(th > 0.05 for th in after)  # the airspeed loop's thrust around the trim 0.6

@@ -32,7 +32,10 @@ class AutopilotConfig:
     mode the daemon set itself is flown, and once the vehicle leaves it (a failsafe, the pilot, a ground
     station) the daemon holds for the rest of the session, "any" = whoever selects the mode hands over;
     hold_s: on stale telemetry, wings level at trim pitch for this long (kept under the autopilot's guided
-    timeout), then safe_mode ("loiter" or "rtl") is commanded. The bounds (fcbridge.validation) keep every combination valid: the
+    timeout), then safe_mode ("loiter" or "rtl") is commanded. PX4's thrust: trim ``thrust`` plus a PI loop on
+    the VFR_HUD airspeed toward the trim airspeed (airspeed_gain, airspeed_integral_gain; 0 and 0 = constant
+    thrust), the trim and the output clipped to thrust_min..thrust_max; airspeed_trim_m_s 0 = FW_AIRSPD_TRIM if PX4 reports it, else
+    scenario.airspeed_m_s (fcbridge.daemon.profiles.airspeed_loop). The bounds (fcbridge.validation) keep every combination valid: the
     slowest rate asked for still gives two samples within the shortest stale_after_s.
     """
 
@@ -52,6 +55,11 @@ class AutopilotConfig:
     engage_on: str = "daemon"
     hold_s: float = 2.0
     safe_mode: str = "loiter"
+    airspeed_gain: float = 0.1
+    airspeed_integral_gain: float = 0.03
+    thrust_min: float = 0.05
+    thrust_max: float = 1.0
+    airspeed_trim_m_s: float = 0.0
 
     def __post_init__(self) -> None:
         check_bounds(self, "autopilot")

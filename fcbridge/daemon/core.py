@@ -257,7 +257,7 @@ class DaemonCore:
                 self.outbox.send_each(self.streams.on_ack(msg, *self._ids()))
         elif name in TELEMETRY_MESSAGES and from_vehicle:
             self._on_telemetry(msg, name, now)
-        elif name in ("PARAM_VALUE", "EXTENDED_SYS_STATE") and from_vehicle:
+        elif name in ("PARAM_VALUE", "EXTENDED_SYS_STATE", "VFR_HUD") and from_vehicle:
             self._on_vehicle_param(msg)
         elif name in _REQUESTS:
             self.gcs.handle_request(msg, name, src_sys, src_comp)
@@ -295,7 +295,7 @@ class DaemonCore:
             self.streams.on_message(int(msg.get_msgId()), now)
 
     def _on_vehicle_param(self, msg: Any) -> None:
-        """A parameter the profile asked for at link-up (ArduPlane's limits, say), or the landed state (PX4)."""
+        """A parameter the profile asked for at link-up (ArduPlane's limits, say), the landed state, the airspeed."""
         for text in vehicle_report_warnings(self.profile, msg) if self.profile is not None else []:
             self._status(4, text, key=text)
 

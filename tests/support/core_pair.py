@@ -62,11 +62,12 @@ def fly_cores(
     vehicle_params: dict[str, float] | None = None,
     events: dict[float, Callable[[VehicleCore], None]] | None = None,
     sent: list[tuple[float, bytes]] | None = None,
+    received: list[tuple[float, bytes]] | None = None,
 ) -> CoreFlight:
     """Fly ``duration_s`` engaged (the daemon's --duration) and return the flight; ``sets`` are --set overrides.
 
     ``vehicle_params``: the vehicle's parameters set before link-up; ``events``: {time: callable(vehicle)};
-    ``sent``: filled with (time, datagram) of everything the daemon sent."""
+    ``sent`` / ``received``: filled with (time, datagram) of everything the daemon sent / was given."""
     config = load_config(None, [*ACCEPTANCE_START, *sets])
     rate = 1.0 / config.scenario.dt_s
     vehicle = VehicleCore(
@@ -127,6 +128,8 @@ def fly_cores(
             _, _, to, data = heapq.heappop(queue)
             if to == "daemon":
                 daemon.receive(data, now)
+                if received is not None:
+                    received.append((now, data))
             else:
                 for o in vehicle.receive(Link.COMPANION, data, boot_s=now, wall_s=now):
                     if o.link is Link.COMPANION:

@@ -56,6 +56,11 @@ class AutopilotSettings:
     incidence_time_constant_s: float = 1.0
     max_lead_deg: float = 5.0
     pitch_time_constant_s: float = 0.5
+    airspeed_gain: float = 0.1
+    airspeed_integral_gain: float = 0.03
+    thrust_min: float = 0.05
+    thrust_max: float = 1.0
+    airspeed_trim_m_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.thrust) and 0.0 <= self.thrust <= 1.0):
@@ -75,6 +80,11 @@ def autopilot_settings(config: Config) -> AutopilotSettings:
         incidence_time_constant_s=ap.incidence_time_constant_s,
         max_lead_deg=ap.max_lead_deg,
         pitch_time_constant_s=ap.pitch_time_constant_s,
+        airspeed_gain=ap.airspeed_gain,
+        airspeed_integral_gain=ap.airspeed_integral_gain,
+        thrust_min=ap.thrust_min,
+        thrust_max=ap.thrust_max,
+        airspeed_trim_m_s=ap.airspeed_trim_m_s,
     )
 
 
@@ -181,10 +191,15 @@ class Profile(Protocol):
 
 
 def vehicle_report_warnings(profile: Profile, msg: Any) -> list[str]:
-    """What a PARAM_VALUE (the profile's and its safety's parameters) or an EXTENDED_SYS_STATE (the landed
-    state) tells the profile, as the warnings for the ground station; a non-finite value is ignored."""
+    """What a PARAM_VALUE (the profile's and its safety's parameters), an EXTENDED_SYS_STATE (the landed
+    state) or a VFR_HUD (the airspeed, for a profile with ``on_airspeed``) tells the profile, as the warnings for the ground station; a non-finite value is ignored."""
     if msg.get_type() == "EXTENDED_SYS_STATE":
         return profile.safety.on_landed_state(int(msg.landed_state))
+    if msg.get_type() == "VFR_HUD":
+        take = getattr(profile, "on_airspeed", None)  # the profiles that fly a thrust (PX4) take it
+        if take is not None:
+            take(float(msg.airspeed))
+        return []
     pid = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
     name, value = pid.rstrip("\x00"), float(msg.param_value)
     if not math.isfinite(value):

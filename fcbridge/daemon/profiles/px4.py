@@ -8,8 +8,9 @@ partial angles, so the load factor goes through the same pitch outer loop as for
 failsafe: without setpoints for COM_OF_LOSS_T (default 1 s) PX4 leaves OFFBOARD and runs COM_OBL_RC_ACT
 (by default Position/Hold, or RTL): when the daemon holds on stale telemetry or stops, that is what flies.
 
-Not modelled: the thrust is a fixed throttle (``autopilot.thrust``), so the airspeed drifts with the
-climb angle instead of being held (the certificate assumes constant V); PX4's own attitude loop and its
+Thrust: PX4 flies it as given, so the daemon holds the airspeed itself: a PI loop from VFR_HUD's airspeed
+around the trim ``autopilot.thrust`` toward FW_AIRSPD_TRIM (fcbridge.daemon.profiles.airspeed_loop), and 0
+until EXTENDED_SYS_STATE says in the air (fcbridge.daemon.profiles.px4_checks). Not modelled: PX4's own attitude loop and its
 rate limits (FW_R_RMAX, FW_P_RMAX) add lag the pitch outer loop does not know about.
 """
 
@@ -20,6 +21,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from fcbridge.daemon.profiles.airspeed_loop import AirspeedLoopConfig, AirspeedThrustLoop
 from fcbridge.daemon.profiles.ardupilot import pitch_loop_config
 from fcbridge.daemon.profiles.base import (
     AutopilotSettings,
@@ -54,10 +56,20 @@ class Px4Profile:
     engaged_mode_name = "OFFBOARD"
     lockstep = False
     imu_message_id = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU  # m/s²
-    parameter_names: tuple[str, ...] = ()
+    parameter_names = ("FW_AIRSPD_TRIM",)
 
     def __init__(self, settings: AutopilotSettings | None = None) -> None:
-        self.settings = settings or AutopilotSettings()
+        self.settings = s = settings or AutopilotSettings()
+        self._thrust = AirspeedThrustLoop(
+            AirspeedLoopConfig(
+                min(max(s.thrust, s.thrust_min), s.thrust_max),
+                s.airspeed_gain,
+                s.airspeed_integral_gain,
+                s.thrust_min,
+                s.thrust_max,
+            )
+        )
+        self.trim_airspeed_m_s: float | None = s.airspeed_trim_m_s or None
         self.safety = Px4Safety()
         self.streams_first_s = self.settings.offboard_lead_s
         self._pitch = PitchLoop(pitch_loop_config(self.settings), airspeed_m_s=25.0)
@@ -79,17 +91,25 @@ class Px4Profile:
 
     def reset(self, pitch_rad: float, flight_path_rad: float) -> None:
         self._pitch.reset(pitch_rad, flight_path_rad)
+        self._thrust.reset()
 
     def set_limits(self, roll_max_rad: float | None, pitch_min_rad: float | None, pitch_max_rad: float | None) -> None:
         if roll_max_rad is not None:
             self.roll_max_rad = min(math.radians(self.settings.roll_max_deg), roll_max_rad)
 
     def on_parameter(self, name: str, value: float) -> list[str]:
+        """FW_AIRSPD_TRIM: the airspeed loop's reference, unless the config sets one."""
+        if name == "FW_AIRSPD_TRIM" and not self.settings.airspeed_trim_m_s and 1.0 <= value <= 100.0:
+            self.trim_airspeed_m_s = float(value)
         return []
+
+    def on_airspeed(self, airspeed_m_s: float) -> None:
+        """VFR_HUD.airspeed, for the thrust loop."""
+        self._thrust.measure(airspeed_m_s)
 
     def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]:
         """Wings level at trim pitch with the configured thrust (an attitude setpoint counts only with thrust)."""
-        t = self.thrust()
+        t = self._thrust.thrust if self.safety.airborne else 0.0
         return [level_attitude_target(time_boot_ms, target_system, target_component, TYPE_MASK_ATTITUDE_THRUST, t)]
 
     def targets(self, inputs: TargetInputs) -> list[Any]:
@@ -98,6 +118,7 @@ class Px4Profile:
         theta = self._pitch.step(i.load_factor_cmd, i.roll_rad, i.pitch_rad, i.flight_path_rad, i.dt_s)
         roll = min(max(i.roll_cmd_rad, -self.roll_max_rad), self.roll_max_rad)
         q = quaternion_from_euler(roll, theta, i.yaw_rad)
+        thrust = self.thrust(i.airspeed_m_s, i.dt_s)
         return [
             mavlink.MAVLink_set_attitude_target_message(
                 int(i.time_boot_ms) & 0xFFFFFFFF,
@@ -108,10 +129,14 @@ class Px4Profile:
                 0.0,
                 0.0,
                 0.0,
-                self.thrust(),
+                thrust,
             )
         ]
 
-    def thrust(self) -> float:
-        """The configured thrust once the vehicle reports itself in the air, else 0 (never spin up on the ground)."""
-        return float(self.settings.thrust) if self.safety.airborne else 0.0
+    def thrust(self, assumed_airspeed_m_s: float, dt_s: float) -> float:
+        """The airspeed loop's thrust toward the trim airspeed (FW_AIRSPD_TRIM, the config's, else the airspeed
+        the controller assumes) once the vehicle reports itself in the air; 0 on the ground, the loop reset."""
+        if not self.safety.airborne:
+            self._thrust.reset()
+            return 0.0
+        return self._thrust.step(self.trim_airspeed_m_s or assumed_airspeed_m_s, dt_s)
