@@ -257,6 +257,7 @@ CONFIG_BOUNDS: Mapping[str, Bound] = MappingProxyType(
         "autopilot.thrust_min": Bound(0.0, 0.5, doc="PX4 thrust floor of the airspeed loop"),
         "autopilot.thrust_max": Bound(0.5, 1.0, doc="PX4 thrust ceiling of the airspeed loop"),
         "autopilot.airspeed_trim_m_s": Bound(0.0, 100.0, unit="m/s", doc="0: FW_AIRSPD_TRIM, else the scenario's"),
+        "autopilot.link_capacity_bytes_s": Bound(0.0, 1e9, unit="B/s", doc="UDP/TCP link capacity; 0: unlimited"),
         "autopilot.hold_s": Bound(0.1, 30.0, unit="s", doc="wings level on stale telemetry before the safe mode"),
         # the offline plant's autopilot: PTCH2SRV_TCONST's own range (sim/vehicle/personalities/ardupilot.py)
         "actuation.pitch_time_constant_s": Bound(0.2, 1.0, unit="s", doc="pitch attitude loop time constant"),

@@ -35,7 +35,8 @@ class AutopilotConfig:
     timeout), then safe_mode ("loiter" or "rtl") is commanded. PX4's thrust: trim ``thrust`` plus a PI loop on
     the VFR_HUD airspeed toward the trim airspeed (airspeed_gain, airspeed_integral_gain; 0 and 0 = constant
     thrust), the trim and the output clipped to thrust_min..thrust_max; airspeed_trim_m_s 0 = FW_AIRSPD_TRIM if PX4 reports it, else
-    scenario.airspeed_m_s (fcbridge.daemon.profiles.airspeed_loop). The bounds (fcbridge.validation) keep every combination valid: the
+    scenario.airspeed_m_s (fcbridge.daemon.profiles.airspeed_loop). link_capacity_bytes_s: the capacity of a
+    UDP/TCP link (a radio behind it), 0 = unlimited; a serial link's is its baud / 10 (fcbridge.daemon.link_budget). The bounds (fcbridge.validation) keep every combination valid: the
     slowest rate asked for still gives two samples within the shortest stale_after_s.
     """
 
@@ -60,6 +61,7 @@ class AutopilotConfig:
     thrust_min: float = 0.05
     thrust_max: float = 1.0
     airspeed_trim_m_s: float = 0.0
+    link_capacity_bytes_s: float = 0.0
 
     def __post_init__(self) -> None:
         check_bounds(self, "autopilot")

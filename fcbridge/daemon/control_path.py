@@ -87,8 +87,10 @@ class ControlPath:
             msgs = self.profile.targets(tick.target_inputs(u, self.flown.plant.airspeed_m_s, dt, *self.ids()))
         except ValueError:
             return
+        if (b := self.outbox.budget) is not None and not b.due(self.profile.safety.setpoint_timeout_s, self.outbox):
+            return  # the link's budget thins the targets (fcbridge.daemon.link_budget)
         # one datagram with every frame: half the syscalls (and wake-ups) per tick of the exchange
-        self.outbox.send_many(msgs)
+        self.outbox.send_many(msgs, target=True)
         self.targets_sent += 1
         if self.engagement is not None:
             self.engagement.note_target_sent(self.outbox.now)

@@ -27,6 +27,7 @@ from fcbridge.daemon.faults import fault_counters
 from fcbridge.daemon.flown_controller import FlownController
 from fcbridge.daemon.gcs_params import PARAM_REQUESTS, GcsParams
 from fcbridge.daemon.hold import StaleHold
+from fcbridge.daemon.link_budget import link_budget_for
 from fcbridge.daemon.link_watch import LinkWatch
 from fcbridge.daemon.options import DaemonOptions
 from fcbridge.daemon.outbox import Outbox
@@ -65,7 +66,7 @@ class DaemonCore:
         self.options = options
         self.flown = FlownController(config, enforce_budget=options.enforce_solve_budget)
         self.codec = MavCodec(options.system_id or 1, COMPONENT_ID, signing=options.signing, wall_clock=wall_clock)
-        self.outbox = Outbox(self.codec)
+        self.outbox = Outbox(self.codec, budget=link_budget_for(options.connect_url, config))
         self.gcs = GcsParams(config, self.flown.gains, self.flown, status=self.outbox.status, send=self.outbox.send)
         self._record = recorder if recorder is not None else TickRecorder(None)
         self._settings = autopilot_settings(config)
@@ -200,7 +201,7 @@ class DaemonCore:
 
         Bad input is dropped and counted, never raised.
         """
-        self.outbox.now = now
+        self.outbox.heard(len(data), now)
         frames = []
         decoded = self.codec.decode_stream(data, connection=connection) if stream else self.codec.decode(data)
         for msg in decoded:
@@ -304,7 +305,7 @@ class DaemonCore:
         if self.profile is None or self.lockstep:
             return  # lockstep with fcbridge's simulator: its telemetry follows the exchange
         ap = self.config.autopilot
-        rate = ap.telemetry_rate_hz
+        rate = self.outbox.telemetry_rate(ap.telemetry_rate_hz, ap.min_telemetry_rate_hz)
         wanted = {
             mavlink.MAVLINK_MSG_ID_ATTITUDE: rate,
             mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: rate,

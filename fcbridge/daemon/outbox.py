@@ -6,6 +6,7 @@ import logging
 import math
 from typing import Any
 
+from fcbridge.daemon.link_budget import LinkBudget
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.messages.housekeeping import companion_heartbeat_to_wire, statustext_to_wire
 
@@ -17,8 +18,9 @@ _log = logging.getLogger(__name__)
 class Outbox:
     """Datagrams to send, each as its frames; ``now`` is the daemon's clock as the core last saw it."""
 
-    def __init__(self, codec: MavCodec) -> None:
+    def __init__(self, codec: MavCodec, budget: LinkBudget | None = None) -> None:
         self.codec = codec
+        self.budget = budget  # the link's byte budget (fcbridge.daemon.link_budget), None: unlimited
         self.now = 0.0
         self._out: list[tuple[bytes, ...]] = []
         self._last_text: dict[str, float] = {}
@@ -27,9 +29,22 @@ class Outbox:
     def send(self, msg: Any) -> None:
         self.send_many([msg])
 
-    def send_many(self, msgs: list[Any]) -> None:
-        """Encode messages into one datagram (MAVLink frames may share a datagram)."""
-        self._out.append(tuple(self.codec.encode(m) for m in msgs))
+    def send_many(self, msgs: list[Any], target: bool = False) -> None:
+        """Encode messages into one datagram (MAVLink frames may share a datagram); ``target``: a control target."""
+        frames = tuple(self.codec.encode(m) for m in msgs)
+        self._out.append(frames)
+        if self.budget is not None:
+            self.budget.up(sum(len(f) for f in frames), self.now, target=target)
+
+    def heard(self, n_bytes: int, now: float) -> None:
+        """A datagram (or stream chunk) of n_bytes came in at now (the daemon's clock)."""
+        self.now = now
+        if self.budget is not None:
+            self.budget.down(n_bytes, now)
+
+    def telemetry_rate(self, configured_hz: float, min_hz: float) -> float:
+        """The telemetry rate to ask for: the configured one, lowered to fit the link's budget."""
+        return configured_hz if self.budget is None else self.budget.telemetry_rate(configured_hz, min_hz)
 
     def send_each(self, msgs: list[Any]) -> None:
         """One datagram per message."""

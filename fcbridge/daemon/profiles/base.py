@@ -129,7 +129,7 @@ class Safety(Protocol):
     parameters that decide it are in; ``parameter_wait_s``: how long engagement waits for them otherwise; ``guided_timeout_s``: how long the
     autopilot flies a forced target without a new one (None: no such limit);
     ``airborne``: the vehicle's EXTENDED_SYS_STATE says in the air (``on_landed_state`` takes it; a profile
-    sending thrust sends 0 otherwise).
+    sending thrust sends 0 otherwise); ``setpoint_timeout_s``: how long it flies the last setpoint at most.
     """
 
     parameter_names: tuple[str, ...]
@@ -138,6 +138,7 @@ class Safety(Protocol):
     checked: bool
     guided_timeout_s: float | None
     airborne: bool
+    setpoint_timeout_s: float | None
 
     def on_landed_state(self, landed_state: int) -> list[str]: ...
 

@@ -59,6 +59,11 @@ class ArduPlaneSafety:
 
     airborne = True  # ArduPlane takes the daemon's angles only; TECS keeps the throttle
 
+    @property
+    def setpoint_timeout_s(self) -> float | None:
+        """How long the autopilot keeps flying a target without a new one (the link budget's floor)."""
+        return self.guided_timeout_s
+
     def on_landed_state(self, landed_state: int) -> list[str]:
         return []
 
@@ -96,6 +101,11 @@ class Px4Safety:
     @property
     def airborne(self) -> bool:
         return self.preconditions.airborne
+
+    @property
+    def setpoint_timeout_s(self) -> float:
+        """COM_OF_LOSS_T as PX4 reported it (its default 1 s until then)."""
+        return self.preconditions.offboard_loss_s or 1.0
 
     def on_landed_state(self, landed_state: int) -> list[str]:
         return self.preconditions.on_landed_state(landed_state)

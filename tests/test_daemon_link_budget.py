@@ -1,0 +1,73 @@
+"""Tests for fcbridge.daemon.link_budget: the link's capacity, the rates that fit it, and a daemon that keeps its
+uplink inside a 57600-baud link without ever leaving a gap the autopilot's setpoint timeout would see."""
+
+import numpy as np
+import pytest
+
+from fcbridge.config import ConfigError, load_config
+from fcbridge.daemon import DaemonCore, DaemonOptions
+from fcbridge.daemon.link_budget import (
+    TARGET_FRAME_BYTES,
+    TELEMETRY_SET_BYTES,
+    USABLE,
+    LinkBudget,
+    link_capacity_bytes_s,
+)
+from support.mavlink_peer import PeerConfig, ScriptedAutopilot, run_session
+
+
+def test_the_capacity_is_the_baud_over_ten_on_serial_and_configured_elsewhere():
+    assert link_capacity_bytes_s("serial:/dev/ttyUSB0:57600", 0.0) == 5760.0
+    assert link_capacity_bytes_s("serial:/dev/ttyUSB0:115200", 999.0) == 11520.0
+    assert link_capacity_bytes_s("udpout:127.0.0.1:14550", 0.0) is None
+    assert link_capacity_bytes_s("tcp:127.0.0.1:5760", 3000.0) == 3000.0
+    with pytest.raises(ConfigError):
+        load_config(None, ["autopilot.link_capacity_bytes_s=-1"])
+    with pytest.raises(ValueError):
+        LinkBudget(float("nan"), 100.0)
+
+
+@pytest.mark.parametrize("baud", [57600, 115200])
+def test_the_rates_fit_the_link_and_never_fall_below_the_floor(baud):
+    b = LinkBudget(baud / 10.0, 100.0)
+    f_t = b.telemetry_rate(25.0, 10.0)
+    assert f_t * TELEMETRY_SET_BYTES <= 0.5 * USABLE * baud / 10.0 + 1e-9 or f_t == 10.0
+    for k in range(300):  # 3 s of a downlink at f_t telemetry sets
+        t = k * 0.01
+        if k % max(1, round(100 / f_t)) == 0:
+            b.down(TELEMETRY_SET_BYTES, t)
+        if b.target_due():
+            b.up(TARGET_FRAME_BYTES, t, target=True)
+    assert (b.down_bytes_s + b.up_bytes_s) <= USABLE * baud / 10.0 * 1.05
+    b.timeout_s = 0.3  # a short autopilot timeout: at least 3 targets within it
+    b.down(10**6, 10.0)
+    b.down(0, 11.5)  # a second with a saturated downlink: the floor, not zero
+    assert b.target_rate_hz == pytest.approx(10.0)
+
+
+@pytest.mark.loopback
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_on_a_57600_baud_link_the_uplink_fits_and_the_setpoint_timeout_is_never_near(autopilot):
+    peer = ScriptedAutopilot(
+        PeerConfig(autopilot=autopilot, armed=True, initial_mode=5 if autopilot == "ardupilot" else 3 << 16)
+    )
+    opts = DaemonOptions(
+        autopilot="auto",
+        system_id=None,
+        auto_engage=True,
+        enforce_solve_budget=False,
+        connect_url="serial:/dev/ttyS0:57600",
+    )
+    core = DaemonCore(load_config(None, []), opts, wall_clock=lambda: 1.7e9)
+    s = run_session(core, peer, 12.0)
+    assert core.engaged_at_s is not None
+    sent = [(t, len(m.get_msgbuf())) for t, m in s.daemon_frames]
+    t = np.array([x for x, _ in sent])
+    n = np.array([y for _, y in sent])
+    late = t > t[0] + 4.0
+    up_bytes_s = n[late].sum() / (t[late][-1] - t[late][0])
+    assert up_bytes_s < 0.8 * 5760, up_bytes_s
+    targets = np.array([x for x, m in s.daemon_frames if m.get_type() == "SET_ATTITUDE_TARGET" and x > t[0] + 4.0])
+    timeout = 3.0 if autopilot == "ardupilot" else 1.0
+    assert np.diff(targets).max() < timeout / 3.0 and len(targets) / (targets[-1] - targets[0]) >= 5.0
+    assert any("FCB: link 5760B/s" in txt for _, txt in s.texts), s.texts
