@@ -1,8 +1,15 @@
 """Tests for fcbridge.daemon.link_budget: the link's capacity, the rates that fit it, and a daemon that keeps its
 uplink inside a 57600-baud link without ever leaving a gap the autopilot's setpoint timeout would see."""
 
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.config import ConfigError, load_config
 from fcbridge.daemon import DaemonCore, DaemonOptions
@@ -14,6 +21,8 @@ from fcbridge.daemon.link_budget import (
     link_capacity_bytes_s,
 )
 from support.mavlink_peer import PeerConfig, ScriptedAutopilot, run_session
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_the_capacity_is_the_baud_over_ten_on_serial_and_configured_elsewhere():
@@ -71,3 +80,57 @@ def test_on_a_57600_baud_link_the_uplink_fits_and_the_setpoint_timeout_is_never_
     timeout = 3.0 if autopilot == "ardupilot" else 1.0
     assert np.diff(targets).max() < timeout / 3.0 and len(targets) / (targets[-1] - targets[0]) >= 5.0
     assert any("FCB: link 5760B/s" in txt for _, txt in s.texts), s.texts
+
+
+@pytest.mark.loopback
+@pytest.mark.timeout(90)
+@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a POSIX pseudo-terminal")
+def test_the_daemon_process_on_a_57600_baud_serial_link_keeps_its_uplink_inside_it(tmp_path):
+    # a pty pair stands in for the radio: the daemon on the slave at 57600 baud, a scripted PX4 on the master
+    master, slave = os.openpty()
+    os.set_blocking(master, False)
+    log = open(tmp_path / "daemon.log", "w")  # noqa: SIM115 - closed below
+    cmd = [sys.executable, "-m", "fcbridge.cli", "-v", "daemon", "--connect", f"serial:{os.ttyname(slave)}:57600"]
+    cmd += ["--engage", "--duration", "12", "--heartbeat-wait", "30"]
+    d = subprocess.Popen(
+        cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1")
+    )
+    peer = ScriptedAutopilot(PeerConfig(autopilot="px4", armed=False, latency_s=(0.0, 0.0), initial_mode=3 << 16))
+    parser = mavlink.MAVLink(None)
+    up: list[tuple[float, int]] = []
+    try:
+        deadline, t0 = time.monotonic() + 60.0, None
+        while d.poll() is None and time.monotonic() < deadline:
+            now = time.monotonic()
+            try:
+                data = os.read(master, 65536)
+            except (BlockingIOError, OSError):
+                data = b""
+            if data:
+                t0 = t0 or now
+                up.append((now, len(data)))
+                for m in parser.parse_buffer(data) or []:
+                    for _, reply in peer.receive(bytes(m.get_msgbuf()), now):
+                        os.write(master, reply)
+            if t0 is not None:
+                for _, out in peer.step(now):
+                    os.write(master, out)
+            time.sleep(0.002)
+        rc = d.wait(timeout=10)
+    finally:
+        if d.poll() is None:
+            d.kill()
+            d.wait()
+        log.close()
+        for fd in (master, slave):
+            os.close(fd)
+    text = (tmp_path / "daemon.log").read_text()
+    assert rc == 0 and "engaged" in text, text[-3000:]
+    t = np.array([x for x, _ in up])
+    n = np.array([y for _, y in up])
+    late = t > t[0] + 5.0
+    assert n[late].sum() / (t[late][-1] - t[late][0]) < 0.8 * 5760  # the uplink within the planned 80 %
+    times = np.array([x for x, _ in peer.targets])
+    times = times[times > times[0] + 3.0]
+    assert np.diff(times).max() < 1.0 / 3.0  # COM_OF_LOSS_T 1 s is never near
+    assert "targets at" in text  # the lowered rate is said in the log
