@@ -14,7 +14,6 @@ ticks (fcbridge.daemon.tick_source: lockstep sets or latest samples) take fcbrid
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Callable
 from typing import Any
 
@@ -28,12 +27,13 @@ from fcbridge.daemon.faults import fault_counters
 from fcbridge.daemon.flown_controller import FlownController
 from fcbridge.daemon.gcs_params import PARAM_REQUESTS, GcsParams
 from fcbridge.daemon.hold import StaleHold
+from fcbridge.daemon.link_budget import link_budget_for
 from fcbridge.daemon.link_watch import LinkWatch
 from fcbridge.daemon.options import DaemonOptions
 from fcbridge.daemon.outbox import Outbox
 from fcbridge.daemon.phase import Event, ExitReason, Phase, PhaseState
 from fcbridge.daemon.profiles import make_profile
-from fcbridge.daemon.profiles.base import Profile, autopilot_settings
+from fcbridge.daemon.profiles.base import Profile, autopilot_settings, vehicle_report_warnings
 from fcbridge.daemon.streams import StreamSetup
 from fcbridge.daemon.telemetry_sync import IMU_MESSAGES, TELEMETRY_MESSAGES, decode_telemetry
 from fcbridge.daemon.tick_source import LockstepSource, TickSource
@@ -66,7 +66,7 @@ class DaemonCore:
         self.options = options
         self.flown = FlownController(config, enforce_budget=options.enforce_solve_budget)
         self.codec = MavCodec(options.system_id or 1, COMPONENT_ID, signing=options.signing, wall_clock=wall_clock)
-        self.outbox = Outbox(self.codec)
+        self.outbox = Outbox(self.codec, budget=link_budget_for(options.connect_url, config))
         self.gcs = GcsParams(config, self.flown.gains, self.flown, status=self.outbox.status, send=self.outbox.send)
         self._record = recorder if recorder is not None else TickRecorder(None)
         self._settings = autopilot_settings(config)
@@ -201,7 +201,7 @@ class DaemonCore:
 
         Bad input is dropped and counted, never raised.
         """
-        self.outbox.now = now
+        self.outbox.heard(len(data), now)
         frames = []
         decoded = self.codec.decode_stream(data, connection=connection) if stream else self.codec.decode(data)
         for msg in decoded:
@@ -258,7 +258,7 @@ class DaemonCore:
                 self.outbox.send_each(self.streams.on_ack(msg, *self._ids()))
         elif name in TELEMETRY_MESSAGES and from_vehicle:
             self._on_telemetry(msg, name, now)
-        elif name == "PARAM_VALUE" and from_vehicle:
+        elif name in ("PARAM_VALUE", "EXTENDED_SYS_STATE", "VFR_HUD") and from_vehicle:
             self._on_vehicle_param(msg)
         elif name in _REQUESTS:
             self.gcs.handle_request(msg, name, src_sys, src_comp)
@@ -296,19 +296,16 @@ class DaemonCore:
             self.streams.on_message(int(msg.get_msgId()), now)
 
     def _on_vehicle_param(self, msg: Any) -> None:
-        """A parameter the profile asked for at link-up (ArduPlane's limits, say)."""
-        pid = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
-        if self.profile is not None and math.isfinite(msg.param_value):
-            name, value = pid.rstrip("\x00"), float(msg.param_value)
-            for text in self.profile.on_parameter(name, value) + self.profile.safety.on_parameter(name, value):
-                self._status(4, text, key=text)
+        """A parameter the profile asked for at link-up (ArduPlane's limits, say), the landed state, the airspeed."""
+        for text in vehicle_report_warnings(self.profile, msg) if self.profile is not None else []:
+            self._status(4, text, key=text)
 
     def _on_link_ready(self) -> None:
         """Link up (or back) with a known profile: ask for the streams and the profile's parameters."""
         if self.profile is None or self.lockstep:
             return  # lockstep with fcbridge's simulator: its telemetry follows the exchange
         ap = self.config.autopilot
-        rate = ap.telemetry_rate_hz
+        rate = self.outbox.telemetry_rate(ap.telemetry_rate_hz, ap.min_telemetry_rate_hz)
         wanted = {
             mavlink.MAVLINK_MSG_ID_ATTITUDE: rate,
             mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: rate,
