@@ -253,6 +253,11 @@ CONFIG_BOUNDS: Mapping[str, Bound] = MappingProxyType(
         "autopilot.pitch_time_constant_s": Bound(0.0, 2.0, unit="s", doc="τ the rate feed-forward assumes; 0 = off"),
         "autopilot.exit_mode": Bound(-1, 2**32 - 1, doc="-1: the mode before engaging"),
         "autopilot.hold_s": Bound(0.1, 30.0, unit="s", doc="wings level on stale telemetry before the safe mode"),
+        "autopilot.min_airspeed_m_s": Bound(1.0, 100.0, unit="m/s", doc="minimum airspeed if the autopilot has none"),
+        "autopilot.stall_margin_m_s": Bound(
+            0.0, 30.0, lo_open=True, unit="m/s", doc="stall guard trips below min + it"
+        ),
+        "autopilot.stall_hysteresis_m_s": Bound(0.0, 30.0, unit="m/s", doc="resume above min + margin + it"),
         # the offline plant's autopilot: PTCH2SRV_TCONST's own range (sim/vehicle/personalities/ardupilot.py)
         "actuation.pitch_time_constant_s": Bound(0.2, 1.0, unit="s", doc="pitch attitude loop time constant"),
         "actuation.pitch_delay_s": Bound(0.0, 0.5, unit="s", doc="pitch target transport delay; 0 = none"),

@@ -85,6 +85,7 @@ def test_an_ardupilot_like_peer_is_detected_asked_for_streams_and_flown_to_the_r
         mavlink.MAVLINK_MSG_ID_ATTITUDE,
         mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
         mavlink.MAVLINK_MSG_ID_RAW_IMU,
+        mavlink.MAVLINK_MSG_ID_VFR_HUD,  # the stall guard's airspeed
     }
     assert min(s.core.streams.rates(peer.t).values()) > 20.0
     # GUIDED with DO_SET_MODE, then armed; never disarmed

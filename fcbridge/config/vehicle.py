@@ -32,7 +32,9 @@ class AutopilotConfig:
     mode the daemon set itself is flown, and once the vehicle leaves it (a failsafe, the pilot, a ground
     station) the daemon holds for the rest of the session, "any" = whoever selects the mode hands over;
     hold_s: on stale telemetry, wings level at trim pitch for this long (kept under the autopilot's guided
-    timeout), then safe_mode ("loiter" or "rtl") is commanded. The bounds (fcbridge.validation) keep every combination valid: the
+    timeout), then safe_mode ("loiter" or "rtl") is commanded; stall_guard: below the autopilot's minimum
+    airspeed (its parameter, else min_airspeed_m_s) + stall_margin_m_s the daemon levels the wings and
+    stops commanding nose-up until it is stall_hysteresis_m_s above that again (fcbridge.daemon.stall_guard). The bounds (fcbridge.validation) keep every combination valid: the
     slowest rate asked for still gives two samples within the shortest stale_after_s.
     """
 
@@ -52,6 +54,10 @@ class AutopilotConfig:
     engage_on: str = "daemon"
     hold_s: float = 2.0
     safe_mode: str = "loiter"
+    stall_guard: bool = True
+    min_airspeed_m_s: float = 10.0
+    stall_margin_m_s: float = 3.0
+    stall_hysteresis_m_s: float = 2.0
 
     def __post_init__(self) -> None:
         check_bounds(self, "autopilot")

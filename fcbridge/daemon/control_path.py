@@ -14,6 +14,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.daemon.engagement import Engagement
 from fcbridge.daemon.flown_controller import FlownController
@@ -21,6 +22,14 @@ from fcbridge.daemon.hold import StaleHold
 from fcbridge.daemon.outbox import Outbox
 from fcbridge.daemon.phase import Event, Phase, PhaseState
 from fcbridge.daemon.profiles import Profile
+from fcbridge.daemon.profiles.base import EnergyCommands
+from fcbridge.daemon.stall_guard import (
+    AIRSPEED_RATE_HZ,
+    MIN_AIRSPEED_PARAMS,
+    StallGuard,
+    StallGuardSettings,
+    guarded_command,
+)
 from fcbridge.daemon.tick_record import record_row
 from fcbridge.daemon.tick_reports import TickReports
 from fcbridge.daemon.tick_source import LatestSource, LockstepSource, Tick, TickSource
@@ -62,12 +71,55 @@ class ControlPath:
         self.engaged_since_s = -math.inf
         self._last_stamp: float | None = None  # the last control tick's stamp (for its dt)
         self.hold_ticks = self.invalid_estimates = self.stale_holds = self.targets_sent = 0
+        self.stall: StallGuard | None = None  # asynchronous autopilots only (see use())
 
     def use(self, profile: Profile, engagement: Engagement, *, lockstep: bool) -> None:
         """The profile is known: fly it, on lockstep sets or on the latest samples."""
         self.profile, self.engagement = profile, engagement
         if lockstep:
             self.source = LockstepSource()
+        else:
+            ap, lim = self.flown.config.autopilot, self.flown.config.limits
+            settings = StallGuardSettings(
+                ap.stall_guard,
+                ap.min_airspeed_m_s,
+                ap.stall_margin_m_s,
+                ap.stall_hysteresis_m_s,
+                load_factor_min=max(0.0, lim.load_factor_min),
+            )
+            self.stall = StallGuard(settings, MIN_AIRSPEED_PARAMS.get(profile.name, ()))
+
+    def stall_requests(self, target_system: int, target_component: int) -> list[Any]:
+        """At link-up: VFR_HUD at the guard's rate (SET_MESSAGE_INTERVAL) and the minimum airspeed parameters."""
+        if self.stall is None:
+            return []
+        interval = mavlink.MAVLink_command_long_message(
+            target_system,
+            target_component,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            0,
+            mavlink.MAVLINK_MSG_ID_VFR_HUD,
+            1e6 / AIRSPEED_RATE_HZ,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+        reads = [
+            mavlink.MAVLink_param_request_read_message(target_system, target_component, p.encode(), -1)
+            for p in self.stall.parameter_names
+        ]
+        return [interval, *reads]
+
+    def on_parameter(self, name: str, value: float) -> None:
+        if self.stall is not None:
+            self.stall.on_parameter(name, value)
+
+    def on_airspeed(self, airspeed_m_s: float, now_s: float) -> None:
+        """VFR_HUD's airspeed, for the stall guard."""
+        if self.stall is not None:
+            self.stall.on_airspeed(airspeed_m_s, now_s)
 
     @property
     def engaged(self) -> bool:
@@ -150,11 +202,31 @@ class ControlPath:
         if not tk.ok:
             self.hold_ticks += 1
         self.reports.states(tk, controller.region is not None)
-        self.send_target(tick, tk.u, dt)
+        self.send_target(tick, self._guarded(tick, tk.u), dt)
+        if isinstance(self.profile, EnergyCommands):
+            p = tick.position
+            ids = self.ids()
+            self.outbox.send_each(
+                self.profile.energy_commands(self.outbox.now, *ids, p.latitude_deg, p.longitude_deg, p.altitude_msl_m)
+            )
         self.finish_tick()  # a row still pending (the driver did not call finish_tick) keeps its order
         pos = tick.position
         self._pending_row = (t, est.state, tk, controller.reference.copy(), pos.course_rad, pos.flight_path_rad)
         self.reports.values(tk, controller, tick.boot_ms)
+
+    def _guarded(self, tick: Tick, u: np.ndarray) -> np.ndarray:
+        """The command to fly: the controller's, or the stall guard's while it is tripped (the controller
+        then restarts from the measurement each tick, so it resumes bumpless)."""
+        g = self.stall
+        if g is None:
+            return u
+        text = g.update(self.outbox.now)
+        if text is not None:
+            self.outbox.status(4 if g.tripped else 6, text)
+        if not g.tripped or g.airspeed_m_s is None:
+            return u
+        self.flown.controller.reset(tick.measured_input)
+        return guarded_command(u, tick.position.flight_path_rad, g.airspeed_m_s, g.settings)
 
     def tick_latest(self, now: float, stale_after_s: float) -> None:
         """One control tick at ``now`` on the daemon's clock (asynchronous telemetry)."""

@@ -4,11 +4,10 @@
 clock time ``now`` (s) explicitly: ``receive(data, now)`` handles one datagram (or stream chunk),
 ``poll(now)`` runs the periodic work (HEARTBEAT, link checks, engagement, stream checks and — with
 asynchronous telemetry — the control ticks) and returns an `ExitReason` when the session is over;
-``take_outgoing()`` hands the datagrams to send to the loop. ``fcbridge.daemon.loop.ControllerDaemon``
-drives it.
+``take_outgoing()`` hands the datagrams to send to the loop (fcbridge.daemon.loop.ControllerDaemon).
 
-The session's state is one `Phase` (fcbridge.daemon.phase), moved only by its transition table; the
-ticks (fcbridge.daemon.tick_source: lockstep sets or latest samples) take fcbridge.daemon.control_path.
+The session's state is one `Phase` (fcbridge.daemon.phase), moved by its transition table; the ticks
+(fcbridge.daemon.tick_source) take fcbridge.daemon.control_path, VFR_HUD's airspeed its stall guard.
 """
 
 from __future__ import annotations
@@ -257,6 +256,8 @@ class DaemonCore:
                 self.outbox.send_each(self.streams.on_ack(msg, *self._ids()))
         elif name in TELEMETRY_MESSAGES and from_vehicle:
             self._on_telemetry(msg, name, now)
+        elif name == "VFR_HUD" and from_vehicle and math.isfinite(msg.airspeed):
+            self.path.on_airspeed(float(msg.airspeed), now)
         elif name == "PARAM_VALUE" and from_vehicle:
             self._on_vehicle_param(msg)
         elif name in _REQUESTS:
@@ -299,6 +300,7 @@ class DaemonCore:
         pid = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
         if self.profile is not None and math.isfinite(msg.param_value):
             name, value = pid.rstrip("\x00"), float(msg.param_value)
+            self.path.on_parameter(name, value)
             for text in self.profile.on_parameter(name, value) + self.profile.safety.on_parameter(name, value):
                 self._status(4, text, key=text)
 
@@ -317,6 +319,7 @@ class DaemonCore:
             self.streams = StreamSetup(wanted, ap.min_telemetry_rate_hz)
         ts, tc = self._ids()
         self.outbox.send_each(self.streams.start(self.outbox.now, ts, tc))
+        self.outbox.send_each(self.path.stall_requests(ts, tc))
         for pid in (*self.profile.parameter_names, *self.profile.safety.parameter_names):
             self.outbox.send(mavlink.MAVLink_param_request_read_message(ts, tc, pid.encode(), -1))
         if self.engagement is not None:
@@ -385,8 +388,7 @@ class DaemonCore:
         self.finish_tick()
         if self._goodbye_sent:
             return
-        self._goodbye_sent = True
-        self.exit_reason = self.exit_reason or ExitReason.STOPPED
+        self._goodbye_sent, self.exit_reason = True, self.exit_reason or ExitReason.STOPPED
         self._event(Event.FINISH)
         eng = self.engagement
         if eng is not None and self.engaged_at_s is not None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,8 +59,10 @@ def fly_cores(
     plant: str = "kinematic",
     latency_s: float = 0.001,
     step_s: float = 0.002,
+    observe: Callable[[VehicleCore, DaemonCore, float], None] | None = None,
 ) -> CoreFlight:
-    """Fly ``duration_s`` engaged (the daemon's --duration) and return the flight; ``sets`` are --set overrides."""
+    """Fly ``duration_s`` engaged (the daemon's --duration) and return the flight; ``sets`` are --set overrides;
+    ``observe(vehicle, daemon, now)`` is called after every physics step once armed."""
     config = load_config(None, [*ACCEPTANCE_START, *sets])
     rate = 1.0 / config.scenario.dt_s
     vehicle = VehicleCore(
@@ -106,6 +108,8 @@ def fly_cores(
             t_hist.append(now)
             chi_hist.append(s.course_rad)
             gamma_hist.append(s.flight_path_rad)
+            if observe is not None:
+                observe(vehicle, daemon, now)
         elif not vehicle.armed:
             next_phys = now + dt_phys
         out += vehicle.service(boot_s=now, wall_s=now)

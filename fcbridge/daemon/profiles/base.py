@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -12,6 +12,7 @@ from fcbridge.config import Config
 
 __all__ = [
     "AutopilotSettings",
+    "EnergyCommands",
     "Profile",
     "Safety",
     "TargetInputs",
@@ -172,3 +173,21 @@ class Profile(Protocol):
     def targets(self, inputs: TargetInputs) -> list[Any]: ...
 
     def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]: ...
+
+
+@runtime_checkable
+class EnergyCommands(Protocol):
+    """A profile that keeps the autopilot's own energy control with the aircraft while the daemon commands
+    the pitch (ArduPlane: TECS's height demand moved to the aircraft). Called with every engaged tick's
+    daemon-clock time and measured position; returns the messages to send now (often none). A profile
+    without it sends nothing of the kind."""
+
+    def energy_commands(
+        self,
+        now_s: float,
+        target_system: int,
+        target_component: int,
+        latitude_deg: float,
+        longitude_deg: float,
+        altitude_msl_m: float,
+    ) -> list[Any]: ...

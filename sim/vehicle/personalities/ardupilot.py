@@ -155,6 +155,8 @@ class ArduPlaneTargets(AngleTargetBehaviour):
     def on_command(self, msg: MAVLinkMessage) -> int | None:
         """MAV_CMD_GUIDED_CHANGE_ALTITUDE (COMMAND_INT, handle_command_int_guided_slew_commands): in GUIDED only
         (else FAILED), z of −1 or 0 DENIED, z AMSL (GLOBAL) or above home (GLOBAL_RELATIVE_ALT): TECS's height."""
+        if msg.get_type() == "COMMAND_INT" and int(msg.command) == _MSG.MAV_CMD_DO_REPOSITION:
+            return self._reposition(msg)
         if msg.get_type() != "COMMAND_INT" or int(msg.command) != _MSG.MAV_CMD_GUIDED_CHANGE_ALTITUDE:
             return None
         if self._c.commands.mode is not self._guided_mode:
@@ -162,6 +164,22 @@ class ArduPlaneTargets(AngleTargetBehaviour):
         z, frame = float(msg.z), int(msg.frame)
         if not math.isfinite(z) or z in (-1.0, 0.0) or frame not in _ALT_FRAMES:
             return _MSG.MAV_RESULT_DENIED
+        self.track_mode()
+        self.height_target_m = z - self._c.home_altitude_m if _ALT_FRAMES[frame] else z
+        return _MSG.MAV_RESULT_ACCEPTED
+
+    def _reposition(self, msg: MAVLinkMessage) -> int:
+        """MAV_CMD_DO_REPOSITION on COMMAND_INT (4.1 handle_command_int_do_reposition; COMMAND_LONG's is
+        unsupported there): a location that is not one (check_latlng, an unknown frame, a non-finite z)
+        DENIED; in GUIDED (or with MAV_DO_REPOSITION_FLAGS_CHANGE_MODE) set_guided_WP, whose
+        set_target_altitude_current makes z (AMSL, or above home) TECS's height. The guided point's
+        horizontal position is not modelled (the plane circles where it is); a mode change by the flag
+        is not modelled either: outside GUIDED, FAILED."""
+        lat, lon, z, frame = int(msg.x), int(msg.y), float(msg.z), int(msg.frame)
+        if abs(lat) > 900_000_000 or abs(lon) > 1_800_000_000 or not math.isfinite(z) or frame not in _ALT_FRAMES:
+            return _MSG.MAV_RESULT_DENIED
+        if self._c.commands.mode is not self._guided_mode:
+            return _MSG.MAV_RESULT_FAILED
         self.track_mode()
         self.height_target_m = z - self._c.home_altitude_m if _ALT_FRAMES[frame] else z
         return _MSG.MAV_RESULT_ACCEPTED
