@@ -259,6 +259,11 @@ CONFIG_BOUNDS: Mapping[str, Bound] = MappingProxyType(
         "autopilot.airspeed_trim_m_s": Bound(0.0, 100.0, unit="m/s", doc="0: FW_AIRSPD_TRIM, else the scenario's"),
         "autopilot.link_capacity_bytes_s": Bound(0.0, 1e9, unit="B/s", doc="UDP/TCP link capacity; 0: unlimited"),
         "autopilot.hold_s": Bound(0.1, 30.0, unit="s", doc="wings level on stale telemetry before the safe mode"),
+        "autopilot.min_airspeed_m_s": Bound(1.0, 100.0, unit="m/s", doc="minimum airspeed if the autopilot has none"),
+        "autopilot.stall_margin_m_s": Bound(
+            0.0, 30.0, lo_open=True, unit="m/s", doc="stall guard trips below min + it"
+        ),
+        "autopilot.stall_hysteresis_m_s": Bound(0.0, 30.0, unit="m/s", doc="resume above min + margin + it"),
         # the offline plant's autopilot: PTCH2SRV_TCONST's own range (sim/vehicle/personalities/ardupilot.py)
         "actuation.pitch_time_constant_s": Bound(0.2, 1.0, unit="s", doc="pitch attitude loop time constant"),
         "actuation.pitch_delay_s": Bound(0.0, 0.5, unit="s", doc="pitch target transport delay; 0 = none"),

@@ -36,7 +36,9 @@ class AutopilotConfig:
     the VFR_HUD airspeed toward the trim airspeed (airspeed_gain, airspeed_integral_gain; 0 and 0 = constant
     thrust), the trim and the output clipped to thrust_min..thrust_max; airspeed_trim_m_s 0 = FW_AIRSPD_TRIM if PX4 reports it, else
     scenario.airspeed_m_s (fcbridge.daemon.profiles.airspeed_loop). link_capacity_bytes_s: the capacity of a
-    UDP/TCP link (a radio behind it), 0 = unlimited; a serial link's is its baud / 10 (fcbridge.daemon.link_budget). The bounds (fcbridge.validation) keep every combination valid: the
+    UDP/TCP link (a radio behind it), 0 = unlimited; a serial link's is its baud / 10 (fcbridge.daemon.link_budget).; stall_guard: below the autopilot's minimum
+    airspeed (its parameter, else min_airspeed_m_s) + stall_margin_m_s the daemon levels the wings and
+    stops commanding nose-up until it is stall_hysteresis_m_s above that again (fcbridge.daemon.stall_guard). The bounds (fcbridge.validation) keep every combination valid: the
     slowest rate asked for still gives two samples within the shortest stale_after_s.
     """
 
@@ -62,6 +64,10 @@ class AutopilotConfig:
     thrust_max: float = 1.0
     airspeed_trim_m_s: float = 0.0
     link_capacity_bytes_s: float = 0.0
+    stall_guard: bool = True
+    min_airspeed_m_s: float = 10.0
+    stall_margin_m_s: float = 3.0
+    stall_hysteresis_m_s: float = 2.0
 
     def __post_init__(self) -> None:
         check_bounds(self, "autopilot")

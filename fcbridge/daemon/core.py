@@ -1,19 +1,17 @@
 """The controller daemon's protocol core: bytes and times in, MAVLink frames out, no socket and no clock inside.
 
-``DaemonCore`` is MAVLink component 191 of the vehicle's system. Every entry point takes the daemon's
-clock time ``now`` (s) explicitly: ``receive(data, now)`` handles one datagram (or stream chunk),
-``poll(now)`` runs the periodic work (HEARTBEAT, link checks, engagement, stream checks and — with
-asynchronous telemetry — the control ticks) and returns an `ExitReason` when the session is over;
-``take_outgoing()`` hands the datagrams to send to the loop. ``fcbridge.daemon.loop.ControllerDaemon``
-drives it.
-
-The session's state is one `Phase` (fcbridge.daemon.phase), moved only by its transition table; the
-ticks (fcbridge.daemon.tick_source: lockstep sets or latest samples) take fcbridge.daemon.control_path.
+``DaemonCore`` is MAVLink component 191 of the vehicle's system. Every entry point takes the daemon's clock time
+``now`` (s): ``receive(data, now)`` handles one datagram (or stream chunk), ``poll(now)`` runs the periodic work
+(HEARTBEAT, link checks, engagement, stream checks, asynchronous ticks) and returns an `ExitReason` when the
+session is over; ``take_outgoing()`` hands the datagrams to the loop (fcbridge.daemon.loop.ControllerDaemon).
+The session's state is one `Phase` (fcbridge.daemon.phase), moved by its transition table; the ticks
+(fcbridge.daemon.tick_source) take fcbridge.daemon.control_path, VFR_HUD's airspeed its stall guard.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -33,7 +31,7 @@ from fcbridge.daemon.options import DaemonOptions
 from fcbridge.daemon.outbox import Outbox
 from fcbridge.daemon.phase import Event, ExitReason, Phase, PhaseState
 from fcbridge.daemon.profiles import make_profile
-from fcbridge.daemon.profiles.base import Profile, autopilot_settings, vehicle_report_warnings
+from fcbridge.daemon.profiles.base import Profile, autopilot_settings, param_name, vehicle_report_warnings
 from fcbridge.daemon.streams import StreamSetup
 from fcbridge.daemon.telemetry_sync import IMU_MESSAGES, TELEMETRY_MESSAGES, decode_telemetry
 from fcbridge.daemon.tick_source import LockstepSource, TickSource
@@ -259,7 +257,7 @@ class DaemonCore:
         elif name in TELEMETRY_MESSAGES and from_vehicle:
             self._on_telemetry(msg, name, now)
         elif name in ("PARAM_VALUE", "EXTENDED_SYS_STATE", "VFR_HUD") and from_vehicle:
-            self._on_vehicle_param(msg)
+            self._on_vehicle_param(msg, now)
         elif name in _REQUESTS:
             self.gcs.handle_request(msg, name, src_sys, src_comp)
         if eng.engaged and not was_engaged:
@@ -295,9 +293,15 @@ class DaemonCore:
         if self.streams is not None:
             self.streams.on_message(int(msg.get_msgId()), now)
 
-    def _on_vehicle_param(self, msg: Any) -> None:
+    def _on_vehicle_param(self, msg: Any, now: float) -> None:
         """A parameter the profile asked for at link-up (ArduPlane's limits, say), the landed state, the airspeed."""
-        for text in vehicle_report_warnings(self.profile, msg) if self.profile is not None else []:
+        if msg.get_type() == "VFR_HUD" and math.isfinite(msg.airspeed):
+            self.path.on_airspeed(float(msg.airspeed), now)  # the stall guard's airspeed
+        if self.profile is None:
+            return
+        if msg.get_type() == "PARAM_VALUE" and math.isfinite(msg.param_value):
+            self.path.on_parameter(param_name(msg), float(msg.param_value))
+        for text in vehicle_report_warnings(self.profile, msg):
             self._status(4, text, key=text)
 
     def _on_link_ready(self) -> None:
@@ -315,6 +319,7 @@ class DaemonCore:
             self.streams = StreamSetup(wanted, ap.min_telemetry_rate_hz)
         ts, tc = self._ids()
         self.outbox.send_each(self.streams.start(self.outbox.now, ts, tc))
+        self.outbox.send_each(self.path.stall_requests(ts, tc))
         for pid in (*self.profile.parameter_names, *self.profile.safety.parameter_names):
             self.outbox.send(mavlink.MAVLink_param_request_read_message(ts, tc, pid.encode(), -1))
         if self.engagement is not None:
@@ -383,8 +388,7 @@ class DaemonCore:
         self.finish_tick()
         if self._goodbye_sent:
             return
-        self._goodbye_sent = True
-        self.exit_reason = self.exit_reason or ExitReason.STOPPED
+        self._goodbye_sent, self.exit_reason = True, self.exit_reason or ExitReason.STOPPED
         self._event(Event.FINISH)
         eng = self.engagement
         if eng is not None and self.engaged_at_s is not None:

@@ -64,11 +64,13 @@ def fly_cores(
     events: dict[float, Callable[[VehicleCore], None]] | None = None,
     sent: list[tuple[float, bytes]] | None = None,
     received: list[tuple[float, bytes]] | None = None,
+    observe: Callable[[VehicleCore, DaemonCore, float], None] | None = None,
 ) -> CoreFlight:
     """Fly ``duration_s`` engaged (the daemon's --duration) and return the flight; ``sets`` are --set overrides.
 
     ``vehicle_params``: the vehicle's parameters set before link-up; ``events``: {time: callable(vehicle)};
-    ``sent`` / ``received``: filled with (time, datagram) of everything the daemon sent / was given."""
+    ``sent`` / ``received``: filled with (time, datagram) of everything the daemon sent / was given;
+    ``observe(vehicle, daemon, now)`` is called after every physics step once armed."""
     config = load_config(None, [*ACCEPTANCE_START, *sets])
     rate = 1.0 / config.scenario.dt_s
     vehicle = VehicleCore(
@@ -119,6 +121,8 @@ def fly_cores(
             t_hist.append(now)
             chi_hist.append(s.course_rad)
             gamma_hist.append(s.flight_path_rad)
+            if observe is not None:
+                observe(vehicle, daemon, now)
         elif not vehicle.armed:
             next_phys = now + dt_phys
         out += vehicle.service(boot_s=now, wall_s=now)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -12,6 +12,7 @@ from fcbridge.config import Config
 
 __all__ = [
     "AutopilotSettings",
+    "EnergyCommands",
     "Profile",
     "Safety",
     "TargetInputs",
@@ -191,6 +192,12 @@ class Profile(Protocol):
     def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]: ...
 
 
+def param_name(msg: Any) -> str:
+    """A PARAM_VALUE's parameter id as text (pymavlink gives bytes or str, NUL-padded)."""
+    pid = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
+    return pid.rstrip("\x00")
+
+
 def vehicle_report_warnings(profile: Profile, msg: Any) -> list[str]:
     """What a PARAM_VALUE (the profile's and its safety's parameters), an EXTENDED_SYS_STATE (the landed
     state) or a VFR_HUD (the airspeed, for a profile with ``on_airspeed``) tells the profile, as the warnings for the ground station; a non-finite value is ignored."""
@@ -201,8 +208,25 @@ def vehicle_report_warnings(profile: Profile, msg: Any) -> list[str]:
         if take is not None:
             take(float(msg.airspeed))
         return []
-    pid = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
-    name, value = pid.rstrip("\x00"), float(msg.param_value)
+    name, value = param_name(msg), float(msg.param_value)
     if not math.isfinite(value):
         return []
     return profile.on_parameter(name, value) + profile.safety.on_parameter(name, value)
+
+
+@runtime_checkable
+class EnergyCommands(Protocol):
+    """A profile that keeps the autopilot's own energy control with the aircraft while the daemon commands
+    the pitch (ArduPlane: TECS's height demand moved to the aircraft). Called with every engaged tick's
+    daemon-clock time and measured position; returns the messages to send now (often none). A profile
+    without it sends nothing of the kind."""
+
+    def energy_commands(
+        self,
+        now_s: float,
+        target_system: int,
+        target_component: int,
+        latitude_deg: float,
+        longitude_deg: float,
+        altitude_msl_m: float,
+    ) -> list[Any]: ...
