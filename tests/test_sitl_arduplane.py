@@ -110,7 +110,6 @@ def test_course_change_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) ->
 
 # FS_SHORT_ACTN / FS_LONG_ACTN 1: CIRCLE, then RTL, also from GUIDED (0 would keep flying GUIDED)
 @pytest.mark.parametrize("sitl", [{"THR_FAILSAFE": 1, "FS_SHORT_ACTN": 1, "FS_LONG_ACTN": 1}], indirect=True)
-@pytest.mark.xfail(strict=False, reason="needs the daemon's failsafe-respect logic")
 def test_rc_failsafe_wins_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) -> None:
     """SIM_RC_FAIL mid-flight: ArduPlane's failsafe takes the mode and the daemon never takes it back."""
     d = start_daemon(sitl, 0.0, tmp_path)
