@@ -183,11 +183,14 @@ def test_a_climb_the_aircraft_cannot_sustain_stays_above_the_stall_with_the_guar
     sets = ["scenario.flight_path_ref_deg=15", "scenario.airspeed_m_s=16"]
     _, guarded, _ = _fly(autopilot, sets)
     texts = [r.getMessage() for r in caplog.records]
-    _, unguarded, _ = _fly(autopilot, [*sets, "autopilot.stall_guard=false"])
+    # without the guard (and, on PX4, without its airspeed → thrust loop, which alone keeps it just above the
+    # stall here) the same climb stalls
+    constant_thrust = ["autopilot.airspeed_gain=0", "autopilot.airspeed_integral_gain=0"] if autopilot == "px4" else []
+    _, unguarded, _ = _fly(autopilot, [*sets, "autopilot.stall_guard=false", *constant_thrust])
     v_min = 9.0 if autopilot == "ardupilot" else 10.0  # the personalities' ARSPD_FBW_MIN / FW_AIRSPD_MIN
     stall = 0.8 * v_min
     assert guarded.min() > stall + 2.0, guarded.min()
-    assert unguarded.min() < stall + 0.5, unguarded.min()  # the same climb without the guard stalls
+    assert unguarded.min() < stall + 0.5, unguarded.min()
     tripped = [t for t in texts if "stall guard" in t]
     resumed = [t for t in texts if "recovered: resuming" in t]
     assert tripped and resumed, texts[-10:]

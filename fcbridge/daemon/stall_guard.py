@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fcbridge.plant import GRAVITY_M_S2
+from fcbridge.units import GRAVITY_M_S2
 
 __all__ = ["AIRSPEED_RATE_HZ", "MIN_AIRSPEED_PARAMS", "StallGuard", "StallGuardSettings", "guarded_command"]
 
