@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from fcbridge.daemon.phase import ExitReason
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.geometry import euler_from_quaternion
 
@@ -62,6 +63,8 @@ class PeerConfig:
     armed: bool = True
     # like our simulated vehicle: attitude reported level (φ = θ = 0) until armed, when the scenario starts
     parked_until_armed: bool = False
+    # more parameters it answers PARAM_REQUEST_READ for (name → value), beside LIM_ROLL_CD
+    params: dict[str, float] = field(default_factory=lambda: {"FENCE_ACTION": 0.0})
 
 
 @dataclass
@@ -149,6 +152,12 @@ class ScriptedAutopilot:
             elif kind == "PARAM_REQUEST_READ":
                 pid = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode().rstrip("\x00")
                 self.log.append((now, "param_read", pid))
+                if pid in self.cfg.params:
+                    out.append(
+                        mavlink.MAVLink_param_value_message(
+                            pid.encode(), float(self.cfg.params[pid]), mavlink.MAV_PARAM_TYPE_REAL32, 1, 0
+                        )
+                    )
                 if pid == "LIM_ROLL_CD":
                     out.append(
                         mavlink.MAVLink_param_value_message(
@@ -271,7 +280,7 @@ class Session:
     peer: ScriptedAutopilot
     core: Any
     texts: list[tuple[float, str]]
-    exit_code: int | None
+    exit_reason: ExitReason | None
     daemon_frames: list[tuple[float, Any]]
 
 

@@ -27,9 +27,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from fcbridge.daemon.profiles.base import (
     AutopilotSettings,
     TargetInputs,
+    level_attitude_target,
     set_mode_command,
 )
+from fcbridge.daemon.profiles.limits import LimitReader
 from fcbridge.daemon.profiles.pitch_loop import PitchLoop, PitchLoopConfig
+from fcbridge.daemon.profiles.safety import ArduPlaneSafety
 from fcbridge.link.constants import PlaneMode
 from fcbridge.link.geometry import quaternion_from_euler
 
@@ -135,13 +138,19 @@ class ArduPilotProfile:
     lockstep = False
     imu_message_id = mavlink.MAVLINK_MSG_ID_RAW_IMU  # SITL's IMU0 arrives as RAW_IMU (milli-g)
     streams_first_s = 0.0
-    limit_params = tuple(LIMIT_PARAMS)
+    parameter_names = tuple(LIMIT_PARAMS)
 
     def __init__(self, settings: AutopilotSettings | None = None) -> None:
         self.settings = settings or AutopilotSettings()
         self._pitch = PitchLoop(pitch_loop_config(self.settings), airspeed_m_s=25.0)
         self.roll_max_rad = math.radians(self.settings.roll_max_deg)
         self._last_reposition_s: float | None = None
+        self._limits = LimitReader(LIMIT_PARAMS, self.settings.roll_max_deg)
+        self.safety = ArduPlaneSafety()
+
+    def on_parameter(self, name: str, value: float) -> list[str]:
+        """The autopilot's roll and pitch limits as it reports them; warnings for the ground station."""
+        return self._limits.read(name, value, self.set_limits)
 
     def in_engaged_mode(self, custom_mode: int) -> bool:
         return custom_mode == PlaneMode.GUIDED
@@ -192,6 +201,10 @@ class ArduPilotProfile:
     def pitch_target(self, i: TargetInputs) -> float:
         self._pitch.set_airspeed(i.airspeed_m_s)
         return self._pitch.step(i.load_factor_cmd, i.roll_rad, i.pitch_rad, i.flight_path_rad, i.dt_s)
+
+    def level_targets(self, time_boot_ms: int, target_system: int, target_component: int) -> list[Any]:
+        """Wings level at trim pitch (θ 0: ArduPlane adds PTCH_TRIM_DEG), throttle left to TECS."""
+        return [level_attitude_target(time_boot_ms, target_system, target_component, TYPE_MASK_ANGLES_ONLY, 0.0)]
 
     def targets(self, inputs: TargetInputs) -> list[Any]:
         i = inputs
