@@ -131,9 +131,12 @@ def test_rc_failsafe_wins_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path)
             d.kill()
     # every mode change after the failsafe, as ArduPlane announces it ("Flight mode = N"), and the HEARTBEATs:
     # its own RC failsafe goes to CIRCLE (short), then RTL; any other mode came from the daemon
-    texts = [m.text for _, m in sitl.record.since("STATUSTEXT", t_fail)]
-    changes = [int(t.rsplit("=", 1)[1]) for t in texts if t.startswith("Flight mode =")]
-    modes = [int(m.custom_mode) for _, m in sitl.record.since("HEARTBEAT", t_fail + 1.0)]
+    texts = sitl.record.since("STATUSTEXT", t_fail)
+    changes = [int(m.text.rsplit("=", 1)[1]) for _, m in texts if m.text.startswith("Flight mode =")]
+    # the HEARTBEATs from one heartbeat period after ArduPlane's first failsafe mode change on (until then GUIDED is
+    # still the mode it flies, however long its FS_SHORT_TIMEOUT took)
+    t_change = next((t for t, m in texts if m.text.startswith("Flight mode =")), t_fail)
+    modes = [int(m.custom_mode) for _, m in sitl.record.since("HEARTBEAT", t_change + 1.5)]
     failsafe_modes = {PLANE_MODES["CIRCLE"], PLANE_MODES["RTL"]}
     assert set(changes) <= failsafe_modes, f"a mode command after the failsafe: mode changes {changes}"
     assert set(modes) <= failsafe_modes, f"a mode command after the failsafe: modes {sorted(set(modes))}"
