@@ -255,7 +255,7 @@ VARIANTS: dict[str, Variant] = {
         Variant("sound_K", "design", "off"),
         Variant("sound_K+online_dK", "design", "online"),
         Variant("decoupled_PID", "decoupled", "off"),
-        # the baselines issue #12 asks online ΔK to beat: its own time-mean held fixed, a per-channel PID
+        # the baselines online ΔK must beat: its own time-mean held fixed, a per-channel PID
         # tuned on the calibration cases under the same limits and ‖K‖₂ bound, and an LQR-designed PI
         Variant("sound_K+mean_dK", "design", "fixed", calibration="mean_dK", mean_of="sound_K+online_dK"),
         Variant("scheduled_decoupled_PID", "decoupled", "off", scheduled=True),

@@ -1,4 +1,4 @@
-"""The ardupilot personality: an ArduPlane in GUIDED as read from its sources (/work/notes/autopilots.md)."""
+"""The ardupilot personality: an ArduPlane in GUIDED as read from its sources."""
 
 from __future__ import annotations
 

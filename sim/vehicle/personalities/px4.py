@@ -1,4 +1,4 @@
-"""The px4 personality: a PX4 fixed wing in OFFBOARD as read from its sources (/work/notes/autopilots.md)."""
+"""The px4 personality: a PX4 fixed wing in OFFBOARD as read from its sources."""
 
 from __future__ import annotations
 
