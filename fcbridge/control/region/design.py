@@ -36,6 +36,8 @@ is checked at the corners of the envelope; a rate below τ_min = tau_min_fractio
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 import time
 import warnings
@@ -172,35 +174,37 @@ def region_checks(
 
 
 class _RegionProblem:
-    """The SDP of the module docstring with β and ρ as cvxpy Parameters (built once).
+    """The SDP of the module docstring, DPP-compliant: every case-dependent datum is a cvxpy Parameter, so one
+    compiled problem serves every design of the same shape (`_compiled`) and a solve only maps new parameter
+    values into the solver's data.
 
     Solved in the scaled form: ξ₀ on the unit level of X⁻¹ and the rows relaxed by t,
     [[1, ξ₀ᵀ], [ξ₀, X]] ⪰ 0, [[X, (Y − W)ᵢᵀ], [·, t ρᵢ²]] ⪰ 0, hⱼXhⱼᵀ ≤ t bⱼ², minimise t; by homogeneity this
     is the η-problem with X/t, but X stays of the size of ξ₀ξ₀ᵀ, so the solver's tolerance is not
-    magnified by a large P (α = t^(−½)).
+    magnified by a large P (α = t^(−½)). The parameters: K, per vertex L1ᵥ, L2ᵥ and L2ᵥK (a product of two
+    parameters is not DPP), the value rows as vec(hⱼᵀhⱼ) (hⱼXhⱼᵀ = ⟨hⱼᵀhⱼ, X⟩), bⱼ², ξ₀, β and ρ².
     """
 
-    def __init__(
-        self,
-        K: np.ndarray,
-        blocks: list[tuple[np.ndarray, np.ndarray]],
-        H: np.ndarray,
-        b: np.ndarray,
-        xi0: np.ndarray,
-        margin: float,
-    ) -> None:
-        m, N = K.shape
+    def __init__(self, N: int, m: int, vertices: int, rows: int, margin: float) -> None:
         self.beta = cp.Parameter(nonneg=True)
         self.rho2 = cp.Parameter(m, nonneg=True)
+        self.K = cp.Parameter((m, N))
+        self.L1 = [cp.Parameter((N, N)) for _ in range(vertices)]
+        self.L2 = [cp.Parameter((N, m)) for _ in range(vertices)]
+        self.L2K = [cp.Parameter((N, N)) for _ in range(vertices)]
+        self.Hout = cp.Parameter((rows, N * N))
+        self.b2 = cp.Parameter(rows, nonneg=True)
+        self.xi0 = cp.Parameter((N, 1))
         self.X = cp.Variable((N, N), symmetric=True)
         self.W = cp.Variable((m, N))
         self.s = cp.Variable(m)
         self.t = cp.Variable(nonneg=True)
         X, W, S = self.X, self.W, cp.diag(self.s)
-        Y = K @ X
+        Y = self.K @ X
         cons = [self.s >= margin]
-        for L1, L2 in blocks:
-            top = L1 @ X + X @ L1.T + L2 @ Y + Y.T @ L2.T + self.beta * X
+        for L1, L2, L2K in zip(self.L1, self.L2, self.L2K):
+            LKX = L2K @ X
+            top = L1 @ X + X @ L1.T + LKX + LKX.T + self.beta * X
             off = -L2 @ S + W.T
             M = cp.bmat([[top, off], [off.T, -2 * S]])
             cons.append(0.5 * (M + M.T) << -margin * np.eye(N + m))
@@ -208,11 +212,22 @@ class _RegionProblem:
             row = cp.reshape(Y[i, :] - W[i, :], (1, N), order="C")
             corner = cp.reshape(self.t * self.rho2[i], (1, 1), order="C")
             cons.append(cp.bmat([[X, row.T], [row, corner]]) >> 0)
-        for j in range(H.shape[0]):
-            cons.append(H[j] @ X @ H[j] <= self.t * b[j] ** 2)
-        x0 = xi0.reshape(N, 1)
-        cons.append(cp.bmat([[np.ones((1, 1)), x0.T], [x0, X]]) >> 0)
+        if rows:
+            cons.append(self.Hout @ cp.vec(X, order="F") <= cp.multiply(self.t, self.b2))
+        cons.append(cp.bmat([[np.ones((1, 1)), self.xi0.T], [self.xi0, X]]) >> 0)
         self.problem = cp.Problem(cp.Minimize(self.t), cons)
+        self._fresh = True
+
+    def set_case(self, K, blocks, H, b, xi0) -> None:
+        """The design's data: K (m, N), blocks [(L1ᵥ, L2ᵥ)], value rows H (q, N), bounds b (q,), ξ₀ (N,)."""
+        self.K.value = K
+        for (L1, L2), p1, p2, pk in zip(blocks, self.L1, self.L2, self.L2K):
+            p1.value, p2.value, pk.value = L1, L2, L2 @ K
+        if H.shape[0]:
+            self.Hout.value = np.stack([np.outer(h, h).ravel(order="F") for h in H])
+            self.b2.value = np.asarray(b, dtype=float) ** 2
+        self.xi0.value = np.asarray(xi0, dtype=float).reshape(-1, 1)
+        self._fresh = True
 
     def solve(self, beta: float, rho: np.ndarray):
         """(X, W, s, t) for this β and row bounds ρ, or None when infeasible."""
@@ -221,7 +236,10 @@ class _RegionProblem:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)
-                self.problem.solve(solver=_SOLVER)
+                # a case's first solve builds a new solver (its own equilibration), the later ones update it:
+                # a design never depends on the cases solved before it in this process
+                warm, self._fresh = not self._fresh, False
+                self.problem.solve(solver=_SOLVER, warm_start=warm)
         except cp.error.SolverError:
             return None
         if self.problem.status not in ("optimal", "optimal_inaccurate") or self.X.value is None:
@@ -229,15 +247,22 @@ class _RegionProblem:
         return np.array(self.X.value), np.array(self.W.value), np.array(self.s.value), float(self.t.value)
 
 
-def _finish(K, X, W, s, blocks, H, b, settings: RegionDesignSettings, beta: float):
+@functools.lru_cache(maxsize=8)
+def _compiled(N: int, m: int, vertices: int, rows: int, margin: float) -> _RegionProblem:
+    """The region SDP for this shape and margin, built once per process; cvxpy compiles it at its first solve and
+    every later solve only maps the new parameter values (set_case, β, ρ) into the solver's data."""
+    return _RegionProblem(N, m, vertices, rows, margin)
+
+
+def _finish(K, X, W, s, H, b, settings: RegionDesignSettings, beta: float) -> SaturationRegion:
+    """The region of a solve: P = X⁻¹, G = WP, T = 1/s and the exact level c (level_for); its ISS gains are
+    left infinite until _with_iss (only the pass that is kept needs them)."""
     P = np.linalg.inv(0.5 * (X + X.T))
     P = 0.5 * (P + P.T)
     G = W @ P
     T = 1.0 / s
     c = level_for(K, P, G, settings.rate_limits, settings.d_bar, H, b)
-    mu, beta_iss = iss_gain(blocks, K, P, T, G, beta)
-    mu_split, beta_split = iss_gain_split(blocks, K, P, T, G, beta)
-    region = SaturationRegion(
+    return SaturationRegion(
         P=P,
         level=c,
         beta=beta,
@@ -247,12 +272,17 @@ def _finish(K, X, W, s, blocks, H, b, settings: RegionDesignSettings, beta: floa
         value_rows=H,
         value_bounds=b,
         d_bar=settings.d_bar,
-        mu=mu,
+        mu=math.inf,
         k_max=settings.k_max,
-        mu_split=mu_split,
-        iss_beta=beta_split,
     )
-    return region, beta_iss
+
+
+def _with_iss(region: SaturationRegion, K: np.ndarray, blocks) -> tuple[SaturationRegion, float]:
+    """(region with μ, μ_s and the two-channel β', the one-channel β') for its P, T, G at its β (iss module)."""
+    P, T, G, beta = region.P, region.T, region.G, region.beta
+    mu, beta_iss = iss_gain(blocks, K, P, T, G, beta)
+    mu_split, beta_split = iss_gain_split(blocks, K, P, T, G, beta)
+    return dataclasses.replace(region, mu=mu, mu_split=mu_split, iss_beta=beta_split), beta_iss
 
 
 def _d_bar_scale_max(K: np.ndarray, region: SaturationRegion, split: bool = False) -> float:
@@ -278,50 +308,26 @@ def _d_bar_scale_max(K: np.ndarray, region: SaturationRegion, split: bool = Fals
     return lo
 
 
-def _disturbance_pass(
-    prob: _RegionProblem,
-    K: np.ndarray,
-    region: SaturationRegion,
-    beta_iss: float,
-    blocks: list[tuple[np.ndarray, np.ndarray]],
-    H: np.ndarray,
-    b: np.ndarray,
-    settings: RegionDesignSettings,
-    beta: float,
-    xi0: np.ndarray,
-) -> tuple[SaturationRegion, float]:
+def _disturbance_pass(prob: _RegionProblem, K, region: SaturationRegion, H, b, settings, beta: float, xi0):
     """The second pass: rows ρᵢ = rᵢ − d̄ᵀ|((K − G)D)ᵢ| for the first pass's G, kept if it gives the larger
-    c / ξ₀ᵀPξ₀ (the level is recomputed exactly anyway); else the first (region, β') unchanged."""
+    c / ξ₀ᵀPξ₀ (the level is recomputed exactly anyway); else the first region unchanged."""
     rho = settings.rate_limits - _disturbance_share(K, region.G, settings.d_bar)
     if np.all(rho > 0) and np.any(settings.d_bar > 0):
         sol2 = prob.solve(beta, rho)
         if sol2 is not None:
-            region2, beta_iss2 = _finish(K, *sol2[:3], blocks, H, b, settings, beta)
-            if region2.level / max(float(xi0 @ region2.P @ xi0), 1e-300) > region.level / max(
-                float(xi0 @ region.P @ xi0), 1e-300
-            ):
-                region, beta_iss = region2, beta_iss2
-    return region, beta_iss
+            region2 = _finish(K, *sol2[:3], H, b, settings, beta)
+            ratio = lambda r: r.level / max(float(xi0 @ r.P @ xi0), 1e-300)  # noqa: E731
+            region = region2 if ratio(region2) > ratio(region) else region
+    return region
 
 
 def _infeasible(
     status: str, vertices: np.ndarray, beta_star: float, xi0: np.ndarray, t0: float, notes: tuple[str, ...]
 ) -> RegionDesign:
     """The RegionDesign of an SDP that found no region: nothing certified, start scale 0, μ and λ_max infinite."""
+    elapsed = time.perf_counter() - t0
     return RegionDesign(
-        status,
-        None,
-        vertices,
-        beta_star,
-        xi0,
-        0.0,
-        math.inf,
-        0.0,
-        0.0,
-        False,
-        math.inf,
-        time.perf_counter() - t0,
-        notes,
+        status, None, vertices, beta_star, xi0, 0.0, math.inf, 0.0, 0.0, False, math.inf, elapsed, notes
     )
 
 
@@ -333,7 +339,8 @@ def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettin
     vertices = envelope_vertices(env)
     blocks = [vertex_blocks(v, env.gravity_m_s2) for v in vertices]
     H, b = value_constraints(env)
-    prob = _RegionProblem(K, blocks, H, b, xi0, settings.margin)
+    prob = _compiled(K.shape[1], K.shape[0], len(blocks), H.shape[0], settings.margin)
+    prob.set_case(K, blocks, H, b, xi0)
     r = settings.rate_limits
     notes: list[str] = []
     if prob.solve(0.0, r) is None:
@@ -357,8 +364,8 @@ def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettin
     sol = prob.solve(beta, r)
     if sol is None:
         return _infeasible("infeasible_at_design_beta", vertices, beta_star, xi0, t0, tuple(notes))
-    region, beta_iss = _finish(K, *sol[:3], blocks, H, b, settings, beta)
-    region, beta_iss = _disturbance_pass(prob, K, region, beta_iss, blocks, H, b, settings, beta, xi0)
+    region = _disturbance_pass(prob, K, _finish(K, *sol[:3], H, b, settings, beta), H, b, settings, beta, xi0)
+    region, beta_iss = _with_iss(region, K, blocks)
     v_start = float(xi0 @ region.P @ xi0)
     alpha = math.sqrt(region.level / v_start) if v_start > 0 else math.inf
     ok, worst = region_checks(region, K, vertices, beta, env.gravity_m_s2)
