@@ -252,9 +252,10 @@ def _report(tmp_path, text, value, outs=("out",), part=None, plots=True):
 
 def _synthetic(v, c, m):
     # sound_K+online_dK is better by 0.5 on every case; decoupled_PID worse by 1 on odd cases only
-    base = 3.0 + 0.125 * c if m != "certified_fraction" else 0.75
+    share = m in ("certified_fraction", "certified_nominal_fraction")
+    base = 3.0 + 0.125 * c if not share else (0.75 if m == "certified_fraction" else 0.5)
     if v == "sound_K+online_dK":
-        return base - 0.5 if m != "certified_fraction" else 0.875
+        return base - 0.5 if not share else base + 0.125
     if v == "decoupled_PID":
         return base + (1.0 if c % 2 else 0.0)
     return base + (4.0 if v == "paper_K" else 0.0)
@@ -275,7 +276,10 @@ def test_write_report_writes_the_paired_section_and_plot_and_without_plots_the_s
     assert 'each variant\'s "certified %" is checked against its own Lyapunov matrix P' in md
     assert "Holm's correction over the family of all" in md
     # certified shares are compared only where K and P are the reference's
-    assert "| sound_K+online_dK | pooled | 12 | 12.5 pp [12.5, 12.5] | 12/0/0 | 0.00049 | " in md
+    assert "| sound_K+online_dK | pooled | under d̄ | 12 | 12.5 pp [12.5, 12.5] | 12/0/0 | 0.00049 | " in md
+    assert "| sound_K+online_dK | pooled | nominal (d = 0) | 12 | 12.5 pp [12.5, 12.5] | 12/0/0 | 0.00049 | " in md
+    # the per-variant table shows both shares: nominal 50 % for sound_K, 62.5 % with online ΔK
+    assert "| certified % mean (min) | certified nominal % mean (min) |" in md and "| 75.0 (75.0) | 50.0 (50.0) |" in md
     assert "| decoupled_PID | all |" not in md and "`paired.png`" in md
     # the same rows give the same bytes
     for name in ("summary.md", "paired.png"):
@@ -314,5 +318,5 @@ def test_report_of_a_sweep_with_parts_has_a_table_per_part_and_one_pooled(tmp_pa
     assert "| sound_K+online_dK | ITAE e_χ | 8 | -0.5 [-0.5, -0.5] (0.992) |" in tables[0]
     assert "| sound_K+online_dK | ITAE e_χ | 4 | -0.5 [unbounded] (1.000) |" in tables[1]
     assert "| sound_K+online_dK | ITAE e_χ | 12 | -0.5 [-0.5, -0.5] (0.961) |" in tables[2]
-    assert "| sound_K+online_dK | jsbsim_turbulent | 4 | 12.5 pp [unbounded] |" in section
+    assert "| sound_K+online_dK | jsbsim_turbulent | under d̄ | 4 | 12.5 pp [unbounded] |" in section
     assert (out / "paired.png").stat().st_size > 5000

@@ -34,6 +34,9 @@ ratios are comparable on a noisy machine (this one varies about 2× between pass
   GLOBAL_POSITION_INT, SCALED_IMU with that time_boot_ms) forwarded to the daemon, both stamped
   at the relay's sockets; a deadline miss is an engaged telemetry set whose target did not come
   back within one control period (or never). realtime_fast: the same with compensation.backend=fast.
+* sweep (--sweep-baseline DIR, or alone with --sweep-only): runs/s of ``python -m sim.sweep`` (one worker, process
+  start-up included) on a small kinematic study (--sweep-cases cases × 4 variants), this checkout and DIR (another
+  checkout, e.g. the code before a change) alternating; ratio_new_over_baseline and how far the tables are apart.
 * memory (--long only): the daemon's resident set (/proc/PID/status) over a 10-minute real-time run.
 """
 
@@ -853,6 +856,104 @@ def table(doc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+# ---- sweep: runs/s of `python -m sim.sweep` on a small kinematic study, this code against a baseline checkout
+SWEEP_VARIANTS = ("sound_K", "sound_K+online_dK", "decoupled_PID", "lqr_PI")
+_SWEEP_FILE = """[sweep]
+base = "{base}"
+seed = 20261216
+samples = {cases}
+variants = [{variants}]
+
+[set.scenario]
+duration_s = {duration}
+disturbance_level = 0.5
+
+[random.scenario]
+course0_deg = [-120.0, 120.0]
+flight_path0_deg = [-45.0, 45.0]
+roll0_deg = [-60.0, 60.0]
+load_factor0 = [0.5, 2.0]
+course_ref_deg = [-30.0, 30.0]
+flight_path_ref_deg = [-10.0, 10.0]
+airspeed_m_s = [18.0, 35.0]
+"""
+
+
+def _sweep_once(checkout: Path, spec: Path, out: Path, timeout_s: float) -> tuple[float | None, str]:
+    """Wall seconds of one `python -m sim.sweep` (one worker, fresh --out: nothing resumed) run from `checkout`."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(checkout)
+    cmd = _py() + ["-m", "sim.sweep", "--config", str(spec), "--out", str(out), "--workers", "1"]
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(
+            cmd + ["--no-progress", "--no-plot"], cwd=checkout, env=env, capture_output=True, timeout=timeout_s
+        )
+    except subprocess.TimeoutExpired:
+        return None, f"sweep from {checkout} did not finish within {timeout_s:g} s"
+    if proc.returncode != 0 or not (out / "results.csv").is_file():
+        tail = (proc.stderr or proc.stdout).decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
+        return None, f"sweep from {checkout} failed (exit {proc.returncode}): {tail[0][:200]}"
+    return time.perf_counter() - t0, ""
+
+
+def _sweep_rows(path: Path) -> dict[str, dict[str, str]]:
+    import csv
+
+    with path.open(newline="", encoding="utf-8") as fh:
+        return {(r["case_index"], r["variant"]): r for r in csv.DictReader(fh)}
+
+
+def _sweep_agreement(new: Path, old: Path) -> dict[str, Any]:
+    """How far this code's results.csv is from the baseline's on the columns both have: the largest relative
+    difference of the numeric cells, and the columns whose cells differ at all."""
+    a, b = _sweep_rows(new), _sweep_rows(old)
+    worst, moved = 0.0, set()
+    for key in a.keys() & b.keys():
+        for col in a[key].keys() & b[key].keys():
+            x, y = a[key][col], b[key][col]
+            if x == y or col == "run_id":
+                continue
+            moved.add(col)
+            try:
+                fx, fy = float(x), float(y)
+                worst = max(worst, abs(fx - fy) / max(abs(fy), 1e-12))
+            except ValueError:
+                worst = math.inf
+    return {"rows_compared": len(a.keys() & b.keys()), "max_rel_diff": worst, "columns_differing": sorted(moved)}
+
+
+def bench_sweep(baseline: Path | None, cases: int, repeats: int, duration_s: float = 20.0) -> dict[str, Any]:
+    """runs/s of a small sweep (`cases` kinematic cases × SWEEP_VARIANTS, one worker, including process start-up),
+    this checkout and `baseline` (another checkout, e.g. the code before a change) alternating `repeats` times;
+    ratio = median new runs/s over median baseline runs/s, and how far the two results.csv are apart."""
+    runs = cases * len(SWEEP_VARIANTS)
+    doc: dict[str, Any] = {"cases": cases, "runs": runs, "variants": list(SWEEP_VARIANTS), "repeats": repeats}
+    walls: dict[str, list[float]] = {"new": [], "baseline": []}
+    notes: list[str] = []
+    with tempfile.TemporaryDirectory(prefix="bench-sweep-") as d:
+        sides = {"new": ROOT} | ({"baseline": baseline} if baseline is not None else {})
+        for i in range(repeats):
+            for name, checkout in sides.items():
+                spec = Path(d) / f"{name}.toml"
+                base = (checkout / "config" / "paper.toml").as_posix()
+                names = ", ".join(f'"{v}"' for v in SWEEP_VARIANTS)
+                spec.write_text(_SWEEP_FILE.format(base=base, cases=cases, variants=names, duration=duration_s))
+                wall, why = _sweep_once(checkout, spec, Path(d) / f"{name}-{i}", 60.0 + 30.0 * runs)
+                if wall is None:
+                    notes.append(why)
+                else:
+                    walls[name].append(wall)
+        if walls["new"] and walls["baseline"]:
+            doc["agreement"] = _sweep_agreement(
+                Path(d) / "new-0" / "results.csv", Path(d) / "baseline-0" / "results.csv"
+            )
+    rate = {k: runs / float(np.median(v)) for k, v in walls.items() if v}
+    doc.update({"wall_s": walls, "runs_per_s": rate, "notes": notes})
+    doc["ratio_new_over_baseline"] = rate["new"] / rate["baseline"] if len(rate) == 2 else None
+    return doc
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     g = ap.add_mutually_exclusive_group()
@@ -862,7 +963,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default=None, help="scenario TOML (default: the embedded paper scenario)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override (repeatable)")
     ap.add_argument("--states", type=int, default=None, help="stage-2 states (default 600, quick 500)")
+    ap.add_argument("--sweep-only", action="store_true", help="only the sweep section (runs/s, new vs baseline)")
+    ap.add_argument("--sweep-baseline", default=None, metavar="DIR", help="checkout the sweep section compares with")
+    ap.add_argument("--sweep-cases", type=int, default=None, help="cases of the sweep section (default 4, quick 2)")
     args = ap.parse_args(argv)
+    if args.sweep_only:
+        return _sweep_main(args)
     w0 = time.perf_counter()
     config = load_config(args.config, args.set)
     # the subprocesses get the same configuration
@@ -933,12 +1039,26 @@ def main(argv: list[str] | None = None) -> int:
         "realtime": realtime,
         "realtime_fast": realtime_fast,
         "memory": memory,
+        "sweep": bench_sweep(Path(args.sweep_baseline).resolve(), args.sweep_cases or 4, 3)
+        if args.sweep_baseline
+        else None,
         "realtime_duration_s": rt_s,
         "notes": notes,
         "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0], "numpy": np.__version__},
     }
     doc["bench_wall_s"] = time.perf_counter() - w0
     print(table(doc))
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=2, default=float) + "\n", encoding="utf-8")
+    return 0
+
+
+def _sweep_main(args: argparse.Namespace) -> int:
+    """--sweep-only: the sweep section alone, as one JSON object {"sweep": ...}."""
+    base = Path(args.sweep_baseline).resolve() if args.sweep_baseline else None
+    doc = {"sweep": bench_sweep(base, args.sweep_cases or (2 if args.quick else 4), 2 if args.quick else 3)}
+    doc["machine"] = {"cpus": os.cpu_count(), "python": sys.version.split()[0]}
+    print(json.dumps(doc["sweep"], indent=2, default=float))
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2, default=float) + "\n", encoding="utf-8")
     return 0

@@ -60,7 +60,7 @@ def _fly(run: RunSpec, cache_dir: str | None) -> dict[str, Any]:
     if nonfinite:
         raise RunDiverged(f"non-finite metrics: {', '.join(nonfinite)}")
     out["converged"] = bool(max(out["e_chi_final_abs_rad"], out["e_gamma_final_abs_rad"]) < run.converged_rad)
-    for key in ("certified_fraction", "saturated_fraction", "fallback_ticks"):
+    for key in ("certified_fraction", "certified_nominal_fraction", "saturated_fraction", "fallback_ticks"):
         out[key] = flown.stats[key]
     out["hold_ticks"] = int(rec.hold_ticks)
     out["alpha_trim_1_s"] = float(flown.gains.alpha)

@@ -41,7 +41,8 @@ METRIC_COLUMNS = tuple(
     for m in ("itae", "overshoot_pct", "peak_time_s", "final_abs_rad_s" if "dot" in sig else "final_abs_rad")
 ) + (
     "converged",
-    "certified_fraction",
+    "certified_fraction",  # share of ticks certified under the disturbance bound d̄
+    "certified_nominal_fraction",  # share certified with d = 0 (rate, sampled rate, inside E; no ISS test)
     "saturated_fraction",
     "fallback_ticks",
     "hold_ticks",

@@ -116,14 +116,15 @@ def _variant_table(groups: dict[str, list[dict[str, str]]]) -> list[str]:
     md += [
         "| variant | runs | errors | converged | ITAE e_χ median [p90, max] | ITAE e_γ median [p90, max] | "
         "overshoot e_χ / e_γ % (median) | peak time e_χ / e_γ s (median) | final \\|e_χ\\| / \\|e_γ\\| ° "
-        "(median) | certified % mean (min) | saturated % (mean) | fallback ticks |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "(median) | certified % mean (min) | certified nominal % mean (min) | saturated % (mean) | fallback ticks |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name, g in groups.items():
         ok = [r for r in g if not r["error"]]
         conv = sum(1 for r in ok if r["converged"] == "true")
         ic, ig = column_floats(g, "e_chi_itae"), column_floats(g, "e_gamma_itae")
         cert, sat = column_floats(g, "certified_fraction", 100.0), column_floats(g, "saturated_fraction", 100.0)
+        nom = column_floats(g, "certified_nominal_fraction", 100.0)
         fb = column_floats(g, "fallback_ticks")
         md.append(
             f"| {name} | {len(g)} | {len(g) - len(ok)} | {100 * conv / max(len(g), 1):.0f}% ({conv}/{len(g)}) | "
@@ -136,6 +137,7 @@ def _variant_table(groups: dict[str, list[dict[str, str]]]) -> list[str]:
             f"{printed(_q(column_floats(g, 'e_chi_final_abs_rad', deg), 50))} / "
             f"{printed(_q(column_floats(g, 'e_gamma_final_abs_rad', deg), 50))} | "
             f"{printed(float(np.mean(cert)) if cert.size else math.nan, '.1f')} ({printed(_q(cert, 0), '.1f')}) | "
+            f"{printed(float(np.mean(nom)) if nom.size else math.nan, '.1f')} ({printed(_q(nom, 0), '.1f')}) | "
             f"{printed(float(np.mean(sat)) if sat.size else math.nan, '.1f')} | "
             f"{int(np.sum(fb)) if fb.size else 0} |"
         )

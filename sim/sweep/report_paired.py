@@ -23,6 +23,10 @@ __all__ = ["ITAE_SUM", "comparisons", "direct_pairs", "paired_section", "with_it
 # ITAE(e_χ) + ITAE(e_γ): the one number the direct comparisons are about, computed from the two columns
 ITAE_SUM = "e_itae_sum"
 _METRICS = (*PAIRED_METRICS, ITAE_SUM)
+# the certified shares compared between variants with the same K and P: under the disturbance bound d̄ (ISS test
+# included), and nominal (d = 0), which is the informative one where the ISS level exceeds c
+_CERTIFIED = ("certified_fraction", "certified_nominal_fraction")
+_SHARE = {"certified_fraction": "under d̄", "certified_nominal_fraction": "nominal (d = 0)"}
 
 
 def with_itae_sum(rows: Sequence[Mapping[str, str]]) -> list[dict[str, str]]:
@@ -64,7 +68,7 @@ def comparisons(
     direct = PairedComparison(label, bool(stats), tuple(v for v, _ in pairs), shown, _METRICS, stats, pooled)
     same = _same_k_and_p(spec, reference)
     certified = (
-        paired_against(rows, reference, metrics=("certified_fraction",), variants=[reference, *same], pooled=pool)
+        paired_against(rows, reference, metrics=_CERTIFIED, variants=[reference, *same], pooled=pool)
         if same and comp.reference_present
         else None
     )
@@ -177,19 +181,22 @@ def paired_section(
         '**Certified %** is left out of these tables and of any ranking: each variant\'s "certified %" is '
         "checked against its own Lyapunov matrix P, so the shares of variants with different K and P measure "
         f"different things. They are compared only between variants with the same K and P, the ones flown with "
-        f"{ref}'s gains" + (":" if certified is not None and certified.stats else "; this sweep has no such pair.")
+        f"{ref}'s gains, in two shares: *under d̄* (the `certified` flag, which also needs the ISS level within c) "
+        "and *nominal* (d = 0: the rate, the sampled rate and the state inside E; where μ‖d̄‖² > c the first is 0 "
+        "and the nominal share is the informative one)"
+        + (":" if certified is not None and certified.stats else "; this sweep has no such pair.")
     )
     if certified is not None and certified.stats:
         md += [
             "",
-            f"| variant (same K and P as {ref}) | part | n | certified % diff, median [95 % CI] | "
+            f"| variant (same K and P as {ref}) | part | certified | n | certified % diff, median [95 % CI] | "
             "higher / tied / lower | sign-test p | Holm p |",
-            "|---|---|---:|---:|---:|---:|---:|",
+            "|---|---|---|---:|---:|---:|---:|---:|",
         ]
         for st in certified.stats:
             s = st.summary
             md.append(
-                f"| {st.variant} | {'pooled' if st.part is None else st.part} | {s.n} | "
+                f"| {st.variant} | {'pooled' if st.part is None else st.part} | {_SHARE[st.metric]} | {s.n} | "
                 f"{printed(100 * s.median)} pp {_interval(s.ci_low, s.ci_high, 100.0)} | "
                 f"{s.losses}/{s.ties}/{s.wins} | {printed(s.sign_p, '.2g')} | {printed(s.holm_p, '.2g')} |"
             )
