@@ -42,7 +42,9 @@ def test_a_reused_problem_gives_the_fresh_design_and_never_the_previous_cases():
         fresh.append(design.design_region(*case))
     design._compiled.cache_clear()
     reused = [design.design_region(*case) for case in cases + cases[:1]]
-    assert design._compiled.cache_info().misses == len({(c[0].shape, len(design.envelope_vertices(c[1]))) for c in cases})
+    assert design._compiled.cache_info().misses == len(
+        {(c[0].shape, len(design.envelope_vertices(c[1]))) for c in cases}
+    )
     for want, got in zip(fresh + fresh[:1], reused):
         assert want.region is not None and _same(want, got)
     for i in range(len(cases)):
@@ -53,7 +55,9 @@ def test_a_reused_problem_gives_the_fresh_design_and_never_the_previous_cases():
 def test_the_design_still_passes_its_own_numpy_check():
     res = design.design_region(*_inputs("scenario.airspeed_m_s=24.0"))
     assert res.check_ok and res.region is not None
-    ok, worst = design.region_checks(res.region, _inputs("scenario.airspeed_m_s=24.0")[0], res.vertices, res.region.beta)
+    ok, worst = design.region_checks(
+        res.region, _inputs("scenario.airspeed_m_s=24.0")[0], res.vertices, res.region.beta
+    )
     assert ok and worst <= 1e-9
     # ISS computed once, for the pass that was kept: finite and consistent with its own d̄ scale
     assert np.isfinite(res.region.mu) and np.isfinite(res.region.mu_split) and res.region.iss_beta > 0
