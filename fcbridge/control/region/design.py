@@ -373,8 +373,7 @@ def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettin
         ok = False
         notes.append("the disturbance's share of the rate limits leaves no sector region: level 0")
     region, refusal = sampled_check(region, K, blocks, settings.dt_s, settings.tau_min_fraction)
-    notes += [refusal] if refusal is not None else []
-    sampled_ok = refusal is None
+    notes, sampled_ok = notes + ([refusal] if refusal is not None else []), refusal is None
     status = "optimal" if ok and sampled_ok else ("check_failed" if not ok else "sampled_rate_below_tau_min")
     return RegionDesign(
         status,
