@@ -879,22 +879,26 @@ airspeed_m_s = [18.0, 35.0]
 """
 
 
-def _sweep_once(checkout: Path, spec: Path, out: Path, timeout_s: float) -> tuple[float | None, str]:
-    """Wall seconds of one `python -m sim.sweep` (one worker, fresh --out: nothing resumed) run from `checkout`."""
+def _sweep_once(checkout: Path, spec: Path, out: Path, timeout_s: float) -> tuple[tuple[float, float] | None, str]:
+    """(wall s, CPU s) of one `python -m sim.sweep` (one worker, fresh --out: nothing resumed) run from `checkout`;
+    CPU = user + system time of it and its workers (RUSAGE_CHILDREN), which a loaded machine inflates far less."""
+    import resource
+
     env = dict(os.environ)
     env["PYTHONPATH"] = str(checkout)
     cmd = _py() + ["-m", "sim.sweep", "--config", str(spec), "--out", str(out), "--workers", "1"]
-    t0 = time.perf_counter()
+    ru0, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
     try:
         proc = subprocess.run(
             cmd + ["--no-progress", "--no-plot"], cwd=checkout, env=env, capture_output=True, timeout=timeout_s
         )
     except subprocess.TimeoutExpired:
         return None, f"sweep from {checkout} did not finish within {timeout_s:g} s"
+    wall, ru1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0 or not (out / "results.csv").is_file():
         tail = (proc.stderr or proc.stdout).decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
         return None, f"sweep from {checkout} failed (exit {proc.returncode}): {tail[0][:200]}"
-    return time.perf_counter() - t0, ""
+    return (wall, (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)), ""
 
 
 def _sweep_rows(path: Path) -> dict[str, dict[str, str]]:
@@ -926,10 +930,12 @@ def _sweep_agreement(new: Path, old: Path) -> dict[str, Any]:
 def bench_sweep(baseline: Path | None, cases: int, repeats: int, duration_s: float = 20.0) -> dict[str, Any]:
     """runs/s of a small sweep (`cases` kinematic cases × SWEEP_VARIANTS, one worker, including process start-up),
     this checkout and `baseline` (another checkout, e.g. the code before a change) alternating `repeats` times;
-    ratio = median new runs/s over median baseline runs/s, and how far the two results.csv are apart."""
+    ratio = median new runs/s over median baseline runs/s (cpu_ratio: the same per CPU second of the sweep and its
+    worker, steadier on a shared machine), and how far the two results.csv are apart."""
     runs = cases * len(SWEEP_VARIANTS)
     doc: dict[str, Any] = {"cases": cases, "runs": runs, "variants": list(SWEEP_VARIANTS), "repeats": repeats}
     walls: dict[str, list[float]] = {"new": [], "baseline": []}
+    cpus: dict[str, list[float]] = {"new": [], "baseline": []}
     notes: list[str] = []
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as d:
         sides = {"new": ROOT} | ({"baseline": baseline} if baseline is not None else {})
@@ -939,18 +945,21 @@ def bench_sweep(baseline: Path | None, cases: int, repeats: int, duration_s: flo
                 base = (checkout / "config" / "paper.toml").as_posix()
                 names = ", ".join(f'"{v}"' for v in SWEEP_VARIANTS)
                 spec.write_text(_SWEEP_FILE.format(base=base, cases=cases, variants=names, duration=duration_s))
-                wall, why = _sweep_once(checkout, spec, Path(d) / f"{name}-{i}", 60.0 + 30.0 * runs)
-                if wall is None:
+                took, why = _sweep_once(checkout, spec, Path(d) / f"{name}-{i}", 60.0 + 30.0 * runs)
+                if took is None:
                     notes.append(why)
                 else:
-                    walls[name].append(wall)
+                    walls[name].append(took[0])
+                    cpus[name].append(took[1])
         if walls["new"] and walls["baseline"]:
             doc["agreement"] = _sweep_agreement(
                 Path(d) / "new-0" / "results.csv", Path(d) / "baseline-0" / "results.csv"
             )
     rate = {k: runs / float(np.median(v)) for k, v in walls.items() if v}
-    doc.update({"wall_s": walls, "runs_per_s": rate, "notes": notes})
+    cpu_rate = {k: runs / float(np.median(v)) for k, v in cpus.items() if v}
+    doc.update({"wall_s": walls, "cpu_s": cpus, "runs_per_s": rate, "runs_per_cpu_s": cpu_rate, "notes": notes})
     doc["ratio_new_over_baseline"] = rate["new"] / rate["baseline"] if len(rate) == 2 else None
+    doc["cpu_ratio_new_over_baseline"] = cpu_rate["new"] / cpu_rate["baseline"] if len(cpu_rate) == 2 else None
     return doc
 
 
