@@ -35,7 +35,24 @@ from fcbridge.validation import ConfigError
 # an estimated angular rate beyond this is a broken estimate, not an aircraft (rad/s)
 _MAX_STATE_RATE_RAD_S = 100.0
 
-__all__ = ["ControlTick", "Controller", "limits_from_config", "build_controller", "region_fits_config"]
+__all__ = [
+    "ControlTick",
+    "Controller",
+    "clamp_disturbance",
+    "limits_from_config",
+    "build_controller",
+    "region_fits_config",
+]
+
+
+def clamp_disturbance(d_hat: np.ndarray, d_bar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The estimate's disturbance as the controller flies it, held to the bound: (d̂_c, clamped) : (n,), (n,).
+
+    d̂_c,i = clip(d̂_i, −d̄_i, d̄_i), and d̂_c,i = 0 where d̂_i is not a number, so |d̂_c,i| ≤ d̄_i always;
+    clamped_i: d̂_c,i ≠ d̂_i (d̂_c,i is d̂_i itself, bit for bit, where |d̂_i| ≤ d̄_i).
+    """
+    ok = np.abs(d_hat) <= d_bar  # False for NaN
+    return np.where(ok, d_hat, np.nan_to_num(np.clip(d_hat, -d_bar, d_bar), nan=0.0)), ~ok
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,6 +144,7 @@ class Controller:
         self._P_factor = inverse_cholesky_factor(gains.P)
         self._region = gains.region
         self._factors = RegionFactors(gains.region) if gains.region is not None else None
+        self._d_clamp = _clamp_bound(gains.region)
         self.certificate_tau_min = self._tau_min_fraction * gains.region.beta if gains.region is not None else math.inf
         # the region policy's verified rate is the sector rate of exactly the gain flown only while the policy
         # was built for this K and region (set_gains with a new K keeps the old policy until it is rebuilt)
@@ -208,15 +226,19 @@ class Controller:
         for i in self._angle_index:
             # one float at a time: wrap_angle's scalar path is its array path bit for bit, at a fraction of the cost
             e[i] = wrap_angle(float(e[i]))
-        e_dot = -x_dot
         L1, L2 = closed_loop_blocks(self.plant.A(x, u), self.plant.B(x, u))
         K = self.gains.K
         J = closed_loop_jacobian(L1, L2, K)
         # ξ̂ = (−f(x̂, u), ê): the certificate state at the estimate, with u the command being held
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
+        if not np.isfinite(xi).all():
+            return self._hold("invalid_state", t0)
+        # d̂ = ẋ̂ − f(x̂, u) = ẋ̂ + ξ̂[:n], the estimate's disturbance
+        d_hat = x_dot + xi[:n]
+        e_dot = self._error_rate(x_dot, xi[:n], d_hat)
         dK, tau, verified, status, source, solve_time = self._compensate(J, L2, xi, n, m)
         Ka = K + dK
-        flags = self._flags(L1, L2, Ka, xi, x_dot, tau, dt_s)
+        flags = self._flags(L1, L2, Ka, xi, d_hat, tau, dt_s)
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
         if not np.isfinite(step.u).all():
             return self._hold("non_finite_command", t0)
@@ -243,12 +265,20 @@ class Controller:
             x.copy(),
         )
 
+    def _error_rate(self, x_dot: np.ndarray, minus_f: np.ndarray, d_hat: np.ndarray) -> np.ndarray:
+        """ė : (n,), the error rate flown: ė = −(f + d̂_c), d̂_c = clamp_disturbance(d̂, d̄) (the certificate's second
+        channel, |d̂_c| ≤ d̄ by construction); ė = −ẋ̂ bit for bit on every channel the clamp leaves alone,
+        ξ̂_i − d̂_c,i where it acts. No clamp (ė = −ẋ̂) where the region makes no claim under disturbance."""
+        if self._d_clamp is None:
+            return -x_dot
+        d_c, clamped = clamp_disturbance(d_hat, self._d_clamp)
+        return np.where(clamped, minus_f - d_c, -x_dot)
+
     def _flags(
-        self, L1: np.ndarray, L2: np.ndarray, Ka: np.ndarray, xi: np.ndarray, x_dot: np.ndarray, tau: float, dt_s: float
+        self, L1: np.ndarray, L2: np.ndarray, Ka: np.ndarray, xi: np.ndarray, d_hat: np.ndarray, tau: float, dt_s: float
     ) -> CertificateFlags:
-        """The certificate flags of K + ΔK at this state; d̂ = ẋ̂ − f(x̂, u) = ẋ̂ + ξ̂[:n] is the estimate's
-        disturbance, which `certified` requires within d̄."""
-        d_hat = x_dot + xi[: x_dot.shape[0]]
+        """The certificate flags of K + ΔK at this state; d_hat : (n,) the estimate's disturbance before the clamp,
+        which `certified` requires within d̄ (the estimate must not contradict the assumption |d| ≤ d̄)."""
         if self._share_rate and math.isfinite(tau):
             # the verifier has just checked this very gain at this state: reuse its rate, rows and norm
             return flags_from_verified_rate(
@@ -277,6 +307,18 @@ class Controller:
             else float("-inf")
         )
         return dK, tau, tau >= self._tau_min, "fixed", self.compensation, 0.0
+
+
+def _clamp_bound(region: SaturationRegion | None) -> np.ndarray | None:
+    """The bound d̂ is clamped to : (n,), or None (no clamp).
+
+    The region's d̄ where its two-channel ISS level 2μ_s‖d̄‖² ≤ c (the only case `certified` can hold), +∞ on a
+    channel with d̄_i = 0: no disturbance is modelled there, `certified` needs d̂_i = 0 exactly, and a clamp to 0
+    would replace the measured rate by the model's. None without a region or where the level exceeds c.
+    """
+    if region is None or not region.iss_split_inside:
+        return None
+    return np.where(region.d_bar > 0.0, region.d_bar, math.inf)
 
 
 def build_controller(
