@@ -1,5 +1,6 @@
 """Tests for sim.closed_loop on the paper scenario: response, the strict certificate flags, V along the loop."""
 
+import json
 import math
 
 import numpy as np
@@ -8,6 +9,7 @@ import pytest
 from fcbridge.config import load_config
 from fcbridge.controller import build_controller
 from fcbridge.gains import plant_from_config, resolve_gains
+from fcbridge.run_folder import design_document, write_design_json
 from sim.closed_loop import Variant, fly, response_metrics, run_closed_loop
 
 # Sound K on the paper scenario (docs/design.md §4): ITAE χ 6.93, γ 3.08; the paper's K 14.07 / 14.47 and the paper's
@@ -263,3 +265,50 @@ def test_on_the_default_sweep_every_certified_tick_rechecks_independently():
         )
         certified_runs += n > 0
     assert certified_runs >= 3
+
+
+def test_inside_the_iss_envelope_v_decays_at_tau_min_on_certified_ticks_where_the_rate_limit_acts_inside_e(tmp_path):
+    # a roll-rate limit of 5°/s (not the default 60°/s) and a start 3° off course, level: the region then reaches
+    # beyond the rate limit (max over E of |K_φ ξ| > φ̇_max), and the loop starts inside it; |d| ≤ 0.0005 rad/s
+    # against d̄ = 0.0006 puts the two-channel ISS level below c. 500 ticks: in process.
+    cfg = load_config(
+        None,
+        [
+            "limits.roll_rate_max_deg_s=5",
+            "scenario.disturbance_level=0.001",
+            "certificate.d_bar_rad_s=[0.0006, 0.0006]",
+            "scenario.course0_deg=3",
+            "scenario.flight_path0_deg=0",
+            "scenario.roll0_deg=0",
+            "scenario.duration_s=5",
+        ],
+    )
+    g = resolve_gains(cfg)
+    ctrl = build_controller(cfg, g, plant_from_config(cfg), "off")
+    path = tmp_path / "design.json"
+    write_design_json(path, design_document(cfg, ctrl))
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    reg, K = doc["region"], np.array(doc["K"])
+    P, c, r = np.array(reg["P"]), float(reg["level"]), np.array(reg["rate_limits"])
+    iss_level, tau_min, dt = float(reg["iss"]["level_split"]), float(doc["tau_min"]), float(doc["dt_s"])
+    # max over E = {ξᵀPξ ≤ c} of |K_i ξ| is √c ‖K_i‖_{P⁻¹}: beyond the roll-rate limit
+    reach = np.sqrt(c * np.einsum("ij,jk,ik->i", K, np.linalg.inv(P), K))
+    assert reach[0] > 1.2 * r[0]
+    assert reg["iss"]["inside_split"] and iss_level < 0.5 * c
+    rec = run_closed_loop(cfg, ctrl)
+    cert = rec.certified
+    assert cert.all()  # the start lies inside E and E is invariant under |d|, |d̂| ≤ d̄
+    # the rate limit acts on certified ticks: u̇ = K ξ̂ − Kp d̂ (ė = −(f + d̂)) rebuilt here beyond φ̇_max
+    u_dot = np.einsum("ij,kj->ki", K, rec.xi) - np.einsum("ij,kj->ki", K[:, :2], rec.d_hat)
+    sat = cert & (np.abs(u_dot[:, 0]) > r[0])
+    assert 10 <= sat.sum() and np.array_equal(sat, cert & rec.saturated_channels[:, 0])
+    V = np.einsum("ki,ij,kj->k", rec.xi, P, rec.xi)
+    assert np.all(V[cert] <= c) and V[0] > 2 * iss_level
+    # V(t + Δ) ≤ max(2μ_s‖d̄‖², e^{−τ_min Δ} V(t)) + slack on certified pairs; slack: rounding of V (1e-9 c)
+    for j in (1, 10, 50):
+        both = cert[:-j] & cert[j:]
+        bound = np.maximum(iss_level, np.exp(-tau_min * j * dt) * V[:-j]) + 1e-9 * c
+        assert np.all(V[j:][both] <= bound[both]), j
+    # on the saturated ticks themselves V still decays at ≥ τ_min, one tick at a time
+    s = np.flatnonzero(sat[:-1] & cert[1:])
+    assert s.size >= 10 and np.all(V[s + 1] <= np.exp(-tau_min * dt) * V[s])
