@@ -17,7 +17,10 @@ ratios are comparable on a noisy machine (this one varies about 2× between pass
   fcbridge.control.region. Until stage 1 designs the region, the bench builds one by hand from the
   sound P and K (T = 0.3 I, G = 0.2 K, c half the largest level K's rows allow, d̄ = 0.25, k_max =
   7.5); the region's source is in the JSON. Same methods but "default"; --quick uses every fifth
-  state here (cvxpy rebuilt per call costs ≈ 50 ms).
+  state here (cvxpy rebuilt per call costs ≈ 50 ms). Besides the wall-clock percentiles, cpu_*_ms: the
+  thread's CPU time of the same calls (what a loaded machine's waiting leaves out), and for fast
+  state_p99_ms: the p99 over the states of each state's best of 3 more calls (the solver's cost per state
+  without the scheduler's).
 * stage2_tracking_<objective>.<method>: ``TrackingCompensationPolicy.step`` (the tick's objective from ξ̂, the
   solve, the region verification; solve_only_*: the backend's solve time within it) per call over ticks of the same trajectory, for the tracking objectives
   cost_to_go and horizon: cvxpy (the reference), clarabel_direct and fast (the compiled barrier method); decay_fast
@@ -271,6 +274,18 @@ def design_region(config: Config) -> tuple[SaturationRegion, float, str]:
     )
 
 
+def _best_of_p99(policy: RegionCompensationPolicy, data: list, repeats: int = 3) -> float:
+    """p99 over the states of each state's fastest of `repeats` calls (ms): the per-state cost, scheduler aside."""
+    clock = time.perf_counter
+    best = np.full(len(data), np.inf)
+    for _ in range(repeats):
+        for i, (J, L2) in enumerate(data):
+            t0 = clock()
+            policy.step(J, L2)
+            best[i] = min(best[i], 1e3 * (clock() - t0))
+    return float(np.percentile(best, 99))
+
+
 def bench_stage2_region(config: Config, xs: np.ndarray, us: np.ndarray) -> dict[str, Any]:
     """RegionCompensationPolicy.step (solve + verify) per method over the same states, interleaved."""
     gains = resolve_gains(config)
@@ -300,22 +315,27 @@ def bench_stage2_region(config: Config, xs: np.ndarray, us: np.ndarray) -> dict[
         pol.reset()
     M = REGION_METHODS
     times = {k: np.zeros(len(data)) for k in M}
+    cpu_times = {k: np.zeros(len(data)) for k in M}
     taus = {k: np.zeros(len(data)) for k in M}
     verified = {k: 0 for k in M}
     from_solver = {k: 0 for k in M}
-    clock = time.perf_counter
+    clock, cpu = time.perf_counter, time.thread_time
     for i, (J, L2) in enumerate(data):
         for k in M[i % len(M) :] + M[: i % len(M)]:
+            c0 = cpu()
             t0 = clock()
             res = policies[k].step(J, L2)
             times[k][i] = 1e3 * (clock() - t0)
+            cpu_times[k][i] = 1e3 * (cpu() - c0)
             taus[k][i] = res.tau_solver
             verified[k] += bool(res.verified)
             from_solver[k] += res.source == "solver"
     out: dict[str, Any] = {k: _pcts(times[k]) for k in M}
     for k in M:
+        out[k].update({f"cpu_{q}": v for q, v in _pcts(cpu_times[k]).items()})
         out[k]["verified_fraction"] = verified[k] / len(data)
         out[k]["solver_fraction"] = from_solver[k] / len(data)
+    out["fast"]["state_p99_ms"] = _best_of_p99(policies["fast"], data)
     ref = taus["dpp"]
     by = {k: float(np.nanmax(np.abs(taus[k] - ref) / np.maximum(1.0, np.abs(ref)))) for k in M if k != "dpp"}
     p50 = {k: out[k]["p50_ms"] for k in M}
@@ -804,7 +824,9 @@ def table(doc: dict[str, Any]) -> str:
         r = doc["stage2_region"][k]
         lines.append(
             f"{k:<24}{r['p50_ms']:>10.3f}{r['p99_ms']:>10.3f}{r['max_ms']:>10.3f}{100 * r['verified_fraction']:>9.1f}%"
+            f"   (CPU p50 {r['cpu_p50_ms']:.3f}, p99 {r['cpu_p99_ms']:.3f})"
         )
+    lines.append(f"fast: p99 over states of the best of 3 calls {doc['stage2_region']['fast']['state_p99_ms']:.3f} ms")
     lines.append(
         "ratios (p50): "
         + ", ".join(f"{k} {v:.1f}×" for k, v in doc["ratios_region"].items())

@@ -165,7 +165,7 @@ class FastRegionStage2Solver:
                 f"{self._data.size}: rebuild it (pip install -e .)"
             )
         off = sum(p.size for p in parts[:4])
-        self._h_view = self._data[off : off + N * N]  # F0 of LMI 0 = −Hs
+        self._h_view = self._data[off : off + N * N].reshape(N, N)  # F0 of LMI 0 = −Hs (a view)
         self._g_view = self._data[off + N * N : off + N * N + nk * N * N]  # ΔK coefficients of LMI 0
         self._Mmap = gain_map(m, N)
         s = settings or FastRegionSettings()
@@ -184,6 +184,7 @@ class FastRegionStage2Solver:
             self._info.ctypes.data,
         )
         self._lib = lib
+        self._nk, self._dk_shape = nk, (m, N)
         self._zero = np.zeros((m, N))
         self._zero.flags.writeable = False
         self._P = pr.region.P
@@ -220,7 +221,8 @@ class FastRegionStage2Solver:
     def _fill_terms(self, J: np.ndarray, PL2: np.ndarray, Q: np.ndarray) -> None:
         P = self._P
         Hs = J.T @ P + P @ J + Q
-        self._h_view[:] = -(0.5 * (Hs + Hs.T)).ravel()
+        # −(½(Hs + Hsᵀ)) written in place: (−0.5)·a is −(0.5·a) bit for bit (rounding is symmetric in sign)
+        np.multiply(Hs + Hs.T, -0.5, out=self._h_view)
         np.matmul(self._Mmap, PL2.ravel(), out=self._g_view)
 
     def solve_native(self, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
@@ -242,8 +244,8 @@ class FastRegionStage2Solver:
         self.last_iterations = it
         if status not in SOLUTION_STATUSES:
             return RawStage2Solution(status, self._zero, math.nan, time.perf_counter() - t0, it)
-        nk = self._pr.n_inputs * self._pr.n_state
-        dk = self._x[:nk].reshape(self._pr.n_inputs, self._pr.n_state).copy()
+        nk = self._nk
+        dk = self._x[:nk].reshape(self._dk_shape).copy()
         dk.flags.writeable = False
         return RawStage2Solution(status, dk, float(self._x[nk]), time.perf_counter() - t0, it)
 

@@ -40,6 +40,8 @@
 
 #include <math.h>
 #include <stddef.h>
+#include <stdint.h>
+#include <string.h>
 
 #include "fcb_linalg.h"
 
@@ -182,12 +184,24 @@ FCB_INLINE double objective(const dims_t D, const prob_t *q, const double *x, in
 }
 
 /* Running Σ log v_k as one log of a product kept in [0.5, 1) by frexp (a log per factor costs more
- * than the rest of a barrier evaluation). */
+ * than the rest of a barrier evaluation). frexp of a normal positive double is read off its bits
+ * (exponent field E: the mantissa with field 1022 and exponent E − 1022, exactly frexp's answer, without
+ * the library call); zero, subnormals, negatives, inf and NaN go to frexp itself. */
 typedef struct { double m; long e; } logacc_t;
 FCB_INLINE void logacc_mul(logacc_t *a, double v)
 {
+    const double p = a->m * v;
+    uint64_t bits;
+    memcpy(&bits, &p, sizeof bits);
+    const uint64_t ef = (bits >> 52) & 0x7ffu;
+    if (ef != 0u && ef != 0x7ffu && !(bits >> 63)) {
+        bits = (bits & ~((uint64_t)0x7ff << 52)) | ((uint64_t)1022 << 52);
+        memcpy(&a->m, &bits, sizeof bits);
+        a->e += (long)ef - 1022;
+        return;
+    }
     int k;
-    a->m = frexp(a->m * v, &k);
+    a->m = frexp(p, &k);
     a->e += k;
 }
 FCB_INLINE double logacc_value(const logacc_t *a) { return log(a->m) + (double)a->e * 0.69314718055994530942; }
@@ -556,6 +570,10 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
          * (the rounding floor of the decrement at large t) */
         double lam2_prev = INFINITY;
         int flat = 0;
+        /* φ_t(x) of the last damped step's accepted point, which is this x at this t (the same function of the
+         * same arguments: the same bits as evaluating it again) */
+        double phi_x = INFINITY;
+        int phi_known = 0;
         for (;;) {
             if (newton >= max_newton) goto done;
             if (grad_hess(D, &q, x, t, tau_index, g, H) != 0 || fcb_chol_newton(nv, H, Lh) != 0) {
@@ -587,7 +605,7 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
             }
             if (!isfinite(phi_new)) { status = FCB_R_NUMERICAL; goto done; }
             if (damped) {
-                const double phi = barrier(D, &q, x, t, tau_index);
+                const double phi = phi_known ? phi_x : barrier(D, &q, x, t, tau_index);
                 int h = 0;
                 while (phi_new > phi - 0.25 * alpha * lam2 && h++ < 60) {
                     alpha *= 0.5;
@@ -597,6 +615,8 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
                 if (h > 60 || alpha < 1e-14) break;  /* rounding: this t is as centred as it gets */
             }
             for (int k = 0; k < nv; ++k) x[k] = xn[k];
+            phi_known = damped;  /* a full step evaluated no φ (only the interior test) */
+            phi_x = phi_new;
         }
         ++outer;
         for (int k = 0; k < nv; ++k) xc[k] = x[k];
