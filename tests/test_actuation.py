@@ -111,6 +111,7 @@ def test_with_the_rate_feed_forward_the_flight_path_rate_follows_the_command_wit
 
 def test_the_pitch_target_is_the_daemons_ardupilot_profile_target_tick_by_tick():
     ap = ["autopilot.flight_path_gain=1.7", "autopilot.max_lead_deg=3", "autopilot.incidence_time_constant_s=0.7"]
+    ap.append("autopilot.pitch_time_constant_s=0.4")  # set: unset, the profile and the first-order actuation differ
     cfg = load_config(
         None, ["actuation.mode=ardupilot", "autopilot.pitch_min_deg=-10", "autopilot.pitch_max_deg=15", *ap]
     )

@@ -1,14 +1,23 @@
 """Tests for fcbridge.daemon.profiles: the n_z → pitch outer loop and what each profile puts on the wire."""
 
 import math
+import tomllib
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from fcbridge.config import ConfigError, config_from_dict, config_to_toml, load_config
 from fcbridge.daemon.profiles import make_profile, profile_for_heartbeat
-from fcbridge.daemon.profiles.base import AutopilotSettings, TargetInputs
-from fcbridge.daemon.profiles.pitch_loop import PitchLoop, PitchLoopConfig
+from fcbridge.daemon.profiles.base import AutopilotSettings, TargetInputs, autopilot_settings
+from fcbridge.daemon.profiles.pitch_loop import (
+    ARDUPLANE_FLIGHT_PATH_GAIN,
+    ARDUPLANE_LEAD_S,
+    FIRST_ORDER_FLIGHT_PATH_GAIN,
+    FIRST_ORDER_LEAD_S,
+    PitchLoop,
+    PitchLoopConfig,
+)
 from fcbridge.daemon.profiles.px4 import main_mode
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.geometry import euler_from_quaternion
@@ -190,3 +199,53 @@ def test_the_profile_follows_the_heartbeats_autopilot_field(autopilot, name):
 def test_an_unknown_profile_names_the_choices():
     with pytest.raises(ValueError, match="fcbridge, ardupilot, px4"):
         make_profile("betaflight", AutopilotSettings())
+
+
+def _first_pitch_target(name: str, settings: AutopilotSettings) -> float:
+    """θ_cmd of a profile's first target after a bumpless reset, with n_cmd 1.5 at φ = 0 (γ̇_cmd > 0)."""
+    p = make_profile(name, settings)
+    p.reset(0.08, 0.02)
+    msgs = [
+        m for m in _wire(p.targets(_inputs(roll_rad=0.0, load_factor_cmd=1.5))) if m.get_type() == "SET_ATTITUDE_TARGET"
+    ]
+    return euler_from_quaternion(tuple(msgs[-1].q))[1]
+
+
+def _expected_pitch(k_gamma: float, tau_p: float) -> float:
+    # θ_cmd = γ_c + α̂ + k_γ (γ_c − γ) + τ_p γ̇_cmd with γ_c = γ + dt γ̇_cmd, α̂ = θ − γ (pitch_loop)
+    i = _inputs(roll_rad=0.0, load_factor_cmd=1.5)
+    rate = GRAVITY_M_S2 * (1.5 - math.cos(i.flight_path_rad)) / 25.0
+    return i.pitch_rad + i.dt_s * rate * (1.0 + k_gamma) + tau_p * rate
+
+
+@pytest.mark.parametrize(
+    ("name", "k_gamma", "tau_p"),
+    [
+        ("ardupilot", ARDUPLANE_FLIGHT_PATH_GAIN, ARDUPLANE_LEAD_S),
+        ("px4", FIRST_ORDER_FLIGHT_PATH_GAIN, FIRST_ORDER_LEAD_S),
+    ],
+)
+def test_each_profile_flies_its_own_pitch_design_unless_the_user_sets_one(name, k_gamma, tau_p):
+    unset = _first_pitch_target(name, AutopilotSettings())
+    assert unset == pytest.approx(_expected_pitch(k_gamma, tau_p), abs=1e-6)
+    assert unset != pytest.approx(_expected_pitch(1.0, 0.3), abs=1e-4)
+    user = _first_pitch_target(name, AutopilotSettings(flight_path_gain=1.0, pitch_time_constant_s=0.3))
+    assert user == pytest.approx(_expected_pitch(1.0, 0.3), abs=1e-6)  # a value set wins
+
+
+def test_the_pitch_design_keys_are_optional_in_the_config_and_validated_when_set():
+    unset = load_config(None)
+    assert unset.autopilot.flight_path_gain is None and unset.autopilot.pitch_time_constant_s is None
+    assert autopilot_settings(unset).flight_path_gain is None
+    text = config_to_toml(unset)
+    assert "flight_path_gain =" not in text and config_from_dict(tomllib.loads(text)) == unset  # round trip
+    both = ["autopilot.flight_path_gain=0.7", "autopilot.pitch_time_constant_s=0.2"]
+    cfg = load_config(None, both)
+    assert (cfg.autopilot.flight_path_gain, cfg.autopilot.pitch_time_constant_s) == (0.7, 0.2)
+    assert config_from_dict(tomllib.loads(config_to_toml(cfg))) == cfg
+    with pytest.raises(ConfigError, match="flight_path_gain"):
+        load_config(None, ["autopilot.flight_path_gain=0"])
+    with pytest.raises(ConfigError, match="pitch_time_constant_s"):
+        load_config(None, ["autopilot.pitch_time_constant_s=-1"])
+    with pytest.raises(ConfigError, match="flight_path_gain must be a number"):
+        load_config(None, ['autopilot.flight_path_gain="fast"'])

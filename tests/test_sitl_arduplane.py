@@ -16,7 +16,6 @@ from typing import Any
 
 import pytest
 
-from fcbridge.daemon.profiles.pitch_loop import ARDUPLANE_FLIGHT_PATH_GAIN, ARDUPLANE_LEAD_S
 from support.sitl import MANUAL_MODES, PLANE_MODES, ArduPlaneSitl, course_deg, daemon_argv, flight_path_deg
 
 pytestmark = [pytest.mark.loopback, pytest.mark.sitl, pytest.mark.timeout(240)]
@@ -24,13 +23,9 @@ pytestmark = [pytest.mark.loopback, pytest.mark.sitl, pytest.mark.timeout(240)]
 GUIDED = PLANE_MODES["GUIDED"]
 RUDDER_TRIM_US = 1500  # SERVO4_TRIM of the stock SITL plane
 AIRSPEED_MIN_M_S = 10.0  # ARSPD_FBW_MIN of the stock SITL plane.parm
-# east, at TRIM_ARSPD_CM; the outer loop designed on the SITL's identified pitch response
-DAEMON_SETS = (
-    "scenario.course_ref_deg=90",
-    "scenario.airspeed_m_s=22",
-    f"autopilot.flight_path_gain={ARDUPLANE_FLIGHT_PATH_GAIN}",
-    f"autopilot.pitch_time_constant_s={ARDUPLANE_LEAD_S}",
-)
+# east, at TRIM_ARSPD_CM; the ardupilot profile's own outer loop (its defaults, designed on the SITL's
+# identified pitch response)
+DAEMON_SETS = ("scenario.course_ref_deg=90", "scenario.airspeed_m_s=22")
 
 
 @pytest.fixture

@@ -24,6 +24,8 @@ def check_bounds(section: Any, path: str) -> None:
         if bound is None:
             continue
         value = getattr(section, f.name)
+        if value is None and "None" in str(f.type):  # an optional key left unset (its type is `X | None`)
+            continue
         if f.type in ("int", int):
             need_int(key, value, bound)
         else:

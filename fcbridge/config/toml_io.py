@@ -6,6 +6,7 @@ import dataclasses
 import difflib
 import math
 import tomllib
+import types
 import typing
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,9 @@ __all__ = ["apply_overrides", "config_from_dict", "config_to_toml", "load_config
 
 def _coerce(tp: Any, value: Any, path: str) -> Any:
     origin = typing.get_origin(tp)
+    if origin in (types.UnionType, typing.Union):  # `X | None`: unset is a missing key (TOML has no null)
+        (inner,) = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _coerce(inner, value, path)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{path} must be a number, got {value!r}")
@@ -145,6 +149,10 @@ def config_to_toml(config: Config) -> str:
         section = getattr(config, f.name)
         lines.append(f"[{f.name}]")
         for sf in dataclasses.fields(section):
-            lines.append(f"{sf.name} = {_toml_value(getattr(section, sf.name))}")
+            value = getattr(section, sf.name)
+            if value is None:  # an optional key left unset: written as a comment, read back as unset
+                lines.append(f"# {sf.name}: unset (the default of the profile flown)")
+                continue
+            lines.append(f"{sf.name} = {_toml_value(value)}")
         lines.append("")
     return "\n".join(lines)

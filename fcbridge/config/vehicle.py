@@ -26,8 +26,10 @@ class AutopilotConfig:
     thrust: PX4's normalised thrust in [0, 1]; offboard_lead_s: targets streamed before OFFBOARD;
     pitch_min_deg / pitch_max_deg: pitch target limits when the autopilot does not report its own;
     flight_path_gain, incidence_time_constant_s, max_lead_deg: the n_z → pitch outer loop
-    (fcbridge.daemon.profiles.pitch_loop); pitch_time_constant_s: the autopilot's pitch attitude time
-    constant (PTCH2SRV_TCONST / FW_P_TC) its rate feed-forward assumes, 0 = none; exit_mode: custom mode set on exit, −1 = the mode the
+    (fcbridge.daemon.profiles.pitch_loop); pitch_time_constant_s: the pitch lag its rate feed-forward
+    assumes, 0 = none; flight_path_gain and pitch_time_constant_s unset (None) = the profile's own design
+    (ardupilot: 0.25 and 0.1 s, on ArduPlane's identified pitch response; px4: 2.0 and 0.5 s, a
+    first-order FW_P_TC loop), a value set always wins; exit_mode: custom mode set on exit, −1 = the mode the
     vehicle had before engaging (never a manual mode: the safe mode instead); engage_on: "daemon" = only a
     mode the daemon set itself is flown, and once the vehicle leaves it (a failsafe, the pilot, a ground
     station) the daemon holds for the rest of the session, "any" = whoever selects the mode hands over;
@@ -50,10 +52,10 @@ class AutopilotConfig:
     offboard_lead_s: float = 1.0
     pitch_min_deg: float = -15.0
     pitch_max_deg: float = 20.0
-    flight_path_gain: float = 2.0
+    flight_path_gain: float | None = None
     incidence_time_constant_s: float = 1.0
     max_lead_deg: float = 5.0
-    pitch_time_constant_s: float = 0.5
+    pitch_time_constant_s: float | None = None
     exit_mode: int = -1
     engage_on: str = "daemon"
     hold_s: float = 2.0

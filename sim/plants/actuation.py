@@ -36,7 +36,12 @@ from collections import deque
 from fcbridge.config import Config
 from fcbridge.daemon.profiles.ardupilot import pitch_loop_config as profile_pitch_loop_config
 from fcbridge.daemon.profiles.base import autopilot_settings
-from fcbridge.daemon.profiles.pitch_loop import PitchLoop, PitchLoopConfig
+from fcbridge.daemon.profiles.pitch_loop import (
+    FIRST_ORDER_FLIGHT_PATH_GAIN,
+    FIRST_ORDER_LEAD_S,
+    PitchLoop,
+    PitchLoopConfig,
+)
 from sim.plants.aircraft import AircraftState, AttitudeCommand, SimAircraft
 from sim.vehicle.config import VehicleConfig
 from sim.vehicle.pitch_loop import load_factor_for_pitch
@@ -45,8 +50,9 @@ __all__ = ["ArduPilotActuation", "ardupilot_vehicle_config", "pitch_loop_config"
 
 
 def pitch_loop_config(config: Config) -> PitchLoopConfig:
-    """The daemon's n_z → θ loop settings from [autopilot], built exactly as the ardupilot profile builds them."""
-    return profile_pitch_loop_config(autopilot_settings(config))
+    """The daemon's n_z → θ loop settings from [autopilot], built as the ardupilot profile builds them, with the
+    design for the first-order pitch loop flown here where [autopilot] leaves k_γ / τ_p unset."""
+    return profile_pitch_loop_config(autopilot_settings(config), FIRST_ORDER_FLIGHT_PATH_GAIN, FIRST_ORDER_LEAD_S)
 
 
 def ardupilot_vehicle_config(config: Config) -> VehicleConfig:

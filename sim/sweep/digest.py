@@ -6,6 +6,7 @@ it as this digest, so a sweep resumes from its results.csv only while the digest
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 
 from fcbridge.config import Config, config_to_toml
@@ -34,12 +35,26 @@ _FORMAT1_KEYS = frozenset(
     for key in keys.split()
 )
 _FORMAT1_SECTIONS = frozenset(k.split(".")[0] for k in _FORMAT1_KEYS)
+# Keys that became optional (None: the profile's default) after format 1: digested with None as the value
+# they defaulted to then, which the sweep's plants still fly for None (sim.plants.actuation)
+_FORMAT1_UNSET = {"autopilot": {"flight_path_gain": 2.0, "pitch_time_constant_s": 0.5}}
+
+
+def _as_format1(config: Config) -> Config:
+    """The config with its unset optional keys at their format-1 defaults."""
+    sections = {}
+    for section, keys in _FORMAT1_UNSET.items():
+        part = getattr(config, section)
+        unset = {k: v for k, v in keys.items() if getattr(part, k) is None}
+        if unset:
+            sections[section] = dataclasses.replace(part, **unset)
+    return dataclasses.replace(config, **sections) if sections else config
 
 
 def base_digest(config: Config) -> str:
     """The digest of a base scenario that run ids hash: its effective TOML (config_to_toml), with a key added
     after format 1 left out where it is at its default, and a section added after it where all its keys are."""
-    default = Config()
+    config, default = _as_format1(config), _as_format1(Config())
     blocks: list[tuple[str, list[str], int]] = []  # (section, lines, key lines kept)
     for line in config_to_toml(config).split("\n"):
         if line.startswith("[") and line.endswith("]"):

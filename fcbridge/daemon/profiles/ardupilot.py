@@ -31,7 +31,7 @@ from fcbridge.daemon.profiles.base import (
     set_mode_command,
 )
 from fcbridge.daemon.profiles.limits import LimitReader
-from fcbridge.daemon.profiles.pitch_loop import PitchLoop, PitchLoopConfig
+from fcbridge.daemon.profiles.pitch_loop import ARDUPLANE_FLIGHT_PATH_GAIN, ARDUPLANE_LEAD_S, PitchLoop, PitchLoopConfig
 from fcbridge.daemon.profiles.safety import ArduPlaneSafety
 from fcbridge.link.constants import PlaneMode
 from fcbridge.link.geometry import quaternion_from_euler
@@ -119,14 +119,20 @@ def reposition_here(
     )
 
 
-def pitch_loop_config(s: AutopilotSettings) -> PitchLoopConfig:
+def pitch_loop_config(
+    s: AutopilotSettings,
+    flight_path_gain: float = ARDUPLANE_FLIGHT_PATH_GAIN,
+    lead_s: float = ARDUPLANE_LEAD_S,
+) -> PitchLoopConfig:
+    """The outer loop of the settings; k_γ and τ_p the settings leave unset are the design given (by default
+    the one on ArduPlane's identified pitch response, fcbridge.daemon.profiles.pitch_loop)."""
     return PitchLoopConfig(
-        flight_path_gain=s.flight_path_gain,
+        flight_path_gain=flight_path_gain if s.flight_path_gain is None else s.flight_path_gain,
         incidence_time_constant_s=s.incidence_time_constant_s,
         max_lead_rad=math.radians(s.max_lead_deg),
         pitch_min_rad=math.radians(s.pitch_min_deg),
         pitch_max_rad=math.radians(s.pitch_max_deg),
-        pitch_time_constant_s=s.pitch_time_constant_s,
+        pitch_time_constant_s=lead_s if s.pitch_time_constant_s is None else s.pitch_time_constant_s,
     )
 
 

@@ -53,10 +53,10 @@ class AutopilotSettings:
     pitch_min_deg: float = -15.0
     pitch_max_deg: float = 20.0
     roll_max_deg: float = 60.0
-    flight_path_gain: float = 2.0
+    flight_path_gain: float | None = None  # None: the profile's own design (pitch_loop)
     incidence_time_constant_s: float = 1.0
     max_lead_deg: float = 5.0
-    pitch_time_constant_s: float = 0.5
+    pitch_time_constant_s: float | None = None
     airspeed_gain: float = 0.1
     airspeed_integral_gain: float = 0.03
     thrust_min: float = 0.05

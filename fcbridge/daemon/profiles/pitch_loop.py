@@ -31,16 +31,16 @@ and the loop broken at the measured γ, with the controller's γ-channel C = k_p
 
     L(s) = G(s) [k_γ + C(s) ((1 + k_γ)/s + τ_p)] e^{−s T_m}
 
-- k_γ = 0.25, τ_p = 0.1 s (``ARDUPLANE_FLIGHT_PATH_GAIN``, ``ARDUPLANE_LEAD_S``; set them with
-  autopilot.flight_path_gain and autopilot.pitch_time_constant_s): crossover 1.1–2.2 rad/s over V = 17–35 m/s, phase margin
+- k_γ = 0.25, τ_p = 0.1 s (``ARDUPLANE_FLIGHT_PATH_GAIN``, ``ARDUPLANE_LEAD_S``: the ardupilot
+  profile's defaults; autopilot.flight_path_gain and autopilot.pitch_time_constant_s override them): crossover 1.1–2.2 rad/s over V = 17–35 m/s, phase margin
   ≥ 47°, gain margin ≥ 7.6 dB (worst at 17 m/s, where k_p is largest); with the delay 0.1 s longer
   still ≥ 34° / 5.3 dB; on a first-order 0.5 s pitch loop without delay (the loopback personalities)
   ≥ 43° / 36 dB.
 - A proportional path k_γ alone crosses over where the delay has eaten the phase: k_γ = 1 leaves
   2.7 dB, k_γ = 2 with τ_p = 0.5 (a design on the assumed 0.5 s first-order loop) is unstable on the
   identified response (L crosses −180° at ≈ 13 rad/s with |L| ≈ 1.3). Flown on the SITL, that design
-  (the config's defaults, kept for the first-order pitch loops of PX4 and the loopback personalities)
-  held γ in a ±6° limit cycle of ≈ 2.5 s, θ between −10° and +5°; k_γ = 0.25, τ_p = 0.1 s converge
+  (``FIRST_ORDER_FLIGHT_PATH_GAIN``, ``FIRST_ORDER_LEAD_S``: the px4 profile's defaults, for PX4's
+  first-order FW_P_TC loop) held γ in a ±6° limit cycle of ≈ 2.5 s, θ between −10° and +5°; k_γ = 0.25, τ_p = 0.1 s converge
   to |γ| < 0.2°.
 - τ_p γ̇_cmd is the pitch lead a lag τ_p needs to fly γ̇_cmd at once; above 0.2 s it costs gain
   margin on the delay faster than it buys phase, so it is set near the identified lag, not to
@@ -63,23 +63,35 @@ from dataclasses import dataclass
 
 from fcbridge.units import GRAVITY_M_S2
 
-__all__ = ["ARDUPLANE_FLIGHT_PATH_GAIN", "ARDUPLANE_LEAD_S", "PitchLoop", "PitchLoopConfig"]
+__all__ = [
+    "ARDUPLANE_FLIGHT_PATH_GAIN",
+    "ARDUPLANE_LEAD_S",
+    "FIRST_ORDER_FLIGHT_PATH_GAIN",
+    "FIRST_ORDER_LEAD_S",
+    "PitchLoop",
+    "PitchLoopConfig",
+]
 
-# the outer loop designed on ArduPlane 4.1 SITL's identified pitch response (module docstring)
+# the outer loop designed on ArduPlane 4.1 SITL's identified pitch response (module docstring): the
+# ardupilot profile's defaults
 ARDUPLANE_FLIGHT_PATH_GAIN = 0.25
 ARDUPLANE_LEAD_S = 0.1
+# the design for a first-order 0.5 s pitch loop without delay (PX4's FW_P_TC, the offline "ardupilot"
+# actuation): the px4 profile's defaults
+FIRST_ORDER_FLIGHT_PATH_GAIN = 2.0
+FIRST_ORDER_LEAD_S = 0.5
 
 
 @dataclass(frozen=True, slots=True)
 class PitchLoopConfig:
     """Gains and limits of the n_z → θ outer loop (see the module docstring)."""
 
-    flight_path_gain: float = 2.0
+    flight_path_gain: float = FIRST_ORDER_FLIGHT_PATH_GAIN
     incidence_time_constant_s: float = 1.0
     max_lead_rad: float = math.radians(5.0)
     pitch_min_rad: float = math.radians(-15.0)
     pitch_max_rad: float = math.radians(20.0)
-    pitch_time_constant_s: float = 0.5
+    pitch_time_constant_s: float = FIRST_ORDER_LEAD_S
 
     def __post_init__(self) -> None:
         for name in ("flight_path_gain", "incidence_time_constant_s", "max_lead_rad"):

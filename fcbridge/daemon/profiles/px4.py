@@ -29,7 +29,7 @@ from fcbridge.daemon.profiles.base import (
     level_attitude_target,
     set_mode_command,
 )
-from fcbridge.daemon.profiles.pitch_loop import PitchLoop
+from fcbridge.daemon.profiles.pitch_loop import FIRST_ORDER_FLIGHT_PATH_GAIN, FIRST_ORDER_LEAD_S, PitchLoop
 from fcbridge.daemon.profiles.safety import Px4Safety
 from fcbridge.link.geometry import quaternion_from_euler
 
@@ -72,7 +72,9 @@ class Px4Profile:
         self.trim_airspeed_m_s: float | None = s.airspeed_trim_m_s or None
         self.safety = Px4Safety()
         self.streams_first_s = self.settings.offboard_lead_s
-        self._pitch = PitchLoop(pitch_loop_config(self.settings), airspeed_m_s=25.0)
+        # a first-order FW_P_TC pitch loop: the design for it, unless the settings give k_γ / τ_p
+        loop = pitch_loop_config(self.settings, FIRST_ORDER_FLIGHT_PATH_GAIN, FIRST_ORDER_LEAD_S)
+        self._pitch = PitchLoop(loop, airspeed_m_s=25.0)
         self.roll_max_rad = math.radians(self.settings.roll_max_deg)
 
     def in_engaged_mode(self, custom_mode: int) -> bool:
