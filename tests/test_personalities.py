@@ -18,7 +18,7 @@ from sim.vehicle.core import VehicleCore
 from sim.vehicle.links import Link
 from sim.vehicle.personalities import get_personality, personality_for, personality_names
 from sim.vehicle.personalities.px4 import Px4Mode, px4_custom_mode
-from sim.vehicle.pitch_loop import load_factor_for_pitch, loiter_bank_rad
+from sim.vehicle.pitch_loop import ARDUPLANE_41_SITL, PitchResponse, load_factor_for_pitch, loiter_bank_rad
 from sim.vehicle.telemetry import vehicle_uid
 
 ATT_IGNORE, THR_IGNORE = 128, 64
@@ -115,20 +115,50 @@ def test_pitch_loop_holds_level_flight_and_turns_a_pitch_error_into_load_factor(
 
 
 @pytest.mark.parametrize("tau", [0.3, 0.5, 0.8])
-def test_pitch_follows_a_first_order_response_with_the_configured_time_constant(tau):
-    c = Core("ardupilot", pitch_time_constant_s=tau, load_factor_max=8.0, load_factor_min=-2.0)
+def test_px4_pitch_follows_a_first_order_response_with_the_configured_time_constant(tau):
+    c = Core("px4", pitch_time_constant_s=tau, load_factor_max=8.0, load_factor_min=-2.0)
     c.ack(400, 1)
-    c.ack(176, 1, 15)
     theta_c = math.radians(10)
+    for _ in range(3):  # the offboard signal before OFFBOARD
+        c.send(Link.COMPANION, c.target(0.0, 0.0, thrust=0.6))
+        c.t += 0.1
+    assert c.ack(176, 1, 6) == 0
 
     def feed(core: Core) -> None:
         if round(core.t * 1000) % 50 == 0:  # 20 Hz targets
-            core.send(Link.COMPANION, core.target(0.0, theta_c, THR_IGNORE))
+            core.send(Link.COMPANION, core.target(0.0, theta_c, thrust=0.6))
 
     c.run(tau, every=feed)
     # after one time constant a first-order loop has covered 1 − 1/e of the step
     frac = c.aircraft.state().pitch_rad / theta_c
     assert frac == pytest.approx(1.0 - math.exp(-1.0), abs=0.04)
+
+
+@pytest.mark.parametrize("theta_deg", [5.0, -5.0, 10.0])
+def test_ardupilot_pitch_follows_the_response_identified_on_its_sitl(theta_deg):
+    # the flight path with it (kinematic: θ = γ), whatever PTCH2SRV_TCONST says
+    c = Core("ardupilot", pitch_time_constant_s=0.5, load_factor_max=8.0, load_factor_min=-2.0)
+    c.ack(400, 1)
+    c.ack(176, 1, 15)
+    theta_c, model, trace = math.radians(theta_deg), PitchResponse(ARDUPLANE_41_SITL), []
+    model.push(0.0, 0.0)  # level before the step
+
+    def feed(core: Core) -> None:
+        if round(core.t * 1000) % 10 == 0:
+            core.send(Link.COMPANION, core.target(0.0, theta_c, THR_IGNORE))
+            trace.append((core.aircraft.state().pitch_rad, model.step(theta_c, 0.01)))
+
+    c.run(2.0, every=feed)
+    flown, expected = zip(*trace)
+    # the delay: nothing moves for 0.28 s; then the rate limit, then 0.81 of the step (ArduPlane's steady error)
+    assert max(abs(x) for x in flown[:25]) < math.radians(0.05)
+    # the two apart by at most two physics steps at the rate limit (the delay line is fed after each step, and
+    # the trace is sampled before it)
+    assert max(abs(a - b) for a, b in zip(flown, expected)) <= 2 * 0.01 * ARDUPLANE_41_SITL.rate_max_rad_s + 1e-6
+    assert flown[-1] == pytest.approx(ARDUPLANE_41_SITL.gain * theta_c, abs=math.radians(0.1))
+    assert c.aircraft.state().flight_path_rad == pytest.approx(flown[-1], abs=1e-9)
+    # |θ̇| ≤ 27 °/s: over 0.1 s (ten samples, ± one physics step) no more than 0.11 s of it
+    assert max(abs(b - a) for a, b in zip(flown, flown[10:])) <= 0.11 * ARDUPLANE_41_SITL.rate_max_rad_s
 
 
 # -------------------------------------------------------------------------------- streams and stamps
@@ -243,9 +273,16 @@ def test_ardupilot_clips_to_its_limits():
     c.send(Link.COMPANION, c.target(math.radians(70), math.radians(40), THR_IGNORE))
     cmd = c.core.current_command()
     assert cmd.roll_rad == pytest.approx(math.radians(45))
-    expect = load_factor_for_pitch(math.radians(20), 0.0, 0.0, math.radians(45), 25.0, 0.5)  # PTCH_LIM_MAX_DEG 20
-    assert cmd.load_factor == pytest.approx(min(3.0, expect))
     assert c.core.params.value("PTCH_LIM_MIN_DEG") == -25.0
+
+    def feed(core: Core) -> None:
+        if round(core.t * 1000) % 50 == 0:
+            core.send(Link.COMPANION, core.target(math.radians(70), math.radians(40), THR_IGNORE))
+
+    c.run(2.5, every=feed)  # the pitch settles at the identified response's gain × PTCH_LIM_MAX_DEG (20°)
+    assert c.aircraft.state().pitch_rad == pytest.approx(
+        ARDUPLANE_41_SITL.gain * math.radians(20), abs=math.radians(0.5)
+    )
 
 
 def test_ardupilot_drops_forced_attitude_after_3_s_and_circles():
@@ -452,6 +489,6 @@ def test_the_pitch_loop_flies_jsbsim_to_a_pitch_target_through_its_load_factor_i
             )
         core.step_physics(dt, boot_s=t, wall_s=t)
         t += dt
-    s = aircraft.state()
-    assert s.pitch_rad == pytest.approx(pitch_c, abs=math.radians(1.0))
+    s = aircraft.state()  # ArduPlane's identified response leaves 1 − gain of the step (the daemon's integrator's)
+    assert s.pitch_rad == pytest.approx(ARDUPLANE_41_SITL.gain * pitch_c, abs=math.radians(1.0))
     assert s.roll_rad == pytest.approx(roll_c, abs=math.radians(2.0))

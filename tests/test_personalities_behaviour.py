@@ -205,7 +205,8 @@ def test_ardupilot_climb_with_a_forced_pitch_bleeds_airspeed_until_the_wing_stal
     trace = _pitch_for(c, 15.0, 12.0)  # TECS holds the entry height: above it, the throttle is cut
     v_min = c.core.params.value("ARSPD_FBW_MIN")
     speeds = [v for v, _ in trace]
-    assert speeds[0] < 25.0 and min(speeds) < v_min  # the climb costs airspeed
+    # the climb costs airspeed (from the first 0.5 s on: the pitch response's delay is 0.28 s)
+    assert speeds[4] < 25.0 and min(speeds) < v_min
     assert max(g for _, g in trace) > math.radians(10.0)  # it did climb
     assert trace[-1][1] < math.radians(5.0)  # stalled: n_z collapsed and the nose fell through, pitch target or not
 

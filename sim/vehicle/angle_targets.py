@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from fcbridge.link.drops import DropReason, WireValueError
 from fcbridge.link.framing import MAVLinkMessage
-from sim.plants.aircraft import AttitudeCommand
+from sim.plants.aircraft import AircraftState, AttitudeCommand
 from sim.vehicle.energy import EnergyModel, stall_load_factor_max
 from sim.vehicle.guided import AngleTarget
 from sim.vehicle.links import Link
@@ -22,7 +22,8 @@ __all__ = ["AngleLimitParams", "AngleTargetBehaviour"]
 class AngleLimitParams:
     """The names of one autopilot's parameters the angle behaviour reads.
 
-    pitch_max / pitch_min: pitch target clip (deg). pitch_tc: the pitch attitude loop's time constant (s).
+    pitch_max / pitch_min: pitch target clip (deg). pitch_tc: the first-order pitch attitude loop's time
+    constant (s), where the personality flies one (``AngleTargetBehaviour.pitch_load_factor``).
     loiter_radius: the radius (m) whose coordinated bank the navigating modes circle at.
     min_airspeed: the minimum airspeed (m/s); the stall is 0.8 of it (sim.vehicle.energy).
     """
@@ -39,7 +40,7 @@ class AngleTargetBehaviour:
 
     Navigation is simplified to two behaviours: circling at the loiter bank (``loiter_modes``, and the guided
     mode once its targets are older than the forced timeout) or wings level at
-    pitch 0. The pitch becomes n_z through the pitch loop, clipped to NZ_LIM_MIN / NZ_LIM_MAX; roll is the
+    pitch 0. The pitch becomes n_z through the pitch loop (``pitch_load_factor``), clipped to NZ_LIM_MIN / NZ_LIM_MAX; roll is the
     plant's to follow. Subclasses read the wire (``read``), say how long a target holds (``forced_timeout_s``)
     and add the autopilot's own refusals and failsafes.
     """
@@ -119,6 +120,11 @@ class AngleTargetBehaviour:
 
     # ---------------------------------------------------------------- the command flown
 
+    def pitch_load_factor(self, pitch_target_rad: float, s: AircraftState, roll_rad: float) -> float:
+        """n_z that flies the pitch target: a first-order loop with the pitch_tc parameter (PX4's FW_P_TC)."""
+        tau = self._c.params.value(self.names.pitch_tc)
+        return load_factor_for_pitch(pitch_target_rad, s.pitch_rad, s.flight_path_rad, roll_rad, s.airspeed_m_s, tau)
+
     def guided_angles(self, boot_s: float) -> tuple[float, float]:
         """(roll, pitch) targets in the guided mode: the fresh ones, else loiter bank / pitch 0."""
         angles, timeout = self._c.guided.angles, self.forced_timeout_s()
@@ -141,7 +147,7 @@ class AngleTargetBehaviour:
             roll_t = self._loiter_bank()
         roll_c = min(roll_limit, max(-roll_limit, roll_t))
         pitch_c = min(math.radians(p.value(n.pitch_max)), max(math.radians(p.value(n.pitch_min)), pitch_t))
-        nz = load_factor_for_pitch(pitch_c, s.pitch_rad, s.flight_path_rad, roll_c, s.airspeed_m_s, p.value(n.pitch_tc))
+        nz = self.pitch_load_factor(pitch_c, s, roll_c)
         nz = min(p.value("NZ_LIM_MAX"), max(p.value("NZ_LIM_MIN"), nz))
         if self.energy_on():  # the wing gives no more than (V / V_stall)²: below the stall the nose drops
             nz = min(nz, stall_load_factor_max(self._energy.airspeed_m_s, p.value(n.min_airspeed)))

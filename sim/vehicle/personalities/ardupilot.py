@@ -8,12 +8,14 @@ import math
 from fcbridge.link.constants import PlaneMode, mavlink
 from fcbridge.link.framing import MAVLinkMessage
 from fcbridge.link.params import ParamDef, ParamType
+from sim.plants.aircraft import AircraftState
 from sim.vehicle.angle_targets import AngleLimitParams, AngleTargetBehaviour
 from sim.vehicle.config import VehicleConfig
 from sim.vehicle.energy import tecs_throttle
 from sim.vehicle.guided import AngleTarget, arduplane_target_from_wire
 from sim.vehicle.links import StreamGroup, StreamRates
 from sim.vehicle.personalities.base import stream_groups_with
+from sim.vehicle.pitch_loop import ARDUPLANE_41_SITL, PitchResponse, load_factor_for_pitch_rate
 from sim.vehicle.rc_failsafe import RcLoss
 from sim.vehicle.targeting import Failsafe, TargetBehaviour, TargetContext
 
@@ -26,7 +28,9 @@ __all__ = ["ArduPlaneMode", "ArduPlanePersonality", "ArduPlaneTargets"]
 #   (ArduPlane's TECS with throttle ignored). Clipped to ROLL_LIMIT_DEG and PTCH_LIM_MAX_DEG / PTCH_LIM_MIN_DEG.
 # - Each forced axis is held 3 s; then ArduPlane navigates again (loiter around the guided point, TECS
 #   pitch): simplified to circling at the WP_LOITER_RAD bank with pitch target 0.
-# - Pitch is tracked by a first-order loop with PTCH2SRV_TCONST (pitch_loop); roll by the plant itself.
+# - Pitch follows the response identified on ArduPlane 4.1 SITL (pitch_loop.ARDUPLANE_41_SITL: gain 0.81,
+#   delay 0.28 s, lag 0.09 s, |θ̇| ≤ 27 °/s) with γ following θ at once (the incidence held), whatever
+#   PTCH2SRV_TCONST says (the SITL's response is not its first-order 0.5 s loop); roll by the plant itself.
 # - No ATTITUDE_TARGET (a fixed-wing ArduPlane sends none); RAW_IMU in milli-g in RAW_SENSORS; SRn_* default
 #   1 Hz per group; REQUEST_DATA_STREAM per group; SET_MESSAGE_INTERVAL ACCEPTED or FAILED, never DENIED;
 #   each stream on its own schedule, so every message is stamped at its own send time.
@@ -129,6 +133,20 @@ class ArduPlaneTargets(AngleTargetBehaviour):
     def __init__(self, ctx: TargetContext, guided_mode: enum.IntEnum) -> None:
         super().__init__(ctx, guided_mode)
         self._rc = RcLoss()
+        self._pitch = PitchResponse(ARDUPLANE_41_SITL)
+        self._pitch.push(0.0, 0.0)  # the delay line starts at the level target flown outside GUIDED
+        self._pitch_target_rad = 0.0  # the target of the step being flown, entering the delay line after it
+
+    def pitch_load_factor(self, pitch_target_rad: float, s: AircraftState, roll_rad: float) -> float:
+        """θ̇ of the identified response at the measured θ (its delay line fed by ``advance``), flown as
+        n_z with γ̇ = θ̇ (pitch_loop.load_factor_for_pitch_rate)."""
+        self._pitch_target_rad = pitch_target_rad
+        rate = self._pitch.rate_rad_s(s.pitch_rad)
+        return load_factor_for_pitch_rate(rate, s.flight_path_rad, roll_rad, s.airspeed_m_s)
+
+    def advance(self, dt_s: float, boot_s: float) -> None:
+        self._pitch.push(self._pitch_target_rad, dt_s)
+        super().advance(dt_s, boot_s)
 
     def forced_timeout_s(self) -> float:
         # Plane::calc_nav_roll / calc_nav_pitch: hard-coded 3000 ms up to 4.6, GUID_TIMEOUT (default 3 s) on master
