@@ -7,6 +7,9 @@ from fcbridge.config import load_config
 from fcbridge.daemon import DaemonCore, DaemonOptions
 from fcbridge.daemon.profiles.px4_checks import PX4_PRECONDITION_PARAMS, Px4Preconditions
 from fcbridge.link.framing import MavCodec
+from sim.vehicle.config import VehicleConfig
+from sim.vehicle.core import VehicleCore
+from sim.vehicle.links import Link
 from support.core_pair import fly_cores
 from support.mavlink_peer import PeerConfig, ScriptedAutopilot, run_session
 
@@ -99,3 +102,91 @@ def test_engage_on_the_ground_sends_thrust_0_until_the_vehicle_is_in_the_air():
     after = [th for t, th in thrusts if t > throw_s + 1.5]  # EXTENDED_SYS_STATE streams at 1 Hz
     assert len(before) > 100 and set(before) == {0.0}
     assert after and all(th > 0.05 for th in after)  # the airspeed loop's thrust around the trim 0.6
+
+
+def _sent_of(sent: list[tuple[float, bytes]]) -> list[tuple[float, object]]:
+    codec = MavCodec(255, 190)
+    return [(t, m) for t, data in sent for m in codec.decode(data)]
+
+
+def _pilot_arms(vehicle: VehicleCore) -> None:
+    """A ground station (another system id) arms the vehicle, as a pilot does before a hand launch."""
+    pilot = MavCodec(255, 190)
+    vehicle.receive(
+        Link.COMPANION,
+        pilot.encode(pilot.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)),
+        boot_s=0.5,
+        wall_s=0.5,
+    )
+
+
+@pytest.mark.loopback
+@pytest.mark.timeout(120)
+def test_engage_on_the_ground_does_not_arm_says_so_once_and_sends_thrust_0():
+    # the simulated PX4 on the ground (SIM_LANDED 1) and disarmed: it reports landed, so no arm command
+    sent: list[tuple[float, bytes]] = []
+    seen_armed: list[bool] = []
+    flight = fly_cores(
+        "px4",
+        ["autopilot.thrust=0.6"],
+        duration_s=5.0,
+        vehicle_params={"SIM_LANDED": 1},
+        sent=sent,
+        observe=lambda v, _d, _t: seen_armed.append(v.armed),
+    )
+    msgs = _sent_of(sent)
+    arms = [m for _, m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400]
+    texts = [m.text for _, m in msgs if m.get_type() == "STATUSTEXT"]
+    thrusts = [float(m.thrust) for _, m in msgs if m.get_type() == "SET_ATTITUDE_TARGET"]
+    assert not arms and not seen_armed and not flight.engaged
+    assert sum("not arming" in t for t in texts) == 1, texts
+    assert len(thrusts) > 100 and set(thrusts) == {0.0}
+
+
+@pytest.mark.loopback
+@pytest.mark.timeout(120)
+def test_engage_on_the_ground_already_armed_flies_the_mode_with_thrust_0_and_sends_no_arm():
+    sent: list[tuple[float, bytes]] = []
+    flight = fly_cores(
+        "px4",
+        ["autopilot.thrust=0.6"],
+        duration_s=5.0,
+        vehicle_params={"SIM_LANDED": 1},
+        events={0.5: _pilot_arms},
+        sent=sent,
+    )
+    msgs = _sent_of(sent)
+    assert flight.engaged
+    assert not [m for _, m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400]
+    assert not any("not arming" in m.text for _, m in msgs if m.get_type() == "STATUSTEXT")
+    thrusts = [float(m.thrust) for _, m in msgs if m.get_type() == "SET_ATTITUDE_TARGET"]
+    assert len(thrusts) > 100 and set(thrusts) == {0.0}
+
+
+def test_the_px4_personality_reports_its_landed_state_armed_or_not():
+    from sim.plants.kinematic import KinematicAircraft, KinematicAircraftConfig
+
+    vehicle = VehicleCore(
+        VehicleConfig(autopilot="px4", companion_url="udpin:127.0.0.1:0", gcs_url=None),
+        KinematicAircraft(KinematicAircraftConfig()),
+        wall_clock_unix=lambda: 1.7e9,
+    )
+    rx = MavCodec(1, 191)
+
+    def landed_states(t0: float) -> list[int]:
+        out = []
+        for k in range(300):  # 3 s: EXTENDED_SYS_STATE streams at ≥ 1 Hz by default
+            t = t0 + 0.01 * k
+            out += [
+                m.landed_state
+                for o in vehicle.service(boot_s=t, wall_s=t)
+                for m in rx.decode(o.frame)
+                if m.get_type() == "EXTENDED_SYS_STATE"
+            ]
+        return out
+
+    assert set(landed_states(0.0)) == {2}  # SIM_LANDED 0: the air start, in the air before arming
+    vehicle.params.set("SIM_LANDED", 1)
+    assert set(landed_states(3.0)) == {1}  # on the ground
+    _pilot_arms(vehicle)
+    assert vehicle.armed and set(landed_states(6.0)) == {1}  # armed, still on the ground

@@ -4,7 +4,9 @@ The daemon flies only while the vehicle is armed in the profile's mode (GUIDED, 
 ``engage_on = "daemon"`` (the default), only while it is there because the daemon put it there: a mode
 the daemon did not set (a fence recovery, a ground station, the pilot) is never an engagement. With
 ``auto_engage`` it asks for the mode (MAV_CMD_DO_SET_MODE) and then for arming, at most every 0.5 s,
-after the profile's target-stream lead (PX4) and once the autopilot's safety parameters are read. A
+after the profile's target-stream lead (PX4) and once the autopilot's safety parameters are read; it asks
+for arming only while the profile's safety says airborne (PX4: EXTENDED_SYS_STATE in the air), else it
+says so once and waits (a vehicle on the ground is never armed by the daemon; its thrust stays 0). A
 COMMAND_ACK that accepts the request counts at once: the ack precedes the vehicle's next telemetry on
 this link, so engagement is seen at a deterministic point of a lockstep run (a 1 Hz HEARTBEAT would not
 be). The daemon engages once: when the vehicle leaves the mode by anyone else's hand (a failsafe, the
@@ -15,17 +17,20 @@ mode the vehicle had before (or a configured one), never a manual mode: the safe
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.daemon.profiles.base import Profile
-from fcbridge.link.messages.housekeeping import arm_command_to_wire
+from fcbridge.link.messages.housekeeping import arm_command_to_wire, statustext_to_wire
 
 __all__ = ["Engagement"]
 
+_log = logging.getLogger(__name__)
 _RETRY_S = 0.5
+_GROUND_TEXT = "FCB: not in the air: not arming, thrust 0"
 # a HEARTBEAT sent before the vehicle took the daemon's mode can arrive just after its ack
 _ACK_GRACE_S = 0.3
 
@@ -58,6 +63,7 @@ class Engagement:
         self._owned_at = -math.inf
         self._stream_since: float | None = None
         self._checks_from: float | None = None  # link-up: the safety parameters were asked for then
+        self._ground_said = False
 
     @property
     def engaged(self) -> bool:
@@ -125,8 +131,18 @@ class Engagement:
         if not self.in_mode or not (self.owned or self.engage_on == "any"):
             self._requested = "mode"
             return [self.profile.mode_command(target_system, target_component)]
+        if not self.armed and not safety.airborne:
+            return self._on_the_ground()
         self._requested = "arm"
         return [arm_command_to_wire(target_system, target_component)]
+
+    def _on_the_ground(self) -> list[Any]:
+        """Disarmed and not reported in the air: no arm command (the thrust stays 0); said once."""
+        if self._ground_said or not self.profile.safety.landed_reported:
+            return []
+        self._ground_said = True
+        _log.warning("the vehicle is not reported in the air (EXTENDED_SYS_STATE): not arming it")
+        return [statustext_to_wire(4, _GROUND_TEXT)]
 
     def exit_request(self, target_system: int, target_component: int) -> tuple[Any, str] | None:
         """The mode to leave the vehicle in, as (command, description), or None to leave it as it is: only

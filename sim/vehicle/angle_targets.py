@@ -98,9 +98,9 @@ class AngleTargetBehaviour:
         """How long an angle target is flown after it arrived."""
         raise NotImplementedError
 
-    def on_ground(self) -> bool:
-        """Reported on the ground even while armed (EXTENDED_SYS_STATE); the scenario flies from arming."""
-        return False
+    def in_air(self, armed: bool) -> bool:
+        """In the air while armed (EXTENDED_SYS_STATE); the scenario flies from arming."""
+        return armed
 
     def note_setpoint(self, boot_s: float) -> None:
         """A valid setpoint arrived (in any mode): PX4 counts it as its offboard signal."""

@@ -94,7 +94,7 @@ class VehicleMessages:
         if msg_id == _MSG.MAVLINK_MSG_ID_BATTERY_STATUS:
             return tm.battery_status(boot_s)
         if msg_id == _MSG.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return tm.extended_sys_state(self._commands.armed and not self._targets.on_ground())
+            return tm.extended_sys_state(self._targets.in_air(self._commands.armed))
         if msg_id == _MSG.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
             return self._servo_output_raw(boot_s)
         return None

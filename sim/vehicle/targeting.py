@@ -79,8 +79,8 @@ class TargetBehaviour(Protocol):
         """The rudder deflection at boot_s as a fraction of full (−1..1, positive right; 0 = coordinated)."""
         ...
 
-    def on_ground(self) -> bool:
-        """Reported on the ground (EXTENDED_SYS_STATE) even while armed."""
+    def in_air(self, armed: bool) -> bool:
+        """Reported in the air (EXTENDED_SYS_STATE.landed_state IN_AIR), else on the ground."""
         ...
 
     def advance(self, dt_s: float, boot_s: float) -> None:
@@ -130,8 +130,8 @@ class RollLoadTargets:
     def rudder(self, boot_s: float) -> float:
         return 0.0
 
-    def on_ground(self) -> bool:
-        return False
+    def in_air(self, armed: bool) -> bool:
+        return armed
 
     def advance(self, dt_s: float, boot_s: float) -> None:
         return None

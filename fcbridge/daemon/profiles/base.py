@@ -130,7 +130,8 @@ class Safety(Protocol):
     parameters that decide it are in; ``parameter_wait_s``: how long engagement waits for them otherwise; ``guided_timeout_s``: how long the
     autopilot flies a forced target without a new one (None: no such limit);
     ``airborne``: the vehicle's EXTENDED_SYS_STATE says in the air (``on_landed_state`` takes it; a profile
-    sending thrust sends 0 otherwise); ``setpoint_timeout_s``: how long it flies the last setpoint at most.
+    sending thrust sends 0 otherwise, and the daemon does not arm it); ``landed_reported``: a landed state has
+    come in (until then ``airborne`` is False unsaid); ``setpoint_timeout_s``: how long it flies the last setpoint at most.
     """
 
     parameter_names: tuple[str, ...]
@@ -139,6 +140,7 @@ class Safety(Protocol):
     checked: bool
     guided_timeout_s: float | None
     airborne: bool
+    landed_reported: bool
     setpoint_timeout_s: float | None
 
     def on_landed_state(self, landed_state: int) -> list[str]: ...

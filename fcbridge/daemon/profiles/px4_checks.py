@@ -75,6 +75,11 @@ class Px4Preconditions:
         )
         return ["FCB: COM_RCL_EXCEPT/COM_RC_IN_MODE: RC loss exits"]
 
+    @property
+    def landed_reported(self) -> bool:
+        """An EXTENDED_SYS_STATE has come in (before it, ``airborne`` is False for want of one)."""
+        return self._reported
+
     def on_landed_state(self, landed_state: int) -> list[str]:
         """EXTENDED_SYS_STATE.landed_state; a warning when the vehicle is reported on the ground."""
         was = self.airborne or not self._reported

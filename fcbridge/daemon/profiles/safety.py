@@ -58,6 +58,7 @@ class ArduPlaneSafety:
         return []
 
     airborne = True  # ArduPlane takes the daemon's angles only; TECS keeps the throttle
+    landed_reported = True
 
     @property
     def setpoint_timeout_s(self) -> float | None:
@@ -101,6 +102,10 @@ class Px4Safety:
     @property
     def airborne(self) -> bool:
         return self.preconditions.airborne
+
+    @property
+    def landed_reported(self) -> bool:
+        return self.preconditions.landed_reported
 
     @property
     def setpoint_timeout_s(self) -> float:

@@ -150,9 +150,11 @@ class Px4Targets(AngleTargetBehaviour):
             return thrust
         return tecs_throttle(self.energy_height_error_m(), self._energy.airspeed_m_s, self._energy.trim_airspeed_m_s)
 
-    def on_ground(self) -> bool:
-        """SIM_LANDED 1: the plane is reported on the ground, armed or not (a hand launch before the throw)."""
-        return self._c.params.value("SIM_LANDED") != 0
+    def in_air(self, armed: bool) -> bool:
+        """SIM_LANDED 1: on the ground, armed or not (a hand launch before the throw). SIM_LANDED 0: in the
+        air, armed or not: the simulator's air start, the scenario's initial state being a flight (a real
+        PX4's land detector reports a disarmed plane landed, so there the pilot arms, not the daemon)."""
+        return self._c.params.value("SIM_LANDED") == 0
 
     def note_setpoint(self, boot_s: float) -> None:
         self._setpoints_s.append(boot_s)
