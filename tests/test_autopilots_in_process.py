@@ -42,10 +42,12 @@ def test_the_daemon_core_flies_the_autopilot_to_the_references_and_holds_them(au
 
 
 def test_without_the_feed_forward_and_with_k_gamma_1_the_flight_path_is_held_less_tightly():
-    # the same flight with the loop as it was before issue #10's fix: the γ error is larger (it can fail 1°)
+    # the first-order design's own case, PX4's FW_P_TC loop (the ardupilot personality flies ArduPlane's
+    # identified pitch response, whose design test_daemon_pitch_design checks): without the rate
+    # feed-forward and with k_γ = 1 the γ error is larger
     sets = ["scenario.seed=2", "scenario.airspeed_m_s=25"]
-    now = held_max_deg(fly_cores("ardupilot", sets))[1]
+    now = held_max_deg(fly_cores("px4", sets))[1]
     before = held_max_deg(
-        fly_cores("ardupilot", [*sets, "autopilot.flight_path_gain=1", "autopilot.pitch_time_constant_s=0"])
+        fly_cores("px4", [*sets, "autopilot.flight_path_gain=1", "autopilot.pitch_time_constant_s=0"])
     )[1]
     assert now < 0.8 * before, (now, before)

@@ -40,7 +40,8 @@ def test_the_tripped_guard_levels_the_wings_and_turns_the_flight_path_down_never
 
 
 def test_the_guard_trips_below_the_margin_says_so_once_and_resumes_above_the_hysteresis():
-    g = StallGuard(StallGuardSettings(min_airspeed_m_s=10.0), ("ARSPD_FBW_MIN", "AIRSPEED_MIN"))
+    settings = StallGuardSettings(min_airspeed_m_s=10.0, margin_m_s=3.0, hysteresis_m_s=2.0)  # trip 12, resume 14
+    g = StallGuard(settings, ("ARSPD_FBW_MIN", "AIRSPEED_MIN"))
     g.on_parameter("ARSPD_FBW_MIN", 9.0)
     g.on_parameter("AIRSPEED_MIN", float("nan"))  # garbage is ignored
     g.on_parameter("AIRSPEED_MIN", 500.0)
@@ -194,7 +195,10 @@ def test_a_climb_the_aircraft_cannot_sustain_stays_above_the_stall_with_the_guar
     tripped = [t for t in texts if "stall guard" in t]
     resumed = [t for t in texts if "recovered: resuming" in t]
     assert tripped and resumed, texts[-10:]
-    assert f"< {v_min + 3.0:.1f}" in tripped[0]  # the autopilot's own minimum, read at link-up, + the margin
+    margin = load_config(None).autopilot.stall_margin_m_s
+    assert f"< {v_min + margin:.1f}" in tripped[0]  # the autopilot's own minimum, read at link-up, + the margin
+    # the margin leaves room for the guard's reaction: the airspeed stays above the minimum + 3 m/s
+    assert guarded.min() > v_min + 3.0, guarded.min()
 
 
 @pytest.mark.loopback

@@ -68,7 +68,7 @@ class AutopilotConfig:
     link_capacity_bytes_s: float = 0.0
     stall_guard: bool = True
     min_airspeed_m_s: float = 10.0
-    stall_margin_m_s: float = 3.0
+    stall_margin_m_s: float = 5.0
     stall_hysteresis_m_s: float = 2.0
 
     def __post_init__(self) -> None:

@@ -3,7 +3,12 @@
 Airspeed V from VFR_HUD; the minimum V_min from the autopilot's own parameter (ARSPD_FBW_MIN on ArduPlane
 4.1–4.4, AIRSPEED_MIN on 4.5+, FW_AIRSPD_MIN on PX4) when it answers, else ``autopilot.min_airspeed_m_s``.
 The guard trips when V < V_min + margin and releases when V > V_min + margin + hysteresis; each change is
-said once in STATUSTEXT. While tripped the command is ``guarded_command``: wings level and a load factor
+said once in STATUSTEXT. The default margin, 5 m/s, keeps V above V_min + 3 m/s (the floor the daemon
+promises) through the guard's own reaction: V falls on after the trip until the flight path has come
+down — VFR_HUD's age (10 Hz), the autopilot's pitch delay (0.28 s on ArduPlane 4.1 SITL) and the turn
+toward the descent at rate k — by up to 1.6 m/s below the trip point on the personalities' energy model
+(a +15° flight-path command at 16 m/s, the throttle cut above TECS's height; 0.8 m/s on PX4 with its
+airspeed → thrust loop). The default hysteresis, 2 m/s, resumes at V_min + 7 m/s. While tripped the command is ``guarded_command``: wings level and a load factor
 that turns the flight path down toward a shallow descent, never up.
 """
 
@@ -33,7 +38,7 @@ class StallGuardSettings:
 
     enabled: bool = True
     min_airspeed_m_s: float = 10.0
-    margin_m_s: float = 3.0
+    margin_m_s: float = 5.0
     hysteresis_m_s: float = 2.0
     descent_deg: float = -3.0
     recovery_rate_s: float = 1.0
