@@ -99,6 +99,11 @@ def test_course_change_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) ->
     rudder = [m.servo4_raw for t, m in sitl.record.since("SERVO_OUTPUT_RAW", t_end - 5.5) if t <= t_end - 0.5]
     assert rudder and max(abs(r - RUDDER_TRIM_US) for r in rudder) <= 50, f"rudder {min(rudder)}..{max(rudder)} µs"
     airspeed = [m.airspeed for t, m in sitl.record.since("VFR_HUD", t_engaged) if t <= t_end]
+    print(  # the numbers, for the log of a CI run (pytest -s)
+        f"SITL course change: χ {min(chi):.1f}..{max(chi):.1f}°, γ {min(gamma):.2f}..{max(gamma):.2f}° (last 5 s), "
+        f"γ amplitude after 15 s {amplitude(after):.2f}°, rudder {min(rudder)}..{max(rudder)} µs, "
+        f"airspeed ≥ {min(airspeed):.1f} m/s"
+    )
     assert min(airspeed) >= AIRSPEED_MIN_M_S + 3.0, f"airspeed down to {min(airspeed):.1f} m/s"
     assert sitl.mode() not in MANUAL_MODES, f"left in mode {sitl.mode()}"
 
