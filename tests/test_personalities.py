@@ -416,7 +416,9 @@ def test_ground_station_messages_are_streamed_and_grantable(autopilot):
     mag = 4
     assert sys_status.onboard_control_sensors_present & mag and sys_status.onboard_control_sensors_health & mag
     assert 0 < sys_status.voltage_battery < 60_000 and 0 <= sys_status.battery_remaining <= 100
-    assert of(out, "EXTENDED_SYS_STATE")[-1].landed_state == 1  # ON_GROUND before arming
+    # before arming: ON_GROUND, except PX4's air start (SIM_LANDED 0: in the air armed or not, so the
+    # daemon's --engage may arm it)
+    assert of(out, "EXTENDED_SYS_STATE")[-1].landed_state == (2 if autopilot == "px4" else 1)
 
 
 @pytest.mark.parametrize("autopilot", AUTOPILOTS)

@@ -82,7 +82,8 @@ def test_mavsdk_sees_a_healthy_parked_vehicle_of_that_autopilot_with_an_empty_mi
         _within(10.0, "set_rate_in_air", lambda: telemetry.set_rate_in_air(2.0))
         _wait_until(10.0, "health_all_ok", telemetry.health_all_ok)
         time.sleep(1.0)
-        assert not telemetry.armed() and not telemetry.in_air()
+        # PX4's air start (SIM_LANDED 0) reports in the air armed or not; the others on the ground before arming
+        assert not telemetry.armed() and telemetry.in_air() == (autopilot == "px4")
         vel = telemetry.velocity_ned()
         assert (vel.north_m_s, vel.east_m_s, vel.down_m_s) == (0.0, 0.0, 0.0)  # parked before arming
         assert _within(30.0, "download_mission", MissionRaw(system).download_mission) == []
