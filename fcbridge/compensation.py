@@ -70,6 +70,7 @@ def _tracking_problem(config: Config, plant: PlantModel, base: RegionStage2Probl
         horizon_steps=c.tracking_horizon_steps,
         rho_error=c.tracking_rho_error,
         trust_region=c.tracking_trust_region,
+        tau_margin=c.tracking_tau_margin,
     )
     lqr = lqr_design(config, plant)
     return tracking_problem(base, settings, lqr.S, lqr.Q, tau_min)

@@ -17,6 +17,7 @@ from fcbridge.control.stage2.backends.tracking_clarabel import ClarabelTrackingS
 from fcbridge.control.stage2.backends.tracking_cvxpy import CvxpyTrackingSolver
 from fcbridge.control.stage2.problems.region import region_stage2_problem
 from fcbridge.control.stage2.problems.tracking import TrackingSettings, tracking_problem
+from fcbridge.control.stage2.tracking_policy import TrackingCompensationPolicy
 from fcbridge.control.stage2.verifier import RegionVerifier
 from fcbridge.controller import build_controller
 from fcbridge.gains import lqr_design, plant_from_config, resolve_gains
@@ -139,3 +140,22 @@ def test_invalid_input_is_refused_without_calling_the_library(trajectory):
     assert fast.solve(bad, L2, obj).status == "invalid_input"
     assert fast.solve(J, L2, None).status == "invalid_input"
     assert fast.native_failures == 0
+
+
+def test_the_compiled_horizon_objective_is_the_numpy_one_and_the_policy_uses_it(trajectory):
+    pr = _problem("horizon", horizon_s=1.0, horizon_steps=7, rho_error=0.3)
+    fast = FastTrackingSolver(pr)
+    for J, L2, xi in trajectory[::10]:
+        a, b = pr.objective(J, L2, xi), fast.objective(J, L2, xi)
+        assert np.allclose(b.Q, a.Q, rtol=1e-11, atol=1e-11 * np.abs(a.Q).max())
+        assert np.allclose(b.q, a.q, rtol=1e-11, atol=1e-11 * np.abs(a.q).max())
+        assert b.constant == pytest.approx(a.constant, rel=1e-11) and b.scale == pytest.approx(a.scale, rel=1e-11)
+    J, L2, xi = trajectory[50]
+    fast._h_J[:] = np.inf  # data the C builder refuses: non-finite, and sizes beyond its limits
+    assert fast._lib.horizon(*fast._h_ptrs) != 0
+    sizes = np.array([9, 2, 5, NV], dtype=np.intc)
+    assert fast._lib.horizon(sizes.ctypes.data, *fast._h_ptrs[1:]) != 0
+    pol = TrackingCompensationPolicy(fast, pr, TAU_MIN)
+    res = pol.step(J, L2, xi)
+    assert res.verified and pol.last_objective is not None and pol.last_objective is fast._built
+    assert np.allclose(pol.last_objective.Q, pr.objective(J, L2, xi).Q, rtol=1e-11, atol=1e-14)

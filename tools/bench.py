@@ -151,7 +151,9 @@ def bench_stage2_tracking(config: Config, rec: Any, count: int) -> dict[str, Any
     decay = RegionCompensationPolicy(make_fast_region_solver(base), base, tau_min)
     out: dict[str, Any] = {"tracking_states": len(data)}
     for objective in ("cost_to_go", "horizon"):
-        pr = tracking_problem(base, TrackingSettings(objective), lqr.S, lqr.Q, tau_min)
+        pr = tracking_problem(
+            base, TrackingSettings(objective, tau_margin=c.tracking_tau_margin), lqr.S, lqr.Q, tau_min
+        )
         fast = make_fast_tracking_solver(pr)
         solvers = {"cvxpy": CvxpyTrackingSolver(pr), "clarabel_direct": ClarabelTrackingSolver(pr), "fast": fast}
         pols = {k: TrackingCompensationPolicy(s, pr, tau_min) for k, s in solvers.items()}
@@ -776,6 +778,12 @@ def tracking_lines(doc: dict[str, Any]) -> list[str]:
             + ", ".join(f"{k} {v:.1e}" for k, v in r["objective_agreement_rel_vs_cvxpy"].items())
             + f"; fast native failures {r['fast_native_failures']}"
         )
+    tt, tf = doc.get("tick_tracking_horizon"), doc.get("tick_fast")
+    if tt and tf:
+        lines.append(
+            f"whole tick, fast, horizon objective: p50 {tt['p50_ms']:.3f} ms, p99 {tt['p99_ms']:.3f} ms "
+            f"({doc['tick_tracking_over_decay_p50']:.2f}× the decay tick's p50 in this run)"
+        )
     return lines
 
 
@@ -889,6 +897,9 @@ def main(argv: list[str] | None = None) -> int:
     s2t = bench_stage2_tracking(config, rec, 50 if args.quick else 300)
     tick = bench_tick(config, rec, config.compensation.backend)
     tick_fast = bench_tick(config, rec, "fast")
+    # the whole tick with the horizon objective, beside the decay tick of the same run (tick_fast)
+    horizon = config.replace(compensation=dataclasses.replace(config.compensation, objective="horizon"))
+    tick_tracking = bench_tick(horizon, rec, "fast")
 
     lockstep: dict[str, Any] = {}
     replay_k: dict[str, Any] = {}
@@ -928,6 +939,8 @@ def main(argv: list[str] | None = None) -> int:
         **s2t,
         "tick": tick,
         "tick_fast": tick_fast,
+        "tick_tracking_horizon": tick_tracking,
+        "tick_tracking_over_decay_p50": tick_tracking["p50_ms"] / tick_fast["p50_ms"],
         "stage1_s": stage1_s,
         "lockstep": lockstep,
         "realtime": realtime,

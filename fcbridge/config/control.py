@@ -72,6 +72,7 @@ _TRACKING_BOUNDS = {
     "tracking_horizon_s": Bound(0.01, 20.0, unit="s", doc="the horizon objective's last sample"),
     "tracking_rho_error": Bound(0.0, 1e6, doc="ρ_e on ‖ΔK‖²_F ‖ẽ‖²"),
     "tracking_trust_region": Bound(0.0, 20.0, doc="box radius on ΔK of the tracking objectives (0: δ)"),
+    "tracking_tau_margin": Bound(0.0, 10.0, doc="the tracking solver's τ floor is τ_min (1 + this)"),
 }
 
 
@@ -83,7 +84,7 @@ class CompensationConfig:
 
     objective: what stage 2 optimises over the region constraint set (COMPENSATION_OBJECTIVES); the tracking_*
     fields are the error-dependent objectives' settings (fcbridge.control.stage2.problems.tracking): step h,
-    horizon length and samples, ρ_e, and the trust region (0: the box δ)."""
+    horizon length and samples, ρ_e, the trust region (0: the box δ) and the τ floor's margin over τ_min."""
 
     delta: float = 2.0
     rho: float = 1e-4
@@ -99,6 +100,7 @@ class CompensationConfig:
     tracking_horizon_steps: int = 20
     tracking_rho_error: float = 1.0
     tracking_trust_region: float = 0.0
+    tracking_tau_margin: float = 0.0
 
     def __post_init__(self) -> None:
         check_bounds(self, "compensation")

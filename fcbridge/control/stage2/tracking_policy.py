@@ -32,6 +32,8 @@ class TrackingCompensationPolicy(RegionCompensationPolicy):
         super().__init__(solver, problem.base, tau_min, budget_s=budget_s)
         self._tracking = problem
         self._solve_terms = None  # the solver takes an objective, never the region backends' shared terms
+        # a backend that builds the same objective faster (the compiled horizon form) offers it as .objective
+        self._objective = getattr(solver, "objective", problem.objective)
         self.last_objective: QuadraticObjective | None = None
 
     @property
@@ -45,7 +47,7 @@ class TrackingCompensationPolicy(RegionCompensationPolicy):
         ok = isinstance(xi, np.ndarray) and xi.shape == (base.n_state,) and bool(np.isfinite(xi).all())
         if not (ok and base.valid(J, L2)):
             return Stage2Result("invalid_input", "zero_uncertified", zero, float("-inf"), math.nan, False, 0.0)
-        objective = self._tracking.objective(J, L2, xi)
+        objective = self._objective(J, L2, xi)
         self.last_objective = objective
         verifier = self._verifier
         _, Q = verifier.sector_terms(L2)

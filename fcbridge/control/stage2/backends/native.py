@@ -82,11 +82,12 @@ REGION_LIBRARY = LibrarySpec(
 )
 TRACKING_LIBRARY = LibrarySpec(
     "_fcb_stage2_tracking",
-    1,
+    2,
     "fcb_tracking_abi_version",
     (
         ("solve", "fcb_tracking_solve", "ppppp", ctypes.c_int),
         ("data_size", "fcb_tracking_data_size", "p", ctypes.c_long),
+        ("horizon", "fcb_tracking_horizon", "pppp", ctypes.c_int),
     ),
     (("n_options", "fcb_tracking_n_options"), ("n_info", "fcb_tracking_n_info"), ("n_dims", "fcb_tracking_n_dims")),
 )

@@ -116,6 +116,22 @@ class FastTrackingSolver:
         self._zero.flags.writeable = False
         self.native_failures = 0
         self.last_iterations = 0
+        self._init_horizon(m, N, nv)
+
+    def _init_horizon(self, m: int, N: int, nv: int) -> None:
+        """The compiled horizon builder's buffers: sizes, data (J, L2, ẽ, W), parameters and output, filled per tick."""
+        st = self._pr.settings
+        self._h_sizes = np.array([N, m, st.horizon_steps, nv], dtype=np.intc)
+        self._h_in = np.zeros(2 * N * N + N * m + N)
+        self._h_in[N * N + N * m + N :] = self._pr.W.ravel()
+        self._h_J = self._h_in[: N * N].reshape(N, N)
+        self._h_L2 = self._h_in[N * N : N * N + N * m].reshape(N, m)
+        self._h_xi = self._h_in[N * N + N * m : N * N + N * m + N]
+        self._h_par = np.array([st.horizon_s / st.horizon_steps, st.rho_error, st.rho_floor])
+        self._h_out = np.zeros(nv * nv + nv + 2)
+        self._h_ptrs = tuple(a.ctypes.data for a in (self._h_sizes, self._h_in, self._h_par, self._h_out))
+        self._nv = nv
+        self._built: QuadraticObjective | None = None  # the last objective built here (known finite, right sizes)
 
     @property
     def problem(self) -> TrackingProblem:
@@ -130,9 +146,28 @@ class FastTrackingSolver:
         """Newton steps (both phases), outer stages, final ν/t, t and decrement of the last native call."""
         return dict(zip(("newton", "outer", "gap", "t", "decrement"), map(float, self._info)))
 
+    def objective(self, J: np.ndarray, L2: np.ndarray, xi: np.ndarray) -> QuadraticObjective:
+        """This tick's objective, the problem's ``objective(J, L2, xi)``; the horizon form is built by the compiled
+        fcb_tracking_horizon (equal to the numpy one to rounding), the others by numpy. The caller validates the
+        inputs (TrackingCompensationPolicy.step); data the C code refuses are built by numpy."""
+        if self._pr.settings.objective != "horizon":
+            return self._pr.objective(J, L2, xi)
+        self._h_J[:] = J
+        self._h_L2[:] = L2
+        self._h_xi[:] = xi
+        if self._lib.horizon(*self._h_ptrs) != 0:
+            return self._pr.objective(J, L2, xi)
+        nv, out = self._nv, self._h_out
+        Q = out[: nv * nv].reshape(nv, nv).copy()
+        q = out[nv * nv : nv * nv + nv].copy()
+        for a in (Q, q):
+            a.flags.writeable = False
+        self._built = QuadraticObjective(Q, q, float(out[-2]), float(out[-1]))
+        return self._built
+
     def _fill(self, J: np.ndarray, L2: np.ndarray, objective: QuadraticObjective) -> None:
         Hs, PL2 = self._pr.base.sector_data(J, L2)
-        self._h_view[:] = -(0.5 * (Hs + Hs.T)).ravel()
+        np.negative(Hs.ravel(), out=self._h_view)  # sector_data's Hs is symmetric already
         np.matmul(self._Mmap, PL2.ravel(), out=self._g_view)
         self._Q_view[:] = objective.Q.ravel()
         self._q_view[:] = objective.q
@@ -141,7 +176,9 @@ class FastTrackingSolver:
     def solve_native(self, J: np.ndarray, L2: np.ndarray, objective: QuadraticObjective) -> RawStage2Solution:
         """The compiled solver alone, without the Clarabel fallback (tests and benchmarks)."""
         t0 = time.perf_counter()
-        if not valid_tracking_input(self._pr, J, L2, objective):
+        built = objective is not None and objective is self._built  # built here: finite, of the right sizes
+        ok = self._pr.base.valid(J, L2) if built else valid_tracking_input(self._pr, J, L2, objective)
+        if not ok:
             return RawStage2Solution("invalid_input", self._zero, math.nan, time.perf_counter() - t0, 0)
         self._fill(J, L2, objective)
         self._x[:] = self._x0

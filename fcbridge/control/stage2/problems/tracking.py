@@ -59,7 +59,8 @@ class TrackingSettings:
 
     objective: "cost_to_go" or "horizon"; step_s: h of cost_to_go; horizon_s, horizon_steps: the horizon's
     samples t_k = k·horizon_s/horizon_steps; rho_error: ρ_e; rho_floor: ρ_0; trust_region: box radius on ΔK
-    (0: the region box δ).
+    (0: the region box δ); tau_margin: the solver's τ floor is τ_min (1 + tau_margin), headroom for the
+    sampled-data rate at the control period, which the continuous sector LMI does not bound.
     """
 
     objective: str = "cost_to_go"
@@ -69,17 +70,18 @@ class TrackingSettings:
     rho_error: float = 1.0
     rho_floor: float = 1e-6
     trust_region: float = 0.0
+    tau_margin: float = 0.0
 
     def __post_init__(self) -> None:
         if self.objective not in OBJECTIVES[1:]:
             raise ValueError(f"tracking objective must be one of {', '.join(OBJECTIVES[1:])}, got {self.objective!r}")
-        finite = (self.step_s, self.horizon_s, self.rho_error, self.rho_floor, self.trust_region)
+        finite = (self.step_s, self.horizon_s, self.rho_error, self.rho_floor, self.trust_region, self.tau_margin)
         if not all(math.isfinite(v) for v in finite):
             raise ValueError("tracking settings must be finite")
         if not (self.step_s > 0 and self.horizon_s > 0 and 1 <= self.horizon_steps <= 200):
             raise ValueError("need step_s > 0, horizon_s > 0 and 1 ≤ horizon_steps ≤ 200")
-        if not (self.rho_error >= 0 and self.rho_floor > 0 and self.trust_region >= 0):
-            raise ValueError("need rho_error ≥ 0, rho_floor > 0 and trust_region ≥ 0")
+        if not (self.rho_error >= 0 and self.rho_floor > 0 and self.trust_region >= 0 and self.tau_margin >= 0):
+            raise ValueError("need rho_error ≥ 0, rho_floor > 0, trust_region ≥ 0 and tau_margin ≥ 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,7 +218,8 @@ class TrackingProblem:
     """The region constraint set (``base``) with an error-dependent objective (module docstring).
 
     settings: the objective; S : (N, N) the cost-to-go matrix; W : (N, N) the horizon's weight;
-    tau_floor: the solver's τ ≥ τ_floor (the policy's τ_min raised by a relative 1e-5); box: the solver's
+    tau_floor: the solver's τ ≥ τ_floor (the policy's τ_min times 1 + settings.tau_margin, raised by a relative
+    1e-5); box: the solver's
     |ΔK_ij| ≤ box = min(δ, trust_region). The verifier is the base problem's, with δ.
     """
 
@@ -271,4 +274,5 @@ def tracking_problem(
     S, W = 0.5 * (S + S.T), 0.5 * (W + W.T)
     for a in (S, W):
         a.flags.writeable = False
-    return TrackingProblem(base, settings, S, W, tau_min * (1.0 + _TAU_MARGIN), box)
+    floor = tau_min * (1.0 + settings.tau_margin) * (1.0 + _TAU_MARGIN)
+    return TrackingProblem(base, settings, S, W, floor, box)

@@ -16,11 +16,14 @@
  * call returns FCB_R_INFEASIBLE_START (the problem is infeasible or too close to it) and the caller hands it
  * to Clarabel. info[RI_NEWTON] counts the Newton steps of both phases.
  *
+ * fcb_tracking_horizon builds the horizon objective (stage2/problems/tracking.py, horizon_objective) in the
+ * layout the solver reads: Q (nv², row-major), q (nv), then c and the scale, with f(0) = 1.
+ *
  * Plain C99, no Python API, no allocation (stack ≈ 200 kB), no I/O, reentrant.
  */
 
 #define FCB_QUADRATIC 1
-#define FCB_ABI 1
+#define FCB_ABI 2
 
 #include "fcb_stage2_region.c"
 
@@ -84,4 +87,136 @@ int fcb_tracking_solve(const int *dims, const double *data, const double *opts, 
         return solve_two_phase(C, size, data, opts, x, info);
     }
     return solve_two_phase(D, size, data, opts, x, info);
+}
+
+/* ---- the horizon objective (horizon_sensitivities and horizon_objective of stage2/problems/tracking.py) ---- */
+
+#define HN 8                 /* state size N */
+#define HM 4                 /* inputs m */
+#define HK (HN * HM)         /* ΔK entries mN */
+#define HTERMS 16            /* the Van Loan series' terms (‖J dt‖₁ ≤ 1/2) */
+#define HSCALE_FLOOR 1e-9    /* f(0) below this is scaled as this */
+#define HMAX_SUBSTEPS 100000 /* ‖J‖₁ beyond this per sample is not a flight state */
+
+enum { HS_N, HS_M, HS_STEPS, HS_NV, HS_COUNT };
+enum { HP_DT, HP_RHO_E, HP_RHO_0, HP_COUNT };
+
+/* One step dt of the Van Loan exponential: Φ = e^{J dt} (N²) and Ψ[(r·nk + a)·N + s] for a = iN + j,
+ * Ψ_a = Σ_{p+q < TERMS} dt^{p+q+1}/(p+q+1)! (J^p L2)_{:,i} (J^q)_{j,:}. */
+static void van_loan_step(int N, int m, const double *J, const double *L2, double dt, double *Phi, double *Psi)
+{
+    double pw[HTERMS][HN * HN], U[HTERMS][HN * HM], D[HTERMS][HN * HN], c[2 * HTERMS + 1];
+    const int nk = m * N;
+    c[0] = 1.0; /* c[k] = dt^k / k! */
+    for (int k = 1; k <= 2 * HTERMS; ++k) c[k] = c[k - 1] * dt / k;
+    for (int a = 0; a < N * N; ++a) pw[0][a] = (a / N == a % N) ? 1.0 : 0.0;
+    for (int k = 1; k < HTERMS; ++k)
+        for (int r = 0; r < N; ++r)
+            for (int s = 0; s < N; ++s) {
+                double v = 0.0;
+                for (int t = 0; t < N; ++t) v += pw[k - 1][r * N + t] * J[t * N + s];
+                pw[k][r * N + s] = v;
+            }
+    for (int a = 0; a < N * N; ++a) {
+        double v = 0.0;
+        for (int k = 0; k < HTERMS; ++k) v += c[k] * pw[k][a];
+        Phi[a] = v;
+    }
+    for (int p = 0; p < HTERMS; ++p) {
+        for (int r = 0; r < N; ++r)
+            for (int i = 0; i < m; ++i) {
+                double v = 0.0;
+                for (int t = 0; t < N; ++t) v += pw[p][r * N + t] * L2[t * m + i];
+                U[p][r * m + i] = v;
+            }
+        for (int a = 0; a < N * N; ++a) {
+            double v = 0.0;
+            for (int q = 0; p + q < HTERMS; ++q) v += c[p + q + 1] * pw[q][a];
+            D[p][a] = v;
+        }
+    }
+    for (int r = 0; r < N; ++r)
+        for (int i = 0; i < m; ++i)
+            for (int j = 0; j < N; ++j)
+                for (int s = 0; s < N; ++s) {
+                    double v = 0.0;
+                    for (int p = 0; p < HTERMS; ++p) v += U[p][r * m + i] * D[p][j * N + s];
+                    Psi[(r * nk + i * N + j) * N + s] = v;
+                }
+}
+
+/* Σ_k Δ (Φ_k + Γ_k x)ᵀ W (Φ_k + Γ_k x) + (ρ_e‖ẽ‖² + ρ_0)‖x‖² over the horizon's samples as ½xᵀQx + qᵀx + c,
+ * scaled so that f(0) = 1. sizes: N, m, steps, nv; data: J (N²), L2 (N·m), ẽ (N), W (N²), row-major;
+ * params: Δ, ρ_e, ρ_0; out: Q (nv²), q (nv), c, scale. Returns 0, or FCB_R_INVALID (sizes, data). */
+int fcb_tracking_horizon(const int *sizes, const double *data, const double *params, double *out)
+{
+    if (!sizes || !data || !params || !out) return FCB_R_INVALID;
+    const int N = sizes[HS_N], m = sizes[HS_M], steps = sizes[HS_STEPS], nv = sizes[HS_NV], nk = m * N;
+    if (N < 1 || N > HN || m < 1 || m > HM || steps < 1 || nv < nk || nv > MAXV) return FCB_R_INVALID;
+    const double *J = data, *L2 = J + N * N, *xi = L2 + N * m, *W = xi + N;
+    const double dt = params[HP_DT];
+    double norm1 = 0.0; /* ‖J‖₁: the largest column sum of |J| */
+    for (int s = 0; s < N; ++s) {
+        double v = 0.0;
+        for (int r = 0; r < N; ++r) v += fabs(J[r * N + s]);
+        norm1 = v > norm1 ? v : norm1;
+    }
+    const double rr = ceil(2.0 * dt * norm1);
+    if (!(dt > 0.0) || !(rr <= HMAX_SUBSTEPS)) return FCB_R_INVALID;
+    const int sub = rr < 1.0 ? 1 : (int)rr;
+    double Phi[HN * HN], Psi[HN * HK * HN], y[HN], y1[HN], G[HN * HK], G1[HN * HK], WG[HN * HK];
+    double Qk[HK * HK] = {0}, qk[HK] = {0}, c = 0.0, xx = 0.0;
+    van_loan_step(N, m, J, L2, dt / sub, Phi, Psi);
+    for (int r = 0; r < N; ++r) y[r] = xi[r], xx += xi[r] * xi[r];
+    for (int a = 0; a < N * nk; ++a) G[a] = 0.0;
+    for (int k = 0; k < steps; ++k) {
+        for (int u = 0; u < sub; ++u) { /* y ← Φy, G ← ΦG + Ψy (Ψ with the old y) */
+            for (int r = 0; r < N; ++r) {
+                double v = 0.0;
+                for (int t = 0; t < N; ++t) v += Phi[r * N + t] * y[t];
+                y1[r] = v;
+                for (int a = 0; a < nk; ++a) {
+                    double g = 0.0;
+                    for (int t = 0; t < N; ++t) g += Phi[r * N + t] * G[t * nk + a] + Psi[(r * nk + a) * N + t] * y[t];
+                    G1[r * nk + a] = g;
+                }
+            }
+            for (int r = 0; r < N; ++r) y[r] = y1[r];
+            for (int a = 0; a < N * nk; ++a) G[a] = G1[a];
+        }
+        for (int r = 0; r < N; ++r) {
+            double wy = 0.0;
+            for (int t = 0; t < N; ++t) wy += W[r * N + t] * y[t];
+            c += dt * y[r] * wy;
+            for (int a = 0; a < nk; ++a) {
+                double v = 0.0;
+                for (int t = 0; t < N; ++t) v += W[r * N + t] * G[t * nk + a];
+                WG[r * nk + a] = v;
+            }
+        }
+        for (int a = 0; a < nk; ++a) {
+            double v = 0.0;
+            for (int r = 0; r < N; ++r) v += WG[r * nk + a] * y[r];
+            qk[a] += 2.0 * dt * v;
+            for (int b = 0; b < nk; ++b) {
+                double h = 0.0;
+                for (int r = 0; r < N; ++r) h += G[r * nk + a] * WG[r * nk + b];
+                Qk[a * nk + b] += 2.0 * dt * h;
+            }
+        }
+    }
+    const double reg = 2.0 * (params[HP_RHO_E] * xx + params[HP_RHO_0]);
+    const double scale = 1.0 / (c > HSCALE_FLOOR ? c : HSCALE_FLOOR);
+    double *Q = out, *q = out + nv * nv;
+    for (int a = 0; a < nv * nv + nv; ++a) out[a] = 0.0;
+    for (int a = 0; a < nk; ++a) {
+        for (int b = 0; b < nk; ++b) Q[a * nv + b] = scale * 0.5 * (Qk[a * nk + b] + Qk[b * nk + a]);
+        Q[a * nv + a] += scale * reg;
+        q[a] = scale * qk[a];
+    }
+    out[nv * nv + nv] = scale * c;
+    out[nv * nv + nv + 1] = scale;
+    for (int a = 0; a < nv * nv + nv + 2; ++a)
+        if (!isfinite(out[a])) return FCB_R_INVALID;
+    return 0;
 }
