@@ -265,3 +265,16 @@ duration_s = 2.0
     assert "compensation.objective=horizon" in by["sound_K+tracking_dK"].overrides
     assert "compensation.objective=horizon" not in by["sound_K"].overrides
     assert by["sound_K+mean_tracking_dK"].overrides[-1] == "x=1"
+
+
+def test_the_config_defaults_are_the_calibrated_settings_file():
+    import tomllib
+    from pathlib import Path
+
+    from fcbridge.config.control import CompensationConfig
+
+    path = Path(__file__).resolve().parents[1] / "config" / "tracking.toml"
+    chosen = tomllib.loads(path.read_text(encoding="utf-8"))["compensation"]
+    defaults = CompensationConfig()
+    assert chosen.pop("objective") in ("cost_to_go", "horizon") and defaults.objective == "decay"
+    assert chosen and all(getattr(defaults, k) == v for k, v in chosen.items()), chosen

@@ -159,3 +159,14 @@ def test_the_compiled_horizon_objective_is_the_numpy_one_and_the_policy_uses_it(
     res = pol.step(J, L2, xi)
     assert res.verified and pol.last_objective is not None and pol.last_objective is fast._built
     assert np.allclose(pol.last_objective.Q, pr.objective(J, L2, xi).Q, rtol=1e-11, atol=1e-14)
+
+
+def test_the_tau_margin_raises_the_floor_every_answer_clears(trajectory):
+    plain, raised = _problem("horizon"), _problem("horizon", tau_margin=0.5)
+    assert raised.tau_floor == pytest.approx(1.5 * plain.tau_floor, rel=1e-12)
+    fast, verifier = FastTrackingSolver(raised), RegionVerifier(BASE)
+    for J, L2, xi in trajectory[::5]:
+        a = fast.solve_native(J, L2, fast.objective(J, L2, xi))
+        assert a.status == "solved" and verifier.rate(J, L2, a.delta_k) >= raised.tau_floor * (1 - 1e-9)
+    with pytest.raises(ValueError, match="tau_margin"):
+        TrackingSettings("horizon", tau_margin=-0.1)

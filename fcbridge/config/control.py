@@ -100,7 +100,7 @@ class CompensationConfig:
     tracking_horizon_steps: int = 20
     tracking_rho_error: float = 1.0
     tracking_trust_region: float = 0.0
-    tracking_tau_margin: float = 0.0
+    tracking_tau_margin: float = 0.25  # config/tracking.toml (tools/calibrate_tracking.py)
 
     def __post_init__(self) -> None:
         check_bounds(self, "compensation")
