@@ -170,3 +170,14 @@ def test_the_tau_margin_raises_the_floor_every_answer_clears(trajectory):
         assert a.status == "solved" and verifier.rate(J, L2, a.delta_k) >= raised.tau_floor * (1 - 1e-9)
     with pytest.raises(ValueError, match="tau_margin"):
         TrackingSettings("horizon", tau_margin=-0.1)
+
+
+def test_the_shared_sector_terms_give_the_answer_of_a_plain_solve(trajectory):
+    pr = _problem("horizon")
+    fast, verifier = FastTrackingSolver(pr), RegionVerifier(BASE)
+    for J, L2, xi in trajectory[::20]:
+        obj = fast.objective(J, L2, xi)
+        a = fast.solve_with_terms(J, L2, obj, *verifier.sector_terms(L2))
+        b = fast.solve(J, L2, obj)
+        assert a.status == b.status == "solved" and np.array_equal(a.delta_k, b.delta_k)
+    assert fast.solve_with_terms(J, L2, None, *verifier.sector_terms(L2)).status == "invalid_input"

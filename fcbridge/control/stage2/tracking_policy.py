@@ -34,6 +34,9 @@ class TrackingCompensationPolicy(RegionCompensationPolicy):
         self._solve_terms = None  # the solver takes an objective, never the region backends' shared terms
         # a backend that builds the same objective faster (the compiled horizon form) offers it as .objective
         self._objective = getattr(solver, "objective", problem.objective)
+        # and one for this very problem that takes the tick's shared sector terms (fast) gets them
+        with_terms = getattr(solver, "solve_with_terms", None)
+        self._tracking_terms = with_terms if getattr(solver, "problem", None) is problem else None
         self.last_objective: QuadraticObjective | None = None
 
     @property
@@ -50,5 +53,10 @@ class TrackingCompensationPolicy(RegionCompensationPolicy):
         objective = self._objective(J, L2, xi)
         self.last_objective = objective
         verifier = self._verifier
-        _, Q = verifier.sector_terms(L2)
-        return self._decide(lambda: self._solver.solve(J, L2, objective), lambda dk: verifier.rate(J, L2, dk, Q), zero)
+        PL2, Q = verifier.sector_terms(L2)
+        with_terms = self._tracking_terms
+        if with_terms is not None:
+            solve = lambda: with_terms(J, L2, objective, PL2, Q)  # noqa: E731
+        else:
+            solve = lambda: self._solver.solve(J, L2, objective)  # noqa: E731
+        return self._decide(solve, lambda dk: verifier.rate(J, L2, dk, Q), zero)

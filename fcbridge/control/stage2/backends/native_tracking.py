@@ -168,6 +168,9 @@ class FastTrackingSolver:
     def _fill(self, J: np.ndarray, L2: np.ndarray, objective: QuadraticObjective) -> None:
         Hs, PL2 = self._pr.base.sector_data(J, L2)
         np.negative(Hs.ravel(), out=self._h_view)  # sector_data's Hs is symmetric already
+        self._fill_rest(PL2, objective)
+
+    def _fill_rest(self, PL2: np.ndarray, objective: QuadraticObjective) -> None:
         np.matmul(self._Mmap, PL2.ravel(), out=self._g_view)
         self._Q_view[:] = objective.Q.ravel()
         self._q_view[:] = objective.q
@@ -181,6 +184,9 @@ class FastTrackingSolver:
         if not ok:
             return RawStage2Solution("invalid_input", self._zero, math.nan, time.perf_counter() - t0, 0)
         self._fill(J, L2, objective)
+        return self._run_native(t0)
+
+    def _run_native(self, t0: float) -> RawStage2Solution:
         self._x[:] = self._x0
         status = STATUS.get(self._lib.solve(*self._ptrs), "unknown")
         it = self.last_iterations = int(self._info[0])
@@ -191,6 +197,23 @@ class FastTrackingSolver:
         dk = self._x[:nk].reshape(base.n_inputs, base.n_state).copy()
         dk.flags.writeable = False
         return RawStage2Solution(status, dk, float(self._x[nk]), time.perf_counter() - t0, it)
+
+    def solve_with_terms(
+        self, J: np.ndarray, L2: np.ndarray, objective: QuadraticObjective, PL2: np.ndarray, Q: np.ndarray
+    ) -> RawStage2Solution:
+        """``solve`` for (J, L2) already checked with ``RegionStage2Problem.valid``, given this tick's
+        ``RegionVerifier.sector_terms(L2)`` = (PL2, Q) of the same region problem (the policy shares them)."""
+        t0 = time.perf_counter()
+        if not (objective is self._built or valid_tracking_input(self._pr, J, L2, objective)):
+            return RawStage2Solution("invalid_input", self._zero, math.nan, time.perf_counter() - t0, 0)
+        P = self._pr.base.region.P
+        Hs = J.T @ P + P @ J + Q  # RegionStage2Problem.sector_data with the shared Q: the same operations
+        self._h_view[:] = -(0.5 * (Hs + Hs.T)).ravel()
+        self._fill_rest(PL2, objective)
+        sol = self._run_native(t0)
+        return resolve_failed_native(
+            self, sol, lambda: self._fallback.solve(J, L2, objective), "fast tracking", stacklevel=3
+        )
 
     def solve(self, J: np.ndarray, L2: np.ndarray, objective: QuadraticObjective) -> RawStage2Solution:
         """Solve (never raises); the answer is NOT verified: see TrackingCompensationPolicy."""
