@@ -4,7 +4,10 @@ The C solver is the region method (``native_region``) compiled for the objective
 buffer is the region solver's, with the tracking problem's linear rows (the box at min(δ, trust), then
 −τ ≤ −τ_floor), followed by Q (nv², row-major), q (nv) and c, the tick's QuadraticObjective as the solvers
 see it (scaled so that f(0) = 1). Per call the sector LMI's constant and ΔK coefficients (as in
-``native_region``) and the objective are written into the buffer, then one ctypes call.
+``native_region``, or from the policy's shared sector terms: ``solve_with_terms``) and the objective are
+written into the buffer, then one ctypes call. The same library builds the horizon objective
+(fcb_tracking_horizon, ``objective``), equal to the numpy builder of stage2.problems.tracking to rounding;
+the policy takes it from here.
 
 Start: ΔK = 0 with τ midway between τ_floor and the decay rate K itself certifies at this state; where K
 alone is slower than τ_floor the C code first maximises τ over the same set (phase I) and starts from there.

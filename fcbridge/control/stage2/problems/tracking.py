@@ -2,9 +2,15 @@
 
 The constraint set is the region problem's (fcbridge.control.stage2.problems.region: the sector LMI at the
 current J with K + ΔK, the level-set cones, ‖K + ΔK‖₂ ≤ k_max, the box) with two additions that only shrink
-it: τ ≥ τ_floor (the rate the policy accepts, so the solver looks only where the verifier will say yes) and
-the box radius min(δ, trust_region) (the trust region of the linearised objectives). The verifier and the
-fallback are the region policy's, so what `certified` means does not change.
+it: τ ≥ τ_floor = τ_min (1 + tau_margin) (at least the rate the policy accepts, so the solver looks only where
+the verifier will say yes) and the box radius min(δ, trust_region) (the trust region of the linearised
+objectives). The verifier and the fallback are the region policy's, so what `certified` means does not change.
+
+Why the margin: an error-dependent objective pays nothing for τ, so its answer sits on τ = τ_floor, and the
+flags' sampled-data rate at the control period (fcbridge.control.region.sampled_data), which the continuous
+sector LMI does not bound, then falls below τ_min (on the default kinematic run by up to 0.03 at τ_min ≈ 0.083):
+certified_nominal is lost inside E. Raising the floor keeps that headroom; its size is calibrated
+(tools/calibrate_tracking.py).
 
 Variables x = (vec_r ΔK, τ, vec_r w) : (nv,), nk = mN entries of ΔK first. With ẽ = ξ̂ the certificate
 state estimate at this tick (ξ̂ = (−f(x̂, u), ê)), S : (N, N) the Riccati solution of the [lqr] weights and
