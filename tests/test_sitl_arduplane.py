@@ -16,7 +16,6 @@ from typing import Any
 
 import pytest
 
-from fcbridge.daemon.profiles.pitch_loop import ARDUPLANE_FLIGHT_PATH_GAIN, ARDUPLANE_LEAD_S
 from support.sitl import MANUAL_MODES, PLANE_MODES, ArduPlaneSitl, course_deg, daemon_argv, flight_path_deg
 
 pytestmark = [pytest.mark.loopback, pytest.mark.sitl, pytest.mark.timeout(240)]
@@ -24,13 +23,9 @@ pytestmark = [pytest.mark.loopback, pytest.mark.sitl, pytest.mark.timeout(240)]
 GUIDED = PLANE_MODES["GUIDED"]
 RUDDER_TRIM_US = 1500  # SERVO4_TRIM of the stock SITL plane
 AIRSPEED_MIN_M_S = 10.0  # ARSPD_FBW_MIN of the stock SITL plane.parm
-# east, at TRIM_ARSPD_CM; the outer loop designed on the SITL's identified pitch response
-DAEMON_SETS = (
-    "scenario.course_ref_deg=90",
-    "scenario.airspeed_m_s=22",
-    f"autopilot.flight_path_gain={ARDUPLANE_FLIGHT_PATH_GAIN}",
-    f"autopilot.pitch_time_constant_s={ARDUPLANE_LEAD_S}",
-)
+# east, at TRIM_ARSPD_CM; the ardupilot profile's own outer loop (its defaults, designed on the SITL's
+# identified pitch response)
+DAEMON_SETS = ("scenario.course_ref_deg=90", "scenario.airspeed_m_s=22")
 
 
 @pytest.fixture
@@ -104,6 +99,11 @@ def test_course_change_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) ->
     rudder = [m.servo4_raw for t, m in sitl.record.since("SERVO_OUTPUT_RAW", t_end - 5.5) if t <= t_end - 0.5]
     assert rudder and max(abs(r - RUDDER_TRIM_US) for r in rudder) <= 50, f"rudder {min(rudder)}..{max(rudder)} µs"
     airspeed = [m.airspeed for t, m in sitl.record.since("VFR_HUD", t_engaged) if t <= t_end]
+    print(  # the numbers, for the log of a CI run (pytest -s)
+        f"SITL course change: χ {min(chi):.1f}..{max(chi):.1f}°, γ {min(gamma):.2f}..{max(gamma):.2f}° (last 5 s), "
+        f"γ amplitude after 15 s {amplitude(after):.2f}°, rudder {min(rudder)}..{max(rudder)} µs, "
+        f"airspeed ≥ {min(airspeed):.1f} m/s"
+    )
     assert min(airspeed) >= AIRSPEED_MIN_M_S + 3.0, f"airspeed down to {min(airspeed):.1f} m/s"
     assert sitl.mode() not in MANUAL_MODES, f"left in mode {sitl.mode()}"
 
