@@ -52,6 +52,8 @@ def clamp_disturbance(d_hat: np.ndarray, d_bar: np.ndarray) -> tuple[np.ndarray,
     clamped_i: d̂_c,i ≠ d̂_i (d̂_c,i is d̂_i itself, bit for bit, where |d̂_i| ≤ d̄_i).
     """
     ok = np.abs(d_hat) <= d_bar  # False for NaN
+    if ok.all():  # nothing to clamp (the usual tick): skip the clip and nan_to_num
+        return d_hat.copy(), ~ok
     return np.where(ok, d_hat, np.nan_to_num(np.clip(d_hat, -d_bar, d_bar), nan=0.0)), ~ok
 
 
@@ -272,7 +274,7 @@ class Controller:
         if self._d_clamp is None:
             return -x_dot
         d_c, clamped = clamp_disturbance(d_hat, self._d_clamp)
-        return np.where(clamped, minus_f - d_c, -x_dot)
+        return np.where(clamped, minus_f - d_c, -x_dot) if clamped.any() else -x_dot
 
     def _flags(
         self, L1: np.ndarray, L2: np.ndarray, Ka: np.ndarray, xi: np.ndarray, d_hat: np.ndarray, tau: float, dt_s: float

@@ -27,6 +27,9 @@ import numpy as np
 
 from fcbridge.control.certificate import certified_decay_rate, symmetric
 
+# |ξ_i| below this keeps ξᵀPξ finite for any finite P with entries below 1e200 (ξ_i ξ_j P_ij < 1e300)
+_NO_OVERFLOW = 1e50
+
 __all__ = [
     "SaturationRegion",
     "sector_lmi",
@@ -139,6 +142,10 @@ def lyapunov_value(xi: np.ndarray, P: np.ndarray) -> float:
     xi = np.asarray(xi, dtype=float)
     if not np.isfinite(xi).all():
         return math.inf
-    with np.errstate(over="ignore", invalid="ignore"):  # a huge ξ gives inf: outside every region
+    if float(np.abs(xi).max(initial=0.0)) < _NO_OVERFLOW:
+        # no product or sum of these ξ̂ with a finite P of moderate size can overflow: no errstate needed
         v = float(xi @ P @ xi)
+    else:
+        with np.errstate(over="ignore", invalid="ignore"):  # a huge ξ gives inf: outside every region
+            v = float(xi @ P @ xi)
     return v if math.isfinite(v) else math.inf

@@ -23,7 +23,7 @@ import numpy as np
 from fcbridge.control.certificate import certified_decay_rate_factored, inverse_cholesky_factor
 from fcbridge.control.region.certificate import SaturationRegion, lyapunov_value
 from fcbridge.control.region.iss import iss_mu_split
-from fcbridge.control.region.sampled_data import sampled_sector_rate
+from fcbridge.control.region.sampled_data import SampledConstants, sampled_sector_rate
 
 __all__ = ["CertificateFlags", "RegionFactors", "certificate_flags", "flags_from_verified_rate"]
 
@@ -62,15 +62,24 @@ class CertificateFlags:
 
 
 class RegionFactors:
-    """What the per-tick check needs from a region, factored once per gain set: L⁻¹ (P = LLᵀ), P⁻¹, GᵀT."""
+    """What the per-tick check needs from a region, factored once per gain set: L⁻¹ (P = LLᵀ), P⁻¹, GᵀT, and the
+    sampled-data constants of (T, G) at the last period asked for (sampled)."""
 
-    __slots__ = ("region", "Li", "P_inv", "GT")
+    __slots__ = ("region", "Li", "P_inv", "GT", "_sampled")
 
     def __init__(self, region: SaturationRegion) -> None:
         self.region = region
         self.Li = inverse_cholesky_factor(region.P)
         self.P_inv = np.linalg.inv(region.P)
         self.GT = region.G.T * region.T  # Gᵀ diag(T)
+        self._sampled: SampledConstants | None = None
+
+    def sampled(self, dt_s: float) -> SampledConstants:
+        """SampledConstants of the region's (T, G) at dt_s (kept while dt_s stays the same)."""
+        c = self._sampled
+        if c is None or c.dt_s != dt_s:
+            c = self._sampled = SampledConstants(np.asarray(self.region.T, dtype=float), self.region.G, dt_s)
+        return c
 
 
 def certificate_flags(
@@ -163,9 +172,10 @@ def _with_sampled_and_iss(
     in_region = bool(v <= region.level)
     if L1 is None or L2 is None or K_applied is None or not (dt_s > 0) or factors.Li is None:
         return CertificateFlags(xi, v, tau, lmi_ok, in_region, d_hat=d_hat)
-    rate = sampled_sector_rate(L1, L2, K_applied, region.P, region.T, region.G, dt_s, factors.Li)
+    consts = factors.sampled(dt_s)
+    rate = sampled_sector_rate(L1, L2, K_applied, region.P, region.T, region.G, dt_s, factors.Li, consts)
     iss_ok = False
-    d_ok = d_hat is not None and d_hat.shape == region.d_bar.shape and bool(np.all(np.abs(d_hat) <= region.d_bar))
+    d_ok = d_hat is not None and d_hat.shape == region.d_bar.shape and bool((np.abs(d_hat) <= region.d_bar).all())
     if d_ok and region.iss_split_inside and region.iss_beta > 0:
         mu = iss_mu_split(L1, L2, K_applied, region.P, region.T, region.G, region.iss_beta)
         iss_ok = bool(mu <= region.mu_split * (1 + 1e-9))

@@ -36,6 +36,7 @@ import math
 
 import numpy as np
 
+from fcbridge.control.certificate import max_eigvalsh
 from fcbridge.control.region.certificate import SaturationRegion
 
 __all__ = [
@@ -50,48 +51,124 @@ __all__ = [
 # Φ = e^{L1 dt} by its Taylor series after scaling to ‖L1 dt / 2^s‖₁ ≤ this, then s squarings
 _SERIES_NORM = 0.5
 _SERIES_TERMS = 14
+_EYE: dict[int, np.ndarray] = {}
+
+try:
+    # the LAPACK kernels np.linalg.cholesky and np.linalg.solve call, without their argument checks and errstate
+    # (numpy's private module, as in control.certificate.max_eigvalsh; absent: the public functions)
+    from numpy.linalg import _umath_linalg
+
+    _CHOLESKY_LO = _umath_linalg.cholesky_lo
+    _SOLVE = _umath_linalg.solve
+except (ImportError, AttributeError):  # pragma: no cover - depends on the numpy release
+    _CHOLESKY_LO = _SOLVE = None
 
 
 def transition_matrix(L1: np.ndarray, dt_s: float) -> np.ndarray:
     """Φ = e^{L1 dt} : (N, N): Taylor series Σ (L1 dt / 2^s)^j / j! (j < 14, ‖·‖₁ ≤ 0.5, stopped once ‖·‖₁^j / j!
     < 1e-17) squared s times."""
     M = np.asarray(L1, dtype=float) * dt_s
-    norm = float(np.max(np.sum(np.abs(M), axis=0))) if M.size else 0.0
+    norm = float(np.abs(M).sum(axis=0).max()) if M.size else 0.0
     s = max(0, math.ceil(math.log2(norm / _SERIES_NORM))) if norm > _SERIES_NORM else 0
-    M = M / (2.0**s)
-    term = np.eye(M.shape[0])
-    out = term.copy()
+    if s:
+        M = M / (2.0**s)
+    out = _identity(M.shape[0]).copy()
+    term = out
     bound, j = 1.0, 0  # ‖M‖₁^j / j! bounds the j-th term: stop once it is below the last bit of ‖Φ‖ ≥ 1
     while j < _SERIES_TERMS - 1 and bound > 1e-17:
         j += 1
         bound *= norm / (2.0**s) / j
-        term = term @ M / j
-        out = out + term
+        term = term @ M
+        term /= j  # (term @ M) / j, in place
+        out += term
     for _ in range(s):
         out = out @ out
     return out
 
 
+def _identity(N: int) -> np.ndarray:
+    """I_N, read-only and shared (one per size: the hot path copies it instead of building it)."""
+    eye = _EYE.get(N)
+    if eye is None:
+        eye = np.eye(N)
+        eye.flags.writeable = False
+        _EYE[N] = eye
+    return eye
+
+
 def sampled_matrices(Phi: np.ndarray, L2: np.ndarray, K: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     """(A_d, B_d) = (Φ(I + dt L2 K), −dt Φ L2) : ((N, N), (N, m)) of ξ_{k+1} = A_d ξ_k + B_d ψ_k."""
-    N = Phi.shape[0]
     PhiL2 = Phi @ L2
-    return Phi @ (np.eye(N) + dt_s * (L2 @ K)), -dt_s * PhiL2
+    return Phi @ (_identity(Phi.shape[0]) + dt_s * (L2 @ K)), -dt_s * PhiL2
 
 
-def _rate(Ad: np.ndarray, Bd: np.ndarray, P: np.ndarray, T: np.ndarray, G: np.ndarray, Li: np.ndarray, dt_s: float):
-    """β_d = −ln ρ / dt, ρ = λ_max(L⁻¹(A_dᵀPA_d + C N⁻¹ Cᵀ)L⁻ᵀ) (module docstring); −inf if N is not ≻ 0."""
-    PB = P @ Bd
-    Nm = np.diag(2.0 * dt_s * T) - Bd.T @ PB
-    C = Ad.T @ PB + G.T * (dt_s * T)
+class SampledConstants:
+    """What the sampled rate needs of (T, G) at one period dt, computed once: diag(2 dt T), dt GᵀT, T > 0."""
+
+    __slots__ = ("dt_s", "N2T", "GT", "T_ok")
+
+    def __init__(self, T: np.ndarray, G: np.ndarray, dt_s: float) -> None:
+        self.dt_s = dt_s
+        self.N2T = np.diag(2.0 * dt_s * T)
+        self.GT = G.T * (dt_s * T)
+        self.T_ok = bool(np.all(T > 0))
+
+
+def _cholesky_2x2_safe(S: np.ndarray) -> bool:
+    """Whether LAPACK's Cholesky of the symmetric S : (2, 2) surely succeeds: s₁₁ > 0 and the pivot
+    s₂₂ − s₂₁²/s₁₁ above 1e-9 s₂₂ (far beyond its rounding, so the kernel's own test agrees)."""
+    a, b, d = float(S[0, 0]), float(S[1, 0]), float(S[1, 1])
+    if not (a > 0.0 and math.isfinite(a) and math.isfinite(b) and math.isfinite(d)):
+        return False
+    t = d - b * (b / a)
+    return math.isfinite(t) and t > 1e-9 * abs(d)
+
+
+def _cholesky_lower(S: np.ndarray) -> np.ndarray | None:
+    """np.linalg.cholesky(S) (lower), or None where it raises. A 2×2 that surely succeeds goes to the LAPACK kernel
+    np.linalg.cholesky calls, without its ≈ 5 µs of checks and errstate (the same bits); any other to numpy."""
+    if _CHOLESKY_LO is not None and S.shape == (2, 2) and _cholesky_2x2_safe(S):
+        return _CHOLESKY_LO(S, signature="d->d")
     try:
-        Lc = np.linalg.cholesky(0.5 * (Nm + Nm.T))
+        return np.linalg.cholesky(S)
     except np.linalg.LinAlgError:
+        return None
+
+
+def _solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """np.linalg.solve(A, B) for a nonsingular triangular A : (k, k) with a finite positive diagonal, B : (k, p):
+    the LAPACK kernel numpy calls (same bits; it cannot fail for such an A), numpy's own where the kernel is absent."""
+    if _SOLVE is None:
+        return np.linalg.solve(A, B)
+    return _SOLVE(A, B, signature="dd->d")
+
+
+def _rate(
+    Ad: np.ndarray,
+    Bd: np.ndarray,
+    P: np.ndarray,
+    T: np.ndarray,
+    G: np.ndarray,
+    Li: np.ndarray,
+    dt_s: float,
+    consts: SampledConstants | None = None,
+):
+    """β_d = −ln ρ / dt, ρ = λ_max(L⁻¹(A_dᵀPA_d + C N⁻¹ Cᵀ)L⁻ᵀ) (module docstring); −inf if N is not ≻ 0.
+
+    consts: SampledConstants of (T, G, dt_s) if at hand (the same values, computed once)."""
+    if consts is None or consts.dt_s != dt_s:
+        consts = SampledConstants(T, G, dt_s)
+    PB = P @ Bd
+    Nm = consts.N2T - Bd.T @ PB
+    C = Ad.T @ PB + consts.GT
+    Lc = _cholesky_lower(0.5 * (Nm + Nm.T))
+    if Lc is None:
         return float("-inf")
-    Z = np.linalg.solve(Lc, C.T)  # C N⁻¹ Cᵀ = Zᵀ Z
+    Z = _solve(Lc, C.T)  # C N⁻¹ Cᵀ = Zᵀ Z
     M = Ad.T @ P @ Ad + Z.T @ Z
     S = Li @ M @ Li.T
-    rho = float(np.linalg.eigvalsh(0.5 * (S + S.T))[-1])
+    S = 0.5 * (S + S.T)
+    rho = max_eigvalsh(S) if np.isfinite(S).all() else float(np.linalg.eigvalsh(S)[-1])
     if not math.isfinite(rho):
         return float("-inf")
     return math.inf if rho <= 0.0 else -math.log(rho) / dt_s
@@ -106,13 +183,17 @@ def sampled_sector_rate(
     G: np.ndarray,
     dt_s: float,
     Li: np.ndarray | None = None,
+    consts: SampledConstants | None = None,
 ) -> float:
     """The sampled rate β_d of the discrete sector LMI for the gain K (m, N) at the frozen (L1, L2), period dt_s.
 
-    Li = L⁻¹ (P = LLᵀ) if already factored. −inf when T ≤ 0, the data are not finite or P is not ≻ 0.
+    Li = L⁻¹ (P = LLᵀ) if already factored; consts: SampledConstants(T, G, dt_s) if at hand. −inf when T ≤ 0,
+    the data are not finite or P is not ≻ 0.
     """
     T = np.asarray(T, dtype=float)
-    if not (dt_s > 0 and np.all(T > 0) and np.all(np.isfinite(L1)) and np.all(np.isfinite(L2))):
+    if consts is None or consts.dt_s != dt_s:
+        consts = SampledConstants(T, G, dt_s) if dt_s > 0 else None
+    if not (dt_s > 0 and consts.T_ok and np.isfinite(L1).all() and np.isfinite(L2).all()):
         return float("-inf")
     if Li is None:
         try:
@@ -120,7 +201,7 @@ def sampled_sector_rate(
         except np.linalg.LinAlgError:
             return float("-inf")
     Ad, Bd = sampled_matrices(transition_matrix(L1, dt_s), L2, K, dt_s)
-    return _rate(Ad, Bd, P, T, G, Li, dt_s)
+    return _rate(Ad, Bd, P, T, G, Li, dt_s, consts)
 
 
 def sampled_corners(
