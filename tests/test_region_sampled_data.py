@@ -7,7 +7,15 @@ import pytest
 
 from fcbridge.config import load_config
 from fcbridge.control.region.certificate import sector_decay_rate
-from fcbridge.control.region.sampled_data import sampled_matrices, sampled_sector_rate, transition_matrix
+from fcbridge.control.region.sampled_data import (
+    SampledConstants,
+    _cholesky_lower,
+    _transition_kinematic,
+    _transition_series,
+    sampled_matrices,
+    sampled_sector_rate,
+    transition_matrix,
+)
 from fcbridge.gains import design_region_from_config, resolve_gains
 
 G0, V0, DT = 9.81, 25.0, 0.01
@@ -125,3 +133,50 @@ def test_the_design_refuses_a_period_whose_sampled_rate_falls_below_tau_min():
     assert coarse.status == "sampled_rate_below_tau_min" and not coarse.check_ok
     assert coarse.region.sampled_rate < tau_min
     assert any(n.startswith("refused: the sampled-data sector rate at dt = 0.05") for n in coarse.notes)
+
+
+def test_the_kinematic_transition_matrix_has_the_bits_of_the_array_series():
+    rng = np.random.default_rng(7)
+    for i in range(3000):
+        # a from tiny to large enough that the series is scaled and squared, both signs, and exactly zero
+        a = 0.0 if i % 97 == 0 else float(rng.normal() * 10 ** rng.uniform(-8, 2.5))
+        dt = float(10 ** rng.uniform(-4, 0))
+        L1 = np.zeros((4, 4))
+        L1[1, 1], L1[2, 0], L1[3, 1] = a, 1.0, 1.0
+        assert _transition_kinematic(L1.ravel().tolist(), dt) is not None
+        assert transition_matrix(L1, dt).tobytes() == _transition_series(L1, dt).tobytes()
+    dense = np.array([[0.1, 0.2, 0, 0], [0.3, -0.4, 0, 0], [1, 0, 0, 0], [0, 1, 0, 0]])
+    assert _transition_kinematic(dense.ravel().tolist(), DT) is None
+    # the array series is e^{L1 dt}: Φ(2dt) = Φ(dt)² for the dense L1 too
+    np.testing.assert_allclose(
+        transition_matrix(dense, 2 * DT), transition_matrix(dense, DT) @ transition_matrix(dense, DT)
+    )
+
+
+def test_the_fast_cholesky_decides_and_factors_as_numpy_does_up_to_the_boundary():
+    rng = np.random.default_rng(8)
+    for _ in range(4000):
+        a, d = rng.uniform(-0.2, 2.0, size=2)
+        # off-diagonals up to and just past √(ad): positive definite, semidefinite to rounding, indefinite
+        b = math.sqrt(abs(a * d)) * float(rng.choice([rng.uniform(0, 1.01), 1.0, 1.0 - 1e-15]))
+        S = np.array([[a, b], [b, d]])
+        try:
+            ref = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError:
+            ref = None
+        got = _cholesky_lower(S)
+        assert (got is None) == (ref is None), S
+        if ref is not None:
+            assert got.tobytes() == ref.tobytes()
+
+
+def test_the_sampled_rate_is_the_same_with_the_constants_kept_or_rebuilt(design):
+    K, region = design
+    rng = np.random.default_rng(9)
+    consts = SampledConstants(np.asarray(region.T, dtype=float), region.G, DT)
+    for _ in range(50):
+        L1, L2 = _blocks(*_random_state(rng))
+        args = (L1, L2, K, region.P, region.T, region.G)
+        assert sampled_sector_rate(*args, DT, consts=consts) == sampled_sector_rate(*args, DT)
+        # constants of another period are not used for this one
+        assert sampled_sector_rate(*args, 2 * DT, consts=consts) == sampled_sector_rate(*args, 2 * DT)

@@ -52,6 +52,8 @@ __all__ = [
 _SERIES_NORM = 0.5
 _SERIES_TERMS = 14
 _EYE: dict[int, np.ndarray] = {}
+# the entries of the kinematic L1 : (4, 4) (row by row) that are zero: all but (1, 1), (2, 0), (3, 1)
+_KIN_ZEROS = tuple(i for i in range(16) if i not in (5, 8, 13))
 
 try:
     # the LAPACK kernels np.linalg.cholesky and np.linalg.solve call, without their argument checks and errstate
@@ -67,6 +69,16 @@ except (ImportError, AttributeError):  # pragma: no cover - depends on the numpy
 def transition_matrix(L1: np.ndarray, dt_s: float) -> np.ndarray:
     """Φ = e^{L1 dt} : (N, N): Taylor series Σ (L1 dt / 2^s)^j / j! (j < 14, ‖·‖₁ ≤ 0.5, stopped once ‖·‖₁^j / j!
     < 1e-17) squared s times."""
+    M = np.asarray(L1, dtype=float)
+    if M.shape == (4, 4):
+        fast = _transition_kinematic(M.ravel().tolist(), float(dt_s))
+        if fast is not None:
+            return fast
+    return _transition_series(M, dt_s)
+
+
+def _transition_series(L1: np.ndarray, dt_s: float) -> np.ndarray:
+    """transition_matrix for any L1 : (N, N), in arrays."""
     M = np.asarray(L1, dtype=float) * dt_s
     norm = float(np.abs(M).sum(axis=0).max()) if M.size else 0.0
     s = max(0, math.ceil(math.log2(norm / _SERIES_NORM))) if norm > _SERIES_NORM else 0
@@ -81,6 +93,43 @@ def transition_matrix(L1: np.ndarray, dt_s: float) -> np.ndarray:
         term = term @ M
         term /= j  # (term @ M) / j, in place
         out += term
+    for _ in range(s):
+        out = out @ out
+    return out
+
+
+def _transition_kinematic(v: list[float], dt_s: float) -> np.ndarray | None:
+    """_transition_series for the kinematic plant's L1 = [[0, 0, 0, 0], [0, a, 0, 0], [1, 0, 0, 0], [0, 1, 0, 0]]
+    (v: its 16 entries, row by row), in scalars; None for any other L1 (or a non-finite a or dt).
+
+    With M = L1 dt / 2^s, the j-th term T_j = T_{j−1} M / j has non-zeros only at (1, 1), (3, 1) (and (2, 0) for
+    j = 1): T_j[1, 1] = T_{j−1}[1, 1] m₁₁ / j, T_j[3, 1] = T_{j−1}[3, 1] m₁₁ / j. Every entry of each matmul is one
+    non-zero product plus exact zeros, so BLAS rounds it as these scalars do (with or without FMA), and the sums
+    Φ += T_j are elementwise in the same order: the same bits as the array series (tests check it).
+    """
+    a = v[5]
+    if v[8] != 1.0 or v[13] != 1.0 or any(v[i] != 0.0 for i in _KIN_ZEROS) or not math.isfinite(a * dt_s):
+        return None
+    if not (math.isfinite(dt_s) and dt_s > 0.0):
+        return None
+    m11, m20, m31 = a * dt_s, 1.0 * dt_s, 1.0 * dt_s
+    norm = max(m20, abs(m11) + m31)  # ‖M‖₁: the column sums, each with one addition at most
+    s = max(0, math.ceil(math.log2(norm / _SERIES_NORM))) if norm > _SERIES_NORM else 0
+    if s:
+        scale = 2.0**s
+        m11, m20, m31 = m11 / scale, m20 / scale, m31 / scale
+    # j = 1: T_1 = M / 1
+    t11, t31 = m11 / 1, m31 / 1
+    o11, o20, o31 = 1.0 + t11, 0.0 + m20 / 1, 0.0 + t31
+    bound, j = norm / (2.0**s) / 1, 1
+    while j < _SERIES_TERMS - 1 and bound > 1e-17:
+        j += 1
+        bound *= norm / (2.0**s) / j
+        t11, t31 = (t11 * m11) / j, (t31 * m11) / j
+        o11 += t11
+        o31 += t31
+    out = _identity(4).copy()
+    out[1, 1], out[2, 0], out[3, 1] = o11, o20, o31
     for _ in range(s):
         out = out @ out
     return out
