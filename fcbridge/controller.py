@@ -133,9 +133,10 @@ class Controller:
         # the stated requirement behind lmi_ok: a tick's sector rate ≥ this fraction of the designed β
         self._tau_min_fraction = tau_min_fraction
         self._fixed = fixed_delta_k
-        self._angle = np.array(angle_states, dtype=bool)
-        self._not_angle = ~self._angle
-        self._angle_index = tuple(int(i) for i in np.flatnonzero(self._angle))
+        if len(angle_states) != plant.n_states:
+            raise ValueError(f"angle_states must have one flag per state ({plant.n_states}), got {len(angle_states)}")
+        self._angle_index = tuple(i for i, a in enumerate(angle_states) if a)
+        self._not_angle = tuple(i for i, a in enumerate(angle_states) if not a)
         self.set_gains(gains)
         self.reference = np.asarray(reference, dtype=float)
         self._u: np.ndarray | None = None
@@ -215,9 +216,11 @@ class Controller:
         n, m = self.plant.n_states, self.plant.n_inputs
         if self._u is None:
             self.reset(self.plant.trim()[1])
-        if x.shape != (n,) or x_dot.shape != (n,) or not (np.isfinite(x).all() and np.isfinite(x_dot).all()):
+        # n floats each: scalar tests are cheaper than array reductions here
+        xs, xds = (x.tolist(), x_dot.tolist()) if x.shape == x_dot.shape == (n,) else ([math.nan], [])
+        if not (all(map(math.isfinite, xs)) and all(map(math.isfinite, xds))):
             return self._hold("invalid_state", t0)
-        if (np.abs(x[self._not_angle]) > math.pi).any() or (np.abs(x_dot) > _MAX_STATE_RATE_RAD_S).any():
+        if any(abs(xs[i]) > math.pi for i in self._not_angle) or any(abs(v) > _MAX_STATE_RATE_RAD_S for v in xds):
             # finite but not a flight state (|γ| beyond 180°, rates of a tumbling estimate): nothing to act on
             return self._hold("implausible_state", t0)
         if not (math.isfinite(dt_s) and dt_s > 0):
