@@ -9,7 +9,7 @@ from fcbridge.config import load_config
 from fcbridge.control.region.certificate import sector_decay_rate
 from fcbridge.control.region.sampled_data import (
     SampledConstants,
-    _cholesky_lower,
+    _cholesky_solve,
     _transition_kinematic,
     _transition_series,
     sampled_matrices,
@@ -153,18 +153,18 @@ def test_the_kinematic_transition_matrix_has_the_bits_of_the_array_series():
     )
 
 
-def test_the_fast_cholesky_decides_and_factors_as_numpy_does_up_to_the_boundary():
+def test_the_fast_cholesky_solve_decides_and_solves_as_numpy_does_up_to_the_boundary():
     rng = np.random.default_rng(8)
     for _ in range(4000):
         a, d = rng.uniform(-0.2, 2.0, size=2)
         # off-diagonals up to and just past √(ad): positive definite, semidefinite to rounding, indefinite
         b = math.sqrt(abs(a * d)) * float(rng.choice([rng.uniform(0, 1.01), 1.0, 1.0 - 1e-15]))
-        S = np.array([[a, b], [b, d]])
+        S, B = np.array([[a, b], [b, d]]), rng.normal(size=(2, 4))
         try:
-            ref = np.linalg.cholesky(S)
+            ref = np.linalg.solve(np.linalg.cholesky(S), B)
         except np.linalg.LinAlgError:
             ref = None
-        got = _cholesky_lower(S)
+        got = _cholesky_solve(S, B)
         assert (got is None) == (ref is None), S
         if ref is not None:
             assert got.tobytes() == ref.tobytes()

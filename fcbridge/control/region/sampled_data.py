@@ -173,23 +173,19 @@ def _cholesky_2x2_safe(S: np.ndarray) -> bool:
     return math.isfinite(t) and t > 1e-9 * abs(d)
 
 
-def _cholesky_lower(S: np.ndarray) -> np.ndarray | None:
-    """np.linalg.cholesky(S) (lower), or None where it raises. A 2×2 that surely succeeds goes to the LAPACK kernel
-    np.linalg.cholesky calls, without its ≈ 5 µs of checks and errstate (the same bits); any other to numpy."""
-    if _CHOLESKY_LO is not None and S.shape == (2, 2) and _cholesky_2x2_safe(S):
-        return _CHOLESKY_LO(S, signature="d->d")
+def _cholesky_solve(S: np.ndarray, B: np.ndarray) -> np.ndarray | None:
+    """L⁻¹B with S = LLᵀ (np.linalg.cholesky, then np.linalg.solve), or None where the factorisation raises.
+
+    S : (2, 2) that surely factors (_cholesky_2x2_safe) with a finite B : (2, p) goes to the LAPACK kernels those
+    two functions call, without their ≈ 5 µs of checks and errstate each (the same bits: the kernels cannot fail
+    on such data); any other S or B to numpy itself, errors and all."""
+    if _CHOLESKY_LO is not None and S.shape == (2, 2) and _cholesky_2x2_safe(S) and np.isfinite(B).all():
+        return _SOLVE(_CHOLESKY_LO(S, signature="d->d"), B, signature="dd->d")
     try:
-        return np.linalg.cholesky(S)
+        L = np.linalg.cholesky(S)
     except np.linalg.LinAlgError:
         return None
-
-
-def _solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """np.linalg.solve(A, B) for a nonsingular triangular A : (k, k) with a finite positive diagonal, B : (k, p):
-    the LAPACK kernel numpy calls (same bits; it cannot fail for such an A), numpy's own where the kernel is absent."""
-    if _SOLVE is None:
-        return np.linalg.solve(A, B)
-    return _SOLVE(A, B, signature="dd->d")
+    return np.linalg.solve(L, B)
 
 
 def _rate(
@@ -210,10 +206,9 @@ def _rate(
     PB = P @ Bd
     Nm = consts.N2T - Bd.T @ PB
     C = Ad.T @ PB + consts.GT
-    Lc = _cholesky_lower(0.5 * (Nm + Nm.T))
-    if Lc is None:
+    Z = _cholesky_solve(0.5 * (Nm + Nm.T), C.T)  # C N⁻¹ Cᵀ = Zᵀ Z, Z = Lc⁻¹Cᵀ with N = Lc Lcᵀ
+    if Z is None:
         return float("-inf")
-    Z = _solve(Lc, C.T)  # C N⁻¹ Cᵀ = Zᵀ Z
     M = Ad.T @ P @ Ad + Z.T @ Z
     S = Li @ M @ Li.T
     S = 0.5 * (S + S.T)
