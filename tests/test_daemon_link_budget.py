@@ -132,5 +132,7 @@ def test_the_daemon_process_on_a_57600_baud_serial_link_keeps_its_uplink_inside_
     assert n[late].sum() / (t[late][-1] - t[late][0]) < 0.8 * 5760  # the uplink within the planned 80 %
     times = np.array([x for x, _ in peer.targets])
     times = times[times > times[0] + 3.0]
-    assert np.diff(times).max() < 1.0 / 3.0  # COM_OF_LOSS_T 1 s is never near
+    # COM_OF_LOSS_T 1 s is never near: at the lowered rate a gap is ≈ 0.03 s; half the timeout leaves room
+    # for a loaded machine's scheduling stalls, while a rate lowered below what the timeout needs still fails
+    assert np.diff(times).max() < 0.5
     assert "targets at" in text  # the lowered rate is said in the log

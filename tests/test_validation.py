@@ -7,6 +7,12 @@ import pytest
 
 from fcbridge.config import Config
 from fcbridge.config import ConfigError as ConfigErrorFromConfig
+from fcbridge.daemon.profiles.pitch_loop import (
+    ARDUPLANE_FLIGHT_PATH_GAIN,
+    ARDUPLANE_LEAD_S,
+    FIRST_ORDER_FLIGHT_PATH_GAIN,
+    FIRST_ORDER_LEAD_S,
+)
 from fcbridge.validation import (
     CONFIG_BOUNDS,
     GAIN_ENTRY,
@@ -111,11 +117,22 @@ def test_closed_range_is_refused_for_an_open_bound():
         Bound(0.0, math.inf).closed()
 
 
+PROFILE_DEFAULTS = {
+    "autopilot.flight_path_gain": (ARDUPLANE_FLIGHT_PATH_GAIN, FIRST_ORDER_FLIGHT_PATH_GAIN),
+    "autopilot.pitch_time_constant_s": (ARDUPLANE_LEAD_S, FIRST_ORDER_LEAD_S),
+}
+
+
 def test_every_bounded_key_is_a_config_field_and_its_default_is_inside():
     cfg = Config()
     for key, b in CONFIG_BOUNDS.items():
         section, name = key.split(".")
-        assert b.contains(getattr(getattr(cfg, section), name)), key
+        value = getattr(getattr(cfg, section), name)
+        if value is None:  # an optional key unset by default: each profile supplies its own, inside the bound
+            assert key in PROFILE_DEFAULTS, key
+            assert all(b.contains(v) for v in PROFILE_DEFAULTS[key]), key
+            continue
+        assert b.contains(value), key
 
 
 def test_gain_entry_range_covers_every_designable_gain():
