@@ -10,7 +10,8 @@ import pytest
 
 from fcbridge.config import Config
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
-from fcbridge.control.region.flags import certificate_flags
+from fcbridge.control.region.certificate import inclusion_margins
+from fcbridge.control.region.flags import RegionFactors, certificate_flags
 from fcbridge.control.stage2.backends.native import REGION_LIBRARY, load_native
 from fcbridge.control.stage2.backends.native_region import FastRegionStage2Solver
 from fcbridge.control.stage2.problems.region import region_stage2_problem
@@ -132,3 +133,18 @@ def test_solve_with_shared_terms_equals_solve_bit_for_bit(setup):
 def _filled(solver, J, PL2, Q):
     solver._fill_terms(J, PL2, Q)
     return solver._data.copy()
+
+
+def test_the_kept_gain_check_follows_every_new_gain(setup):
+    _, _, gains = setup
+    region = gains.region
+    factors = RegionFactors(region)
+    rng = np.random.default_rng(11)
+    seen = set()
+    # the same gain again, gains far past the rows or the norm, and back: the kept answer is never a stale one
+    for scale in (0.0, 0.0, 3.0, 0.0, 1e-3, 5.0, 0.0, 2.0, 1e-3):
+        Ka = gains.K + scale * rng.normal(size=gains.K.shape)
+        want = bool(np.all(inclusion_margins(Ka, region) >= 0.0) and np.linalg.norm(Ka, 2) <= region.k_max * (1 + 1e-9))
+        assert factors.gain_ok(Ka) == want == RegionFactors(region).gain_ok(Ka)
+        seen.add(want)
+    assert seen == {True, False}

@@ -65,7 +65,7 @@ class RegionFactors:
     """What the per-tick check needs from a region, factored once per gain set: L⁻¹ (P = LLᵀ), P⁻¹, GᵀT, and the
     sampled-data constants of (T, G) at the last period asked for (sampled)."""
 
-    __slots__ = ("region", "Li", "P_inv", "GT", "_sampled")
+    __slots__ = ("region", "Li", "P_inv", "GT", "_sampled", "_gain_key", "_gain")
 
     def __init__(self, region: SaturationRegion) -> None:
         self.region = region
@@ -73,6 +73,8 @@ class RegionFactors:
         self.P_inv = np.linalg.inv(region.P)
         self.GT = region.G.T * region.T  # Gᵀ diag(T)
         self._sampled: SampledConstants | None = None
+        self._gain_key: tuple | None = None
+        self._gain = False
 
     def sampled(self, dt_s: float) -> SampledConstants:
         """SampledConstants of the region's (T, G) at dt_s (kept while dt_s stays the same)."""
@@ -80,6 +82,29 @@ class RegionFactors:
         if c is None or c.dt_s != dt_s:
             c = self._sampled = SampledConstants(np.asarray(self.region.T, dtype=float), self.region.G, dt_s)
         return c
+
+    def gain_ok(self, K_applied: np.ndarray) -> bool:
+        """‖K + ΔK‖₂ ≤ k_max(1 + 1e-9) and every inclusion margin ≥ 0 for K_applied : (m, 2n), kept for the last
+        gain asked about (a tick without online ΔK flies one gain throughout)."""
+        key = (K_applied.shape, K_applied.tobytes())
+        if key != self._gain_key:
+            self._gain = _gain_ok(self.region, self.P_inv, K_applied)
+            self._gain_key = key
+        return self._gain
+
+
+def _gain_ok(region: SaturationRegion, P_inv: np.ndarray, K_applied: np.ndarray) -> bool:
+    """RegionFactors.gain_ok: the norm bound and r_i − √c ‖(K + ΔK − G)_i‖_{P⁻¹} − d̄ᵀ|((K + ΔK − G)D)_i| ≥ 0."""
+    # ‖K + ΔK‖₂ = λ_max((K + ΔK)(K + ΔK)ᵀ)^½ (an m×m eigenproblem, m = 2)
+    k_ok = float(np.sqrt(max(np.linalg.eigvalsh(K_applied @ K_applied.T)[-1], 0.0))) <= region.k_max * (1 + 1e-9)
+    KG = K_applied - region.G
+    n = region.d_bar.shape[0]
+    margins = (
+        region.rate_limits
+        - math.sqrt(region.level) * np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", KG, P_inv, KG), 0.0))
+        - np.abs(KG[:, :n]) @ region.d_bar
+    )
+    return bool(k_ok and np.all(margins >= 0.0))
 
 
 def certificate_flags(
@@ -107,22 +132,13 @@ def certificate_flags(
     if factors is None or factors.region is not region:
         factors = RegionFactors(region)
     P = region.P
-    if factors.Li is None or not np.all(np.isfinite(J)):
+    if factors.Li is None or not np.isfinite(J).all():
         tau = float("-inf")
     else:
         C = -P @ L2 + factors.GT
         M = J.T @ P + P @ J + (C / (2.0 * region.T)) @ C.T
         tau = certified_decay_rate_factored(0.5 * (M + M.T), factors.Li)
-    # ‖K + ΔK‖₂ = λ_max((K + ΔK)(K + ΔK)ᵀ)^½ (an m×m eigenproblem, m = 2)
-    k_ok = float(np.sqrt(max(np.linalg.eigvalsh(K_applied @ K_applied.T)[-1], 0.0))) <= region.k_max * (1 + 1e-9)
-    KG = K_applied - region.G
-    n = region.d_bar.shape[0]
-    margins = (
-        region.rate_limits
-        - math.sqrt(region.level) * np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", KG, factors.P_inv, KG), 0.0))
-        - np.abs(KG[:, :n]) @ region.d_bar
-    )
-    lmi_ok = bool(tau >= tau_min and k_ok and np.all(margins >= 0.0))
+    lmi_ok = bool(tau >= tau_min and factors.gain_ok(K_applied))
     v = lyapunov_value(xi, P)
     return _with_sampled_and_iss(region, factors, xi, v, float(tau), lmi_ok, K_applied, L1, L2, dt_s, tau_min, d_hat)
 
