@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import time
+import tomllib
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from fcbridge.config import Config
+from fcbridge.config.toml_io import apply_overrides, config_from_dict, config_to_toml
 from fcbridge.controller import Controller, ControlTick, build_controller
 from fcbridge.estimate.flight_path.config import EstimatorConfig
 from fcbridge.estimate.flight_path.estimator import FlightPathEstimator
@@ -245,15 +247,18 @@ class Variant:
     scheduled: bool = False
 
 
+# the paper's stage-2 objective (the certified decay rate), pinned on the variants that reproduce it
+DECAY = ("compensation.objective=decay",)
+
 # the controllers the sweep and tools/reproduce_paper.py compare, by name
 VARIANTS: dict[str, Variant] = {
     v.name: v
     for v in (
         Variant("paper_K", "paper", "off"),
         Variant("paper_K+paper_dK_fixed", "paper", "paper_fixed"),
-        Variant("paper_K+online_dK", "paper", "online"),
+        Variant("paper_K+online_dK", "paper", "online", overrides=DECAY),
         Variant("sound_K", "design", "off"),
-        Variant("sound_K+online_dK", "design", "online"),
+        Variant("sound_K+online_dK", "design", "online", overrides=DECAY),
         Variant("decoupled_PID", "decoupled", "off"),
         # the baselines online ΔK must beat: its own time-mean held fixed, a per-channel PID
         # tuned on the calibration cases under the same limits and ‖K‖₂ bound, and an LQR-designed PI
@@ -281,6 +286,11 @@ class FlownRun:
     stats: dict[str, Any]
 
 
+def with_overrides(config: Config, overrides: tuple[str, ...]) -> Config:
+    """config with KEY=VALUE overrides applied, through its TOML form (which reads back equal)."""
+    return config_from_dict(apply_overrides(tomllib.loads(config_to_toml(config)), overrides))
+
+
 def fly(
     config: Config,
     variant: Variant | None = None,
@@ -293,8 +303,11 @@ def fly(
 
     variant picks the K (resolve_gains kind) and the ΔK (build_controller compensation); None flies the
     config's own controller.gains and controller.compensation. gains : the gain set resolve_gains gives for
-    this config and kind, already at hand (a sweep's design cache); None designs it here.
+    this config and kind, already at hand (a sweep's design cache); None designs it here. The variant's
+    overrides apply on top of config (a sweep has applied them already: applying them again changes nothing).
     """
+    if variant is not None and variant.overrides:
+        config = with_overrides(config, variant.overrides)
     model = plant_from_config(config)
     gain_set = gains if gains is not None else resolve_gains(config, None if variant is None else variant.gains)
     controller = build_controller(config, gain_set, model, None if variant is None else variant.compensation)

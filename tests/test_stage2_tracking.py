@@ -181,7 +181,7 @@ def test_unknown_objective_is_a_config_error_naming_the_choices():
         load_config(None, ["compensation.objective=fastest"])
     with pytest.raises(ConfigError, match="tracking_horizon_steps"):
         load_config(None, ["compensation.tracking_horizon_steps=0"])
-    assert load_config(None).compensation.objective == "decay"
+    assert load_config(None).compensation.objective == "horizon"
 
 
 def test_a_tracking_objective_without_a_region_flies_the_frozen_time_decay_problem():
@@ -276,5 +276,5 @@ def test_the_config_defaults_are_the_calibrated_settings_file():
     path = Path(__file__).resolve().parents[1] / "config" / "tracking.toml"
     chosen = tomllib.loads(path.read_text(encoding="utf-8"))["compensation"]
     defaults = CompensationConfig()
-    assert chosen.pop("objective") in ("cost_to_go", "horizon") and defaults.objective == "decay"
+    assert chosen.pop("objective") == defaults.objective == "horizon"
     assert chosen and all(getattr(defaults, k) == v for k, v in chosen.items()), chosen

@@ -94,7 +94,9 @@ class CompensationConfig:
     fault_rate: float = 0.0
     fault_kinds: tuple[str, ...] = FAULT_KINDS
     fault_seed: int = 0
-    objective: str = "decay"
+    # the paired evidence study (docs/evidence.md) found "horizon" better than "decay"; the paper's
+    # reproduction and the sweeps' decay variants pin "decay"
+    objective: str = "horizon"
     tracking_step_s: float = 0.1
     tracking_horizon_s: float = 2.0
     tracking_horizon_steps: int = 20
