@@ -126,15 +126,28 @@ def test_inside_the_iss_envelope_a_run_once_certified_stays_certified_over_ten_s
 @pytest.mark.loopback
 def test_online_compensation_lowers_gamma_overshoot_against_the_same_k(paper_off):
     off, _ = paper_off
-    online, _ = _run(comp="online")
+    online, _ = _run(["compensation.objective=decay"], comp="online")
     m_off, m_on = response_metrics(off), response_metrics(online)
-    # measured (seed 12345): γ overshoot 7.3 % → 2.8 %; the region-constrained ΔK maximises the decay of
+    # measured (seed 12345): γ overshoot 7.3 % → 2.8 %; the decay objective's region-constrained ΔK maximises the decay of
     # V = ξᵀPξ, not ITAE, and pays for the overshoot with ≈ 6 % more γ ITAE; χ is untouched
     assert m_on["e_gamma"]["overshoot_pct"] < 0.6 * m_off["e_gamma"]["overshoot_pct"]
     assert m_on["e_chi"]["itae"] <= 1.01 * m_off["e_chi"]["itae"]
     assert m_on["e_gamma"]["itae"] <= 1.10 * m_off["e_gamma"]["itae"]
     # and every tick's applied gain passes the sector LMI where the fixed K does
     assert online.lmi_ok.mean() >= off.lmi_ok.mean()
+
+
+@pytest.mark.loopback
+def test_the_default_horizon_objective_lowers_both_itaes_against_the_same_k(paper_off):
+    off, _ = paper_off
+    online, _ = _run(comp="online")  # the default objective, "horizon"
+    assert load_config(None).compensation.objective == "horizon"
+    m_off, m_on = response_metrics(off), response_metrics(online)
+    # it minimises the predicted errors over a 2 s horizon, so it pays in ITAE, not only in overshoot
+    assert m_on["e_chi"]["itae"] < m_off["e_chi"]["itae"]
+    assert m_on["e_gamma"]["itae"] < m_off["e_gamma"]["itae"]
+    # inside the same certificate: the certified_nominal share is not lower than the fixed K's
+    assert online.certified_nominal.mean() >= off.certified_nominal.mean()
 
 
 @pytest.mark.loopback
