@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from operator import mul
 
 import numpy as np
 
@@ -105,11 +106,13 @@ def region_verified_rate(problem: RegionStage2Problem, J: np.ndarray, L2: np.nda
 class RegionVerifier:
     """``region_verified_rate`` for one problem, with its constants computed once: GᵀT, 2T, √c, the bounds.
 
-    The problem is frozen, so the constants can never go stale; the arithmetic is that of the function,
-    operation for operation (the same bits).
+    The problem is frozen, so the constants can never go stale. The rate's arithmetic is that of
+    ``sector_decay_rate``, operation for operation (the same bits); the rows, the norm and the box are the same
+    inequalities evaluated on Python floats (a handful of numbers: cheaper than numpy calls), so a verdict
+    could differ from ``check_region_gain``'s only on a margin within rounding of zero.
     """
 
-    __slots__ = ("problem", "_GT", "_two_T", "_sqrt_c", "_box", "_k_bound", "_RT", "_n", "_shape")
+    __slots__ = ("problem", "_GT", "_two_T", "_sqrt_c", "_box", "_k_bound", "_RT", "_n", "_shape", "_r", "_d_bar")
 
     def __init__(self, problem: RegionStage2Problem) -> None:
         reg = problem.region
@@ -122,6 +125,9 @@ class RegionVerifier:
         self._RT = problem.P_inv_root.T
         self._n = problem.n_dist
         self._shape = (problem.n_inputs, problem.n_state)
+        # the rows' scalars as Python floats: the pass/fail tests on a few numbers cost less in scalar arithmetic
+        self._r = [float(v) for v in reg.rate_limits]
+        self._d_bar = [float(v) for v in reg.d_bar]
 
     def sector_terms(self, L2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(PL2, Q) with PL2 = P L2 : (N, m), Q = C(2T)⁻¹Cᵀ : (N, N), C = −PL2 + GᵀT: what a tick's solve and
@@ -137,26 +143,31 @@ class RegionVerifier:
         """
         pr = self.problem
         reg = pr.region
-        m = self._shape[0]
+        m, n = self._shape[0], self._n
         dk = np.asarray(delta_k, dtype=float)
+        if dk.shape != self._shape:
+            return float("-inf")
+        box = self._box
         # one test for the box and finiteness: a NaN fails every comparison
-        if dk.shape != self._shape or not float(np.abs(dk).max()) <= self._box:
+        if not all(abs(v) <= box for v in dk.ravel().tolist()):
             return float("-inf")
         Kt = pr.K + dk
         KG = Kt - reg.G
         # inclusion_margins: r − √c ‖(K − G)_i‖_{P⁻¹} − d̄ᵀ|((K − G)D)_i|, ‖a‖_{P⁻¹} = ‖R aᵀ‖
-        KR = KG @ self._RT
-        used = self._sqrt_c * np.sqrt(np.einsum("ij,ij->i", KR, KR))
-        if (reg.rate_limits - used - np.abs(KG[:, : self._n]) @ reg.d_bar < 0.0).any():
-            return float("-inf")
+        kr, kg = (KG @ self._RT).tolist(), KG.tolist()
+        d_bar, sqrt_c = self._d_bar, self._sqrt_c
+        for i in range(m):
+            tight = sum(map(mul, map(abs, kg[i][:n]), d_bar))
+            if self._r[i] - sqrt_c * math.sqrt(sum(map(mul, kr[i], kr[i]))) - tight < 0.0:
+                return float("-inf")
         # ‖K + ΔK‖₂² = λ_max(Kt Ktᵀ), in closed form for m = 2
-        KK = Kt @ Kt.T
         if m == 2:
-            k00, k01, k11 = float(KK[0, 0]), float(KK[0, 1]), float(KK[1, 1])
+            a, b = Kt.tolist()
+            k00, k01, k11 = sum(map(mul, a, a)), sum(map(mul, a, b)), sum(map(mul, b, b))
             half_tr, half_diff = 0.5 * (k00 + k11), 0.5 * (k00 - k11)
             norm2 = half_tr + math.sqrt(half_diff * half_diff + k01 * k01)
         else:
-            norm2 = float(np.linalg.eigvalsh(KK)[-1])
+            norm2 = float(np.linalg.eigvalsh(Kt @ Kt.T)[-1])
         if not math.sqrt(max(norm2, 0.0)) <= self._k_bound:
             return float("-inf")
         # sector_decay_rate: −λ_max(R (JtᵀP + PJt + C(2T)⁻¹Cᵀ) Rᵀ), C = −P L2 + GᵀT

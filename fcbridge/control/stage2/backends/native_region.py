@@ -261,6 +261,8 @@ class FastRegionStage2Solver:
         return self._with_fallback(self._run_native(t0), J, L2)
 
     def _with_fallback(self, sol: RawStage2Solution, J: np.ndarray, L2: np.ndarray) -> RawStage2Solution:
+        if sol.status in SOLUTION_STATUSES:  # the common case, without building the fallback's closure
+            return sol
         return resolve_failed_native(self, sol, lambda: self._fallback.solve(J, L2), "fast region", stacklevel=4)
 
 

@@ -46,6 +46,8 @@ __all__ = ["TRACKING_SETTINGS", "FastTrackingSolver", "make_fast_tracking_solver
 #: the region schedule with a tighter gap (the objective's f(0) = 1 makes ν/t an absolute bound on f − f*), a later
 #: start and looser intermediate centring (fewer Newton steps on the trajectories of tests/test_stage2_tracking_fast.py)
 TRACKING_SETTINGS = FastRegionSettings(t0=1000.0, gap_tol=1e-9, loose_tol=1e-7, stage_tol=1.0)
+#: the stage of the schedule t0·μᵏ whose centred point the next call warm-starts from (0: always the cold start)
+TRACKING_WARM_T = 0.0
 
 
 def _data_parts(pr: TrackingProblem) -> list[np.ndarray]:
@@ -82,6 +84,7 @@ class FastTrackingSolver:
         *,
         settings: FastRegionSettings | None = None,
         native: NativeLibrary | None = None,
+        warm_t: float = TRACKING_WARM_T,
     ) -> None:
         pr = self._pr = problem
         base = pr.base
@@ -94,29 +97,38 @@ class FastTrackingSolver:
         size = int(lib.data_size(self._dims.ctypes.data))
         if size < 0:
             raise FastSolverUnavailable(f"problem sizes {self._dims.tolist()} exceed the compiled solver's limits")
-        self._data = np.ascontiguousarray(np.concatenate(parts))
+        # one slot past the solver's data: fcb_tracking_horizon writes Q, q, c in place and the scale after them
+        self._buffer = np.concatenate([*parts, np.zeros(1)])
+        self._data = self._buffer[:-1]
         if self._data.size != size:
             raise FastSolverUnavailable(
                 f"{lib.path.name} expects {size} data values, the wrapper has {self._data.size}"
             )
         off = sum(p.size for p in parts[:4])
         self._h_view = self._data[off : off + N * N]
+        self._h_sq = self._h_view.reshape(N, N)
         self._g_view = self._data[off + N * N : off + N * N + nk * N * N]
         self._Q_view = self._data[size - nv * nv - nv - 1 : size - nv - 1]
         self._q_view = self._data[size - nv - 1 : size - 1]
         self._Mmap = gain_map(m, N)
         s = settings or TRACKING_SETTINGS
+        if not (math.isfinite(warm_t) and warm_t >= 0):
+            raise ValueError(f"warm_t must be finite and ≥ 0, got {warm_t}")
         opts = [base.rho, s.t0, s.mu, s.gap_tol, s.newton_tol, float(s.max_newton), float(nk), s.loose_tol, s.stage_tol]
+        opts.append(float(warm_t))
         if len(opts) != lib.n_options:
             raise FastSolverUnavailable(f"{lib.path.name} expects {lib.n_options} options: rebuild it")
         self._opts = np.array(opts, dtype=float)
         self._x0 = start_point(base)
         self._x = self._x0.copy()
         self._info = np.zeros(lib.n_info)
-        self._ptrs = tuple(a.ctypes.data for a in (self._dims, self._data, self._opts, self._x, self._info))
+        self._warm = np.zeros(nv + 1)  # (t, x): the last call's centred point at t = warm_t (t = 0: none)
+        arrays = (self._dims, self._data, self._opts, self._x, self._info, self._warm)
+        self._ptrs = tuple(a.ctypes.data for a in arrays)
         self._lib = lib
         self._zero = np.zeros((m, N))
         self._zero.flags.writeable = False
+        self._nk, self._dk_shape = nk, (m, N)
         self.native_failures = 0
         self.last_iterations = 0
         self._init_horizon(m, N, nv)
@@ -131,10 +143,11 @@ class FastTrackingSolver:
         self._h_L2 = self._h_in[N * N : N * N + N * m].reshape(N, m)
         self._h_xi = self._h_in[N * N + N * m : N * N + N * m + N]
         self._h_par = np.array([st.horizon_s / st.horizon_steps, st.rho_error, st.rho_floor])
-        self._h_out = np.zeros(nv * nv + nv + 2)
+        self._h_out = self._buffer[-(nv * nv + nv + 2) :]  # the data's Q, q, c and the extra slot (scale)
         self._h_ptrs = tuple(a.ctypes.data for a in (self._h_sizes, self._h_in, self._h_par, self._h_out))
         self._nv = nv
         self._built: QuadraticObjective | None = None  # the last objective built here (known finite, right sizes)
+        self._in_data: QuadraticObjective | None = None  # the objective whose Q, q, c the data buffer holds
 
     @property
     def problem(self) -> TrackingProblem:
@@ -146,8 +159,13 @@ class FastTrackingSolver:
 
     @property
     def last_info(self) -> dict[str, float]:
-        """Newton steps (both phases), outer stages, final ν/t, t and decrement of the last native call."""
-        return dict(zip(("newton", "outer", "gap", "t", "decrement"), map(float, self._info)))
+        """Newton steps (all runs), outer stages, final ν/t, t and decrement of the last native call, and warm: 1 if
+        its answer came from the warm start."""
+        return dict(zip(("newton", "outer", "gap", "t", "decrement", "warm"), map(float, self._info)))
+
+    def reset(self) -> None:
+        """Forget the warm start: the next solve starts cold (as the first one after construction)."""
+        self._warm[0] = 0.0
 
     def objective(self, J: np.ndarray, L2: np.ndarray, xi: np.ndarray) -> QuadraticObjective:
         """This tick's objective, the problem's ``objective(J, L2, xi)``; the horizon form is built by the compiled
@@ -158,6 +176,7 @@ class FastTrackingSolver:
         self._h_J[:] = J
         self._h_L2[:] = L2
         self._h_xi[:] = xi
+        self._in_data = None
         if self._lib.horizon(*self._h_ptrs) != 0:
             return self._pr.objective(J, L2, xi)
         nv, out = self._nv, self._h_out
@@ -165,7 +184,7 @@ class FastTrackingSolver:
         q = out[nv * nv : nv * nv + nv].copy()
         for a in (Q, q):
             a.flags.writeable = False
-        self._built = QuadraticObjective(Q, q, float(out[-2]), float(out[-1]))
+        self._built = self._in_data = QuadraticObjective(Q, q, float(out[-2]), float(out[-1]))
         return self._built
 
     def _fill(self, J: np.ndarray, L2: np.ndarray, objective: QuadraticObjective) -> None:
@@ -175,9 +194,11 @@ class FastTrackingSolver:
 
     def _fill_rest(self, PL2: np.ndarray, objective: QuadraticObjective) -> None:
         np.matmul(self._Mmap, PL2.ravel(), out=self._g_view)
-        self._Q_view[:] = objective.Q.ravel()
-        self._q_view[:] = objective.q
-        self._data[-1] = objective.constant
+        if objective is not self._in_data:  # the compiled builder wrote its objective in place
+            self._Q_view[:] = objective.Q.ravel()
+            self._q_view[:] = objective.q
+            self._data[-1] = objective.constant
+            self._in_data = objective
 
     def solve_native(self, J: np.ndarray, L2: np.ndarray, objective: QuadraticObjective) -> RawStage2Solution:
         """The compiled solver alone, without the Clarabel fallback (tests and benchmarks)."""
@@ -195,9 +216,8 @@ class FastTrackingSolver:
         it = self.last_iterations = int(self._info[0])
         if status not in SOLUTION_STATUSES:
             return RawStage2Solution(status, self._zero, math.nan, time.perf_counter() - t0, it)
-        base = self._pr.base
-        nk = base.n_inputs * base.n_state
-        dk = self._x[:nk].reshape(base.n_inputs, base.n_state).copy()
+        nk = self._nk
+        dk = self._x[:nk].reshape(self._dk_shape).copy()
         dk.flags.writeable = False
         return RawStage2Solution(status, dk, float(self._x[nk]), time.perf_counter() - t0, it)
 
@@ -211,9 +231,12 @@ class FastTrackingSolver:
             return RawStage2Solution("invalid_input", self._zero, math.nan, time.perf_counter() - t0, 0)
         P = self._pr.base.region.P
         Hs = J.T @ P + P @ J + Q  # RegionStage2Problem.sector_data with the shared Q: the same operations
-        self._h_view[:] = -(0.5 * (Hs + Hs.T)).ravel()
+        # −(½(Hs + Hsᵀ)) in place: (−0.5)·a is −(0.5·a) bit for bit (rounding is symmetric in sign)
+        np.multiply(Hs + Hs.T, -0.5, out=self._h_sq)
         self._fill_rest(PL2, objective)
         sol = self._run_native(t0)
+        if sol.status in SOLUTION_STATUSES:  # the common case, without building the fallback's closure
+            return sol
         return resolve_failed_native(
             self, sol, lambda: self._fallback.solve(J, L2, objective), "fast tracking", stacklevel=3
         )

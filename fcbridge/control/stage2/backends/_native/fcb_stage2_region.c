@@ -52,7 +52,7 @@
  * it the preprocessed code is the region solver's alone. */
 #ifdef FCB_QUADRATIC
 #define FCB_FN(name) fcb_tracking_##name
-#define FCB_QUAD_ARG , const int quad
+#define FCB_QUAD_ARG , const int quad, const double t_warm, double *save, const double save_t
 #else
 #define FCB_FN(name) fcb_region_##name
 #define FCB_ABI FCB_REGION_ABI
@@ -75,8 +75,22 @@
 #define FCB_R_ALMOST 4 /* the run stopped early; the last centred point meets loose_tol */
 #define FCB_R_INFEASIBLE_START 5
 
-enum { RO_RHO, RO_T0, RO_MU, RO_GAP_TOL, RO_NEWTON_TOL, RO_MAX_NEWTON, RO_TAU_INDEX, RO_LOOSE_TOL, RO_STAGE_TOL, RO_COUNT };
-enum { RI_NEWTON, RI_OUTER, RI_GAP, RI_T, RI_DECREMENT, RI_COUNT };
+/* RO_WARM_T (tracking only): t of the stage whose centred point is kept for the next call's warm start (0: none) */
+enum {
+    RO_RHO, RO_T0, RO_MU, RO_GAP_TOL, RO_NEWTON_TOL, RO_MAX_NEWTON, RO_TAU_INDEX, RO_LOOSE_TOL, RO_STAGE_TOL,
+#ifdef FCB_QUADRATIC
+    RO_WARM_T,
+#endif
+    RO_COUNT
+};
+/* RI_WARM (tracking only): 1 if the answer came from the warm start */
+enum {
+    RI_NEWTON, RI_OUTER, RI_GAP, RI_T, RI_DECREMENT,
+#ifdef FCB_QUADRATIC
+    RI_WARM,
+#endif
+    RI_COUNT
+};
 enum { D_NV, D_NK, D_P, D_NS, D_D, D_NB0, D_NB1, D_COUNT };
 
 int FCB_FN(abi_version)(void) { return FCB_ABI; }
@@ -498,20 +512,25 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
             }
             q.spn[l][k] = c;
         }
-        /* rank-2 form u e_jᵀ + e_j uᵀ: every nonzero in row j or column j, and F symmetric */
+        /* rank-2 form u e_jᵀ + e_j uᵀ: F symmetric and every nonzero in row j or column j; j is then the row or
+         * the column of the first nonzero, the smaller one tried first (the smallest such j) */
         const int nb = NB(D, l);
         for (int k = 0; k < nv; ++k) {
             q.r2[l][k] = 0;
             if (!q.fnz[l][k]) continue;
             const double *Fk = q.F[l] + (size_t)k * nn;
-            for (int j = 0; j < nb && !q.r2[l][k]; ++j) {
+            int sym = 1, first = -1;
+            for (int e = 0; e < nn && sym; ++e) {
+                sym = Fk[e] == Fk[(e % nb) * nb + e / nb];
+                if (first < 0 && Fk[e] != 0.0) first = e;
+            }
+            if (!sym || first < 0) continue;
+            const int r0 = first / nb, c0 = first % nb;
+            const int cand[2] = {r0 < c0 ? r0 : c0, r0 < c0 ? c0 : r0};
+            for (int h = 0; h < 2 && !q.r2[l][k]; ++h) {
+                const int j = cand[h];
                 int ok = 1;
-                for (int r = 0; r < nb && ok; ++r)
-                    for (int c = 0; c < nb && ok; ++c) {
-                        const double v = Fk[r * nb + c];
-                        if (v != Fk[c * nb + r]) ok = 0;
-                        else if (v != 0.0 && r != j && c != j) ok = 0;
-                    }
+                for (int e = 0; e < nn && ok; ++e) ok = Fk[e] == 0.0 || e / nb == j || e % nb == j;
                 if (!ok) continue;
                 q.r2[l][k] = 1;
                 q.r2j[l][k] = j;
@@ -540,7 +559,10 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
     }
 
 #ifdef FCB_QUADRATIC
-    if (quad && !tracking_start(D, &q, x, tau_index)) return FCB_R_INFEASIBLE_START;
+    /* a warm start (t_warm > 0) enters at t_warm from the caller's x as it is: the barrier test below says
+     * whether it is strictly feasible for this call's data */
+    if (quad && !(t_warm > 0.0) && !tracking_start(D, &q, x, tau_index)) return FCB_R_INFEASIBLE_START;
+    if (save) save[0] = 0.0;
     if (!quad)
 #endif
     /* Start: τ below its own upper row, then decreased until LMI 0 holds strictly. */
@@ -557,7 +579,12 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
     if (!isfinite(barrier(D, &q, x, 1.0, tau_index))) return FCB_R_INFEASIBLE_START;
 
     const double nu = (double)D.p + 2.0 * D.ns + D.nb0 + D.nb1;
-    double t = t0, g[MAXV], H[MAXV * MAXV], Lh[MAXV * MAXV], dx[MAXV], xn[MAXV], xc[MAXV], lam2 = 0.0;
+#ifdef FCB_QUADRATIC
+    double t = t_warm > 0.0 ? t_warm : t0;
+#else
+    double t = t0;
+#endif
+    double g[MAXV], H[MAXV * MAXV], Lh[MAXV * MAXV], dx[MAXV], xn[MAXV], xc[MAXV], lam2 = 0.0;
     double t_c = 0.0; /* t of the last centred point xc (0: none yet) */
     int newton = 0, outer = 0, status = FCB_R_MAX_ITER;
     for (;;) {
@@ -621,6 +648,13 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
         ++outer;
         for (int k = 0; k < nv; ++k) xc[k] = x[k];
         t_c = t;
+#ifdef FCB_QUADRATIC
+        /* the first centred point at t ≥ save_t is the next call's warm start */
+        if (save && !(save[0] > 0.0) && save_t > 0.0 && t >= save_t * (1.0 - 1e-12)) {
+            save[0] = t;
+            for (int k = 0; k < nv; ++k) save[1 + k] = x[k];
+        }
+#endif
         const double f = objective(D, &q, x, tau_index);
         if (nu / t <= gap_tol * (fabs(f) > 1.0 ? fabs(f) : 1.0)) { status = FCB_R_SOLVED; break; }
         /* predictor along the central path x*(t): t∇f0 + ∇B = 0 gives (d/dt) x*(t) = −H_t⁻¹∇f0, with H_t the
