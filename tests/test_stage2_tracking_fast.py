@@ -191,65 +191,15 @@ def test_the_shared_sector_terms_give_the_answer_of_a_plain_solve(trajectory):
     assert fast.solve_with_terms(J, L2, None, *verifier.sector_terms(L2)).status == "invalid_input"
 
 
-def _consecutive_ticks(count):
-    """(J, L2, ξ̂) at `count` consecutive ticks of the 4 s flight, from its second second (the warm start's use)."""
-    rec = run_closed_loop(CONFIG, build_controller(CONFIG, GAINS, PLANT))
-    out = []
-    for k in range(100, 100 + count):
-        L1, L2 = closed_loop_blocks(PLANT.A(rec.x[k], rec.u[k]), PLANT.B(rec.x[k], rec.u[k]))
-        out.append((closed_loop_jacobian(L1, L2, GAINS.K), L2, np.asarray(rec.xi[k], dtype=float)))
-    return out
-
-
-@pytest.mark.parametrize("objective", ["cost_to_go", "horizon"])
-def test_the_warm_start_agrees_with_the_cold_start_to_the_solver_tolerance(objective):
-    pr = _problem(objective)
-    cold, warm = FastTrackingSolver(pr, warm_t=0.0), FastTrackingSolver(pr, warm_t=2e4)
-    verifier = RegionVerifier(BASE)
-    used = 0
-    for J, L2, xi in _consecutive_ticks(40):
-        obj = warm.objective(J, L2, xi)
-        a, b = cold.solve_native(J, L2, obj), warm.solve_native(J, L2, obj)
-        assert a.status == b.status == "solved"
-        assert cold.last_info["warm"] == 0.0
-        used += warm.last_info["warm"] == 1.0
-        assert verifier.rate(J, L2, b.delta_k) >= pr.tau_floor * (1 - 1e-9)
-        # both meet ν/t ≤ gap_tol = 1e-9 on the objective scaled to f(0) = 1
-        fa, fb = obj.scaled_value(_x(a.delta_k)), obj.scaled_value(_x(b.delta_k))
-        assert abs(fa - fb) <= 2e-9, (fa, fb)
-    assert used >= 30  # consecutive ticks: the previous centred point is almost always strictly feasible
-
-
-def test_an_infeasible_warm_point_falls_back_to_the_cold_start_and_reset_forgets_it(trajectory):
+def test_the_data_hold_the_objective_passed_whichever_was_built_last(trajectory):
     pr = _problem("horizon")
-    cold, warm = FastTrackingSolver(pr, warm_t=2e4), FastTrackingSolver(pr, warm_t=2e4)
-    J, L2, xi = trajectory[30]
-    obj = warm.objective(J, L2, xi)
-    first = warm.solve_native(J, L2, obj)
-    assert first.status == "solved" and warm.last_info["warm"] == 0.0  # nothing to start from yet
-    assert warm._warm[0] >= 2e4  # it kept its centred point for the next call
-    warm._warm[1 : 1 + NK] = 2.0 * pr.box  # ΔK outside the box: not strictly feasible
-    again = warm.solve_native(J, L2, obj)
-    assert again.status == "solved" and warm.last_info["warm"] == 0.0
-    assert np.array_equal(again.delta_k, cold.solve_native(J, L2, obj).delta_k)  # exactly the cold start's answer
-    J2, L22, xi2 = trajectory[31]
-    obj2 = warm.objective(J2, L22, xi2)
-    warm.solve_native(J2, L22, obj2)
-    assert warm.last_info["warm"] == 1.0
-    warm.reset()
-    fresh = FastTrackingSolver(pr, warm_t=2e4)
-    a, b = warm.solve_native(J2, L22, obj2), fresh.solve_native(J2, L22, obj2)
-    assert warm.last_info["warm"] == 0.0 and np.array_equal(a.delta_k, b.delta_k)
-    with pytest.raises(ValueError, match="warm_t"):
-        FastTrackingSolver(pr, warm_t=-1.0)
-
-
-def test_the_policy_reset_restarts_the_solver_cold(trajectory):
-    pr = _problem("horizon")
-    fast = FastTrackingSolver(pr, warm_t=2e4)
-    pol = TrackingCompensationPolicy(fast, pr, TAU_MIN)
-    for J, L2, xi in trajectory[20:23]:
-        pol.step(J, L2, xi)
-    assert fast._warm[0] > 0.0
-    pol.reset()
-    assert fast._warm[0] == 0.0 and pol.last_verified is None
+    fast, fresh = FastTrackingSolver(pr), FastTrackingSolver(pr)
+    (J, L2, xi), (J2, L22, xi2) = trajectory[40], trajectory[60]
+    built = fast.objective(J, L2, xi)  # written into the solver's data in place
+    other = pr.objective(J2, L22, xi2)  # the numpy builder's: copied in
+    a = fast.solve_native(J, L2, built)
+    b = fast.solve_native(J2, L22, other)
+    c = fast.solve_native(J, L2, built)  # copied back in: the data held `other`
+    assert a.status == b.status == c.status == "solved"
+    assert np.array_equal(a.delta_k, c.delta_k)
+    assert np.array_equal(b.delta_k, fresh.solve_native(J2, L22, other).delta_k)

@@ -39,13 +39,6 @@ class TrackingCompensationPolicy(RegionCompensationPolicy):
         self._tracking_terms = with_terms if getattr(solver, "problem", None) is problem else None
         self.last_objective: QuadraticObjective | None = None
 
-    def reset(self) -> None:
-        """Forget the last verified ΔK and the solver's warm start (a backend that keeps one has ``reset``)."""
-        super().reset()
-        forget = getattr(self._solver, "reset", None)
-        if forget is not None:
-            forget()
-
     @property
     def tracking_problem(self) -> TrackingProblem:
         return self._tracking

@@ -82,10 +82,10 @@ REGION_LIBRARY = LibrarySpec(
 )
 TRACKING_LIBRARY = LibrarySpec(
     "_fcb_stage2_tracking",
-    3,
+    2,
     "fcb_tracking_abi_version",
     (
-        ("solve", "fcb_tracking_solve", "pppppp", ctypes.c_int),
+        ("solve", "fcb_tracking_solve", "ppppp", ctypes.c_int),
         ("data_size", "fcb_tracking_data_size", "p", ctypes.c_long),
         ("horizon", "fcb_tracking_horizon", "pppp", ctypes.c_int),
     ),

@@ -46,8 +46,6 @@ __all__ = ["TRACKING_SETTINGS", "FastTrackingSolver", "make_fast_tracking_solver
 #: the region schedule with a tighter gap (the objective's f(0) = 1 makes ν/t an absolute bound on f − f*), a later
 #: start and looser intermediate centring (fewer Newton steps on the trajectories of tests/test_stage2_tracking_fast.py)
 TRACKING_SETTINGS = FastRegionSettings(t0=1000.0, gap_tol=1e-9, loose_tol=1e-7, stage_tol=1.0)
-#: the stage of the schedule t0·μᵏ whose centred point the next call warm-starts from (0: always the cold start)
-TRACKING_WARM_T = 0.0
 
 
 def _data_parts(pr: TrackingProblem) -> list[np.ndarray]:
@@ -84,7 +82,6 @@ class FastTrackingSolver:
         *,
         settings: FastRegionSettings | None = None,
         native: NativeLibrary | None = None,
-        warm_t: float = TRACKING_WARM_T,
     ) -> None:
         pr = self._pr = problem
         base = pr.base
@@ -112,19 +109,14 @@ class FastTrackingSolver:
         self._q_view = self._data[size - nv - 1 : size - 1]
         self._Mmap = gain_map(m, N)
         s = settings or TRACKING_SETTINGS
-        if not (math.isfinite(warm_t) and warm_t >= 0):
-            raise ValueError(f"warm_t must be finite and ≥ 0, got {warm_t}")
         opts = [base.rho, s.t0, s.mu, s.gap_tol, s.newton_tol, float(s.max_newton), float(nk), s.loose_tol, s.stage_tol]
-        opts.append(float(warm_t))
         if len(opts) != lib.n_options:
             raise FastSolverUnavailable(f"{lib.path.name} expects {lib.n_options} options: rebuild it")
         self._opts = np.array(opts, dtype=float)
         self._x0 = start_point(base)
         self._x = self._x0.copy()
         self._info = np.zeros(lib.n_info)
-        self._warm = np.zeros(nv + 1)  # (t, x): the last call's centred point at t = warm_t (t = 0: none)
-        arrays = (self._dims, self._data, self._opts, self._x, self._info, self._warm)
-        self._ptrs = tuple(a.ctypes.data for a in arrays)
+        self._ptrs = tuple(a.ctypes.data for a in (self._dims, self._data, self._opts, self._x, self._info))
         self._lib = lib
         self._zero = np.zeros((m, N))
         self._zero.flags.writeable = False
@@ -159,13 +151,8 @@ class FastTrackingSolver:
 
     @property
     def last_info(self) -> dict[str, float]:
-        """Newton steps (all runs), outer stages, final ν/t, t and decrement of the last native call, and warm: 1 if
-        its answer came from the warm start."""
-        return dict(zip(("newton", "outer", "gap", "t", "decrement", "warm"), map(float, self._info)))
-
-    def reset(self) -> None:
-        """Forget the warm start: the next solve starts cold (as the first one after construction)."""
-        self._warm[0] = 0.0
+        """Newton steps (both phases), outer stages, final ν/t, t and decrement of the last native call."""
+        return dict(zip(("newton", "outer", "gap", "t", "decrement"), map(float, self._info)))
 
     def objective(self, J: np.ndarray, L2: np.ndarray, xi: np.ndarray) -> QuadraticObjective:
         """This tick's objective, the problem's ``objective(J, L2, xi)``; the horizon form is built by the compiled

@@ -52,7 +52,7 @@
  * it the preprocessed code is the region solver's alone. */
 #ifdef FCB_QUADRATIC
 #define FCB_FN(name) fcb_tracking_##name
-#define FCB_QUAD_ARG , const int quad, const double t_warm, double *save, const double save_t
+#define FCB_QUAD_ARG , const int quad
 #else
 #define FCB_FN(name) fcb_region_##name
 #define FCB_ABI FCB_REGION_ABI
@@ -75,22 +75,8 @@
 #define FCB_R_ALMOST 4 /* the run stopped early; the last centred point meets loose_tol */
 #define FCB_R_INFEASIBLE_START 5
 
-/* RO_WARM_T (tracking only): t of the stage whose centred point is kept for the next call's warm start (0: none) */
-enum {
-    RO_RHO, RO_T0, RO_MU, RO_GAP_TOL, RO_NEWTON_TOL, RO_MAX_NEWTON, RO_TAU_INDEX, RO_LOOSE_TOL, RO_STAGE_TOL,
-#ifdef FCB_QUADRATIC
-    RO_WARM_T,
-#endif
-    RO_COUNT
-};
-/* RI_WARM (tracking only): 1 if the answer came from the warm start */
-enum {
-    RI_NEWTON, RI_OUTER, RI_GAP, RI_T, RI_DECREMENT,
-#ifdef FCB_QUADRATIC
-    RI_WARM,
-#endif
-    RI_COUNT
-};
+enum { RO_RHO, RO_T0, RO_MU, RO_GAP_TOL, RO_NEWTON_TOL, RO_MAX_NEWTON, RO_TAU_INDEX, RO_LOOSE_TOL, RO_STAGE_TOL, RO_COUNT };
+enum { RI_NEWTON, RI_OUTER, RI_GAP, RI_T, RI_DECREMENT, RI_COUNT };
 enum { D_NV, D_NK, D_P, D_NS, D_D, D_NB0, D_NB1, D_COUNT };
 
 int FCB_FN(abi_version)(void) { return FCB_ABI; }
@@ -143,13 +129,24 @@ typedef struct {
 #endif
 } prob_t;
 
-/* W = (L Lᵀ)⁻¹ by n solves. */
+/* W = (L Lᵀ)⁻¹ by n solves L Lᵀ w_c = e_c. The forward solve starts at row c: above it the unknowns are 0 and
+ * below it the terms of those zeros add nothing (the values fcb_chol_solve computes, without the zero work). */
 FCB_INLINE void chol_inverse(int n, const double *L, double *W)
 {
     double e[MAXB];
     for (int c = 0; c < n; ++c) {
-        for (int r = 0; r < n; ++r) e[r] = (r == c) ? 1.0 : 0.0;
-        fcb_chol_solve(n, L, e);
+        for (int r = 0; r < c; ++r) e[r] = 0.0;
+        e[c] = 1.0 / L[c * n + c];
+        for (int i = c + 1; i < n; ++i) {
+            double s = 0.0;
+            for (int k = c; k < i; ++k) s -= L[i * n + k] * e[k];
+            e[i] = s / L[i * n + i];
+        }
+        for (int i = n - 1; i >= 0; --i) {
+            double s = e[i];
+            for (int k = i + 1; k < n; ++k) s -= L[k * n + i] * e[k];
+            e[i] = s / L[i * n + i];
+        }
         for (int r = 0; r < n; ++r) W[r * n + c] = e[r];
     }
 }
@@ -559,10 +556,7 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
     }
 
 #ifdef FCB_QUADRATIC
-    /* a warm start (t_warm > 0) enters at t_warm from the caller's x as it is: the barrier test below says
-     * whether it is strictly feasible for this call's data */
-    if (quad && !(t_warm > 0.0) && !tracking_start(D, &q, x, tau_index)) return FCB_R_INFEASIBLE_START;
-    if (save) save[0] = 0.0;
+    if (quad && !tracking_start(D, &q, x, tau_index)) return FCB_R_INFEASIBLE_START;
     if (!quad)
 #endif
     /* Start: τ below its own upper row, then decreased until LMI 0 holds strictly. */
@@ -579,12 +573,7 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
     if (!isfinite(barrier(D, &q, x, 1.0, tau_index))) return FCB_R_INFEASIBLE_START;
 
     const double nu = (double)D.p + 2.0 * D.ns + D.nb0 + D.nb1;
-#ifdef FCB_QUADRATIC
-    double t = t_warm > 0.0 ? t_warm : t0;
-#else
-    double t = t0;
-#endif
-    double g[MAXV], H[MAXV * MAXV], Lh[MAXV * MAXV], dx[MAXV], xn[MAXV], xc[MAXV], lam2 = 0.0;
+    double t = t0, g[MAXV], H[MAXV * MAXV], Lh[MAXV * MAXV], dx[MAXV], xn[MAXV], xc[MAXV], lam2 = 0.0;
     double t_c = 0.0; /* t of the last centred point xc (0: none yet) */
     int newton = 0, outer = 0, status = FCB_R_MAX_ITER;
     for (;;) {
@@ -648,13 +637,6 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
         ++outer;
         for (int k = 0; k < nv; ++k) xc[k] = x[k];
         t_c = t;
-#ifdef FCB_QUADRATIC
-        /* the first centred point at t ≥ save_t is the next call's warm start */
-        if (save && !(save[0] > 0.0) && save_t > 0.0 && t >= save_t * (1.0 - 1e-12)) {
-            save[0] = t;
-            for (int k = 0; k < nv; ++k) save[1 + k] = x[k];
-        }
-#endif
         const double f = objective(D, &q, x, tau_index);
         if (nu / t <= gap_tol * (fabs(f) > 1.0 ? fabs(f) : 1.0)) { status = FCB_R_SOLVED; break; }
         /* predictor along the central path x*(t): t∇f0 + ∇B = 0 gives (d/dt) x*(t) = −H_t⁻¹∇f0, with H_t the

@@ -16,13 +16,6 @@
  * call returns FCB_R_INFEASIBLE_START (the problem is infeasible or too close to it) and the caller hands it
  * to Clarabel. info[RI_NEWTON] counts the Newton steps of both phases.
  *
- * Warm start (opts[RO_WARM_T] = t_w > 0, the caller's warm buffer): each call keeps its centred point at the
- * first stage with t ≥ t_w; the next call enters the same schedule at that t from that point if it is strictly
- * feasible for the new data (the barrier's own test), and keeps the answer only if it is "solved" (the same gap
- * test ν/t ≤ gap_tol·max(1, |f|), the same final centring) within WARM_MAX_NEWTON steps; else the cold start
- * runs in the same call. Consecutive control ticks differ little, so the old point is close to the new centre
- * and the stages below t_w (and phase I) are skipped.
- *
  * fcb_tracking_horizon builds the horizon objective (stage2/problems/tracking.py, horizon_objective) in the
  * layout the solver reads: Q (nv², row-major), q (nv), then c and the scale, with f(0) = 1.
  *
@@ -30,7 +23,7 @@
  */
 
 #define FCB_QUADRATIC 1
-#define FCB_ABI 3
+#define FCB_ABI 2
 
 #include "fcb_stage2_region.c"
 
@@ -38,7 +31,6 @@
     (MAXP * MAXV + MAXP + MAXS * MAXD * MAXV + MAXS * MAXD + 2 * MAXB * MAXB * (MAXV + 1) + MAXV * MAXV + MAXV + 1)
 #define PHASE1_RELAXED 1e6 /* the floor row's bound in phase I: τ > −1e6 */
 #define PHASE1_GAP 1e-3    /* phase I's gap tolerance */
-#define WARM_MAX_NEWTON 40 /* the warm start's Newton budget: beyond it the cold start runs */
 
 FCB_INLINE int floor_row(const dims_t D, const double *A, int r, int tau_index)
 {
@@ -47,15 +39,12 @@ FCB_INLINE int floor_row(const dims_t D, const double *A, int r, int tau_index)
     return A[r * D.nv + tau_index] < 0.0;
 }
 
-/* The cold start: ΔK = 0 with τ midway to the decay rate of K, phase I first where K alone is below the floor. */
-FCB_INLINE int solve_cold(const dims_t D, const long size, const double *data, const double *opts, double *x,
-                          double *info, double *save)
+FCB_INLINE int solve_two_phase(const dims_t D, const long size, const double *data, const double *opts, double *x,
+                               double *info)
 {
     double x0[MAXV], info1[RI_COUNT] = {0}, popt[RO_COUNT], buf[MAXDATA];
-    const double save_t = opts[RO_WARM_T];
-    if (save) save[0] = 0.0;
     for (int k = 0; k < D.nv; ++k) x0[k] = x[k];
-    const int st = solve_impl(D, size, data, opts, x, info, 1, 0.0, save, save_t);
+    const int st = solve_impl(D, size, data, opts, x, info, 1);
     if (st != FCB_R_INFEASIBLE_START) return st;
     const double tau_d = opts[RO_TAU_INDEX];
     if (!(tau_d >= 0.0 && tau_d < D.nv)) return FCB_R_INVALID;
@@ -74,50 +63,18 @@ FCB_INLINE int solve_cold(const dims_t D, const long size, const double *data, c
     popt[RO_GAP_TOL] = PHASE1_GAP; /* a start, not an answer: stop well inside */
     popt[RO_LOOSE_TOL] = 10.0 * PHASE1_GAP;
     for (int k = 0; k < D.nv; ++k) x[k] = x0[k];
-    const int st1 = solve_impl(D, size, buf, popt, x, info1, 0, 0.0, NULL, 0.0);
+    const int st1 = solve_impl(D, size, buf, popt, x, info1, 0);
     if ((st1 != FCB_R_SOLVED && st1 != FCB_R_ALMOST) || !(x[tau_index] > floor)) {
         info[RI_NEWTON] = info1[RI_NEWTON];
         return FCB_R_INFEASIBLE_START;
     }
     x[tau_index] = floor + 0.5 * (x[tau_index] - floor); /* away from LMI 0's boundary: −τP only adds slack */
-    const int st2 = solve_impl(D, size, data, opts, x, info, 1, 0.0, save, save_t);
+    const int st2 = solve_impl(D, size, data, opts, x, info, 1);
     info[RI_NEWTON] += info1[RI_NEWTON];
     return st2;
 }
 
-/* warm : (1 + nv) or NULL, in and out: (t, x) a centred point of the previous call at t = opts[RO_WARM_T] (t = 0:
- * none). With one, the method enters at that t from that x if x is strictly feasible for this call's data, and
- * keeps its answer if it is "solved" within WARM_MAX_NEWTON steps; otherwise (and without one) the cold start runs.
- * Either run leaves its own centred point at that t in warm (t = 0 if it reached none). */
-FCB_INLINE int solve_two_phase(const dims_t D, const long size, const double *data, const double *opts, double *x,
-                               double *info, double *warm)
-{
-    const double save_t = opts[RO_WARM_T];
-    if (!(isfinite(save_t) && save_t >= 0.0)) return FCB_R_INVALID;
-    double *save = save_t > 0.0 ? warm : NULL;
-    double newton_warm = 0.0;
-    if (save && warm[0] > 0.0) {
-        double xw[MAXV], popt[RO_COUNT];
-        const double t_warm = warm[0];
-        for (int k = 0; k < D.nv; ++k) xw[k] = warm[1 + k];
-        for (int k = 0; k < RO_COUNT; ++k) popt[k] = opts[k];
-        if (popt[RO_MAX_NEWTON] > WARM_MAX_NEWTON) popt[RO_MAX_NEWTON] = WARM_MAX_NEWTON;
-        const int st = solve_impl(D, size, data, popt, xw, info, 1, t_warm, save, save_t);
-        if (st == FCB_R_SOLVED) {
-            for (int k = 0; k < D.nv; ++k) x[k] = xw[k];
-            info[RI_WARM] = 1.0;
-            return st;
-        }
-        newton_warm = info[RI_NEWTON];
-        for (int k = 0; k < RI_COUNT; ++k) info[k] = 0.0;
-    }
-    const int st = solve_cold(D, size, data, opts, x, info, save);
-    info[RI_NEWTON] += newton_warm;
-    return st;
-}
-
-int fcb_tracking_solve(const int *dims, const double *data, const double *opts, double *x, double *info,
-                       double *warm)
+int fcb_tracking_solve(const int *dims, const double *data, const double *opts, double *x, double *info)
 {
     if (!dims || !data || !opts || !x || !info) return FCB_R_INVALID;
     for (int k = 0; k < RI_COUNT; ++k) info[k] = 0.0;
@@ -127,9 +84,9 @@ int fcb_tracking_solve(const int *dims, const double *data, const double *opts, 
     /* the fixed-wing stage 2 (m = 2, N = 4, the region rows and the floor): constant sizes unroll the loops */
     if (D.nv == 13 && D.nk == 8 && D.p == 30 && D.ns == 2 && D.d == 5 && D.nb0 == 4 && D.nb1 == 6) {
         const dims_t C = {13, 8, 30, 2, 5, 4, 6};
-        return solve_two_phase(C, size, data, opts, x, info, warm);
+        return solve_two_phase(C, size, data, opts, x, info);
     }
-    return solve_two_phase(D, size, data, opts, x, info, warm);
+    return solve_two_phase(D, size, data, opts, x, info);
 }
 
 /* ---- the horizon objective (horizon_sensitivities and horizon_objective of stage2/problems/tracking.py) ---- */
