@@ -22,7 +22,7 @@ ratios are comparable on a noisy machine (this one varies about 2× between pass
   state_p99_ms: the p99 over the states of each state's best of 3 more calls (the solver's cost per state
   without the scheduler's).
 * stage2_tracking_<objective>.<method>: ``TrackingCompensationPolicy.step`` (the tick's objective from ξ̂, the
-  solve, the region verification; solve_only_*: the backend's solve time within it) per call over ticks of the same trajectory, for the tracking objectives
+  solve, the region verification; solve_only_*: the backend's solve time within it; state_p99_ms as above) per call over ticks of the same trajectory, for the tracking objectives
   cost_to_go and horizon: cvxpy (the reference), clarabel_direct and fast (the compiled barrier method); decay_fast
   is the region policy with the compiled solver on the same states, interleaved, for the ratio in one run.
 * tick: estimator update + Controller.tick (stage 2 + PID) + encoding of the SET_ATTITUDE_TARGET
@@ -180,6 +180,8 @@ def bench_stage2_tracking(config: Config, rec: Any, count: int) -> dict[str, Any
                     x[: res.delta_k.size] = res.delta_k.ravel()
                     values[k][i] = pols[k].last_objective.value(x)
         r = {k: {**_pcts(times[k]), "verified_fraction": verified[k] / len(data)} for k in M}
+        r["fast"]["state_p99_ms"] = _best_of_p99(pols["fast"], data)
+        r["decay_fast"]["state_p99_ms"] = _best_of_p99(decay, [(J, L2) for J, L2, _ in data])
         for k in M:  # the backend's solve alone (the policy's solve_time_s), inside the step above
             r[k]["solve_only_p50_ms"] = float(np.percentile(solve_ms[k], 50))
             r[k]["solve_only_p99_ms"] = float(np.percentile(solve_ms[k], 99))
@@ -279,14 +281,16 @@ def design_region(config: Config) -> tuple[SaturationRegion, float, str]:
     )
 
 
-def _best_of_p99(policy: RegionCompensationPolicy, data: list, repeats: int = 3) -> float:
-    """p99 over the states of each state's fastest of `repeats` calls (ms): the per-state cost, scheduler aside."""
+def _best_of_p99(policy: Any, data: list, repeats: int = 3) -> float:
+    """p99 over the states of each state's fastest of `repeats` calls (ms): the per-state cost, scheduler aside.
+
+    data: (J, L2) per state for a region policy, (J, L2, ξ̂) for a tracking policy (the arguments of its step)."""
     clock = time.perf_counter
     best = np.full(len(data), np.inf)
     for _ in range(repeats):
-        for i, (J, L2) in enumerate(data):
+        for i, args in enumerate(data):
             t0 = clock()
-            policy.step(J, L2)
+            policy.step(*args)
             best[i] = min(best[i], 1e3 * (clock() - t0))
     return float(np.percentile(best, 99))
 
@@ -800,6 +804,10 @@ def tracking_lines(doc: dict[str, Any]) -> list[str]:
             + "; objective agreement vs cvxpy: "
             + ", ".join(f"{k} {v:.1e}" for k, v in r["objective_agreement_rel_vs_cvxpy"].items())
             + f"; fast native failures {r['fast_native_failures']}"
+        )
+        lines.append(
+            f"p99 over states of the best of 3 calls: fast {r['fast']['state_p99_ms']:.3f} ms, "
+            f"decay_fast {r['decay_fast']['state_p99_ms']:.3f} ms"
         )
     tt, tf = doc.get("tick_tracking_horizon"), doc.get("tick_fast")
     if tt and tf:
