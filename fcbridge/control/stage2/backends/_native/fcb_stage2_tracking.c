@@ -103,7 +103,8 @@ enum { HP_DT, HP_RHO_E, HP_RHO_0, HP_COUNT };
 
 /* One step dt of the Van Loan exponential: Φ = e^{J dt} (N²) and Ψ[(r·nk + a)·N + s] for a = iN + j,
  * Ψ_a = Σ_{p+q < TERMS} dt^{p+q+1}/(p+q+1)! (J^p L2)_{:,i} (J^q)_{j,:}. */
-static void van_loan_step(int N, int m, const double *J, const double *L2, double dt, double *Phi, double *Psi)
+FCB_INLINE void van_loan_step(const int N, const int m, const double *J, const double *L2, double dt, double *Phi,
+                               double *Psi)
 {
     double pw[HTERMS][HN * HN], U[HTERMS][HN * HM], D[HTERMS][HN * HN], c[2 * HTERMS + 1];
     const int nk = m * N;
@@ -148,11 +149,11 @@ static void van_loan_step(int N, int m, const double *J, const double *L2, doubl
 /* Σ_k Δ (Φ_k + Γ_k x)ᵀ W (Φ_k + Γ_k x) + (ρ_e‖ẽ‖² + ρ_0)‖x‖² over the horizon's samples as ½xᵀQx + qᵀx + c,
  * scaled so that f(0) = 1. sizes: N, m, steps, nv; data: J (N²), L2 (N·m), ẽ (N), W (N²), row-major;
  * params: Δ, ρ_e, ρ_0; out: Q (nv²), q (nv), c, scale. Returns 0, or FCB_R_INVALID (sizes, data). */
-int fcb_tracking_horizon(const int *sizes, const double *data, const double *params, double *out)
+/* The builder for sizes already checked (N, m passed as constants by the caller where it can, so the loops unroll). */
+FCB_INLINE int horizon_impl(const int N, const int m, const int steps, const int nv, const double *data,
+                            const double *params, double *out)
 {
-    if (!sizes || !data || !params || !out) return FCB_R_INVALID;
-    const int N = sizes[HS_N], m = sizes[HS_M], steps = sizes[HS_STEPS], nv = sizes[HS_NV], nk = m * N;
-    if (N < 1 || N > HN || m < 1 || m > HM || steps < 1 || nv < nk || nv > MAXV) return FCB_R_INVALID;
+    const int nk = m * N;
     const double *J = data, *L2 = J + N * N, *xi = L2 + N * m, *W = xi + N;
     const double dt = params[HP_DT];
     double norm1 = 0.0; /* ‖J‖₁: the largest column sum of |J| */
@@ -219,4 +220,13 @@ int fcb_tracking_horizon(const int *sizes, const double *data, const double *par
     for (int a = 0; a < nv * nv + nv + 2; ++a)
         if (!isfinite(out[a])) return FCB_R_INVALID;
     return 0;
+}
+
+int fcb_tracking_horizon(const int *sizes, const double *data, const double *params, double *out)
+{
+    if (!sizes || !data || !params || !out) return FCB_R_INVALID;
+    const int N = sizes[HS_N], m = sizes[HS_M], steps = sizes[HS_STEPS], nv = sizes[HS_NV];
+    if (N < 1 || N > HN || m < 1 || m > HM || steps < 1 || nv < m * N || nv > MAXV) return FCB_R_INVALID;
+    if (N == 4 && m == 2) return horizon_impl(4, 2, steps, nv, data, params, out); /* the fixed-wing sizes */
+    return horizon_impl(N, m, steps, nv, data, params, out);
 }
