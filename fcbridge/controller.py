@@ -12,19 +12,13 @@ import numpy as np
 
 from fcbridge.compensation import online_policy
 from fcbridge.config.model import Config
-from fcbridge.control.certificate import (
-    certified_decay_rate_factored,
-    inverse_cholesky_factor,
-)
+from fcbridge.control.certificate import certified_decay_rate_factored, inverse_cholesky_factor
+from fcbridge.control.disturbance_clamp import clamp_bound, clamp_disturbance
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian
 from fcbridge.control.pid import CommandLimits, pid_step
 from fcbridge.control.region.certificate import SaturationRegion
-from fcbridge.control.region.flags import (
-    CertificateFlags,
-    RegionFactors,
-    certificate_flags,
-    flags_from_verified_rate,
-)
+from fcbridge.control.region.flags import CertificateFlags, RegionFactors, certificate_flags, flags_from_verified_rate
+from fcbridge.control.region.flags_batch import FlagLog
 from fcbridge.control.stage2.policy import RegionCompensationPolicy, VerifiedFallbackPolicy
 from fcbridge.control.stage2.tracking_policy import TrackingCompensationPolicy
 from fcbridge.gains import GainSet, paper_delta_k
@@ -38,23 +32,10 @@ _MAX_STATE_RATE_RAD_S = 100.0
 __all__ = [
     "ControlTick",
     "Controller",
-    "clamp_disturbance",
     "limits_from_config",
     "build_controller",
     "region_fits_config",
 ]
-
-
-def clamp_disturbance(d_hat: np.ndarray, d_bar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The estimate's disturbance as the controller flies it, held to the bound: (d̂_c, clamped) : (n,), (n,).
-
-    d̂_c,i = clip(d̂_i, −d̄_i, d̄_i), and d̂_c,i = 0 where d̂_i is not a number, so |d̂_c,i| ≤ d̄_i always;
-    clamped_i: d̂_c,i ≠ d̂_i (d̂_c,i is d̂_i itself, bit for bit, where |d̂_i| ≤ d̄_i).
-    """
-    ok = np.abs(d_hat) <= d_bar  # False for NaN
-    if ok.all():  # nothing to clamp (the usual tick): skip the clip and nan_to_num
-        return d_hat.copy(), ~ok
-    return np.where(ok, d_hat, np.nan_to_num(np.clip(d_hat, -d_bar, d_bar), nan=0.0)), ~ok
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,7 +128,7 @@ class Controller:
         self._P_factor = inverse_cholesky_factor(gains.P)
         self._region = gains.region
         self._factors = RegionFactors(gains.region) if gains.region is not None else None
-        self._d_clamp = _clamp_bound(gains.region)
+        self._d_clamp = clamp_bound(gains.region)
         self.certificate_tau_min = self._tau_min_fraction * gains.region.beta if gains.region is not None else math.inf
         # the region policy's verified rate is the sector rate of exactly the gain flown only while the policy
         # was built for this K and region (set_gains with a new K keeps the old policy until it is rebuilt)
@@ -162,6 +143,21 @@ class Controller:
         )
         if self._policy is not None:
             self._policy.reset()
+        self._flag_log: FlagLog | None = None  # a deferral belongs to the gains it began with
+
+    def defer_flags(self) -> FlagLog:
+        """From now on each tick records the inputs of its flags (and, fixed or off, of its frozen rate) in the
+        returned FlagLog instead of computing them (flags None, certified False, tau NaN): for an offline run, where
+        the flags never feed back. set_gains ends it."""
+        dk = {"online": None, "fixed": self._fixed}.get(self.compensation, np.zeros_like(self.gains.K))
+        self._flag_log = FlagLog(
+            self._region, self._factors, self.certificate_tau_min, dk, self.gains.P, self._P_factor
+        )
+        return self._flag_log
+
+    def tick_flags(self) -> None:
+        """Each tick computes its own flags again (ends defer_flags)."""
+        self._flag_log = None
 
     @property
     def region(self) -> SaturationRegion | None:
@@ -243,11 +239,14 @@ class Controller:
         e_dot = self._error_rate(x_dot, xi[:n], d_hat)
         dK, tau, verified, status, source, solve_time = self._compensate(J, L2, xi, n, m)
         Ka = K + dK
-        flags = self._flags(L1, L2, Ka, xi, d_hat, tau, dt_s)
+        log = self._flag_log
+        flags = self._flags(L1, L2, Ka, xi, d_hat, tau, dt_s) if log is None else None
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
         if not np.isfinite(step.u).all():
             return self._hold("non_finite_command", t0)
         self._u = step.u
+        if log is not None:
+            log.add(L1, L2, Ka, xi, d_hat, dt_s, tau if self._share_rate and math.isfinite(tau) else math.nan, J)
         return ControlTick(
             True,
             step.u.copy(),
@@ -256,7 +255,7 @@ class Controller:
             e_dot,
             dK,
             float(tau),
-            flags.certified,
+            flags is not None and flags.certified,
             step.saturated,
             status,
             source,
@@ -304,6 +303,8 @@ class Controller:
             res = self._policy.step(J, L2, xi) if self._tracking else self._policy.step(J, L2)
             return res.delta_k, res.tau, res.verified, res.status, res.source, res.solve_time_s
         dK = self._fixed if self.compensation == "fixed" else np.zeros((m, 2 * n))
+        if self._flag_log is not None:  # the FlagLog computes the frozen rate
+            return dK, math.nan, False, "fixed", self.compensation, 0.0
         P = self.gains.P
         Jd = J + L2 @ dK
         tau = (
@@ -312,18 +313,6 @@ class Controller:
             else float("-inf")
         )
         return dK, tau, tau >= self._tau_min, "fixed", self.compensation, 0.0
-
-
-def _clamp_bound(region: SaturationRegion | None) -> np.ndarray | None:
-    """The bound d̂ is clamped to : (n,), or None (no clamp).
-
-    The region's d̄ where its two-channel ISS level 2μ_s‖d̄‖² ≤ c (the only case `certified` can hold), +∞ on a
-    channel with d̄_i = 0: no disturbance is modelled there, `certified` needs d̂_i = 0 exactly, and a clamp to 0
-    would replace the measured rate by the model's. None without a region or where the level exceeds c.
-    """
-    if region is None or not region.iss_split_inside:
-        return None
-    return np.where(region.d_bar > 0.0, region.d_bar, math.inf)
 
 
 def build_controller(

@@ -11,6 +11,7 @@ import numpy as np
 
 from fcbridge.config import Config
 from fcbridge.config.toml_io import apply_overrides, config_from_dict, config_to_toml
+from fcbridge.control.region.flags_batch import FlagLog
 from fcbridge.controller import Controller, ControlTick, build_controller
 from fcbridge.estimate.flight_path.config import EstimatorConfig
 from fcbridge.estimate.flight_path.estimator import FlightPathEstimator
@@ -102,6 +103,7 @@ class _TickLog:
         self.k_applied = np.full((n_ticks, 2, 4), np.nan)
         self.d_hat = np.full((n_ticks, 2), np.nan)
         self.x_hat = np.full((n_ticks, 2), np.nan)
+        self.flagged: list[int] = []  # the ticks that returned a command: the rows of a deferred FlagLog
 
     def record_state(self, i: int, state: AircraftState) -> None:
         """Row i of x, u and the airspeed (t is the step's to set: t[0] stays 0)."""
@@ -112,6 +114,8 @@ class _TickLog:
     def record_tick(self, k: int, tk: ControlTick) -> None:
         """Row k of the controller's arrays, from its tick result."""
         self.hold_ticks += 0 if tk.ok else 1
+        if tk.ok:
+            self.flagged.append(k)
         self.tau[k], self.certified[k], self.saturated[k] = tk.tau, tk.certified, tk.saturated
         self.fallback[k] = tk.source not in ("solver", "off", "fixed")
         self.delta_k[k] = tk.delta_k
@@ -129,6 +133,21 @@ class _TickLog:
             self.u_held[k], self.k_applied[k], self.x_hat[k] = tk.u_held, tk.k_applied, tk.x_hat
         if tk.saturated_channels is not None:
             self.saturated_channels[k] = tk.saturated_channels
+
+    def record_flags(self, flag_log: FlagLog) -> None:
+        """The flags (and, fixed or off, the frozen rate) of the ticks whose flags were deferred into flag_log, as
+        record_tick writes each tick's own; raises what computing a tick's flags raises."""
+        if not self.flagged:
+            return
+        k = np.array(self.flagged)
+        f, rates = flag_log.flags(), flag_log.rates()
+        self.xi[k], self.v_lyap[k], self.lmi_ok[k], self.in_region[k] = flag_log.xi(), f.v_lyap, f.lmi_ok, f.in_region
+        self.certified[k] = f.certified
+        self.flag_bools[k] = np.column_stack([f.certified_nominal, f.sampled_ok, f.iss_ok])
+        self.rates[k] = np.column_stack([f.sector_tau, f.sampled_rate])
+        self.d_hat[k[f.has_d_hat]] = flag_log.d_hat()[f.has_d_hat]
+        if rates is not None:
+            self.tau[k] = rates
 
     def finish(self, e: np.ndarray, e_dot: np.ndarray, wall_s: float) -> ClosedLoopRecord:
         """The finished run, with its errors and the loop's wall time."""
@@ -180,6 +199,22 @@ def run_closed_loop(
     φ and n_z, through the same estimator. The error-rate record ė = −f(x, u) is the disturbance-free
     part (the white disturbance sample itself has no meaningful rate metric).
     """
+    rec = _run(config, controller, estimator_config, duration_s, plant, deferred=True)
+    # None: a tick's flags raised, where Controller.tick would have held: fly the run with each tick's own flags
+    return rec if rec is not None else _run(config, controller, estimator_config, duration_s, plant, deferred=False)
+
+
+def _run(
+    config: Config,
+    controller: Controller,
+    estimator_config: EstimatorConfig | None,
+    duration_s: float | None,
+    plant: str,
+    *,
+    deferred: bool,
+) -> ClosedLoopRecord | None:
+    """run_closed_loop's flight; deferred: the certificate flags of every tick computed after it (FlagLog, the
+    same bits: they never feed back), else tick by tick. None where a deferred tick's flags raise."""
     sc = config.scenario
     dt = sc.dt_s
     n_ticks = int(round((sc.duration_s if duration_s is None else duration_s) / dt))
@@ -188,6 +223,7 @@ def run_closed_loop(
     est = FlightPathEstimator(model, estimator_config or EstimatorConfig())
     state = aircraft.state()
     controller.reset(np.array([state.roll_rad, state.load_factor]))
+    flag_log = controller.defer_flags() if deferred else None
     ref = controller.reference
     log = _TickLog(n_ticks)
     log.record_state(0, state)
@@ -201,6 +237,12 @@ def run_closed_loop(
         log.t[k + 1] = state.time_s
         log.record_state(k + 1, state)
     wall = time.perf_counter() - w0
+    if flag_log is not None:
+        controller.tick_flags()
+        try:
+            log.record_flags(flag_log)
+        except Exception:
+            return None
     e, e_dot = _errors(model, ref, log.x, log.u)
     return log.finish(e, e_dot, wall)
 

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from fcbridge.config import load_config
-from fcbridge.controller import build_controller, clamp_disturbance
+from fcbridge.control.disturbance_clamp import clamp_disturbance
+from fcbridge.controller import build_controller
 from fcbridge.gains import plant_from_config, resolve_gains
 
 # a disturbance level whose two-channel ISS level is below c: the region makes a claim under |d|, |d̂| ≤ d̄
