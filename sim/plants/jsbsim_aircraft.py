@@ -37,6 +37,22 @@ _LEVELS = {  # JSBSim LogLevel → logging level; JSBSim's routine chatter (trim
     int(jsbsim.LogLevel.ERROR): logging.WARNING,
     int(jsbsim.LogLevel.FATAL): logging.ERROR,
 }
+# what the inner loops read each JSBSim step (LoopMeasurement's fields in order), and what _read_state reads
+_LOOP_PROPS = (Props.ROLL, Props.PITCH, Props.GAMMA, Props.P, Props.Q, Props.R, Props.BETA, Props.NZ, Props.VT)
+_STATE_PROPS = (Props.V_NORTH, Props.V_EAST, Props.V_DOWN, Props.ROLL, Props.PITCH, Props.YAW, Props.P, Props.Q,
+                Props.R, Props.NORTH, Props.EAST, Props.UP, Props.VT, Props.NZ)  # fmt: skip
+
+
+class _NamedRead:
+    """A property read by name, for a property without a node in the tree (a node's stand-in)."""
+
+    __slots__ = ("fdm", "name")
+
+    def __init__(self, fdm: Any, name: str) -> None:
+        self.fdm, self.name = fdm, name
+
+    def get_double_value(self) -> float:
+        return float(self.fdm[self.name])
 
 
 @contextlib.contextmanager
@@ -162,6 +178,7 @@ class JsbsimAircraft:
         self._install_log_bridge()
         self._fdm = self._new_executive(root)
         self._surface_nodes = self._command_nodes(self._fdm)
+        self._loop_nodes, self._state_nodes = self._read_nodes(self._fdm)
         self._flown = False  # stepped since the executive was built (a reset with turbulence then rebuilds it)
         self._warned_non_finite = False
         self.reset()
@@ -188,6 +205,18 @@ class JsbsimAircraft:
         pm = fdm.get_property_manager()
         props = (Props.AILERON_CMD, Props.ELEVATOR_CMD, Props.RUDDER_CMD, Props.THROTTLE_CMD)
         return tuple(pm.get_node(p.name) for p in props)
+
+    @staticmethod
+    def _read_nodes(fdm: Any) -> tuple[tuple[tuple[Any, float], ...], tuple[tuple[Any, float], ...]]:
+        """(node, to_si) of the nine readings the inner loops take each JSBSim step (LoopMeasurement's order) and of
+        the fourteen _read_state takes (_STATE_PROPS' order): a node's get_double_value() is the double
+        ``fdm[name]`` returns, without the lookup by name."""
+        pm = fdm.get_property_manager()
+
+        def nodes(props: tuple[Property, ...]) -> tuple[tuple[Any, float], ...]:
+            return tuple((pm.get_node(p.name) or _NamedRead(fdm, p.name), p.to_si) for p in props)
+
+        return nodes(_LOOP_PROPS), nodes(_STATE_PROPS)
 
     def _install_log_bridge(self) -> None:
         # JSBSim's logger is per thread (its default prints to stdout, where the vehicle says READY)
@@ -231,6 +260,7 @@ class JsbsimAircraft:
         if self._flown and self._config.turbulence != "none":
             self._fdm = self._new_executive(jsbsim.get_default_root_dir())
             self._surface_nodes = self._command_nodes(self._fdm)
+            self._loop_nodes, self._state_nodes = self._read_nodes(self._fdm)
             self._flown = False
         self._trim = JsbsimTrimmer(self._config, _TrimBinding(self._fdm, self._log_bridge)).trim()
         t = self._trim
@@ -285,18 +315,19 @@ class JsbsimAircraft:
         h = 1.0 / c.rate_hz
         gains = c.gains
         fdm, nodes = self._fdm, self._surface_nodes
+        (r0, k0), (r1, k1), (r2, k2), (r3, k3), (r4, k4), (r5, k5), (r6, k6), (r7, k7), (r8, k8) = self._loop_nodes
         for _ in range(n):
             # the nine readings as one flat tuple: checked once, then the measurement (no astuple deep copy)
             values = (
-                fdm[Props.ROLL.name] * Props.ROLL.to_si,
-                fdm[Props.PITCH.name] * Props.PITCH.to_si,
-                fdm[Props.GAMMA.name] * Props.GAMMA.to_si,
-                fdm[Props.P.name] * Props.P.to_si,
-                fdm[Props.Q.name] * Props.Q.to_si,
-                fdm[Props.R.name] * Props.R.to_si,
-                fdm[Props.BETA.name] * Props.BETA.to_si,
-                fdm[Props.NZ.name] * Props.NZ.to_si,
-                fdm[Props.VT.name] * Props.VT.to_si,
+                r0.get_double_value() * k0,
+                r1.get_double_value() * k1,
+                r2.get_double_value() * k2,
+                r3.get_double_value() * k3,
+                r4.get_double_value() * k4,
+                r5.get_double_value() * k5,
+                r6.get_double_value() * k6,
+                r7.get_double_value() * k7,
+                r8.get_double_value() * k8,
             )
             if all_finite(*values):
                 m = LoopMeasurement(*values)
@@ -334,23 +365,26 @@ class JsbsimAircraft:
         return out
 
     def _read_state(self) -> AircraftState:
-        vn, ve, vd = self.get(Props.V_NORTH), self.get(Props.V_EAST), self.get(Props.V_DOWN)
+        # self.get of each of _STATE_PROPS, through its node
+        vn, ve, vd, roll, pitch, yaw, p, q, r, north, east, up, vt, nz = (
+            node.get_double_value() * k for node, k in self._state_nodes
+        )
         return AircraftState(
             time_s=self._steps / self._config.rate_hz,
-            roll_rad=self.get(Props.ROLL),
-            pitch_rad=self.get(Props.PITCH),
-            yaw_rad=wrap_angle(self.get(Props.YAW)),
-            roll_rate_rad_s=self.get(Props.P),
-            pitch_rate_rad_s=self.get(Props.Q),
-            yaw_rate_rad_s=self.get(Props.R),
-            north_m=self.get(Props.NORTH),
-            east_m=self.get(Props.EAST),
-            down_m=self._config.ground_elevation_m - self.get(Props.UP),
+            roll_rad=roll,
+            pitch_rad=pitch,
+            yaw_rad=wrap_angle(yaw),
+            roll_rate_rad_s=p,
+            pitch_rate_rad_s=q,
+            yaw_rate_rad_s=r,
+            north_m=north,
+            east_m=east,
+            down_m=self._config.ground_elevation_m - up,
             v_north_m_s=vn,
             v_east_m_s=ve,
             v_down_m_s=vd,
-            airspeed_m_s=self.get(Props.VT),
-            load_factor=self.get(Props.NZ),
+            airspeed_m_s=vt,
+            load_factor=nz,
             course_rad=math.atan2(ve, vn),
             flight_path_rad=math.atan2(-vd, math.hypot(vn, ve)),
         )
