@@ -38,6 +38,11 @@ __all__ = [
 ]
 
 
+def _finite(a: np.ndarray) -> bool:
+    """np.isfinite(a).all() on a small array, on its floats (a fraction of the cost of the ufunc and reduction)."""
+    return all(map(math.isfinite, a.ravel().tolist()))
+
+
 @dataclass(frozen=True, slots=True)
 class ControlTick:
     """What one tick decided. u : (m,) command for the next period; e, e_dot : (n,);
@@ -232,7 +237,7 @@ class Controller:
         J = closed_loop_jacobian(L1, L2, K)
         # ξ̂ = (−f(x̂, u), ê): the certificate state at the estimate, with u the command being held
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
-        if not np.isfinite(xi).all():
+        if not _finite(xi):
             return self._hold("invalid_state", t0)
         # d̂ = ẋ̂ − f(x̂, u) = ẋ̂ + ξ̂[:n], the estimate's disturbance
         d_hat = x_dot + xi[:n]
@@ -242,7 +247,7 @@ class Controller:
         log = self._flag_log
         flags = self._flags(L1, L2, Ka, xi, d_hat, tau, dt_s) if log is None else None
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
-        if not np.isfinite(step.u).all():
+        if not _finite(step.u):
             return self._hold("non_finite_command", t0)
         self._u = step.u
         if log is not None:

@@ -19,7 +19,7 @@ def clamp_disturbance(d_hat: np.ndarray, d_bar: np.ndarray) -> tuple[np.ndarray,
     clamped_i: d̂_c,i ≠ d̂_i (d̂_c,i is d̂_i itself, bit for bit, where |d̂_i| ≤ d̄_i).
     """
     ok = np.abs(d_hat) <= d_bar  # False for NaN
-    if ok.all():  # nothing to clamp (the usual tick): skip the clip and nan_to_num
+    if all(ok.tolist()):  # nothing to clamp (the usual tick): skip the clip and nan_to_num
         return d_hat.copy(), ~ok
     return np.where(ok, d_hat, np.nan_to_num(np.clip(d_hat, -d_bar, d_bar), nan=0.0)), ~ok
 

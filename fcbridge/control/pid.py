@@ -17,6 +17,11 @@ import numpy as np
 __all__ = ["CommandLimits", "PidStep", "pid_step"]
 
 
+def _finite(a: np.ndarray) -> bool:
+    """np.isfinite(a).all() on a small array, on its floats (a fraction of the cost of the ufunc and reduction)."""
+    return all(map(math.isfinite, a.ravel().tolist()))
+
+
 @dataclass(frozen=True, slots=True)
 class CommandLimits:
     """u_min ≤ u ≤ u_max and u̇_min ≤ u̇ ≤ u̇_max, each (m,)."""
@@ -60,7 +65,7 @@ class PidStep:
     @property
     def saturated(self) -> bool:
         """True when any limit was active this tick (the velocity-form model did not hold)."""
-        return bool(self.rate_limited.any() or self.value_limited.any())
+        return any(self.rate_limited.tolist()) or any(self.value_limited.tolist())
 
 
 def pid_step(
@@ -87,7 +92,7 @@ def pid_step(
         u_dot_raw = K[:, :n] @ e_dot + K[:, n:] @ e
         if Kd is not None and e_ddot is not None:
             u_dot_raw = u_dot_raw + Kd @ e_ddot
-    if not (np.isfinite(u_dot_raw).all() and np.isfinite(u).all()):
+    if not (_finite(u_dot_raw) and _finite(u)):
         raise ValueError("non-finite PID input")
     # ndarray.clip is what np.clip calls, without its dispatch (both arrays are fresh results here)
     u_dot = u_dot_raw.clip(limits.rate_min, limits.rate_max)

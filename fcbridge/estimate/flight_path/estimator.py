@@ -76,6 +76,11 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _finite(a: np.ndarray) -> bool:
+    """np.isfinite(a).all() on a small array, on its floats (a fraction of the cost of the ufunc and reduction)."""
+    return all(map(math.isfinite, a.ravel().tolist()))
+
+
 class FlightPathEstimator:
     """Stateful wrapper of `predict`/`update`: screens samples and dt, counts, re-initialises.
 
@@ -204,7 +209,7 @@ class FlightPathEstimator:
         s_pred, P_pred = predict(
             self._s, self._P, u, dt, self._model, self._config, self._q_scale, scaled_process_noise=alpha_q
         )
-        if not (np.isfinite(s_pred).all() and np.isfinite(P_pred).all()):
+        if not (_finite(s_pred) and _finite(P_pred)):
             # the model blew up (e.g. tan φ at |φ| → π/2): keep the last good state
             self._rejected += 1
             return self._held(UpdateStatus.REJECTED, valid=(t - self._t_accepted) <= self._config.max_gap_s)
