@@ -156,7 +156,7 @@ class Controller:
         the flags never feed back. set_gains ends it."""
         dk = {"online": None, "fixed": self._fixed}.get(self.compensation, np.zeros_like(self.gains.K))
         self._flag_log = FlagLog(
-            self._region, self._factors, self.certificate_tau_min, dk, self.gains.P, self._P_factor
+            self._region, self._factors, self.certificate_tau_min, dk, self.gains.P, self._P_factor, self.gains.K
         )
         return self._flag_log
 
@@ -234,7 +234,8 @@ class Controller:
             e[i] = wrap_angle(float(e[i]))
         L1, L2 = closed_loop_blocks(self.plant.A(x, u), self.plant.B(x, u))
         K = self.gains.K
-        J = closed_loop_jacobian(L1, L2, K)
+        # J = L1 + L2K, the policy's input; without online ΔK only the frozen rate needs it (deferred: FlagLog's)
+        J = closed_loop_jacobian(L1, L2, K) if self._flag_log is None or self.compensation == "online" else None
         # ξ̂ = (−f(x̂, u), ê): the certificate state at the estimate, with u the command being held
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
         if not _finite(xi):
@@ -251,7 +252,7 @@ class Controller:
             return self._hold("non_finite_command", t0)
         self._u = step.u
         if log is not None:
-            log.add(L1, L2, Ka, xi, d_hat, dt_s, tau if self._share_rate and math.isfinite(tau) else math.nan, J)
+            log.add(L1, L2, Ka, xi, d_hat, dt_s, tau if self._share_rate and math.isfinite(tau) else math.nan)
         return ControlTick(
             True,
             step.u.copy(),

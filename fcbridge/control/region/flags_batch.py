@@ -293,8 +293,9 @@ class FlagLog:
     """The inputs of each tick's flags, recorded by a Controller that defers them (Controller.defer_flags), and
     the flags of all of them at once: one row per tick that returned a command (ControlTick.ok), in tick order.
 
-    region, factors, tau_min: the controller's certificate; delta_k, P, P_factor: for compensation "fixed" or
-    "off", the constant ΔK, stage 1's P and its factor L⁻¹ (the frozen rate of each tick, `rates`)."""
+    region, factors, tau_min: the controller's certificate; delta_k, P, P_factor, K: for compensation "fixed" or
+    "off", the constant ΔK, stage 1's P, its factor L⁻¹ and K (the frozen rate of each tick at J = L1 + L2K,
+    `rates`)."""
 
     def __init__(
         self,
@@ -304,9 +305,10 @@ class FlagLog:
         delta_k: np.ndarray | None = None,
         P: np.ndarray | None = None,
         P_factor: np.ndarray | None = None,
+        K: np.ndarray | None = None,
     ) -> None:
         self.region, self.factors, self.tau_min = region, factors, tau_min
-        self._fixed = (delta_k, P, P_factor)
+        self._fixed = (delta_k, P, P_factor, K)
         self._rows: list[tuple] = []
 
     def __len__(self) -> int:
@@ -321,10 +323,9 @@ class FlagLog:
         d_hat: np.ndarray,
         dt_s: float,
         verified_tau: float,
-        J: np.ndarray,
     ) -> None:
         """One tick's inputs (verified_tau NaN where the tick does not share the verifier's rate)."""
-        self._rows.append((L1, L2, K_applied, xi, d_hat, dt_s, verified_tau, J))
+        self._rows.append((L1, L2, K_applied, xi, d_hat, dt_s, verified_tau))
 
     def _stack(self, i: int) -> np.ndarray:
         return np.array([r[i] for r in self._rows], dtype=float)
@@ -367,9 +368,11 @@ class FlagLog:
 
     def rates(self) -> np.ndarray | None:
         """The frozen rate of each row for the constant ΔK (fixed_gain_rates), None for an online controller."""
-        delta_k, P, Li = self._fixed
-        if delta_k is None or P is None:
+        delta_k, P, Li, K = self._fixed
+        if delta_k is None or P is None or K is None:
             return None
         if not self._rows:
             return np.zeros(0)
-        return fixed_gain_rates(self._stack(7), self._stack(1), delta_k, P, Li)
+        L2 = self._stack(1)
+        # J = L1 + L2K of each tick (closed_loop_jacobian, one gemm per slice)
+        return fixed_gain_rates(self._stack(0) + L2 @ K, L2, delta_k, P, Li)
