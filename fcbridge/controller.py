@@ -282,7 +282,7 @@ class Controller:
         if self._d_clamp is None:
             return -x_dot
         d_c, clamped = clamp_disturbance(d_hat, self._d_clamp)
-        return np.where(clamped, minus_f - d_c, -x_dot) if clamped.any() else -x_dot
+        return np.where(clamped, minus_f - d_c, -x_dot) if any(clamped.tolist()) else -x_dot
 
     def _flags(
         self, L1: np.ndarray, L2: np.ndarray, Ka: np.ndarray, xi: np.ndarray, d_hat: np.ndarray, tau: float, dt_s: float
