@@ -233,9 +233,9 @@ class Controller:
             # one float at a time: wrap_angle's scalar path is its array path bit for bit, at a fraction of the cost
             e[i] = wrap_angle(float(e[i]))
         L1, L2 = closed_loop_blocks(self.plant.A(x, u), self.plant.B(x, u))
-        K = self.gains.K
+        K, log = self.gains.K, self._flag_log
         # J = L1 + L2K, the policy's input; without online ΔK only the frozen rate needs it (deferred: FlagLog's)
-        J = closed_loop_jacobian(L1, L2, K) if self._flag_log is None or self.compensation == "online" else None
+        J = closed_loop_jacobian(L1, L2, K) if log is None or self.compensation == "online" else None
         # ξ̂ = (−f(x̂, u), ê): the certificate state at the estimate, with u the command being held
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
         if not _finite(xi):
@@ -245,7 +245,6 @@ class Controller:
         e_dot = self._error_rate(x_dot, xi[:n], d_hat)
         dK, tau, verified, status, source, solve_time = self._compensate(J, L2, xi, n, m)
         Ka = K + dK
-        log = self._flag_log
         flags = self._flags(L1, L2, Ka, xi, d_hat, tau, dt_s) if log is None else None
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
         if not _finite(step.u):
