@@ -71,6 +71,7 @@ def _tracking_problem(config: Config, plant: PlantModel, base: RegionStage2Probl
         rho_error=c.tracking_rho_error,
         trust_region=c.tracking_trust_region,
         tau_margin=c.tracking_tau_margin,
+        input_weights=tuple(float(w) for w in c.tracking_input_weights),
     )
     lqr = lqr_design(config, plant)
     return tracking_problem(base, settings, lqr.S, lqr.Q, tau_min)

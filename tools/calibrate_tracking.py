@@ -15,12 +15,13 @@ from __future__ import annotations
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from fcbridge.config import apply_overrides, config_from_dict
-from sim.closed_loop import VARIANTS, fly
+from sim.closed_loop import VARIANTS, Variant, fly
 from sim.sweep.plan import plan_cases
 from sim.sweep.spec import load_sweep
 
@@ -48,14 +49,22 @@ SHARE_TOLERANCE = 0.01
 FLAGS = ("certified", "certified_nominal")
 
 
-def score(spec_path: str, candidate: tuple[str, ...], variant: str = "sound_K+online_dK") -> dict[str, object]:
+def candidate_variant(variant: str, candidate: tuple[str, ...]) -> Variant:
+    """The variant flying the candidate's settings: its own overrides (a pinned objective) first, the candidate's
+    last, so the candidate's objective is the one flown."""
+    base = VARIANTS[variant]
+    return replace(base, overrides=(*base.overrides, *candidate))
+
+
+def score(spec_path: str, candidate: tuple[str, ...], variant: str = "sound_K+tracking_dK") -> dict[str, object]:
     """Σ (ITAE e_χ + ITAE e_γ) and the mean certified shares of the variant with the candidate's settings over the
     calibration cases, and the per-case rows."""
     spec = load_sweep(spec_path)
+    flown = candidate_variant(variant, candidate)
     rows = []
     for case in plan_cases(spec, calibration=True):
-        cfg = config_from_dict(apply_overrides(case.part.base_data, [*case.overrides, *candidate]))
-        run = fly(cfg, VARIANTS[variant], plant=case.part.plant)
+        cfg = config_from_dict(apply_overrides(case.part.base_data, list(case.overrides)))
+        run = fly(cfg, flown, plant=case.part.plant)
         m, rec = run.metrics, run.record
         row = {"part": case.part.name, "seed": case.seed, "itae": m["e_chi"]["itae"] + m["e_gamma"]["itae"]}
         row.update({f: float(np.mean(getattr(rec, f))) for f in FLAGS})

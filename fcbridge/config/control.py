@@ -84,7 +84,8 @@ class CompensationConfig:
 
     objective: what stage 2 optimises over the region constraint set (COMPENSATION_OBJECTIVES); the tracking_*
     fields are the error-dependent objectives' settings (fcbridge.control.stage2.problems.tracking): step h,
-    horizon length and samples, ρ_e, the trust region (0: the box δ) and the τ floor's margin over τ_min."""
+    horizon length and samples, ρ_e, the trust region (0: the box δ), the τ floor's margin over τ_min, and the
+    weight of each input's row of ΔK (roll, load factor) in the ΔK penalty."""
 
     delta: float = 2.0
     rho: float = 1e-4
@@ -103,6 +104,7 @@ class CompensationConfig:
     tracking_rho_error: float = 1.0
     tracking_trust_region: float = 0.0
     tracking_tau_margin: float = 0.25  # config/tracking.toml (tools/calibrate_tracking.py)
+    tracking_input_weights: tuple[float, ...] = (1.0, 1.0)
 
     def __post_init__(self) -> None:
         check_bounds(self, "compensation")
@@ -111,6 +113,15 @@ class CompensationConfig:
         for name, bound in _TRACKING_BOUNDS.items():
             need_in_range(f"compensation.{name}", getattr(self, name), bound)
         need_int("compensation.tracking_horizon_steps", self.tracking_horizon_steps, Bound(1, 200))
+        weights = self.tracking_input_weights
+        need(
+            isinstance(weights, tuple)
+            and len(weights) == 2
+            and all(is_plain_finite(w) and 1e-3 <= w <= 1e6 for w in weights),
+            "compensation.tracking_input_weights",
+            "two weights (roll, load factor) in [0.001, 1e6]",
+            weights,
+        )
         need_subset("compensation.fault_kinds", self.fault_kinds, FAULT_KINDS)
 
 

@@ -134,6 +134,8 @@ class FastTrackingSolver:
         self._h_out = np.zeros(nv * nv + nv + 2)
         self._h_ptrs = tuple(a.ctypes.data for a in (self._h_sizes, self._h_in, self._h_par, self._h_out))
         self._nv = nv
+        extra = st.row_weights(m, N) - 1.0
+        self._h_extra = extra if np.any(extra != 0.0) else None
         self._built: QuadraticObjective | None = None  # the last objective built here (known finite, right sizes)
 
     @property
@@ -163,6 +165,11 @@ class FastTrackingSolver:
         nv, out = self._nv, self._h_out
         Q = out[: nv * nv].reshape(nv, nv).copy()
         q = out[nv * nv : nv * nv + nv].copy()
+        if self._h_extra is not None:  # the compiled builder weighs every row of ΔK by 1: add (w_i − 1) of each
+            st = self._pr.settings
+            r = 2.0 * (st.rho_error * float(xi @ xi) + st.rho_floor) * float(out[-1])
+            idx = np.arange(self._h_extra.size)
+            Q[idx, idx] += r * self._h_extra
         for a in (Q, q):
             a.flags.writeable = False
         self._built = QuadraticObjective(Q, q, float(out[-2]), float(out[-1]))

@@ -16,10 +16,13 @@ Variables x = (vec_r ΔK, τ, vec_r w) : (nv,), nk = mN entries of ΔK first. Wi
 state estimate at this tick (ξ̂ = (−f(x̂, u), ê)), S : (N, N) the Riccati solution of the [lqr] weights and
 W : (N, N) their state weight Q:
 
-* "cost_to_go":  f = ẽ₊ᵀ S ẽ₊ + ρ_e ‖ΔK‖²_F ‖ẽ‖² + ρ_0 ‖ΔK‖²_F,   ẽ₊ = ẽ + h (J + L2 ΔK) ẽ
+* "cost_to_go":  f = ẽ₊ᵀ S ẽ₊ + (ρ_e ‖ẽ‖² + ρ_0) ‖ΔK‖²_w,   ẽ₊ = ẽ + h (J + L2 ΔK) ẽ
   (one Euler step of the closed loop over h with the command rate held);
-* "horizon":     f = Σ_k Δ ẽ(t_k)ᵀ W ẽ(t_k) + ρ_e ‖ΔK‖²_F ‖ẽ‖² + ρ_0 ‖ΔK‖²_F,   t_k = kΔ, k = 1..steps,
+* "horizon":     f = Σ_k Δ ẽ(t_k)ᵀ W ẽ(t_k) + (ρ_e ‖ẽ‖² + ρ_0) ‖ΔK‖²_w,   t_k = kΔ, k = 1..steps,
   ẽ(t) = e^{(J + L2ΔK)t} ẽ ≈ e^{Jt} ẽ + ∫₀ᵗ e^{J(t−s)} L2 ΔK e^{Js} ẽ ds (first order in ΔK, Van Loan).
+
+with ‖ΔK‖²_w = Σ_i w_i ‖ΔK_i‖² over the rows ΔK_i of ΔK (input i; w = input_weights, all 1 by default: a large
+w_i keeps input i's gains near K where the model's prediction of that input's effect is poor).
 
 Both are f = ½xᵀQx + qᵀx + c with Q ⪰ 0 nonzero only on the ΔK block (ρ_0 > 0 makes that block ≻ 0, so the
 minimiser is unique even at ẽ = 0); τ and w carry no cost. Every backend solves "this quadratic over the
@@ -66,7 +69,8 @@ class TrackingSettings:
     objective: "cost_to_go" or "horizon"; step_s: h of cost_to_go; horizon_s, horizon_steps: the horizon's
     samples t_k = k·horizon_s/horizon_steps; rho_error: ρ_e; rho_floor: ρ_0; trust_region: box radius on ΔK
     (0: the region box δ); tau_margin: the solver's τ floor is τ_min (1 + tau_margin), headroom for the
-    sampled-data rate at the control period, which the continuous sector LMI does not bound.
+    sampled-data rate at the control period, which the continuous sector LMI does not bound; input_weights:
+    w : (m,), the weight of input i's row of ΔK in the penalty (empty: all 1).
     """
 
     objective: str = "cost_to_go"
@@ -77,6 +81,7 @@ class TrackingSettings:
     rho_floor: float = 1e-6
     trust_region: float = 0.0
     tau_margin: float = 0.0
+    input_weights: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if self.objective not in OBJECTIVES[1:]:
@@ -88,6 +93,16 @@ class TrackingSettings:
             raise ValueError("need step_s > 0, horizon_s > 0 and 1 ≤ horizon_steps ≤ 200")
         if not (self.rho_error >= 0 and self.rho_floor > 0 and self.trust_region >= 0 and self.tau_margin >= 0):
             raise ValueError("need rho_error ≥ 0, rho_floor > 0, trust_region ≥ 0 and tau_margin ≥ 0")
+        if not all(math.isfinite(w) and w > 0 for w in self.input_weights):
+            raise ValueError(f"input weights must be finite and > 0, got {self.input_weights!r}")
+
+    def row_weights(self, m: int, N: int) -> np.ndarray:
+        """w_i repeated over row i of vec_r ΔK : (mN,) (ones when input_weights is empty)."""
+        if not self.input_weights:
+            return np.ones(m * N)
+        if len(self.input_weights) != m:
+            raise ValueError(f"need {m} input weights, got {len(self.input_weights)}")
+        return np.repeat(np.asarray(self.input_weights, dtype=float), N)
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,9 +141,9 @@ def _quadratic(Qk: np.ndarray, qk: np.ndarray, c: float, n_vars: int) -> Quadrat
     return QuadraticObjective(Q, q, scale * c, scale)
 
 
-def _regularisers(xi: np.ndarray, settings: TrackingSettings, nk: int) -> np.ndarray:
-    """2 (ρ_e ‖ẽ‖² + ρ_0) I_nk: the Hessian of ρ_e ‖ΔK‖²_F ‖ẽ‖² + ρ_0 ‖ΔK‖²_F."""
-    return 2.0 * (settings.rho_error * float(xi @ xi) + settings.rho_floor) * np.eye(nk)
+def _regularisers(xi: np.ndarray, settings: TrackingSettings, m: int, N: int) -> np.ndarray:
+    """2 (ρ_e ‖ẽ‖² + ρ_0) diag(w ⊗ 1_N) : (mN, mN): the Hessian of (ρ_e ‖ẽ‖² + ρ_0) Σ_i w_i ‖ΔK_i‖² (row i of ΔK)."""
+    return 2.0 * (settings.rho_error * float(xi @ xi) + settings.rho_floor) * np.diag(settings.row_weights(m, N))
 
 
 def cost_to_go_objective(
@@ -139,15 +154,15 @@ def cost_to_go_objective(
     J : (N, N), L2 : (N, m), ẽ = xi : (N,), S : (N, N). With a = (I + hJ) ẽ and B = h L2 (I_m ⊗ ẽᵀ) : (N, mN)
     (B[:, iN + j] = h L2[:, i] ẽ_j, so that h L2 ΔK ẽ = B vec_r ΔK), ẽ₊ = a + B x_k and
 
-        f = (a + B x_k)ᵀ S (a + B x_k) + (ρ_e ‖ẽ‖² + ρ_0) ‖x_k‖²
-        Q_kk = 2 (BᵀSB + (ρ_e ‖ẽ‖² + ρ_0) I),   q_k = 2 BᵀS a,   c = aᵀSa.
+        f = (a + B x_k)ᵀ S (a + B x_k) + (ρ_e ‖ẽ‖² + ρ_0) x_kᵀ D x_k,   D = diag(w ⊗ 1_N)
+        Q_kk = 2 (BᵀSB + (ρ_e ‖ẽ‖² + ρ_0) D),   q_k = 2 BᵀS a,   c = aᵀSa.
     """
     N, m = L2.shape
     h = settings.step_s
     a = xi + h * (J @ xi)
     B = h * np.kron(L2, xi[None, :])  # column iN + j: h L2[:, i] ẽ_j
     SB = S @ B
-    Qk = 2.0 * (B.T @ SB) + _regularisers(xi, settings, m * N)
+    Qk = 2.0 * (B.T @ SB) + _regularisers(xi, settings, m, N)
     return _quadratic(Qk, 2.0 * (SB.T @ a), float(a @ S @ a), n_vars)
 
 
@@ -206,14 +221,14 @@ def horizon_objective(
 
     With Φ_k, Γ_k from ``horizon_sensitivities`` (Δ = horizon_s / horizon_steps) and W : (N, N) ⪰ 0:
 
-        f = Σ_k Δ (Φ_k + Γ_k x_k)ᵀ W (Φ_k + Γ_k x_k) + (ρ_e ‖ẽ‖² + ρ_0) ‖x_k‖²
-        Q_kk = 2 Σ_k Δ Γ_kᵀ W Γ_k + 2 (ρ_e ‖ẽ‖² + ρ_0) I,   q_k = 2 Σ_k Δ Γ_kᵀ W Φ_k,   c = Σ_k Δ Φ_kᵀ W Φ_k.
+        f = Σ_k Δ (Φ_k + Γ_k x_k)ᵀ W (Φ_k + Γ_k x_k) + (ρ_e ‖ẽ‖² + ρ_0) x_kᵀ D x_k,   D = diag(w ⊗ 1_N)
+        Q_kk = 2 Σ_k Δ Γ_kᵀ W Γ_k + 2 (ρ_e ‖ẽ‖² + ρ_0) D,   q_k = 2 Σ_k Δ Γ_kᵀ W Φ_k,   c = Σ_k Δ Φ_kᵀ W Φ_k.
     """
     N, m = L2.shape
     dt = settings.horizon_s / settings.horizon_steps
     Phi, Gam = horizon_sensitivities(J, L2, xi, dt, settings.horizon_steps)
     WG = W @ Gam  # (steps, N, nk)
-    Qk = 2.0 * dt * np.einsum("kai,kaj->ij", Gam, WG) + _regularisers(xi, settings, m * N)
+    Qk = 2.0 * dt * np.einsum("kai,kaj->ij", Gam, WG) + _regularisers(xi, settings, m, N)
     qk = 2.0 * dt * np.einsum("kai,ka->i", WG, Phi)
     c = dt * float(np.einsum("ka,ab,kb->", Phi, W, Phi))
     return _quadratic(Qk, qk, c, n_vars)
