@@ -277,4 +277,5 @@ def test_the_config_defaults_are_the_calibrated_settings_file():
     chosen = tomllib.loads(path.read_text(encoding="utf-8"))["compensation"]
     defaults = CompensationConfig()
     assert chosen.pop("objective") == defaults.objective == "horizon"
-    assert chosen and all(getattr(defaults, k) == v for k, v in chosen.items()), chosen
+    as_config = {k: tuple(v) if isinstance(v, list) else v for k, v in chosen.items()}
+    assert as_config and all(getattr(defaults, k) == v for k, v in as_config.items()), as_config

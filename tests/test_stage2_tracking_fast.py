@@ -51,15 +51,7 @@ def trajectory():
     return out
 
 
-# A known defect: on one state of the default (horizon) flight the compiled cost_to_go solve spends its Newton
-# budget at t ≈ 6e10 and returns its last centred point as "almost_solved", 7e-5 above cvxpy's optimum (the
-# policy applies it only after the verifier passes it, so the certificate holds; the answer is not optimal).
-COST_TO_GO_STALLS = pytest.mark.xfail(
-    strict=True, reason="compiled cost_to_go stalls on one state of the horizon-flown trajectory (Newton budget)"
-)
-
-
-@pytest.mark.parametrize("objective", [pytest.param("cost_to_go", marks=COST_TO_GO_STALLS), "horizon"])
+@pytest.mark.parametrize("objective", ["cost_to_go", "horizon"])
 def test_native_matches_cvxpy_over_a_trajectory_and_every_answer_passes_the_verifier(objective, trajectory):
     pr = _problem(objective)
     fast, ref = FastTrackingSolver(pr), CvxpyTrackingSolver(pr)

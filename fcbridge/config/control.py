@@ -101,10 +101,10 @@ class CompensationConfig:
     tracking_step_s: float = 0.1
     tracking_horizon_s: float = 2.0
     tracking_horizon_steps: int = 20
-    tracking_rho_error: float = 1.0
+    tracking_rho_error: float = 0.1  # config/tracking.toml (tools/calibrate_tracking.py)
     tracking_trust_region: float = 0.0
     tracking_tau_margin: float = 0.25  # config/tracking.toml (tools/calibrate_tracking.py)
-    tracking_input_weights: tuple[float, ...] = (1.0, 1.0)
+    tracking_input_weights: tuple[float, ...] = (1000.0, 1.0)  # config/tracking.toml
 
     def __post_init__(self) -> None:
         check_bounds(self, "compensation")

@@ -43,9 +43,10 @@ from fcbridge.control.stage2.solution import SOLUTION_STATUSES, RawStage2Solutio
 
 __all__ = ["TRACKING_SETTINGS", "FastTrackingSolver", "make_fast_tracking_solver"]
 
-#: the region schedule with a tighter gap (the objective's f(0) = 1 makes ν/t an absolute bound on f − f*), a later
-#: start and looser intermediate centring (fewer Newton steps on the trajectories of tests/test_stage2_tracking_fast.py)
-TRACKING_SETTINGS = FastRegionSettings(t0=1000.0, gap_tol=1e-9, loose_tol=1e-7, stage_tol=1.0)
+#: the region schedule with a tighter gap (the objective's f(0) = 1 makes ν/t an absolute bound on f − f*) and a later
+#: start; intermediate stages are centred as the region's are (stage_tol 0.1): centred only to 1.0, a stage can leave
+#: the next one so far from its centre that the Newton budget runs out (13 of 2000 ticks of the default run)
+TRACKING_SETTINGS = FastRegionSettings(t0=1000.0, gap_tol=1e-9, loose_tol=1e-7, stage_tol=0.1)
 
 
 def _data_parts(pr: TrackingProblem) -> list[np.ndarray]:
