@@ -6,6 +6,7 @@ import logging
 
 import numpy as np
 
+from fcbridge.config.control import CompensationConfig
 from fcbridge.config.model import Config
 from fcbridge.control.stage2.backends import make_solver
 from fcbridge.control.stage2.faults import FaultInjectingSolver
@@ -17,7 +18,7 @@ from fcbridge.control.stage2.tracking_policy import TrackingCompensationPolicy
 from fcbridge.gains import GainSet, lqr_design
 from fcbridge.plant import PlantModel
 
-__all__ = ["online_policy"]
+__all__ = ["online_policy", "tracking_settings"]
 
 _log = logging.getLogger(__name__)
 
@@ -59,12 +60,11 @@ def online_policy(config: Config, gains: GainSet, plant: PlantModel, budget: flo
     return CompensationPolicy(solver, frozen, c.tau_min, budget_s=budget)
 
 
-def _tracking_problem(config: Config, plant: PlantModel, base: RegionStage2Problem, tau_min: float) -> TrackingProblem:
-    """The error-dependent objective of compensation.objective over the region problem ``base``: S and W are the
-    Riccati solution and state weight of the [lqr] design (fcbridge.gains.lqr_design)."""
-    c = config.compensation
-    settings = TrackingSettings(
-        objective=c.objective,
+def tracking_settings(c: CompensationConfig, objective: str | None = None) -> TrackingSettings:
+    """The error-dependent objective's settings of compensation's tracking_* keys (objective: c.objective unless
+    given, for a caller that flies both tracking objectives)."""
+    return TrackingSettings(
+        objective=c.objective if objective is None else objective,
         step_s=c.tracking_step_s,
         horizon_s=c.tracking_horizon_s,
         horizon_steps=c.tracking_horizon_steps,
@@ -73,5 +73,11 @@ def _tracking_problem(config: Config, plant: PlantModel, base: RegionStage2Probl
         tau_margin=c.tracking_tau_margin,
         input_weights=tuple(float(w) for w in c.tracking_input_weights),
     )
+
+
+def _tracking_problem(config: Config, plant: PlantModel, base: RegionStage2Problem, tau_min: float) -> TrackingProblem:
+    """The error-dependent objective of compensation.objective over the region problem ``base``: S and W are the
+    Riccati solution and state weight of the [lqr] design (fcbridge.gains.lqr_design)."""
+    settings = tracking_settings(config.compensation)
     lqr = lqr_design(config, plant)
     return tracking_problem(base, settings, lqr.S, lqr.Q, tau_min)

@@ -68,6 +68,7 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
+from fcbridge.compensation import tracking_settings  # noqa: E402
 from fcbridge.config import Config, load_config  # noqa: E402
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian  # noqa: E402
 from fcbridge.control.region.certificate import SaturationRegion  # noqa: E402
@@ -88,7 +89,7 @@ from fcbridge.control.stage2.backends.tracking_cvxpy import CvxpyTrackingSolver
 from fcbridge.control.stage2.policy import CompensationPolicy, RegionCompensationPolicy
 from fcbridge.control.stage2.problems.frozen_time import frozen_time_problem
 from fcbridge.control.stage2.problems.region import region_stage2_problem
-from fcbridge.control.stage2.problems.tracking import TrackingSettings, tracking_problem
+from fcbridge.control.stage2.problems.tracking import tracking_problem
 from fcbridge.control.stage2.tracking_policy import TrackingCompensationPolicy
 from fcbridge.controller import build_controller  # noqa: E402
 from fcbridge.estimate.flight_path.config import EstimatorConfig
@@ -157,9 +158,7 @@ def bench_stage2_tracking(config: Config, rec: Any, count: int) -> dict[str, Any
     decay = RegionCompensationPolicy(make_fast_region_solver(base), base, tau_min)
     out: dict[str, Any] = {"tracking_states": len(data)}
     for objective in ("cost_to_go", "horizon"):
-        pr = tracking_problem(
-            base, TrackingSettings(objective, tau_margin=c.tracking_tau_margin), lqr.S, lqr.Q, tau_min
-        )
+        pr = tracking_problem(base, tracking_settings(c, objective), lqr.S, lqr.Q, tau_min)
         fast = make_fast_tracking_solver(pr)
         solvers = {"cvxpy": CvxpyTrackingSolver(pr), "clarabel_direct": ClarabelTrackingSolver(pr), "fast": fast}
         pols = {k: TrackingCompensationPolicy(s, pr, tau_min) for k, s in solvers.items()}
