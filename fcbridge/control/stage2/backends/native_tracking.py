@@ -43,9 +43,10 @@ from fcbridge.control.stage2.solution import SOLUTION_STATUSES, RawStage2Solutio
 
 __all__ = ["TRACKING_SETTINGS", "FastTrackingSolver", "make_fast_tracking_solver"]
 
-#: the region schedule with a tighter gap (the objective's f(0) = 1 makes ν/t an absolute bound on f − f*), a later
-#: start and looser intermediate centring (fewer Newton steps on the trajectories of tests/test_stage2_tracking_fast.py)
-TRACKING_SETTINGS = FastRegionSettings(t0=1000.0, gap_tol=1e-9, loose_tol=1e-7, stage_tol=1.0)
+#: the region schedule with a tighter gap (the objective's f(0) = 1 makes ν/t an absolute bound on f − f*) and a later
+#: start; intermediate stages are centred as the region's are (stage_tol 0.1): centred only to 1.0, a stage can leave
+#: the next one so far from its centre that the Newton budget runs out (13 of 2000 ticks of the default run)
+TRACKING_SETTINGS = FastRegionSettings(t0=1000.0, gap_tol=1e-9, loose_tol=1e-7, stage_tol=0.1)
 
 
 def _data_parts(pr: TrackingProblem) -> list[np.ndarray]:
@@ -138,6 +139,8 @@ class FastTrackingSolver:
         self._h_out = self._buffer[-(nv * nv + nv + 2) :]  # the data's Q, q, c and the extra slot (scale)
         self._h_ptrs = tuple(a.ctypes.data for a in (self._h_sizes, self._h_in, self._h_par, self._h_out))
         self._nv = nv
+        extra = st.row_weights(m, N) - 1.0
+        self._h_extra = extra if np.any(extra != 0.0) else None
         self._built: QuadraticObjective | None = None  # the last objective built here (known finite, right sizes)
         self._in_data: QuadraticObjective | None = None  # the objective whose Q, q, c the data buffer holds
 
@@ -169,6 +172,11 @@ class FastTrackingSolver:
         nv, out = self._nv, self._h_out
         Q = out[: nv * nv].reshape(nv, nv).copy()
         q = out[nv * nv : nv * nv + nv].copy()
+        if self._h_extra is not None:  # the compiled builder weighs every row of ΔK by 1: add (w_i − 1) of each
+            st = self._pr.settings
+            r = 2.0 * (st.rho_error * float(xi @ xi) + st.rho_floor) * float(out[-1])
+            idx = np.arange(self._h_extra.size)
+            Q[idx, idx] += r * self._h_extra
         for a in (Q, q):
             a.flags.writeable = False
         self._built = self._in_data = QuadraticObjective(Q, q, float(out[-2]), float(out[-1]))
