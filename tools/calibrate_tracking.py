@@ -11,7 +11,7 @@ sound_K (the evaluation asks for a win in every study, so the worst study is wha
 The admitted candidate with the least score is written as the [compensation] table of the settings file, with
 every candidate's per-part medians. Run it before the evaluation:
 
-    python tools/calibrate_tracking.py config/evidence.toml config/tracking.toml [--workers N]
+    python tools/calibrate_tracking.py config/evidence.toml config/tracking.toml [--workers N] [--json PATH]
 """
 
 from __future__ import annotations
@@ -113,6 +113,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("spec")
     ap.add_argument("out", type=Path)
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--json", type=Path, default=None, help="also write every candidate's per-case rows here")
     args = ap.parse_args(argv[1:])
     jobs = [(args.spec, (), "sound_K"), *((args.spec, c, "sound_K+tracking_dK") for c in CANDIDATES)]
     with multiprocessing.get_context("spawn").Pool(max(1, args.workers)) as pool:
@@ -130,9 +131,8 @@ def main(argv: list[str]) -> int:
     best = min(chosen, key=lambda r: r["worst_part"])
     text = settings_text(args.spec, ref, results, best)
     args.out.write_text(text, encoding="utf-8")
-    (args.out.with_suffix(".json")).write_text(
-        json.dumps({"sound_K": ref, "candidates": results}, indent=1), encoding="utf-8"
-    )
+    if args.json is not None:  # every case's row, for a closer look
+        args.json.write_text(json.dumps({"sound_K": ref, "candidates": results}, indent=1), encoding="utf-8")
     return 0
 
 

@@ -141,6 +141,7 @@ class FastTrackingSolver:
         self._nv = nv
         extra = st.row_weights(m, N) - 1.0
         self._h_extra = extra if np.any(extra != 0.0) else None
+        self._h_extra_idx = np.arange(extra.size) * (nv + 1)  # the ΔK block's diagonal in Q's row-major entries
         self._built: QuadraticObjective | None = None  # the last objective built here (known finite, right sizes)
         self._in_data: QuadraticObjective | None = None  # the objective whose Q, q, c the data buffer holds
 
@@ -170,13 +171,13 @@ class FastTrackingSolver:
         if self._lib.horizon(*self._h_ptrs) != 0:
             return self._pr.objective(J, L2, xi)
         nv, out = self._nv, self._h_out
-        Q = out[: nv * nv].reshape(nv, nv).copy()
-        q = out[nv * nv : nv * nv + nv].copy()
         if self._h_extra is not None:  # the compiled builder weighs every row of ΔK by 1: add (w_i − 1) of each
             st = self._pr.settings
             r = 2.0 * (st.rho_error * float(xi @ xi) + st.rho_floor) * float(out[-1])
-            idx = np.arange(self._h_extra.size)
-            Q[idx, idx] += r * self._h_extra
+            idx = self._h_extra_idx
+            out[idx] += r * self._h_extra  # in the solver's data, where the builder wrote Q
+        Q = out[: nv * nv].reshape(nv, nv).copy()
+        q = out[nv * nv : nv * nv + nv].copy()
         for a in (Q, q):
             a.flags.writeable = False
         self._built = self._in_data = QuadraticObjective(Q, q, float(out[-2]), float(out[-1]))
