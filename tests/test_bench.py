@@ -43,6 +43,8 @@ def test_quick_bench_emits_json_with_every_key(tmp_path: Path) -> None:
             assert isinstance(r[key], float)
         assert 0.0 <= r["verified_fraction"] <= 1.0
     assert set(doc["ratios_region"]) >= {"rebuild_over_fast", "dpp_over_fast", "clarabel_direct_over_fast"}
+    seq = doc["stage2_region"]["fast"]["sequential"]  # the fast policy alone, in trajectory order
+    assert 0.0 < seq["p50_ms"] <= seq["p99_ms"] <= seq["max_ms"]
     assert isinstance(doc["region_fast_over_frozen_fast_p50"], float)
     # every backend solved the same problems: the compiled and Clarabel answers agree with cvxpy's
     assert doc["tau_agreement_region"] <= 1e-5

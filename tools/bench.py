@@ -294,6 +294,21 @@ def _best_of_p99(policy: Any, data: list, repeats: int = 3) -> float:
     return float(np.percentile(best, 99))
 
 
+def _sequential_pcts(policy: Any, data: list[tuple[np.ndarray, np.ndarray]], passes: int = 3) -> dict[str, float]:
+    """p50/p99 (ms) of policy.step over the states in trajectory order, nothing else in between, ``passes`` times:
+    the controller's order of calls (the interleaved figures put the reference backends' allocations between
+    two calls, which evicts the fast solver's data from the caches)."""
+    policy.reset()
+    ms = []
+    clock = time.perf_counter
+    for _ in range(passes):
+        for J, L2 in data:
+            t0 = clock()
+            policy.step(J, L2)
+            ms.append(1e3 * (clock() - t0))
+    return _pcts(np.asarray(ms))
+
+
 def bench_stage2_region(config: Config, xs: np.ndarray, us: np.ndarray) -> dict[str, Any]:
     """RegionCompensationPolicy.step (solve + verify) per method over the same states, interleaved."""
     gains = resolve_gains(config)
@@ -344,6 +359,7 @@ def bench_stage2_region(config: Config, xs: np.ndarray, us: np.ndarray) -> dict[
         out[k]["verified_fraction"] = verified[k] / len(data)
         out[k]["solver_fraction"] = from_solver[k] / len(data)
     out["fast"]["state_p99_ms"] = _best_of_p99(policies["fast"], data)
+    out["fast"]["sequential"] = _sequential_pcts(policies["fast"], data)
     ref = taus["dpp"]
     by = {k: float(np.nanmax(np.abs(taus[k] - ref) / np.maximum(1.0, np.abs(ref)))) for k in M if k != "dpp"}
     p50 = {k: out[k]["p50_ms"] for k in M}
@@ -844,7 +860,11 @@ def table(doc: dict[str, Any]) -> str:
             f"{k:<24}{r['p50_ms']:>10.3f}{r['p99_ms']:>10.3f}{r['max_ms']:>10.3f}{100 * r['verified_fraction']:>9.1f}%"
             f"   (CPU p50 {r['cpu_p50_ms']:.3f}, p99 {r['cpu_p99_ms']:.3f})"
         )
-    lines.append(f"fast: p99 over states of the best of 3 calls {doc['stage2_region']['fast']['state_p99_ms']:.3f} ms")
+    fast = doc["stage2_region"]["fast"]
+    lines.append(
+        f"fast: p99 over states of the best of 3 calls {fast['state_p99_ms']:.3f} ms; in trajectory order, alone, "
+        f"p50 {fast['sequential']['p50_ms']:.3f} / p99 {fast['sequential']['p99_ms']:.3f} ms"
+    )
     lines.append(
         "ratios (p50): "
         + ", ".join(f"{k} {v:.1f}×" for k, v in doc["ratios_region"].items())
