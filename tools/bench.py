@@ -296,8 +296,7 @@ def _best_of_p99(policy: Any, data: list, repeats: int = 3) -> float:
 
 def _sequential_pcts(policy: Any, data: list[tuple[np.ndarray, np.ndarray]], passes: int = 3) -> dict[str, float]:
     """p50/p99 (ms) of policy.step over the states in trajectory order, nothing else in between, ``passes`` times:
-    the controller's order of calls (the interleaved figures put the reference backends' allocations between
-    two calls, which evicts the fast solver's data from the caches)."""
+    the controller's order of calls (the interleaved figures put the reference backends' work between two calls)."""
     policy.reset()
     ms = []
     clock = time.perf_counter
