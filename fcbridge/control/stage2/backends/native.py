@@ -82,7 +82,7 @@ REGION_LIBRARY = LibrarySpec(
 )
 TRACKING_LIBRARY = LibrarySpec(
     "_fcb_stage2_tracking",
-    2,
+    3,
     "fcb_tracking_abi_version",
     (
         ("solve", "fcb_tracking_solve", "ppppp", ctypes.c_int),

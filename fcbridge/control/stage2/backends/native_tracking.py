@@ -135,13 +135,11 @@ class FastTrackingSolver:
         self._h_J = self._h_in[: N * N].reshape(N, N)
         self._h_L2 = self._h_in[N * N : N * N + N * m].reshape(N, m)
         self._h_xi = self._h_in[N * N + N * m : N * N + N * m + N]
-        self._h_par = np.array([st.horizon_s / st.horizon_steps, st.rho_error, st.rho_floor])
+        weights = st.row_weights(m, N)[::N]  # w_i, one per input row of ΔK
+        self._h_par = np.array([st.horizon_s / st.horizon_steps, st.rho_error, st.rho_floor, *weights])
         self._h_out = self._buffer[-(nv * nv + nv + 2) :]  # the data's Q, q, c and the extra slot (scale)
         self._h_ptrs = tuple(a.ctypes.data for a in (self._h_sizes, self._h_in, self._h_par, self._h_out))
         self._nv = nv
-        extra = st.row_weights(m, N) - 1.0
-        self._h_extra = extra if np.any(extra != 0.0) else None
-        self._h_extra_idx = np.arange(extra.size) * (nv + 1)  # the ΔK block's diagonal in Q's row-major entries
         self._built: QuadraticObjective | None = None  # the last objective built here (known finite, right sizes)
         self._in_data: QuadraticObjective | None = None  # the objective whose Q, q, c the data buffer holds
 
@@ -171,11 +169,6 @@ class FastTrackingSolver:
         if self._lib.horizon(*self._h_ptrs) != 0:
             return self._pr.objective(J, L2, xi)
         nv, out = self._nv, self._h_out
-        if self._h_extra is not None:  # the compiled builder weighs every row of ΔK by 1: add (w_i − 1) of each
-            st = self._pr.settings
-            r = 2.0 * (st.rho_error * float(xi @ xi) + st.rho_floor) * float(out[-1])
-            idx = self._h_extra_idx
-            out[idx] += r * self._h_extra  # in the solver's data, where the builder wrote Q
         Q = out[: nv * nv].reshape(nv, nv).copy()
         q = out[nv * nv : nv * nv + nv].copy()
         for a in (Q, q):

@@ -23,7 +23,7 @@
  */
 
 #define FCB_QUADRATIC 1
-#define FCB_ABI 2
+#define FCB_ABI 3
 
 #include "fcb_stage2_region.c"
 
@@ -99,7 +99,7 @@ int fcb_tracking_solve(const int *dims, const double *data, const double *opts, 
 #define HMAX_SUBSTEPS 100000 /* ‖J‖₁ beyond this per sample is not a flight state */
 
 enum { HS_N, HS_M, HS_STEPS, HS_NV, HS_COUNT };
-enum { HP_DT, HP_RHO_E, HP_RHO_0, HP_COUNT };
+enum { HP_DT, HP_RHO_E, HP_RHO_0, HP_WEIGHTS }; /* then m input weights w_i */
 
 /* One step dt of the Van Loan exponential: Φ = e^{J dt} (N²) and Ψ[(r·nk + a)·N + s] for a = iN + j,
  * Ψ_a = Σ_{p+q < TERMS} dt^{p+q+1}/(p+q+1)! (J^p L2)_{:,i} (J^q)_{j,:}. */
@@ -146,9 +146,10 @@ FCB_INLINE void van_loan_step(const int N, const int m, const double *J, const d
                 }
 }
 
-/* Σ_k Δ (Φ_k + Γ_k x)ᵀ W (Φ_k + Γ_k x) + (ρ_e‖ẽ‖² + ρ_0)‖x‖² over the horizon's samples as ½xᵀQx + qᵀx + c,
- * scaled so that f(0) = 1. sizes: N, m, steps, nv; data: J (N²), L2 (N·m), ẽ (N), W (N²), row-major;
- * params: Δ, ρ_e, ρ_0; out: Q (nv²), q (nv), c, scale. Returns 0, or FCB_R_INVALID (sizes, data). */
+/* Σ_k Δ (Φ_k + Γ_k x)ᵀ W (Φ_k + Γ_k x) + (ρ_e‖ẽ‖² + ρ_0) Σ_i w_i‖x_i‖² (x_i: row i of ΔK) over the horizon's
+ * samples as ½xᵀQx + qᵀx + c, scaled so that f(0) = 1. sizes: N, m, steps, nv; data: J (N²), L2 (N·m), ẽ (N),
+ * W (N²), row-major; params: Δ, ρ_e, ρ_0, w (m); out: Q (nv²), q (nv), c, scale. Returns 0, or FCB_R_INVALID
+ * (sizes, data). */
 /* The builder for sizes already checked (N, m passed as constants by the caller where it can, so the loops unroll). */
 FCB_INLINE int horizon_impl(const int N, const int m, const int steps, const int nv, const double *data,
                             const double *params, double *out)
@@ -213,6 +214,9 @@ FCB_INLINE int horizon_impl(const int N, const int m, const int steps, const int
     for (int a = 0; a < nk; ++a) {
         for (int b = 0; b < nk; ++b) Q[a * nv + b] = scale * 0.5 * (Qk[a * nk + b] + Qk[b * nk + a]);
         Q[a * nv + a] += scale * reg;
+        /* a row weighted w ≠ 1 adds (w − 1) of the same term (w = 1: the bits of the unweighted sum) */
+        const double w = params[HP_WEIGHTS + a / N];
+        if (w != 1.0) Q[a * nv + a] += reg * scale * (w - 1.0);
         q[a] = scale * qk[a];
     }
     out[nv * nv + nv] = scale * c;
