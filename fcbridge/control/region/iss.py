@@ -64,12 +64,56 @@ class _Vertex:
     def mu(self, P: np.ndarray, beta: float) -> float:
         """λ_max(Rᵀ(−Q)⁻¹R)/β' (inf when Q is not negative definite), Q = sector_lmi(J, L2, P, T, G, β')."""
         Q = symmetric(np.block([[self.JP + beta * P, self.C], [self.C.T, self.Td2]]))
-        try:
-            Lc = np.linalg.cholesky(-Q)
-        except np.linalg.LinAlgError:
-            return math.inf
-        Z = np.linalg.solve(Lc, self.R)
-        return float(np.linalg.eigvalsh(Z.T @ Z)[-1] / beta)
+        return _mu_of(-Q, self.R, beta)
+
+
+def _grid_mu(vertices: list[_Vertex], P: np.ndarray, betas: np.ndarray) -> list[float]:
+    """max over the vertices of _Vertex.mu(P, β') for each β' of `betas` : (g,), every (vertex, β') at once.
+
+    The same operations as _Vertex.mu on stacks: numpy's linalg and matmul loop over a stack calling the same
+    LAPACK/BLAS routine on each matrix, and elementwise arithmetic does not care about the stacking, so every
+    μ has the bits of the one-at-a-time evaluation (tests/test_iss.py compares them). A stack whose Cholesky
+    fails anywhere (Q not negative definite at some β') is redone one matrix at a time, where that one is inf."""
+    N = P.shape[0]
+    V, g = len(vertices), betas.shape[0]
+    M = N + vertices[0].Td2.shape[0]
+    Q = np.empty((V, g, M, M))
+    Q[..., :N, :N] = np.stack([v.JP for v in vertices])[:, None] + betas[None, :, None, None] * P
+    Q[..., :N, N:] = np.stack([v.C for v in vertices])[:, None]
+    Q[..., N:, :N] = np.stack([v.C.T for v in vertices])[:, None]
+    Q[..., N:, N:] = np.stack([v.Td2 for v in vertices])[:, None]
+    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))  # symmetric(), per matrix
+    R = np.stack([v.R for v in vertices])[:, None]
+    try:
+        Lc = np.linalg.cholesky(-Q)
+    except np.linalg.LinAlgError:
+        mus = [[_mu_of(-Q[i, j], vertices[i].R, betas[j]) for j in range(g)] for i in range(V)]
+    else:
+        Z = np.linalg.solve(Lc, np.broadcast_to(R, (V, g) + R.shape[2:]))
+        top = np.linalg.eigvalsh(np.swapaxes(Z, -1, -2) @ Z)[..., -1]
+        mus = (top / betas[None, :]).tolist()
+    # Python's max over the vertices in their order, as the one-at-a-time loop took it
+    return [max(mus[i][j] for i in range(V)) for j in range(g)]
+
+
+def _mu_of(negQ: np.ndarray, R: np.ndarray, beta: float) -> float:
+    """_Vertex.mu from −Q : (M, M) and R (inf when −Q is not positive definite)."""
+    try:
+        Lc = np.linalg.cholesky(negQ)
+    except np.linalg.LinAlgError:
+        return math.inf
+    Z = np.linalg.solve(Lc, R)
+    return float(np.linalg.eigvalsh(Z.T @ Z)[-1] / beta)
+
+
+def _least(vertices: list[_Vertex], P: np.ndarray, beta: float) -> tuple[float, float]:
+    """(μ, β'): the least grid value of max_v μ_v(β'), the first β' of the grid on ties (inf, β if none)."""
+    betas = _ISS_GRID * beta
+    best = (math.inf, beta)
+    for b, mu in zip(betas, _grid_mu(vertices, P, betas)):
+        if mu < best[0]:
+            best = (mu, b)
+    return best
 
 
 def iss_gain(
@@ -77,14 +121,7 @@ def iss_gain(
 ) -> tuple[float, float]:
     """(μ, β'): the least ISS gain over the β' grid, with limsup V ≤ μ‖d̄‖² at every vertex."""
     n = K.shape[1] // 2
-    vertices = [_Vertex(closed_loop_jacobian(L1, L2, K), L2, P, T, G, n) for L1, L2 in blocks]
-    best = (math.inf, beta)
-    for frac in _ISS_GRID:
-        b = frac * beta
-        mu = max(v.mu(P, b) for v in vertices)
-        if mu < best[0]:
-            best = (mu, b)
-    return best
+    return _least([_Vertex(closed_loop_jacobian(L1, L2, K), L2, P, T, G, n) for L1, L2 in blocks], P, beta)
 
 
 def iss_gain_split(
@@ -93,13 +130,7 @@ def iss_gain_split(
     """(μ_s, β'): the least two-channel ISS gain over the β' grid, limsup V ≤ μ_s(‖d̄‖² + ‖d̄‖²) at every vertex."""
     n = K.shape[1] // 2
     vertices = [_Vertex(closed_loop_jacobian(L1, L2, K), L2, P, T, G, n, (L1, K)) for L1, L2 in blocks]
-    best = (math.inf, beta)
-    for frac in _ISS_GRID:
-        b = frac * beta
-        mu = max(v.mu(P, b) for v in vertices)
-        if mu < best[0]:
-            best = (mu, b)
-    return best
+    return _least(vertices, P, beta)
 
 
 def iss_mu_split(
