@@ -47,6 +47,7 @@ import cvxpy as cp
 import numpy as np
 
 from fcbridge.control.jacobian import closed_loop_jacobian
+from fcbridge.control.primal_solve import solve_primal
 from fcbridge.control.region.certificate import (
     SaturationRegion,
     inclusion_margins,
@@ -239,12 +240,13 @@ class _RegionProblem:
                 # a case's first solve builds a new solver (its own equilibration), the later ones update it:
                 # a design never depends on the cases solved before it in this process
                 warm, self._fresh = not self._fresh, False
-                self.problem.solve(solver=_SOLVER, warm_start=warm)
+                sol = solve_primal(self.problem, _SOLVER, warm)
         except cp.error.SolverError:
             return None
-        if self.problem.status not in ("optimal", "optimal_inaccurate") or self.X.value is None:
+        X = sol.value(self.X)
+        if sol.status not in ("optimal", "optimal_inaccurate") or X is None:
             return None
-        return np.array(self.X.value), np.array(self.W.value), np.array(self.s.value), float(self.t.value)
+        return np.array(X), np.array(sol.value(self.W)), np.array(sol.value(self.s)), float(sol.value(self.t))
 
 
 @functools.lru_cache(maxsize=8)

@@ -25,6 +25,7 @@ import numpy as np
 
 from fcbridge.control.certificate import is_positive_definite, lyapunov_residual_max_eig, symmetric
 from fcbridge.control.jacobian import closed_loop_jacobian
+from fcbridge.control.primal_solve import solve_primal
 from fcbridge.control.stage1.result import (
     CERT_TOL,
     SOLVER,
@@ -102,13 +103,15 @@ class _SoundProblem:
             with warnings.catch_warnings():
                 # "optimal_inaccurate" is judged by the independent check, not by a warning
                 warnings.simplefilter("ignore", UserWarning)
-                self.problem.solve(solver=SOLVER)
+                # warm_start=True as Problem.solve's default: the second and later α update the same solver
+                sol = solve_primal(self.problem, SOLVER, True)
         except cp.error.SolverError:
             return "solver_error", None, None, None
-        if self.problem.status not in ("optimal", "optimal_inaccurate") or self.X.value is None:
-            return str(self.problem.status), None, None, None
-        g = float(self.gamma.value) if self.gamma is not None else None
-        return str(self.problem.status), np.array(self.X.value), np.array(self.Y.value), g
+        X = sol.value(self.X)
+        if sol.status not in ("optimal", "optimal_inaccurate") or X is None:
+            return sol.status, None, None, None
+        g = float(sol.value(self.gamma)) if self.gamma is not None else None
+        return sol.status, np.array(X), np.array(sol.value(self.Y)), g
 
 
 def _checked(L1, L2, s: SoundDesignSettings, alpha: float, X, Y):
