@@ -9,35 +9,30 @@ import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.linalg
 
 from fcbridge.config.control import BaselineConfig, PaperGainsConfig
 from fcbridge.config.model import Config
-from fcbridge.control import lqr
-from fcbridge.control.certificate import (
-    certified_decay_rate,
-    is_positive_definite,
-    symmetric,
-)
-from fcbridge.control.jacobian import (
-    closed_loop_blocks,
-    closed_loop_jacobian,
-    join_gains,
-)
+from fcbridge.control.certificate import certified_decay_rate, is_positive_definite, symmetric
+from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian, join_gains
 from fcbridge.control.region import design as region_design
 from fcbridge.control.region.certificate import SaturationRegion
 from fcbridge.control.region.envelope import EnvelopeSpec, envelope_vertices
 from fcbridge.control.region.json_form import region_from_json, region_to_json
-from fcbridge.control.stage1 import sound as stage1
-from fcbridge.control.stage1.paper import design_paper_evp1, design_paper_evp1_hinf
-from fcbridge.control.stage1.result import Stage1Result
 from fcbridge.plant import FixedWingKinematic, PlantModel
 from fcbridge.units import wrap_angle
 from fcbridge.validation import ConfigError
 
+if TYPE_CHECKING:
+    from fcbridge.control import lqr
+    from fcbridge.control.stage1 import sound as stage1
+    from fcbridge.control.stage1.result import Stage1Result
+
 _log = logging.getLogger(__name__)
+# The modules that design (stage 1's SDPs and the LQR: cvxpy and scipy, ≈ 0.7 s to import) are imported by the
+# functions that design, so a process that only reads configs and gain sets (the sweep's parent) starts without them.
 
 __all__ = [
     "GainSet",
@@ -80,6 +75,8 @@ def plant_from_config(config: Config) -> FixedWingKinematic:
 
 def lyapunov_P(J: np.ndarray) -> np.ndarray:
     """P solving Jᵀ P + P J = −I (exists and is ≻ 0 iff J is Hurwitz), normalised to λ_max(P) = 1."""
+    import scipy.linalg
+
     P = symmetric(scipy.linalg.solve_continuous_lyapunov(J.T, -np.eye(J.shape[0])))
     return P / np.linalg.eigvalsh(P)[-1]
 
@@ -137,6 +134,8 @@ def lqr_design(config: Config, plant: PlantModel) -> lqr.LqrResult:
     e_rate = (
         np.full(n, math.radians(c.error_rate_max_deg_s)) if c.error_rate_max_deg_s else _reachable_rates(config, plant)
     )
+    from fcbridge.control import lqr
+
     Q = lqr.bryson_weights(np.concatenate([e_rate, np.full(n, math.radians(c.error_max_deg))]))
     R0 = lqr.bryson_weights(np.array([math.radians(lim.roll_rate_max_deg_s), lim.load_factor_rate_max_per_s]))
     x0, u0 = plant.trim()
@@ -153,6 +152,8 @@ def design_from_config(config: Config, method: str | None = None) -> Stage1Resul
     x0, u0 = plant.trim()
     L1, L2 = (np.asarray(M, dtype=float) for M in closed_loop_blocks(plant.A(x0, u0), plant.B(x0, u0)))
     d = config.design
+    from fcbridge.control.stage1 import sound as stage1
+
     s = stage1.SoundDesignSettings(
         k_max=d.k_max, kappa=d.kappa, alpha_max=d.alpha_max, bisection_steps=d.bisection_steps
     )
@@ -186,6 +187,9 @@ def _design_stage1_memo(
     A remembered result keeps the solve_time_s of the run that computed it."""
     L1 = np.frombuffer(L1_bytes, dtype=float).reshape(L1_shape).copy()
     L2 = np.frombuffer(L2_bytes, dtype=float).reshape(L2_shape).copy()
+    from fcbridge.control.stage1 import sound as stage1
+    from fcbridge.control.stage1.paper import design_paper_evp1, design_paper_evp1_hinf
+
     if method == "sound":
         return stage1.design_sound(L1, L2, settings)
     if method == "hinf":
