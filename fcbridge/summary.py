@@ -220,14 +220,41 @@ class TickRecorder:
 
 
 def read_record_csv(path: Path) -> dict[str, np.ndarray]:
-    """A record.csv back as arrays (empty arrays for a record with no rows)."""
-    with open(path, newline="", encoding="utf-8") as fh:
-        rows = list(csv.reader(fh))[1:]
-    cols = list(zip(*rows)) if rows else [()] * len(RECORD_COLUMNS)
-    return {
-        c: (np.array([int(x) for x in v], dtype=bool) if c in _BOOL_COLUMNS else np.array(v, dtype=float))
-        for c, v in zip(RECORD_COLUMNS, cols)
-    }
+    """A record.csv back as arrays, one per column its header names (empty arrays for a record with no rows).
+
+    A run folder is outside input: ValueError for a file without a header or with a repeated column name, a
+    row whose field count is not the header's (a torn or edited file: reading it by position would shift
+    every later column), a value that is not a number, or a flag column holding anything but 0 and 1.
+    """
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            rows = list(reader)
+    except csv.Error as exc:
+        raise ValueError(f"{path.name}: not a CSV file ({exc})") from None
+    if not header:
+        raise ValueError(f"{path.name} is empty: no header row")
+    if len(set(header)) != len(header):
+        raise ValueError(f"{path.name}: the header repeats a column name")
+    for line, row in enumerate(rows, start=2):
+        if len(row) != len(header):
+            raise ValueError(f"{path.name} line {line}: {len(row)} fields, the header has {len(header)}")
+    cols = list(zip(*rows)) if rows else [()] * len(header)
+    out: dict[str, np.ndarray] = {}
+    for c, v in zip(header, cols):
+        try:
+            out[c] = _flag_column(v) if c in _BOOL_COLUMNS else np.array(v, dtype=float)
+        except ValueError as exc:
+            raise ValueError(f"{path.name} column {c}: {exc}") from None
+    return out
+
+
+def _flag_column(values: tuple[str, ...]) -> np.ndarray:
+    bad = [x for x in values if x not in ("0", "1")]
+    if bad:
+        raise ValueError(f"a flag must be 0 or 1, got {bad[0]!r}")
+    return np.array([x == "1" for x in values], dtype=bool)
 
 
 def first_certified_s(t: np.ndarray, certified: np.ndarray) -> float | None:

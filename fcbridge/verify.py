@@ -142,7 +142,10 @@ def _xi(d: DesignData, xhat: np.ndarray, u: np.ndarray) -> np.ndarray:
 def verify_run(folder: Path) -> VerifyReport:
     """Recheck a run folder (design.json, record.csv); raises OSError or ValueError when they cannot be read."""
     folder = Path(folder)
-    doc = json.loads((folder / "design.json").read_text(encoding="utf-8"))
+    try:
+        doc = json.loads((folder / "design.json").read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"design.json is not JSON: {exc}") from None
     rec = read_record_csv(folder / "record.csv")
     missing = [c for c in ("xhat_chi_rad", "u_k_roll_rad", "ka_k00", "dhat_chi_rad_s", *FLAGS) if c not in rec]
     if missing:

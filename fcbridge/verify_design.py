@@ -56,26 +56,63 @@ def design_data(doc: dict) -> DesignData | None:
         return None
     env = doc["envelope"]
     iss = R["iss"]
-    return DesignData(
-        K=np.array(doc["K"], dtype=float),
-        P=np.array(R["P"], dtype=float),
-        T=np.array(R["T"], dtype=float),
-        G=np.array(R["G"], dtype=float),
-        c=float(R["level"]),
-        beta=float(R["beta"]),
-        tau_min=float(doc["tau_min"]),
-        rate_limits=np.array(R["rate_limits"], dtype=float),
-        d_bar=np.array(iss["d_bar"], dtype=float),
-        k_max=float(R["k_max"]),
-        mu_split=float(iss["mu_split"]),
-        iss_beta=float(iss["beta_split"]),
-        iss_inside=bool(iss["inside_split"]),
-        dt_s=float(doc["dt_s"]),
-        V=float(doc["plant"]["airspeed_m_s"]),
-        g=float(doc["plant"]["gravity_m_s2"]),
-        reference=np.array(doc["reference"], dtype=float),
-        corners=vm.envelope_corners(env),
+    return _checked(
+        DesignData(
+            K=np.array(doc["K"], dtype=float),
+            P=np.array(R["P"], dtype=float),
+            T=np.array(R["T"], dtype=float),
+            G=np.array(R["G"], dtype=float),
+            c=float(R["level"]),
+            beta=float(R["beta"]),
+            tau_min=float(doc["tau_min"]),
+            rate_limits=np.array(R["rate_limits"], dtype=float),
+            d_bar=np.array(iss["d_bar"], dtype=float),
+            k_max=float(R["k_max"]),
+            mu_split=float(iss["mu_split"]),
+            iss_beta=float(iss["beta_split"]),
+            iss_inside=bool(iss["inside_split"]),
+            dt_s=float(doc["dt_s"]),
+            V=float(doc["plant"]["airspeed_m_s"]),
+            g=float(doc["plant"]["gravity_m_s2"]),
+            reference=np.array(doc["reference"], dtype=float),
+            corners=vm.envelope_corners(env),
+        )
     )
+
+
+# the values every recheck uses: one NaN or a wrong shape would otherwise surface as a LAPACK error far away
+_FINITE_FIELDS = {
+    "K": "K",
+    "P": "region.P",
+    "T": "region.T",
+    "G": "region.G",
+    "c": "region.level",
+    "beta": "region.beta",
+    "tau_min": "tau_min",
+    "rate_limits": "region.rate_limits",
+    "d_bar": "region.iss.d_bar",
+    "k_max": "region.k_max",
+    "dt_s": "dt_s",
+    "V": "plant.airspeed_m_s",
+    "g": "plant.gravity_m_s2",
+}
+
+
+def _checked(d: DesignData) -> DesignData:
+    """d itself if its numbers are finite and its shapes agree (K : (m, N), P : (N, N), T : (m,), G : (m, N),
+    rate_limits : (m,)); else ValueError naming the design.json key."""
+    for name, key in _FINITE_FIELDS.items():
+        if not np.all(np.isfinite(getattr(d, name))):
+            raise ValueError(f"{key} is not finite")
+    if d.K.ndim != 2:
+        raise ValueError(f"K must be a matrix, got shape {d.K.shape}")
+    m, N = d.K.shape
+    shapes = {"P": (N, N), "T": (m,), "G": (m, N), "rate_limits": (m,)}
+    for name, shape in shapes.items():
+        if getattr(d, name).shape != shape:
+            key = _FINITE_FIELDS[name]
+            raise ValueError(f"{key} has shape {getattr(d, name).shape}, K's shape {d.K.shape} needs {shape}")
+    return d
 
 
 def _vertex_failures(doc: dict, d: DesignData) -> list[str]:

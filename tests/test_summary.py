@@ -88,3 +88,52 @@ def test_the_summary_reports_the_strict_fractions_and_the_region_levels():
     assert s["first_certified_s"] == pytest.approx(0.03)
     assert s["region_level"] == 0.5 and s["iss_level"] == pytest.approx(0.2) and s["iss_inside"] is True
     assert s["certificate"]["covers_plant_flown"] is False
+
+
+def _record_file(tmp_path, n: int = 5):
+    rec = TickRecorder(tmp_path / "r.csv")
+    for k in range(n):
+        rec.append(_row(k, k % 2 == 0))
+    rec.close()
+    return tmp_path / "r.csv"
+
+
+def test_a_record_is_read_by_its_header_names_whatever_the_column_order(tmp_path):
+    path = _record_file(tmp_path)
+    rows = path.read_text().splitlines()
+    cells = [r.split(",") for r in rows]
+    order = list(reversed(range(len(cells[0]))))
+    path.write_text("\n".join(",".join(r[i] for i in order) for r in cells) + "\n")
+    got, want = read_record_csv(path), read_record_csv(_record_file(tmp_path / "again"))
+    assert set(got) == set(RECORD_COLUMNS)
+    for c in RECORD_COLUMNS:
+        np.testing.assert_array_equal(got[c], want[c])
+
+
+@pytest.mark.parametrize(
+    "edit, named",
+    [
+        (lambda lines: lines + ["1,2,3"], "line 7: 3 fields"),  # a torn last row
+        (lambda lines: lines[:3] + [lines[3] + ",0"] + lines[4:], "line 4"),  # one field too many
+        (lambda lines: [lines[0]] + [lines[1].replace("0.0", "zero", 1)] + lines[2:], "not a number|could not convert"),
+        (lambda lines: [], "empty"),
+        (lambda lines: [lines[0] + "," + lines[0].split(",")[0]] + [r + ",0" for r in lines[1:]], "repeats"),
+    ],
+)
+def test_a_malformed_record_is_refused_naming_where(tmp_path, edit, named):
+    path = _record_file(tmp_path)
+    path.write_text("\n".join(edit(path.read_text().splitlines())) + "\n")
+    with pytest.raises(ValueError, match=named):
+        read_record_csv(path)
+
+
+def test_a_flag_column_holds_only_0_and_1(tmp_path):
+    path = _record_file(tmp_path)
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    i = header.index("certified")
+    cells = lines[1].split(",")
+    cells[i] = "5"
+    path.write_text("\n".join([lines[0], ",".join(cells), *lines[2:]]) + "\n")
+    with pytest.raises(ValueError, match="column certified: a flag must be 0 or 1"):
+        read_record_csv(path)

@@ -148,3 +148,31 @@ def test_the_default_mavlink_run_folder_verifies_and_says_which_flag_holds(tmp_p
     rep = verify_run(tmp_path)
     assert rep.ok and all(rep.disagreements[f] == 0 for f in FLAGS)
     assert rep.recorded["certified_nominal"] == round(s["certified_nominal_fraction"] * s["ticks"])
+
+
+@pytest.mark.parametrize(
+    "edit, named",
+    [
+        (lambda folder: (folder / "design.json").write_text("{not json"), "design.json is not JSON"),
+        (lambda folder: _edit_design(folder, lambda d: d["region"].update(P=d["region"]["P"][:3])), "region.P has"),
+        (lambda folder: _edit_design(folder, lambda d: d["region"].update(level=float("nan"))), "level is not finite"),
+        (lambda folder: _append(folder / "record.csv", "1,2,3\n"), "record.csv line"),
+    ],
+)
+def test_a_damaged_run_folder_exits_2_naming_the_damage(near_trim, tmp_path, edit, named, capsys):
+    dst = tmp_path / "damaged"
+    shutil.copytree(near_trim, dst)
+    edit(dst)
+    assert cli_main(["verify", str(dst)]) == 2
+    assert named in capsys.readouterr().err
+
+
+def _append(path, text):
+    with path.open("a") as fh:
+        fh.write(text)
+
+
+def _edit_design(folder, change):
+    doc = json.loads((folder / "design.json").read_text())
+    change(doc)
+    (folder / "design.json").write_text(json.dumps(doc))
