@@ -46,8 +46,13 @@ def solve_primal(problem: cp.Problem, solver: str, warm_start: bool) -> PrimalSo
     primal values have the bits Problem.solve gives them. The problem's own status and variable values are not
     set. Raises cvxpy.error.SolverError when the solver fails, as Problem.solve does."""
     data, chain, inverse = problem.get_problem_data(solver, solver_opts={})
-    raw = chain.solve_via_data(problem, data, warm_start, False, {})
-    solution = chain.invert(_WithoutDual(raw), inverse)
+    raw = chain.solve_via_data(problem, data, warm_start=warm_start, verbose=False, solver_opts={})
+    try:
+        solution = chain.invert(_WithoutDual(raw), inverse)
+    except (AttributeError, TypeError, KeyError, IndexError):
+        # a cvxpy whose solver interface reads more of the answer than _WithoutDual carries: the full inversion
+        # (the same primal values, with the duals), never a failed design
+        solution = chain.invert(raw, inverse)
     if solution.status in cp.settings.ERROR:
         raise cp.error.SolverError(f"Solver '{solver}' failed.")
     return PrimalSolution(str(solution.status), dict(solution.primal_vars))
