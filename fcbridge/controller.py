@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fcbridge.arrays import all_finite
 from fcbridge.compensation import online_policy
 from fcbridge.config.model import Config
 from fcbridge.control.certificate import certified_decay_rate_factored, inverse_cholesky_factor
@@ -36,11 +37,6 @@ __all__ = [
     "build_controller",
     "region_fits_config",
 ]
-
-
-def _finite(a: np.ndarray) -> bool:
-    """np.isfinite(a).all() on a small array, on its floats (a fraction of the cost of the ufunc and reduction)."""
-    return all(map(math.isfinite, a.ravel().tolist()))
 
 
 @dataclass(frozen=True, slots=True)
@@ -238,7 +234,7 @@ class Controller:
         J = closed_loop_jacobian(L1, L2, K) if log is None or self.compensation == "online" else None
         # ξ̂ = (−f(x̂, u), ê): the certificate state at the estimate, with u the command being held
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
-        if not _finite(xi):
+        if not all_finite(xi):
             return self._hold("invalid_state", t0)
         # d̂ = ẋ̂ − f(x̂, u) = ẋ̂ + ξ̂[:n], the estimate's disturbance
         d_hat = x_dot + xi[:n]
@@ -247,7 +243,7 @@ class Controller:
         Ka = K + dK
         flags = self._flags(L1, L2, Ka, xi, d_hat, tau, dt_s) if log is None else None
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
-        if not _finite(step.u):
+        if not all_finite(step.u):
             return self._hold("non_finite_command", t0)
         self._u = step.u
         if log is not None:

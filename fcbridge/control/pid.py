@@ -14,12 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fcbridge.arrays import all_finite
+
 __all__ = ["CommandLimits", "PidStep", "pid_step"]
-
-
-def _finite(a: np.ndarray) -> bool:
-    """np.isfinite(a).all() on a small array, on its floats (a fraction of the cost of the ufunc and reduction)."""
-    return all(map(math.isfinite, a.ravel().tolist()))
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,7 +89,7 @@ def pid_step(
         u_dot_raw = K[:, :n] @ e_dot + K[:, n:] @ e
         if Kd is not None and e_ddot is not None:
             u_dot_raw = u_dot_raw + Kd @ e_ddot
-    if not (_finite(u_dot_raw) and _finite(u)):
+    if not (all_finite(u_dot_raw) and all_finite(u)):
         raise ValueError("non-finite PID input")
     # ndarray.clip is what np.clip calls, without its dispatch (both arrays are fresh results here)
     u_dot = u_dot_raw.clip(limits.rate_min, limits.rate_max)

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fcbridge.arrays import all_finite
 from fcbridge.estimate.flight_path.config import EstimatorConfig
 from fcbridge.estimate.flight_path.ekf import (
     N_MEAS,
@@ -74,11 +75,6 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 def _read_only(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a
-
-
-def _finite(a: np.ndarray) -> bool:
-    """np.isfinite(a).all() on a small array, on its floats (a fraction of the cost of the ufunc and reduction)."""
-    return all(map(math.isfinite, a.ravel().tolist()))
 
 
 class FlightPathEstimator:
@@ -209,7 +205,7 @@ class FlightPathEstimator:
         s_pred, P_pred = predict(
             self._s, self._P, u, dt, self._model, self._config, self._q_scale, scaled_process_noise=alpha_q
         )
-        if not (_finite(s_pred) and _finite(P_pred)):
+        if not (all_finite(s_pred) and all_finite(P_pred)):
             # the model blew up (e.g. tan φ at |φ| → π/2): keep the last good state
             self._rejected += 1
             return self._held(UpdateStatus.REJECTED, valid=(t - self._t_accepted) <= self._config.max_gap_s)
