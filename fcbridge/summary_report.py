@@ -49,7 +49,8 @@ def plot_record(path: Path, rec: dict[str, np.ndarray], title: str) -> None:
 
 
 def _since(t: float | None) -> str:
-    return "never" if t is None else f"{t:.2f} s"
+    """Where the certified ticks run unbroken to the end of the run: from t on, or not at the last tick."""
+    return "the last tick not certified" if t is None else f"all from {t:.2f} s on"
 
 
 def print_summary(summary: dict[str, Any]) -> str:
@@ -75,7 +76,7 @@ def print_summary(summary: dict[str, Any]) -> str:
     rows.append(
         (
             "certified (with d)",
-            f"{100 * summary['certified_fraction']:.1f} % (all from {_since(fc)} on)",
+            f"{100 * summary['certified_fraction']:.1f} % ({_since(fc)})",
         )
     )
     rows.append(
@@ -85,7 +86,7 @@ def print_summary(summary: dict[str, Any]) -> str:
                 f"{100 * summary.get('certified_nominal_fraction', 0.0):.1f} % (lmi_ok "
                 f"{100 * summary.get('lmi_ok_fraction', 0.0):.1f} %, sampled "
                 f"{100 * summary.get('sampled_ok_fraction', 0.0):.1f} %, in E "
-                f"{100 * summary.get('in_region_fraction', 0.0):.1f} %; all from {_since(fn)} on)"
+                f"{100 * summary.get('in_region_fraction', 0.0):.1f} %; {_since(fn)})"
             ),
         )
     )

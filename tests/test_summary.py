@@ -90,6 +90,24 @@ def test_the_summary_reports_the_strict_fractions_and_the_region_levels():
     assert s["certificate"]["covers_plant_flown"] is False
 
 
+def test_the_printed_table_says_from_when_the_flags_hold_to_the_end():
+    from fcbridge.summary_report import print_summary
+
+    def table(flags):
+        rec = TickRecorder()
+        for k, ok in enumerate(flags):
+            row = dict(zip(RECORD_COLUMNS, _row(k, ok)))
+            row.update(sampled_ok=ok, certified_nominal=ok)
+            rec.append(tuple(row[c] for c in RECORD_COLUMNS))
+        return print_summary(summarise(rec.arrays(), plant="kinematic", mode="m", seed=0, wall_s=1.0))
+
+    held = table([False, True, True]).splitlines()
+    lost = table([True, True, False]).splitlines()
+    for line in ("certified (with d)", "certified (d = 0)"):
+        assert "all from 0.01 s on" in next(r for r in held if r.startswith(line))
+        assert "the last tick not certified" in next(r for r in lost if r.startswith(line))
+
+
 def _record_file(tmp_path, n: int = 5):
     rec = TickRecorder(tmp_path / "r.csv")
     for k in range(n):
