@@ -90,3 +90,39 @@ def test_the_daemon_replay_tells_a_different_controller_from_the_one_flown(tmp_p
     assert same["targets_identical"] is True and same["daemon_replay_targets"] >= 200
     other = bench.bench_daemon_replay(run, "kinematic", ["--set", "controller.compensation=off"], repeats=1)
     assert other["targets_identical"] is False
+
+
+def _bench_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("fcbridge_tools_bench", ROOT / "tools" / "bench.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_sweep_section_sets_a_key_in_this_checkouts_runs_only(tmp_path: Path) -> None:
+    from sim.sweep.spec import load_sweep
+
+    bench = _bench_module()
+    base = (ROOT / "config" / "paper.toml").as_posix()
+    plain, pinned = tmp_path / "plain.toml", tmp_path / "pinned.toml"
+    plain.write_text(bench.sweep_spec(base, 3, 20.0))
+    pinned.write_text(bench.sweep_spec(base, 3, 20.0, ("compensation.objective=decay", "scenario.duration_s=5")))
+    a, b = load_sweep(plain), load_sweep(pinned)
+    assert dict(a.fixed) == {"scenario.duration_s": 20.0, "scenario.disturbance_level": 0.5}
+    assert dict(b.fixed) == {
+        "scenario.duration_s": 5,
+        "scenario.disturbance_level": 0.5,
+        "compensation.objective": "decay",
+    }
+    assert a.samples == b.samples == 3 and [v.name for v in a.variants] == list(bench.SWEEP_VARIANTS)
+    assert a.random == b.random
+
+
+@pytest.mark.parametrize("bad", ["objective=decay", "compensation.objective", "a.b.c=1"])
+def test_a_malformed_sweep_set_is_refused_before_anything_runs(bad: str, capsys) -> None:
+    bench = _bench_module()
+    with pytest.raises(SystemExit) as exc:
+        bench.main(["--sweep-only", "--sweep-set", bad])
+    assert exc.value.code == 2 and "--set" in capsys.readouterr().err

@@ -40,6 +40,8 @@ ratios are comparable on a noisy machine (this one varies about 2× between pass
 * sweep (--sweep-baseline DIR, or alone with --sweep-only): runs/s of ``python -m sim.sweep`` (one worker, process
   start-up included) on a small kinematic study (--sweep-cases cases × 4 variants), this checkout and DIR (another
   checkout, e.g. the code before a change) alternating; ratio_new_over_baseline and how far the tables are apart.
+  --sweep-set KEY=VALUE sets a key in this checkout's runs only (a baseline older than the key flies its one
+  behaviour: compensation.objective=decay compares online ΔK like for like with code before the tracking objectives).
 * memory (--long only): the daemon's resident set (/proc/PID/status) over a 10-minute real-time run.
 """
 
@@ -69,7 +71,7 @@ if str(ROOT) not in sys.path:
 import numpy as np  # noqa: E402
 
 from fcbridge.compensation import tracking_settings  # noqa: E402
-from fcbridge.config import Config, load_config  # noqa: E402
+from fcbridge.config import Config, ConfigError, apply_overrides, load_config  # noqa: E402
 from fcbridge.control.jacobian import closed_loop_blocks, closed_loop_jacobian  # noqa: E402
 from fcbridge.control.region.certificate import SaturationRegion  # noqa: E402
 from fcbridge.control.stage2.backends import make_solver
@@ -914,16 +916,13 @@ def table(doc: dict[str, Any]) -> str:
 
 # ---- sweep: runs/s of `python -m sim.sweep` on a small kinematic study, this code against a baseline checkout
 SWEEP_VARIANTS = ("sound_K", "sound_K+online_dK", "decoupled_PID", "lqr_PI")
-_SWEEP_FILE = """[sweep]
+_SWEEP_HEAD = """[sweep]
 base = "{base}"
 seed = 20261216
 samples = {cases}
 variants = [{variants}]
-
-[set.scenario]
-duration_s = {duration}
-disturbance_level = 0.5
-
+"""
+_SWEEP_RANDOM = """
 [random.scenario]
 course0_deg = [-120.0, 120.0]
 flight_path0_deg = [-45.0, 45.0]
@@ -933,6 +932,19 @@ course_ref_deg = [-30.0, 30.0]
 flight_path_ref_deg = [-10.0, 10.0]
 airspeed_m_s = [18.0, 35.0]
 """
+
+
+def sweep_spec(base: str, cases: int, duration_s: float, sets: tuple[str, ...] = ()) -> str:
+    """The sweep section's spec: `cases` random kinematic cases × SWEEP_VARIANTS on `base`, every run with the
+    duration and disturbance level below and the `section.key=value` overrides `sets` (parsed as `--set` is)."""
+    tables = apply_overrides({"scenario": {"duration_s": duration_s, "disturbance_level": 0.5}}, sets)
+    names = ", ".join(json.dumps(v) for v in SWEEP_VARIANTS)
+    out = [_SWEEP_HEAD.format(base=base, cases=cases, variants=names)]
+    for section, table in tables.items():
+        out.append(f"\n[set.{section}]\n")
+        # JSON's strings, numbers, booleans and arrays of them are TOML's too
+        out += [f"{key} = {json.dumps(value)}\n" for key, value in table.items()]
+    return "".join(out) + _SWEEP_RANDOM
 
 
 def _sweep_once(checkout: Path, spec: Path, out: Path, timeout_s: float) -> tuple[tuple[float, float] | None, str]:
@@ -983,13 +995,17 @@ def _sweep_agreement(new: Path, old: Path) -> dict[str, Any]:
     return {"rows_compared": len(a.keys() & b.keys()), "max_rel_diff": worst, "columns_differing": sorted(moved)}
 
 
-def bench_sweep(baseline: Path | None, cases: int, repeats: int, duration_s: float = 20.0) -> dict[str, Any]:
+def bench_sweep(
+    baseline: Path | None, cases: int, repeats: int, duration_s: float = 20.0, new_sets: tuple[str, ...] = ()
+) -> dict[str, Any]:
     """runs/s of a small sweep (`cases` kinematic cases × SWEEP_VARIANTS, one worker, including process start-up),
     this checkout and `baseline` (another checkout, e.g. the code before a change) alternating `repeats` times;
     ratio = median new runs/s over median baseline runs/s (cpu_ratio: the same per CPU second of the sweep and its
-    worker, steadier on a shared machine), and how far the two results.csv are apart."""
+    worker, steadier on a shared machine), and how far the two results.csv are apart. `new_sets` (``section.key=
+    value``) are set in this checkout's runs only: e.g. a setting the baseline flies without knowing the key."""
     runs = cases * len(SWEEP_VARIANTS)
     doc: dict[str, Any] = {"cases": cases, "runs": runs, "variants": list(SWEEP_VARIANTS), "repeats": repeats}
+    doc["new_sets"] = list(new_sets)
     walls: dict[str, list[float]] = {"new": [], "baseline": []}
     cpus: dict[str, list[float]] = {"new": [], "baseline": []}
     notes: list[str] = []
@@ -999,8 +1015,7 @@ def bench_sweep(baseline: Path | None, cases: int, repeats: int, duration_s: flo
             for name, checkout in sides.items():
                 spec = Path(d) / f"{name}.toml"
                 base = (checkout / "config" / "paper.toml").as_posix()
-                names = ", ".join(f'"{v}"' for v in SWEEP_VARIANTS)
-                spec.write_text(_SWEEP_FILE.format(base=base, cases=cases, variants=names, duration=duration_s))
+                spec.write_text(sweep_spec(base, cases, duration_s, new_sets if name == "new" else ()))
                 took, why = _sweep_once(checkout, spec, Path(d) / f"{name}-{i}", 60.0 + 30.0 * runs)
                 if took is None:
                     notes.append(why)
@@ -1031,7 +1046,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweep-only", action="store_true", help="only the sweep section (runs/s, new vs baseline)")
     ap.add_argument("--sweep-baseline", default=None, metavar="DIR", help="checkout the sweep section compares with")
     ap.add_argument("--sweep-cases", type=int, default=None, help="cases of the sweep section (default 4, quick 2)")
+    ap.add_argument(
+        "--sweep-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="set in this checkout's sweep runs only (repeatable): e.g. compensation.objective=decay against a "
+        "baseline that flies the decay objective without the key",
+    )
     args = ap.parse_args(argv)
+    try:  # a bad --sweep-set is refused before anything runs, as a bad --set is
+        sweep_spec("", 1, 1.0, tuple(args.sweep_set))
+    except ConfigError as exc:
+        ap.error(str(exc))
     if args.sweep_only:
         return _sweep_main(args)
     w0 = time.perf_counter()
@@ -1109,7 +1136,9 @@ def main(argv: list[str] | None = None) -> int:
         "realtime": realtime,
         "realtime_fast": realtime_fast,
         "memory": memory,
-        "sweep": bench_sweep(Path(args.sweep_baseline).resolve(), args.sweep_cases or 4, 3)
+        "sweep": bench_sweep(
+            Path(args.sweep_baseline).resolve(), args.sweep_cases or 4, 3, new_sets=tuple(args.sweep_set)
+        )
         if args.sweep_baseline
         else None,
         "realtime_duration_s": rt_s,
@@ -1126,7 +1155,8 @@ def main(argv: list[str] | None = None) -> int:
 def _sweep_main(args: argparse.Namespace) -> int:
     """--sweep-only: the sweep section alone, as one JSON object {"sweep": ...}."""
     base = Path(args.sweep_baseline).resolve() if args.sweep_baseline else None
-    doc = {"sweep": bench_sweep(base, args.sweep_cases or (2 if args.quick else 4), 2 if args.quick else 3)}
+    cases, repeats = args.sweep_cases or (2 if args.quick else 4), 2 if args.quick else 3
+    doc = {"sweep": bench_sweep(base, cases, repeats, new_sets=tuple(args.sweep_set))}
     doc["machine"] = {"cpus": os.cpu_count(), "python": sys.version.split()[0]}
     print(json.dumps(doc["sweep"], indent=2, default=float))
     if args.json:
