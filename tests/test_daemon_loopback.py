@@ -70,6 +70,34 @@ def test_mavproxy_reads_and_sets_controller_parameters_on_component_191(procs, t
     assert kp[-1] == pytest.approx(3.0, abs=1e-6), "the daemon did not fly the gain the ground station set"
 
 
+@pytest.mark.timeout(120)
+@pytest.mark.skipif(not MAVPROXY.exists(), reason="mavproxy.py is not installed in this venv")
+def test_mavproxy_as_it_comes_asks_for_mavftp_first_and_is_refused_at_once(procs, tmp_path):
+    v = start_vehicle(realtime=True, gcs_url="udpin:127.0.0.1:0")
+    procs.append(v)
+    d = _daemon(v.companion_port)
+    procs.append(d)
+    mp = mavproxy(url_port(v.ports["gcs"]), tmp_path, param_ftp=True)
+    procs.append(mp)
+    mp.wait_text(r"Detected vehicle 1:1", 30.0)
+    # MAVProxy asks the vehicle for @PARAM/param.pck first: refused, it fetches the parameters at once, without
+    # waiting out its FTP timeouts (≈ 7.5 s each, with a "request timed out" line)
+    mp.wait_text(r"Received \d+ parameters", 20.0)
+    assert "request timed out" not in mp.text
+    mp.wait_text(r"Detected vehicle 1:191", 20.0)
+    mark = len(mp.text)
+    mp.write("set target_component 191")
+    mp.wait_text(r"change target_component 191", 10.0, start=mark)
+    mark = len(mp.text)
+    mp.write("ftp list /")  # to component 191 only: the vehicle does not answer it, the daemon does
+    mp.wait_text(r"opcode:129 req_opcode:(3|16) .*\[10\]", 10.0, start=mark)  # NAK of the listing: not found
+    mark = len(mp.text)
+    mp.write("param fetch")
+    mp.wait_text(r"Received 16 parameters", 20.0, start=mark)
+    assert "request timed out" not in mp.text
+    quit_mavproxy(mp)
+
+
 @pytest.mark.timeout(60)
 def test_stopping_the_daemon_is_noticed_by_the_vehicle_and_reported_to_the_gcs(mavutil, procs, tmp_path):
     gcs, gport = gcs_client(mavutil)

@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from fcbridge.config import Config, ConfigError
 from fcbridge.gains import GainSet
 from fcbridge.link.constants import COMPANION_COMPONENT_ID
+from fcbridge.link.messages.ftp import ftp_reply_to_wire
 from fcbridge.link.messages.housekeeping import command_ack_to_wire
 from fcbridge.link.params import ParamDef, ParamTable, ParamType
 from fcbridge.validation import GAIN_ENTRY, MODE_INDEX, RATE_HZ, bound_of
@@ -158,8 +159,14 @@ class GcsParams:
         self.params = ParamTable(_param_defs(config, gains))
 
     def handle_request(self, msg: Any, name: str, src_sys: int, src_comp: int) -> None:
-        """A request to component 191: the parameter protocol (or broadcast), and COMMAND_LONG, which it
-        answers UNSUPPORTED (it takes no commands)."""
+        """A request to component 191: the parameter protocol (or broadcast), COMMAND_LONG, which it answers
+        UNSUPPORTED (it takes no commands), and MAVFTP, refused at once (it serves no files; a broadcast is the
+        vehicle's to answer)."""
+        if name == "FILE_TRANSFER_PROTOCOL":
+            reply = ftp_reply_to_wire(msg) if msg.target_component == COMPANION_COMPONENT_ID else None
+            if reply is not None:
+                self._send(reply)
+            return
         if name == "COMMAND_LONG":
             if msg.target_component == COMPANION_COMPONENT_ID:
                 ack = command_ack_to_wire(

@@ -10,6 +10,7 @@ from typing import Protocol
 
 from fcbridge.link.constants import PlaneMode, mavlink
 from fcbridge.link.framing import MavCodec, MAVLinkMessage
+from fcbridge.link.messages.ftp import ftp_reply_to_wire
 from fcbridge.link.params import ParamResult, ParamTable
 from sim.vehicle.config import VehicleConfig
 from sim.vehicle.counters import VehicleCounters
@@ -192,6 +193,13 @@ class CommandHandler:
                 self._outbox.statustext(
                     _MSG.MAV_SEVERITY_WARNING, f"{rej.name}: {rej.reason}"[:50], key=f"param:{rej.name}"
                 )
+
+    def on_ftp(self, link: Link, msg: MAVLinkMessage) -> None:
+        """FILE_TRANSFER_PROTOCOL: the vehicle serves no files, so a request is refused (or ACKed) at once and a
+        ground station falls back to the parameter protocol (fcbridge.link.messages.ftp)."""
+        reply = ftp_reply_to_wire(msg)
+        if reply is not None:
+            self._outbox.send(link, reply)
 
     def on_mission_request_list(self, link: Link, msg: MAVLinkMessage) -> None:
         """No mission: MISSION_COUNT 0 (the client then sends MISSION_ACK, taken quietly)."""

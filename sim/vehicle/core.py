@@ -392,3 +392,5 @@ class VehicleCore:
             )
         elif kind == "MISSION_REQUEST_LIST":
             cmds.on_mission_request_list(link, msg)
+        elif kind == "FILE_TRANSFER_PROTOCOL":
+            cmds.on_ftp(link, msg)

@@ -19,7 +19,9 @@ __all__ = ["FORWARD_TO_GCS", "Outbox", "Outgoing", "Router"]
 _log = logging.getLogger(__name__)
 
 # messages the daemon may push to the ground station through the vehicle (docs/design.md §6)
-FORWARD_TO_GCS = frozenset({"HEARTBEAT", "PARAM_VALUE", "STATUSTEXT", "NAMED_VALUE_FLOAT", "COMMAND_ACK"})
+FORWARD_TO_GCS = frozenset(
+    {"HEARTBEAT", "PARAM_VALUE", "STATUSTEXT", "NAMED_VALUE_FLOAT", "COMMAND_ACK", "FILE_TRANSFER_PROTOCOL"}
+)
 
 
 @dataclass(frozen=True, slots=True)

@@ -19,22 +19,14 @@ __all__ = ["MAVPROXY", "GcsRelay", "mavproxy", "quit_mavproxy", "until_shown"]
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 
 
-def mavproxy(master_port: int, home: Path) -> Proc:
+def mavproxy(master_port: int, home: Path, *, param_ftp: bool = False) -> Proc:
     """MAVProxy connecting (udpout, so it speaks first) to a vehicle GCS link listening on `master_port`; its
-    state goes to `home` and it reads commands from stdin."""
+    state goes to `home` and it reads commands from stdin. ``param_ftp``: MAVProxy's default, parameters asked
+    for over MAVFTP first (off: the parameter protocol straight away)."""
     env = child_env(HOME=str(home))
     env.pop("MAVLINK20", None)
-    return Proc(
-        [
-            sys.executable,
-            str(MAVPROXY),
-            f"--master=udpout:127.0.0.1:{master_port}",
-            "--no-state",
-            "--cmd=set param_ftp False",
-        ],
-        env=env,
-        stdin=True,
-    )
+    args = [sys.executable, str(MAVPROXY), f"--master=udpout:127.0.0.1:{master_port}", "--no-state"]
+    return Proc(args + ([] if param_ftp else ["--cmd=set param_ftp False"]), env=env, stdin=True)
 
 
 def quit_mavproxy(mp: Proc, timeout: float = 20.0) -> None:
