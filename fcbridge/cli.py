@@ -154,6 +154,7 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
             signing=signing,
             autopilot=args.autopilot,
             system_id=args.target_system,
+            background_designs=True,
         )
         daemon = ControllerDaemon(config, opts)
     except (OSError, ValueError) as exc:

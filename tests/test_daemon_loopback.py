@@ -10,10 +10,11 @@ import time
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.tlog import read_tlog
-from support.mavlink import gcs_client, named_values, named_values_so_far, wait_msg
+from support.mavlink import gcs_client, named_values, named_values_so_far, tlog_messages, wait_msg
 from support.mavproxy import MAVPROXY, mavproxy, quit_mavproxy
 from support.processes import daemon as _daemon
 from support.processes import start_vehicle, url_port, wait_until
@@ -96,6 +97,43 @@ def test_mavproxy_as_it_comes_asks_for_mavftp_first_and_is_refused_at_once(procs
     mp.wait_text(r"Received 16 parameters", 20.0, start=mark)
     assert "request timed out" not in mp.text
     quit_mavproxy(mp)
+
+
+@pytest.mark.timeout(120)
+def test_designs_a_ground_station_change_asks_for_run_while_the_daemon_flies_on(mavutil, procs, tmp_path):
+    gcs, gport = gcs_client(mavutil)
+    v = start_vehicle(realtime=True, gcs_url=f"udpout:127.0.0.1:{gport}")
+    procs.append(v)
+    tlog = tmp_path / "daemon.tlog"
+    d = _daemon(v.companion_port, "--engage", "--tlog", str(tlog))
+    procs.append(d)
+    wait_msg(gcs, "STATUSTEXT", timeout=20.0, src_comp=191, cond=lambda m: "engaged" in m.text)
+
+    def param_set(name, value):
+        gcs.mav.param_set_send(1, 191, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
+
+    def status(text, timeout):
+        return wait_msg(gcs, "STATUSTEXT", timeout=timeout, src_comp=191, cond=lambda m: text in m.text).text
+
+    # a gain the ground station sets flies at once, uncertified, until its region is designed
+    param_set("FCB_KP11", 3.2)
+    status("designing a region", 10.0)
+    status("region designed for these gains", 60.0)
+    status("certified for d=0", 10.0)
+    # a new gain bound: the gains flown so far fly on while the new ones are designed
+    param_set("FCB_KMAX", 4.5)
+    status("redesigning for kmax 4.5", 10.0)
+    status("gains redesigned for kmax 4.5", 60.0)
+    time.sleep(0.5)
+    d.stop(10.0)
+    rows = tlog_messages(tlog)
+    texts = [(t, m.text) for t, m in rows if m.get_type() == "STATUSTEXT"]
+    t0 = next(t for t, x in texts if "redesigning" in x)
+    t1 = next(t for t, x in texts if "gains redesigned" in x)
+    sent = [t for t, m in rows if m.get_type() == "SET_ATTITUDE_TARGET" and t0 - 0.1 <= t <= t1 + 0.1]
+    assert len(sent) >= 3, (t1 - t0, len(sent))
+    # a design in the loop held it for 0.5 s and more; beside it, targets keep their control period
+    assert max(np.diff(sent)) < 0.25, (t1 - t0, max(np.diff(sent)))
 
 
 @pytest.mark.timeout(60)

@@ -23,7 +23,7 @@ from fcbridge.daemon.detect import ProfileDetector, is_vehicle_heartbeat
 from fcbridge.daemon.engagement import Engagement
 from fcbridge.daemon.faults import fault_counters
 from fcbridge.daemon.flown_controller import FlownController
-from fcbridge.daemon.gcs_params import PARAM_REQUESTS, GcsParams
+from fcbridge.daemon.gcs_params import GCS_REQUESTS, GcsParams
 from fcbridge.daemon.hold import StaleHold
 from fcbridge.daemon.link_budget import link_budget_for
 from fcbridge.daemon.link_watch import LinkWatch
@@ -47,7 +47,6 @@ _log = logging.getLogger(__name__)
 
 COMPONENT_ID = COMPANION_COMPONENT_ID  # 191
 VEHICLE_COMPONENT = AUTOPILOT_COMPONENT_ID  # 1
-_REQUESTS = (*PARAM_REQUESTS, "COMMAND_LONG", "FILE_TRANSFER_PROTOCOL")
 
 
 class DaemonCore:
@@ -62,7 +61,7 @@ class DaemonCore:
         recorder: TickRecorder | None = None,
     ) -> None:
         self.options = options
-        self.flown = FlownController(config, enforce_budget=options.enforce_solve_budget)
+        self.flown = FlownController(config, options)
         self.codec = MavCodec(options.system_id or 1, COMPONENT_ID, signing=options.signing, wall_clock=wall_clock)
         self.outbox = Outbox(self.codec, budget=link_budget_for(options.connect_url, config))
         self.gcs = GcsParams(config, self.flown.gains, self.flown, status=self.outbox.status, send=self.outbox.send)
@@ -220,7 +219,7 @@ class DaemonCore:
         if src_sys != self.target_system:
             # a ground station (its own system id) reaches us through the vehicle's routing: only
             # requests addressed to this system are served; other vehicles are ignored
-            if name in _REQUESTS and getattr(msg, "target_system", -1) in (self.target_system, 0):
+            if name in GCS_REQUESTS and getattr(msg, "target_system", -1) in (self.target_system, 0):
                 self.gcs.handle_request(msg, name, src_sys, src_comp)
             else:
                 self.foreign_ignored += 1
@@ -238,7 +237,7 @@ class DaemonCore:
         if self.profile is None and from_vehicle and (guess := self.detector.offer(msg, name, now)):
             self._set_profile(guess)
         if self.profile is None or self.engagement is None:
-            if name in _REQUESTS:
+            if name in GCS_REQUESTS:
                 self.gcs.handle_request(msg, name, src_sys, src_comp)
             return
         self._dispatch(self.engagement, msg, name, from_vehicle, now, src_sys, src_comp)
@@ -258,7 +257,7 @@ class DaemonCore:
             self._on_telemetry(msg, name, now)
         elif name in ("PARAM_VALUE", "EXTENDED_SYS_STATE", "VFR_HUD") and from_vehicle:
             self._on_vehicle_param(msg, now)
-        elif name in _REQUESTS:
+        elif name in GCS_REQUESTS:
             self.gcs.handle_request(msg, name, src_sys, src_comp)
         if eng.engaged and not was_engaged:
             self.path.engaged_since_s = now
@@ -369,6 +368,7 @@ class DaemonCore:
             for w in self.streams.take_warnings():
                 _log.warning("%s", w)
                 self._status(4, w)
+        self.gcs.poll_designs()
         if not self.lockstep and self.profile is not None:
             self._run_ticks(now)
         return ExitReason.COMPLETED if self.path.done() else None

@@ -2,7 +2,10 @@
 
 `FlownController` is what `fcbridge.daemon.gcs_params.GcsParams` changes through its narrow
 `ControllerHost` interface: try a gain matrix, apply a set of FCB_* settings. A change that cannot be
-certified or built leaves the controller flown as it was.
+certified or built leaves the controller flown as it was. The designs a change asks for run through a
+`fcbridge.daemon.designs.DesignRunner`: a new gain bound designs the gains anew while the old ones fly, and gains
+flown without a saturation region (set by a ground station, or whose region no longer fits the limits) get one
+designed for them; ``poll_designs`` adopts a design once it is done, unless a later change has overtaken it.
 """
 
 from __future__ import annotations
@@ -13,7 +16,9 @@ import numpy as np
 
 from fcbridge.config import Config
 from fcbridge.controller import Controller, build_controller
-from fcbridge.daemon.gcs_params import MODE_COMPENSATION, ControlSettings
+from fcbridge.daemon.designs import BackgroundDesigns, DesignOutcome, DesignRequest, DesignRunner, InlineDesigns
+from fcbridge.daemon.gcs_params import MODE_COMPENSATION, MODE_INDEX_OF, MODE_NAMES, ControlSettings
+from fcbridge.daemon.options import DaemonOptions
 from fcbridge.gains import GainSet, _gainset, plant_from_config, resolve_gains
 
 __all__ = ["FlownController"]
@@ -28,14 +33,20 @@ def _pick(stored: float, current: float) -> float:
 
 
 class FlownController:
-    """The config, gains, plant and controller flown; ``enforce_budget`` is the stage-2 solve budget switch."""
+    """The config, gains, plant and controller flown; ``enforce_budget`` is the stage-2 solve budget switch, and
+    ``options.background_designs`` says where the designs a change asks for run."""
 
-    def __init__(self, config: Config, *, enforce_budget: bool) -> None:
+    def __init__(self, config: Config, options: DaemonOptions) -> None:
         self.config = config
-        self.enforce_budget = enforce_budget
+        self.enforce_budget = enforce_budget = options.enforce_solve_budget
         self.plant = plant_from_config(config)
         self.gains: GainSet = resolve_gains(config)
         self.controller: Controller = build_controller(config, self.gains, self.plant, enforce_budget=enforce_budget)
+        self._designs: DesignRunner = BackgroundDesigns() if options.background_designs else InlineDesigns()
+        self._generation = 0  # changes so far: a design asked for before the latest one is not adopted
+        # the FCB_MODE name the controller was last built for (GcsParams starts FCB_MODE the same way)
+        self._mode = MODE_NAMES[MODE_INDEX_OF.get(config.controller.compensation, 0)]
+        self._region_asked: tuple[bytes, Config] | None = None  # (K, config) a region was last asked for
         self._fault_base = {
             "solver_fallbacks": 0,
             "solver_exceptions": 0,
@@ -56,9 +67,14 @@ class FlownController:
                 return "K not certified stable at trim"
         except Exception as exc:  # noqa: BLE001 - any failure means: keep the certified gains
             return f"K not certified ({type(exc).__name__})"
+        self._generation += 1
         self.gains = gs
         self.controller.set_gains(gs)
         return None
+
+    def close(self) -> None:
+        """Stop any design still running."""
+        self._designs.close()
 
     def apply(self, s: ControlSettings) -> str:
         """Rebuild the controller with the settings (every config field without a parameter kept as
@@ -78,20 +94,60 @@ class FlownController:
             ),
             design=dataclasses.replace(cfg.design, k_max=_pick(s.k_max, cfg.design.k_max)),
         )
-        # k_max bounds the sound and the LQR designs: redesign the configured kind, never switch kinds
-        if s.redesign and cfg.controller.gains in ("design", "lqr"):
-            self.gains = resolve_gains(cfg, cfg.controller.gains)
         gains = resolve_gains(cfg, "paper") if s.mode == "paper" else self.gains
+        self._build(cfg, gains, s.mode)
+        self._generation += 1
+        text = f"FCB: controller mode {s.mode}, kmax {cfg.design.k_max:g}, delta {cfg.compensation.delta:g}"
+        # k_max bounds the sound and the LQR designs: redesign the configured kind, never switch kinds; the
+        # gains flown so far fly on until the new ones are designed
+        if s.redesign and cfg.controller.gains in ("design", "lqr"):
+            self._designs.submit(DesignRequest("stage1", cfg, self._generation))
+            text = f"FCB: mode {s.mode}, redesigning for kmax {cfg.design.k_max:g}"
+        elif s.mode != "paper":
+            self._ask_region()
+        return text
+
+    def _build(self, cfg: Config, gains: GainSet, mode: str) -> None:
+        """Fly ``gains`` under ``cfg`` in FCB_MODE ``mode``: a new controller, started from the command flown."""
         u = self.controller.command
         base = self.solver_faults()
         controller = build_controller(
-            cfg, gains, self.plant, MODE_COMPENSATION[s.mode], enforce_budget=self.enforce_budget
+            cfg, gains, self.plant, MODE_COMPENSATION[mode], enforce_budget=self.enforce_budget
         )
         self._fault_base, self.controller = base, controller
         if u is not None:
             self.controller.reset(u)
-        self.config = cfg
-        return f"FCB: controller mode {s.mode}, kmax {cfg.design.k_max:g}, delta {cfg.compensation.delta:g}"
+        self.config, self._mode = cfg, mode
+
+    def _ask_region(self) -> None:
+        """Ask for a region for the gains flown if the controller has none (once per gains and config: a design
+        that found none finds none again)."""
+        key = (self.gains.K.tobytes(), self.config)
+        if self.controller.region is not None or key == self._region_asked:
+            return
+        self._region_asked = key
+        self._designs.submit(DesignRequest("region", self.config, self._generation, self.gains))
+
+    def poll_designs(self) -> str | None:
+        """Adopt a finished design of the latest change; returns what to tell the ground station (None: nothing
+        finished, or only a design a later change overtook)."""
+        out: DesignOutcome | None = self._designs.poll()
+        if out is None or out.request.generation != self._generation:
+            return None
+        if out.gains is None:
+            return f"FCB: design failed: {out.error}"
+        if out.request.kind == "region" and out.gains.region is None:
+            return "FCB: no region for these gains: uncertified"
+        try:
+            if self._mode != "paper":  # the paper mode flies the printed gains whatever the design
+                self._build(self.config, out.gains, self._mode)
+        except Exception as exc:  # noqa: BLE001 - the controller flown stays as it was
+            return f"FCB: design not applied: {exc}"
+        self.gains = out.gains
+        if out.request.kind == "region":
+            return "FCB: region designed for these gains"
+        self._region_asked = (out.gains.K.tobytes(), self.config)  # the design asked for its region already
+        return f"FCB: gains redesigned for kmax {self.config.design.k_max:g}"
 
     def solver_faults(self) -> dict[str, int]:
         """Stage-2 fault counters summed over every controller flown in this session."""

@@ -27,7 +27,7 @@ __all__ = [
     "MODE_COMPENSATION",
     "MODE_INDEX_OF",
     "MODE_NAMES",
-    "PARAM_REQUESTS",
+    "GCS_REQUESTS",
     "ControlSettings",
     "ControllerHost",
     "GcsParams",
@@ -41,6 +41,7 @@ MODE_COMPENSATION = {"sound": "online", "fixed_k": "off", "paper": "off", "paper
 MODE_INDEX_OF = {"online": 0, "off": 1, "paper_fixed": 3}
 
 PARAM_REQUESTS = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
+GCS_REQUESTS = (*PARAM_REQUESTS, "COMMAND_LONG", "FILE_TRANSFER_PROTOCOL")  # what handle_request answers
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,6 +68,8 @@ class ControllerHost(Protocol):
     def try_gains(self, K: np.ndarray) -> str | None: ...
 
     def apply(self, settings: ControlSettings) -> str: ...
+
+    def poll_designs(self) -> str | None: ...
 
 
 def _mode_index(config: Config) -> int:
@@ -211,8 +214,8 @@ class GcsParams:
             if reason is not None:
                 self._reject_gains(reason, changed_names)
                 return
+            self._status(6, "FCB: new gains applied: designing a region")
             self._rebuild()
-            self._status(6, "FCB: new gains applied, no region: uncertified")
         if changed_names & {"FCB_MODE", "FCB_DELTA", "FCB_RHO", "FCB_ROLL_MAX", "FCB_NZ_MIN", "FCB_NZ_MAX", "FCB_KMAX"}:
             self._rebuild(redesign="FCB_KMAX" in changed_names)
 
@@ -241,8 +244,18 @@ class GcsParams:
             redesign=redesign,
         )
 
+    def poll_designs(self) -> None:
+        """Periodic: adopt a design a change asked for once it is done, and say so."""
+        done = self.host.poll_designs()
+        if done is not None:
+            self._status(6, done)
+
     def _rebuild(self, redesign: bool = False) -> None:
         try:
             self._status(6, self.host.apply(self.settings(redesign)))
+            done = self.host.poll_designs()  # a design run in line is adopted with its change
         except Exception as exc:  # noqa: BLE001 - keep flying the last certified controller
             self._status(4, f"FCB: parameter change not applied: {exc}"[:50])
+            return
+        if done is not None:
+            self._status(6, done)

@@ -179,6 +179,7 @@ class ControllerDaemon:
             {k: v for k, v in dropped.items() if v},
         )
         self.core.shutdown()
+        self.core.flown.close()  # a design still running is not waited for
         try:
             self._flush()
         except OSError:

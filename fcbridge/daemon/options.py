@@ -21,6 +21,8 @@ class DaemonOptions:
     None = the first autopilot heard. autopilot: the profile (``auto`` = from the HEARTBEAT's autopilot
     field). telemetry: ``lockstep`` (one stamp per set, fcbridge's simulator), ``latest`` (each message
     at its own time, real autopilots) or ``auto`` (lockstep exactly for the fcbridge profile).
+    background_designs: the designs a ground-station change asks for run in a worker process while the daemon
+    flies on (fcbridge.daemon.designs); off, they run in the loop, holding it for their 0.3–1 s.
     """
 
     connect_url: str = "udpout:127.0.0.1:14560"
@@ -36,6 +38,7 @@ class DaemonOptions:
     record_path: str | None = None
     autopilot: str = "fcbridge"
     telemetry: str = "auto"
+    background_designs: bool = False
 
     def __post_init__(self) -> None:
         if self.system_id is not None and not (isinstance(self.system_id, int) and 1 <= self.system_id <= 255):

@@ -1,0 +1,152 @@
+"""The designs a ground-station change asks for (fcbridge.daemon.designs): the newest request wins, a design that
+fails leaves the controller as it flies, and gains flown without a region get one that fits the limits flown."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from fcbridge.config import load_config
+from fcbridge.control.region.design import region_checks
+from fcbridge.control.region.envelope import envelope_vertices
+from fcbridge.controller import region_fits_config
+from fcbridge.daemon.designs import BackgroundDesigns, DesignRequest, InlineDesigns, run_design
+from fcbridge.daemon.loop import ControllerDaemon
+from fcbridge.daemon.options import DaemonOptions
+from fcbridge.gains import envelope_from_config, resolve_gains
+from support.fakes import CaptureLink
+
+
+class _Result:
+    """An AsyncResult whose answer the test releases."""
+
+    def __init__(self, fn, args):
+        self._fn, self._args, self.released = fn, args, False
+
+    def ready(self):
+        return self.released
+
+    def get(self, timeout=None):
+        return self._fn(*self._args)
+
+
+class _Pool:
+    def __init__(self):
+        self.results, self.terminated = [], False
+
+    def apply_async(self, fn, args):
+        self.results.append(_Result(fn, args))
+        return self.results[-1]
+
+    def terminate(self):
+        self.terminated = True
+
+    def join(self):
+        pass
+
+
+def _request(k_max: float, generation: int) -> DesignRequest:
+    cfg = load_config(None, [f"design.k_max={k_max}"])
+    return DesignRequest("stage1", cfg, generation)
+
+
+def test_inline_designs_hand_each_outcome_over_once():
+    d = InlineDesigns()
+    d.submit(_request(4.5, 1))
+    out = d.poll()
+    assert out is not None and out.error is None and out.request.generation == 1
+    assert np.linalg.norm(out.gains.K, 2) <= 4.5 * (1 + 1e-6)
+    assert d.poll() is None
+
+
+def test_the_newest_request_wins_and_an_overtaken_answer_is_dropped():
+    pool = _Pool()
+    d = BackgroundDesigns(start_pool=lambda: pool)
+    d.submit(_request(4.5, 1))
+    d.submit(_request(4.0, 2))  # waits
+    d.submit(_request(3.5, 3))  # replaces the waiting one
+    assert len(pool.results) == 1 and d.poll() is None  # the first is still running
+    pool.results[0].released = True
+    assert d.poll() is None and len(pool.results) == 2  # its answer dropped, the newest started
+    pool.results[1].released = True
+    out = d.poll()
+    assert out.request.generation == 3 and np.linalg.norm(out.gains.K, 2) <= 3.5 * (1 + 1e-6)
+    assert d.poll() is None and not d.busy
+    d.close()
+    assert pool.terminated
+
+
+def test_a_failing_design_is_an_outcome_with_its_reason():
+    pool = _Pool()
+    d = BackgroundDesigns(start_pool=lambda: pool)
+    d.submit(DesignRequest("region", load_config(None), 1))  # no gains: the design raises
+    pool.results[0].released = True
+    out = d.poll()
+    assert out.gains is None and "needs the gains" in out.error
+
+
+def _daemon(*overrides: str) -> ControllerDaemon:
+    return ControllerDaemon(
+        load_config(None, list(overrides)), DaemonOptions(enforce_solve_budget=False), link=CaptureLink()
+    )
+
+
+def _param_set(daemon: ControllerDaemon, name: str, value: float) -> None:
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    msg = mavlink.MAVLink_param_set_message(1, 191, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
+    daemon.process_datagram(msg.pack(gcs))
+
+
+def _statustexts(daemon: ControllerDaemon) -> list[str]:
+    """The STATUSTEXTs the daemon has sent so far."""
+    rx = mavlink.MAVLink(None)
+    return [m.text for d in daemon.link.sent for m in rx.parse_buffer(d) or [] if m.get_type() == "STATUSTEXT"]
+
+
+def _holds_on_the_flown_envelope(daemon: ControllerDaemon) -> bool:
+    c = daemon.controller
+    vertices = envelope_vertices(envelope_from_config(daemon.config))
+    return (
+        region_fits_config(c.region, daemon.config) and region_checks(c.region, c.gains.K, vertices, c.region.beta)[0]
+    )
+
+
+def test_gains_a_ground_station_sets_fly_with_a_region_designed_for_them():
+    d = _daemon()
+    old = d.params.value("FCB_KP11")
+    _param_set(d, "FCB_KP11", old - 0.1)
+    c = d.controller
+    assert c.gains.K[0, 0] == pytest.approx(old - 0.1, abs=1e-6) and c.gains.source == "ground station"
+    assert c.region is not None and _holds_on_the_flown_envelope(d)
+    texts = _statustexts(d)
+    assert any("designing a region" in t for t in texts) and any("region designed" in t for t in texts), texts
+
+
+def test_a_tighter_roll_limit_gets_a_region_designed_for_it():
+    d = _daemon()
+    before = d.controller.region
+    _param_set(d, "FCB_ROLL_MAX", 45.0)
+    assert d.config.limits.roll_max_deg == pytest.approx(45.0)
+    # the region designed for 60° proves nothing where the clip now acts: the one flown is designed for 45°
+    assert d.controller.region is not None and d.controller.region is not before
+    assert _holds_on_the_flown_envelope(d)
+
+
+def test_a_region_request_for_the_configured_gains_gives_their_region():
+    cfg = load_config(None)
+    gains = resolve_gains(cfg)
+    out = run_design(DesignRequest("region", cfg, 0, dataclasses.replace(gains, region=None, region_vertices=None)))
+    np.testing.assert_array_equal(out.region.P, gains.region.P)
+    assert out.region.level == gains.region.level
+
+
+def test_a_redesign_in_the_paper_mode_waits_for_the_sound_mode():
+    d = _daemon()
+    _param_set(d, "FCB_MODE", 2)
+    paper = d.controller.gains.K.copy()
+    _param_set(d, "FCB_KMAX", 4.5)
+    np.testing.assert_array_equal(d.controller.gains.K, paper)  # the printed gains fly on
+    _param_set(d, "FCB_MODE", 0)
+    K = d.controller.gains.K
+    assert d.controller.gains.source.startswith("design") and np.linalg.norm(K, 2) <= 4.5 * (1 + 1e-6)
