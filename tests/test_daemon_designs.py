@@ -86,6 +86,36 @@ def test_a_failing_design_is_an_outcome_with_its_reason():
     assert out.gains is None and "needs the gains" in out.error
 
 
+def test_a_worker_that_never_answers_is_given_up_and_replaced():
+    pools, now = [], [0.0]
+
+    def start():
+        pools.append(_Pool())
+        return pools[-1]
+
+    d = BackgroundDesigns(start_pool=start, clock=lambda: now[0], timeout_s=60.0)
+    d.submit(_request(4.5, 1))
+    now[0] = 59.0
+    assert d.poll() is None
+    now[0] = 61.0
+    out = d.poll()
+    assert out.gains is None and "no answer" in out.error and pools[0].terminated
+    d.submit(_request(4.0, 2))  # a fresh worker
+    assert len(pools) == 2
+    pools[1].results[0].released = True
+    assert d.poll().request.generation == 2
+
+
+def test_a_worker_that_cannot_start_fails_the_request_only():
+    def start():
+        raise OSError("no more processes")
+
+    d = BackgroundDesigns(start_pool=start)
+    d.submit(_request(4.5, 1))
+    out = d.poll()
+    assert out.gains is None and "did not start" in out.error and not d.busy
+
+
 def _daemon(*overrides: str) -> ControllerDaemon:
     return ControllerDaemon(
         load_config(None, list(overrides)), DaemonOptions(enforce_solve_budget=False), link=CaptureLink()

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import multiprocessing
 import signal
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -95,16 +97,33 @@ def _quiet_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+class _Failed:
+    """The result of a request no worker took."""
+
+    def __init__(self, reason: str) -> None:
+        self._reason = reason
+
+    def ready(self) -> bool:
+        return True
+
+    def get(self, timeout: float | None = None) -> Any:
+        raise RuntimeError(self._reason)
+
+
 class BackgroundDesigns:
     """One worker process, one design at a time; see the module docstring. ``close`` stops the worker."""
 
-    def __init__(self, start_pool: Any = None) -> None:
+    def __init__(
+        self, start_pool: Any = None, *, clock: Callable[[], float] = time.monotonic, timeout_s: float = 120.0
+    ) -> None:
         # start_pool() -> an object with apply_async(fn, args), terminate(), join() (multiprocessing.Pool's)
         self._start_pool = start_pool or (
             lambda: multiprocessing.get_context("spawn").Pool(1, initializer=_quiet_worker)
         )
+        # a worker that dies mid-design (killed, out of memory) never answers: give up on it after timeout_s
+        self._clock, self._timeout_s = clock, timeout_s
         self._pool: Any = None
-        self._running: tuple[DesignRequest, Any] | None = None
+        self._running: tuple[DesignRequest, Any, float] | None = None
         self._waiting: DesignRequest | None = None
 
     def submit(self, request: DesignRequest) -> None:
@@ -114,17 +133,27 @@ class BackgroundDesigns:
             self._waiting = request
 
     def _start(self, request: DesignRequest) -> None:
-        if self._pool is None:
-            self._pool = self._start_pool()
-        self._running = (request, self._pool.apply_async(run_design, (request,)))
+        try:
+            if self._pool is None:
+                self._pool = self._start_pool()
+            result: Any = self._pool.apply_async(run_design, (request,))
+        except Exception as exc:  # noqa: BLE001 - no worker (process limits, say): the request fails, the loop flies on
+            result = _Failed(f"the design worker did not start: {exc}")
+        self._running = (request, result, self._clock())
 
     def poll(self) -> DesignOutcome | None:
         """The newest request's outcome once it is done (None before, and for an overtaken design)."""
-        if self._running is None or not self._running[1].ready():
+        if self._running is None:
             return None
-        request, result = self._running
+        request, result, started = self._running
+        if result.ready():
+            outcome = _outcome(request, lambda: result.get(0))
+        elif self._clock() - started > self._timeout_s:
+            self._stop_pool()  # the next request starts a fresh worker
+            outcome = DesignOutcome(request, None, f"no answer from the design worker in {self._timeout_s:g} s")
+        else:
+            return None
         self._running = None
-        outcome = _outcome(request, lambda: result.get(0))
         if self._waiting is not None:
             waiting, self._waiting = self._waiting, None
             self._start(waiting)
@@ -137,6 +166,9 @@ class BackgroundDesigns:
 
     def close(self) -> None:
         self._running = self._waiting = None
+        self._stop_pool()
+
+    def _stop_pool(self) -> None:
         if self._pool is not None:
             self._pool.terminate()
             self._pool.join()
