@@ -13,9 +13,8 @@ from fcbridge.control.region.envelope import envelope_vertices
 from fcbridge.controller import region_fits_config
 from fcbridge.daemon.designs import BackgroundDesigns, DesignRequest, InlineDesigns, run_design
 from fcbridge.daemon.loop import ControllerDaemon
-from fcbridge.daemon.options import DaemonOptions
 from fcbridge.gains import envelope_from_config, resolve_gains
-from support.fakes import CaptureLink
+from support.fakes import captured_daemon, gcs_param_set
 
 
 class _Result:
@@ -116,18 +115,6 @@ def test_a_worker_that_cannot_start_fails_the_request_only():
     assert out.gains is None and "did not start" in out.error and not d.busy
 
 
-def _daemon(*overrides: str) -> ControllerDaemon:
-    return ControllerDaemon(
-        load_config(None, list(overrides)), DaemonOptions(enforce_solve_budget=False), link=CaptureLink()
-    )
-
-
-def _param_set(daemon: ControllerDaemon, name: str, value: float) -> None:
-    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-    msg = mavlink.MAVLink_param_set_message(1, 191, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
-    daemon.process_datagram(msg.pack(gcs))
-
-
 def _statustexts(daemon: ControllerDaemon) -> list[str]:
     """The STATUSTEXTs the daemon has sent so far."""
     rx = mavlink.MAVLink(None)
@@ -143,9 +130,9 @@ def _holds_on_the_flown_envelope(daemon: ControllerDaemon) -> bool:
 
 
 def test_gains_a_ground_station_sets_fly_with_a_region_designed_for_them():
-    d = _daemon()
+    d = captured_daemon()
     old = d.params.value("FCB_KP11")
-    _param_set(d, "FCB_KP11", old - 0.1)
+    gcs_param_set(d, "FCB_KP11", old - 0.1)
     c = d.controller
     assert c.gains.K[0, 0] == pytest.approx(old - 0.1, abs=1e-6) and c.gains.source == "ground station"
     assert c.region is not None and _holds_on_the_flown_envelope(d)
@@ -154,9 +141,9 @@ def test_gains_a_ground_station_sets_fly_with_a_region_designed_for_them():
 
 
 def test_a_tighter_roll_limit_gets_a_region_designed_for_it():
-    d = _daemon()
+    d = captured_daemon()
     before = d.controller.region
-    _param_set(d, "FCB_ROLL_MAX", 45.0)
+    gcs_param_set(d, "FCB_ROLL_MAX", 45.0)
     assert d.config.limits.roll_max_deg == pytest.approx(45.0)
     # the region designed for 60° proves nothing where the clip now acts: the one flown is designed for 45°
     assert d.controller.region is not None and d.controller.region is not before
@@ -172,11 +159,11 @@ def test_a_region_request_for_the_configured_gains_gives_their_region():
 
 
 def test_a_redesign_in_the_paper_mode_waits_for_the_sound_mode():
-    d = _daemon()
-    _param_set(d, "FCB_MODE", 2)
+    d = captured_daemon()
+    gcs_param_set(d, "FCB_MODE", 2)
     paper = d.controller.gains.K.copy()
-    _param_set(d, "FCB_KMAX", 4.5)
+    gcs_param_set(d, "FCB_KMAX", 4.5)
     np.testing.assert_array_equal(d.controller.gains.K, paper)  # the printed gains fly on
-    _param_set(d, "FCB_MODE", 0)
+    gcs_param_set(d, "FCB_MODE", 0)
     K = d.controller.gains.K
     assert d.controller.gains.source.startswith("design") and np.linalg.norm(K, 2) <= 4.5 * (1 + 1e-6)

@@ -99,8 +99,8 @@ def test_mavproxy_as_it_comes_asks_for_mavftp_first_and_is_refused_at_once(procs
     quit_mavproxy(mp)
 
 
-@pytest.mark.timeout(120)
-def test_designs_a_ground_station_change_asks_for_run_while_the_daemon_flies_on(mavutil, procs, tmp_path):
+def _engaged_daemon(mavutil, procs, tmp_path):
+    """A real-time vehicle and `fcbridge daemon --engage` flying it: (ground-station connection, daemon, its tlog)."""
     gcs, gport = gcs_client(mavutil)
     v = start_vehicle(realtime=True, gcs_url=f"udpout:127.0.0.1:{gport}")
     procs.append(v)
@@ -108,6 +108,12 @@ def test_designs_a_ground_station_change_asks_for_run_while_the_daemon_flies_on(
     d = _daemon(v.companion_port, "--engage", "--tlog", str(tlog))
     procs.append(d)
     wait_msg(gcs, "STATUSTEXT", timeout=20.0, src_comp=191, cond=lambda m: "engaged" in m.text)
+    return gcs, d, tlog
+
+
+@pytest.mark.timeout(120)
+def test_designs_a_ground_station_change_asks_for_run_while_the_daemon_flies_on(mavutil, procs, tmp_path):
+    gcs, d, tlog = _engaged_daemon(mavutil, procs, tmp_path)
 
     def param_set(name, value):
         gcs.mav.param_set_send(1, 191, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
@@ -138,13 +144,7 @@ def test_designs_a_ground_station_change_asks_for_run_while_the_daemon_flies_on(
 
 @pytest.mark.timeout(60)
 def test_stopping_the_daemon_is_noticed_by_the_vehicle_and_reported_to_the_gcs(mavutil, procs, tmp_path):
-    gcs, gport = gcs_client(mavutil)
-    v = start_vehicle(realtime=True, gcs_url=f"udpout:127.0.0.1:{gport}")
-    procs.append(v)
-    tlog = tmp_path / "daemon.tlog"
-    d = _daemon(v.companion_port, "--engage", "--tlog", str(tlog))
-    procs.append(d)
-    wait_msg(gcs, "STATUSTEXT", timeout=20.0, src_comp=191, cond=lambda m: "engaged" in m.text)
+    gcs, d, tlog = _engaged_daemon(mavutil, procs, tmp_path)
     wait_msg(gcs, "ATTITUDE", timeout=3.0, cond=lambda m: abs(m.roll - math.pi / 3) > 0.05)  # it flies
     d.stop(5.0)
     assert d.p.returncode == 0, d.text

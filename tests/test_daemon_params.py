@@ -7,32 +7,17 @@ import sys
 
 import numpy as np
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from fcbridge.config import ConfigError, load_config
+from fcbridge.config import ConfigError
 from fcbridge.daemon.loop import ControllerDaemon
-from fcbridge.daemon.options import DaemonOptions
 from fcbridge.validation import CONFIG_BOUNDS, GAIN_ENTRY, RATE_HZ
-from support.fakes import CaptureLink
-
-
-def _daemon(*overrides: str) -> ControllerDaemon:
-    return ControllerDaemon(
-        load_config(None, list(overrides)), DaemonOptions(enforce_solve_budget=False), link=CaptureLink()
-    )
-
-
-def _param_set(daemon: ControllerDaemon, name: str, value: float) -> None:
-    """A ground station's PARAM_SET (system 255) through the daemon's own decoder."""
-    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-    msg = mavlink.MAVLink_param_set_message(1, 191, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
-    daemon.process_datagram(msg.pack(gcs))
+from support.fakes import captured_daemon, gcs_param_set
 
 
 def _nudge_kp11(daemon: ControllerDaemon) -> None:
     """A gain change the daemon certifies and applies (a slightly smaller Kp[0,0])."""
     old = daemon.params.value("FCB_KP11")
-    _param_set(daemon, "FCB_KP11", old - 0.05)
+    gcs_param_set(daemon, "FCB_KP11", old - 0.05)
     assert daemon.params.value("FCB_KP11") != old
     assert daemon.controller.gains.K[0, 0] == pytest.approx(old - 0.05, abs=1e-6)
 
@@ -51,13 +36,13 @@ FAULTY = (
 
 @pytest.mark.parametrize("name, value", [("FCB_DELTA", 1.5), ("FCB_ROLL_MAX", 50.0), ("FCB_KP11", None)])
 def test_a_parameter_change_keeps_every_other_config_field(name, value):
-    d = _daemon(*FAULTY)
+    d = captured_daemon(*FAULTY)
     before = d.config
     if value is None:
         _nudge_kp11(d)
         expected = before
     else:
-        _param_set(d, name, value)
+        gcs_param_set(d, name, value)
         expected = {
             "FCB_DELTA": before.replace(compensation=dataclasses.replace(before.compensation, delta=1.5)),
             "FCB_ROLL_MAX": before.replace(limits=dataclasses.replace(before.limits, roll_max_deg=50.0)),
@@ -67,8 +52,8 @@ def test_a_parameter_change_keeps_every_other_config_field(name, value):
 
 
 def test_online_delta_k_keeps_fault_injection_after_a_change():
-    d = _daemon("compensation.fault_rate=1.0", 'compensation.fault_kinds=["exception"]')
-    _param_set(d, "FCB_DELTA", 1.0)
+    d = captured_daemon("compensation.fault_rate=1.0", 'compensation.fault_kinds=["exception"]')
+    gcs_param_set(d, "FCB_DELTA", 1.0)
     d.controller.reset(np.array([0.0, 1.0]))
     tk = d.controller.tick(np.array([0.3, 0.1]), np.zeros(2), 0.01)
     # every solve fails on purpose, so the policy falls back: the injection is still wired in
@@ -79,7 +64,7 @@ def test_online_delta_k_keeps_fault_injection_after_a_change():
     "compensation, mode, controller_mode", [("online", 0, "online"), ("off", 1, "off"), ("paper_fixed", 3, "fixed")]
 )
 def test_fcb_mode_starts_from_the_configured_compensation(compensation, mode, controller_mode):
-    d = _daemon(f"controller.compensation={compensation}")
+    d = captured_daemon(f"controller.compensation={compensation}")
     assert d.params.value("FCB_MODE") == mode
     assert d.controller.compensation == controller_mode
     _nudge_kp11(d)  # the first parameter change must not switch the mode
@@ -87,16 +72,16 @@ def test_fcb_mode_starts_from_the_configured_compensation(compensation, mode, co
 
 
 def test_fcb_mode_switches_between_every_mode():
-    d = _daemon()
+    d = captured_daemon()
     for mode, controller_mode in ((3, "fixed"), (1, "off"), (2, "off"), (0, "online")):
-        _param_set(d, "FCB_MODE", mode)
+        gcs_param_set(d, "FCB_MODE", mode)
         assert d.params.value("FCB_MODE") == mode and d.controller.compensation == controller_mode
-    _param_set(d, "FCB_MODE", 2)
+    gcs_param_set(d, "FCB_MODE", 2)
     assert d.controller.gains.source == "paper"
 
 
 def test_parameter_ranges_are_the_config_bounds():
-    d = _daemon()
+    d = captured_daemon()
     same = {
         "FCB_KMAX": "design.k_max",
         "FCB_DELTA": "compensation.delta",
@@ -118,7 +103,7 @@ def test_parameter_ranges_are_the_config_bounds():
 def test_a_gain_outside_the_table_is_a_config_error_naming_the_key():
     # the decoupled baseline at 200 m/s: Ki = ω² V / g ≈ 326, beyond the FCB_KI* range
     with pytest.raises(ConfigError, match="controller.gains"):
-        _daemon("controller.gains=decoupled", "baseline.omega_n=4", "scenario.airspeed_m_s=200")
+        captured_daemon("controller.gains=decoupled", "baseline.omega_n=4", "scenario.airspeed_m_s=200")
 
 
 @pytest.mark.parametrize(
@@ -132,10 +117,10 @@ def test_a_gain_outside_the_table_is_a_config_error_naming_the_key():
 )
 def test_every_end_of_a_parameter_range_is_applied(name, key):
     # float32(0.01) < 0.01: the stored value must still read as a value the config accepts
-    d = _daemon()
+    d = captured_daemon()
     section, field = key.split(".")
     for end in CONFIG_BOUNDS[key].closed():
-        _param_set(d, name, end)
+        gcs_param_set(d, name, end)
         assert getattr(getattr(d.config, section), field) == end, (name, end)
 
 
@@ -168,10 +153,10 @@ def test_the_daemon_command_exits_2_naming_the_key_before_it_connects():
 
 @pytest.mark.parametrize("kind", ["lqr", "decoupled"])
 def test_a_new_gain_bound_redesigns_the_configured_kind_and_never_switches_to_the_sound_design(kind):
-    d = _daemon(f'controller.gains="{kind}"', 'controller.compensation="off"')
+    d = captured_daemon(f'controller.gains="{kind}"', 'controller.compensation="off"')
     before = d.controller.gains
     assert before.source == kind
-    _param_set(d, "FCB_KMAX", 2.0)
+    gcs_param_set(d, "FCB_KMAX", 2.0)
     assert d.config.design.k_max == pytest.approx(2.0)
     after = d.controller.gains
     assert after.source == kind

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["CaptureLink", "FakeClock"]
+from typing import Any
+
+__all__ = ["CaptureLink", "FakeClock", "captured_daemon", "gcs_param_set"]
 
 
 class CaptureLink:
@@ -38,3 +40,24 @@ class FakeClock:
 
     def advance(self, dt: float) -> None:
         self.t += dt
+
+
+def captured_daemon(*overrides: str) -> Any:
+    """An in-process ControllerDaemon on the default config with ``--set``-style overrides, sending into a
+    CaptureLink (``daemon.link.sent``), its stage-2 budget off."""
+    from fcbridge.config import load_config
+    from fcbridge.daemon.loop import ControllerDaemon
+    from fcbridge.daemon.options import DaemonOptions
+
+    return ControllerDaemon(
+        load_config(None, list(overrides)), DaemonOptions(enforce_solve_budget=False), link=CaptureLink()
+    )
+
+
+def gcs_param_set(daemon: Any, name: str, value: float) -> None:
+    """A ground station's PARAM_SET (system 255) to component 191 through the daemon's own decoder."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    msg = mavlink.MAVLink_param_set_message(1, 191, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
+    daemon.process_datagram(msg.pack(gcs))
