@@ -175,8 +175,8 @@ def run_scenario(config: Config, opts: RunOptions, report: Callable[[str], None]
         link_timeout_s=0.5 if opts.paced_by_wall_clock else 3.0,
         record_path=str(out / "record.csv"),
         autopilot=opts.autopilot or "fcbridge",
-        # in real time a design must not hold the loop; in lockstep the vehicle waits for it
-        background_designs=opts.paced_by_wall_clock,
+        # a design must not hold the loop: in real time targets would stop, in lockstep the vehicle waits 1 s at most
+        background_designs=True,
     )
     daemon = ControllerDaemon(config, dopts, link=link)  # type: ignore[arg-type]  (a UdpEndpoint once open)
     prev = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}

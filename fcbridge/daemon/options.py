@@ -22,7 +22,8 @@ class DaemonOptions:
     field). telemetry: ``lockstep`` (one stamp per set, fcbridge's simulator), ``latest`` (each message
     at its own time, real autopilots) or ``auto`` (lockstep exactly for the fcbridge profile).
     background_designs: the designs a ground-station change asks for run in a worker process while the daemon
-    flies on (fcbridge.daemon.designs); off, they run in the loop, holding it for their 0.3–1 s.
+    flies on (fcbridge.daemon.designs; the command line's daemons); off, they run in the loop, holding it for
+    their 0.3–1 s.
     """
 
     connect_url: str = "udpout:127.0.0.1:14560"
