@@ -4,9 +4,9 @@ the stage-1 redesign a new gain bound asks for.
 A design costs 0.3–1 s of SDPs, thirty to a hundred control periods. `BackgroundDesigns` runs one at a time in a
 worker process (started at the first request, spawned: it shares nothing with the loop) while the daemon keeps
 flying what it flies: the command line's daemons (`fcbridge daemon`, `fcbridge run`). `InlineDesigns` runs it in
-the caller: the library default, where a change and its design are one step (the tests). Only the newest request counts: one that arrives while a
-design runs waits, replacing any older waiting one, and the answer of a design that a newer request overtook is
-dropped. The caller matches an outcome with its request by the request's ``generation``.
+the caller: the library default, where a change and its design are one step (the tests). Only the newest request
+counts: one that arrives while a design runs waits, replacing any older waiting one, and the answer of a design
+that a newer request overtook is dropped. The caller matches an outcome with its request by its ``generation``.
 """
 
 from __future__ import annotations
