@@ -253,9 +253,7 @@ class GcsParams:
     def _rebuild(self, redesign: bool = False) -> None:
         try:
             self._status(6, self.host.apply(self.settings(redesign)))
-            done = self.host.poll_designs()  # a design run in line is adopted with its change
         except Exception as exc:  # noqa: BLE001 - keep flying the last certified controller
             self._status(4, f"FCB: parameter change not applied: {exc}"[:50])
             return
-        if done is not None:
-            self._status(6, done)
+        self.poll_designs()  # a design run in line is adopted with its change
