@@ -19,14 +19,19 @@ pytestmark = pytest.mark.loopback
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.timeout(90)
-@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
-def test_the_daemon_process_flies_a_scripted_autopilot_on_its_own_clock(autopilot, tmp_path):
+# the harness's own loop stalled this long (a loaded machine): the daemon rightly held on stale telemetry and
+# the peer then flew the backlog of targets at once, so the flight says nothing about the daemon (stale_after_s 0.3 s)
+HARNESS_STALL_S = 0.2
+
+
+def _fly(autopilot: str, log_path: Path) -> tuple[int, str, ScriptedAutopilot, float]:
+    """One real-time flight of the daemon process against the scripted peer: (exit code, daemon log, peer, the
+    longest gap between two iterations of this loop after the first target)."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
     port = sock.getsockname()[1]
-    log = open(tmp_path / "daemon.log", "w")  # noqa: SIM115 - closed below
+    log = open(log_path, "w")  # noqa: SIM115 - closed below
     d = subprocess.Popen(
         [
             sys.executable,
@@ -62,11 +67,14 @@ def test_the_daemon_process_flies_a_scripted_autopilot_on_its_own_clock(autopilo
         )
     )
     queue: list[tuple[float, int, bytes]] = []
-    seq, addr = 0, None
+    seq, addr, last, stall = 0, None, None, 0.0
     try:
         deadline = time.monotonic() + 75.0
         while d.poll() is None and time.monotonic() < deadline:
             now = time.monotonic()
+            if last is not None and peer.targets:
+                stall = max(stall, now - last)
+            last = now
             while True:
                 try:
                     data, addr = sock.recvfrom(65536)
@@ -89,7 +97,15 @@ def test_the_daemon_process_flies_a_scripted_autopilot_on_its_own_clock(autopilo
             d.wait()
         log.close()
         sock.close()
-    text = (tmp_path / "daemon.log").read_text()
+    return rc, log_path.read_text(), peer, stall
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_the_daemon_process_flies_a_scripted_autopilot_on_its_own_clock(autopilot, tmp_path):
+    rc, text, peer, stall = _fly(autopilot, tmp_path / "daemon.log")
+    if stall > HARNESS_STALL_S:  # this machine, not the daemon, disturbed the flight: fly it once more
+        rc, text, peer, stall = _fly(autopilot, tmp_path / "daemon-again.log")
     assert rc == 0, text[-3000:]
     assert f"autopilot profile {autopilot}" in text and "engaged" in text
     asked = {int(x[1]) for _, k, x in peer.log if k == "command" and x[0] == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL}
@@ -97,8 +113,8 @@ def test_the_daemon_process_flies_a_scripted_autopilot_on_its_own_clock(autopilo
     h = np.array(peer.history)
     tail = h[h[:, 0] >= h[-1, 0] - 4.0]
     chi, gamma = np.degrees(np.abs(tail[:, 1])).max(), np.degrees(np.abs(tail[:, 2])).max()
-    assert chi < 2.0 and gamma < 1.0, (chi, gamma, text[-2000:])
+    assert chi < 2.0 and gamma < 1.0, (chi, gamma, f"harness stall {stall:.3f} s", text[-2000:])
     # targets streamed at the control rate, far inside ArduPlane's 3 s (and PX4's 0.5 s) timeouts
     times = np.array([t for t, _ in peer.targets])
-    assert np.diff(times[times > times[0] + 3.0]).max() < 0.3
+    assert np.diff(times[times > times[0] + 3.0]).max() < 0.3, f"harness stall {stall:.3f} s"
     assert math.isfinite(peer.chi)

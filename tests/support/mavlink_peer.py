@@ -79,6 +79,8 @@ class _Stream:
 class ScriptedAutopilot:
     """The peer: ``receive(data, now)`` takes the daemon's datagrams; ``step(now)`` returns (deliver_at, bytes)."""
 
+    MAX_STEP_S = 0.005  # the aircraft's largest integration step (a class constant, not a field)
+
     cfg: PeerConfig
     codec: MavCodec = field(init=False)
     rng: np.random.Generator = field(init=False)
@@ -197,11 +199,16 @@ class ScriptedAutopilot:
 
     # -- the aircraft ---------------------------------------------------------------------------------
     def _advance(self, dt: float) -> None:
+        if not self.engaged:
+            return  # held as configured until GUIDED / OFFBOARD (the test's initial condition)
+        # explicit Euler is stable only for steps well under α₀ V / g ≈ 0.15 s: a real-time harness starved
+        # by a loaded machine advances in steps of at most MAX_STEP_S (a normal 2 ms step is one step)
+        steps = max(1, math.ceil(dt / self.MAX_STEP_S))
+        for _ in range(steps):
+            self._euler(dt / steps)
+
+    def _euler(self, dt: float) -> None:
         c = self.cfg
-        if not self.engaged and self.cfg.autopilot == "ardupilot":
-            return  # held as configured until GUIDED (the test's initial condition)
-        if self.cfg.autopilot == "px4" and not self.engaged:
-            return
         phi_t, theta_t = 0.0, c.incidence0_rad  # navigation: wings level, level flight
         if self.forced is not None and self.t - self.forced[2] < 3.0:
             phi_t, theta_t = self.forced[0], self.forced[1]
