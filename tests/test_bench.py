@@ -56,6 +56,9 @@ def test_quick_bench_emits_json_with_every_key(tmp_path: Path) -> None:
         for method in ("cvxpy", "clarabel_direct", "fast", "decay_fast"):
             assert isinstance(r[method]["p50_ms"], float) and isinstance(r[method]["solve_only_p99_ms"], float)
         assert r["fast"]["state_p99_ms"] > 0.0 and r["decay_fast"]["state_p99_ms"] > 0.0  # best of 3 per state
+        for method in ("fast", "decay_fast"):  # each alone, in trajectory order
+            seq = r[method]["sequential"]
+            assert 0.0 < seq["p50_ms"] <= seq["p99_ms"] <= seq["max_ms"]
         assert set(r["ratios"]) == {"cvxpy_over_fast", "clarabel_direct_over_fast", "fast_over_decay_fast"}
         assert max(r["objective_agreement_rel_vs_cvxpy"].values()) <= 1e-6
         assert r["fast_native"] is True and r["fast_native_failures"] == 0

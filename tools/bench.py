@@ -24,7 +24,8 @@ ratios are comparable on a noisy machine (this one varies about 2× between pass
 * stage2_tracking_<objective>.<method>: ``TrackingCompensationPolicy.step`` (the tick's objective from ξ̂, the
   solve, the region verification; solve_only_*: the backend's solve time within it; state_p99_ms as above) per call over ticks of the same trajectory, for the tracking objectives
   cost_to_go and horizon: cvxpy (the reference), clarabel_direct and fast (the compiled barrier method); decay_fast
-  is the region policy with the compiled solver on the same states, interleaved, for the ratio in one run.
+  is the region policy with the compiled solver on the same states, interleaved, for the ratio in one run;
+  fast and decay_fast ``sequential``: each alone over the states in trajectory order (the controller's order).
 * tick: estimator update + Controller.tick (stage 2 + PID) + encoding of the SET_ATTITUDE_TARGET
   and NZ_TGT frames with fcbridge.link's MavCodec, replaying the same trajectory's measurements.
 * stage1_s: the sound stage-1 design (bisection) of the config.
@@ -181,8 +182,12 @@ def bench_stage2_tracking(config: Config, rec: Any, count: int) -> dict[str, Any
                     x[: res.delta_k.size] = res.delta_k.ravel()
                     values[k][i] = pols[k].last_objective.value(x)
         r = {k: {**_pcts(times[k]), "verified_fraction": verified[k] / len(data)} for k in M}
+        decay_data = [(J, L2) for J, L2, _ in data]
         r["fast"]["state_p99_ms"] = _best_of_p99(pols["fast"], data)
-        r["decay_fast"]["state_p99_ms"] = _best_of_p99(decay, [(J, L2) for J, L2, _ in data])
+        r["decay_fast"]["state_p99_ms"] = _best_of_p99(decay, decay_data)
+        # each alone, in trajectory order (the controller's order), one after the other
+        r["fast"]["sequential"] = _sequential_pcts(pols["fast"], data)
+        r["decay_fast"]["sequential"] = _sequential_pcts(decay, decay_data)
         for k in M:  # the backend's solve alone (the policy's solve_time_s), inside the step above
             r[k]["solve_only_p50_ms"] = float(np.percentile(solve_ms[k], 50))
             r[k]["solve_only_p99_ms"] = float(np.percentile(solve_ms[k], 99))
@@ -296,16 +301,18 @@ def _best_of_p99(policy: Any, data: list, repeats: int = 3) -> float:
     return float(np.percentile(best, 99))
 
 
-def _sequential_pcts(policy: Any, data: list[tuple[np.ndarray, np.ndarray]], passes: int = 3) -> dict[str, float]:
+def _sequential_pcts(policy: Any, data: list, passes: int = 3) -> dict[str, float]:
     """p50/p99 (ms) of policy.step over the states in trajectory order, nothing else in between, ``passes`` times:
-    the controller's order of calls (the interleaved figures put the reference backends' work between two calls)."""
+    the controller's order of calls (the interleaved figures put the reference backends' work between two calls).
+
+    data: the arguments of each state's step, as for _best_of_p99."""
     policy.reset()
     ms = []
     clock = time.perf_counter
     for _ in range(passes):
-        for J, L2 in data:
+        for args in data:
             t0 = clock()
-            policy.step(J, L2)
+            policy.step(*args)
             ms.append(1e3 * (clock() - t0))
     return _pcts(np.asarray(ms))
 
@@ -824,6 +831,11 @@ def tracking_lines(doc: dict[str, Any]) -> list[str]:
         lines.append(
             f"p99 over states of the best of 3 calls: fast {r['fast']['state_p99_ms']:.3f} ms, "
             f"decay_fast {r['decay_fast']['state_p99_ms']:.3f} ms"
+        )
+        fs, ds = r["fast"]["sequential"], r["decay_fast"]["sequential"]
+        lines.append(
+            f"in trajectory order, alone: fast p50 {fs['p50_ms']:.3f} / p99 {fs['p99_ms']:.3f} ms, "
+            f"decay_fast p50 {ds['p50_ms']:.3f} / p99 {ds['p99_ms']:.3f} ms"
         )
     tt, tf = doc.get("tick_tracking_horizon"), doc.get("tick_fast")
     if tt and tf:
