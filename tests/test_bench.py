@@ -129,3 +129,28 @@ def test_a_malformed_sweep_set_is_refused_before_anything_runs(bad: str, capsys)
     with pytest.raises(SystemExit) as exc:
         bench.main(["--sweep-only", "--sweep-set", bad])
     assert exc.value.code == 2 and "--set" in capsys.readouterr().err
+
+
+def test_the_sweep_section_notes_a_side_that_ran_without_its_compiled_libraries(tmp_path: Path) -> None:
+    import warnings
+
+    from fcbridge.control.stage2.backends.native import (
+        REGION_LIBRARY,
+        FastSolverUnavailable,
+        load_native,
+        warn_unavailable_once,
+    )
+
+    bench = _bench_module()
+    with pytest.raises(FastSolverUnavailable) as exc:
+        load_native(REGION_LIBRARY, tmp_path / "missing.so")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        warn_unavailable_once("region stage-2", str(exc.value))
+        # a problem the barrier method cannot start is a per-problem fallback, not a missing library
+        warn_unavailable_once("stage-2", f"‖K‖₂ is at the norm bound ({tmp_path.name})")
+    stderr = "".join(warnings.formatwarning(w.message, w.category, w.filename, w.lineno) for w in caught)
+    found = bench._unavailable_solvers(stderr.encode())
+    assert len(caught) == 2 and len(found) == 1
+    assert "missing.so" in found[0] and "FastSolverFallbackWarning" in found[0]
+    assert bench._unavailable_solvers(b"") == []

@@ -43,6 +43,8 @@ ratios are comparable on a noisy machine (this one varies about 2× between pass
   checkout, e.g. the code before a change) alternating; ratio_new_over_baseline and how far the tables are apart.
   --sweep-set KEY=VALUE sets a key in this checkout's runs only (a baseline older than the key flies its one
   behaviour: compensation.objective=decay compares online ΔK like for like with code before the tracking objectives).
+  compiled_solvers_loaded per side, with a note naming each library a side could not load: a checkout whose
+  compiled stage-2 libraries were never built (a fresh worktree) flies stage 2 as Clarabel and looks slow.
 * memory (--long only): the daemon's resident set (/proc/PID/status) over a 10-minute real-time run.
 """
 
@@ -959,9 +961,23 @@ def sweep_spec(base: str, cases: int, duration_s: float, sets: tuple[str, ...] =
     return "".join(out) + _SWEEP_RANDOM
 
 
-def _sweep_once(checkout: Path, spec: Path, out: Path, timeout_s: float) -> tuple[tuple[float, float] | None, str]:
+def _unavailable_solvers(stderr: bytes) -> list[str]:
+    """The warnings of a sweep's stderr that a compiled stage-2 library could not be loaded (missing, stale, or
+    lacking a function: its backend then ran as Clarabel direct, several times slower, so a checkout without its
+    built libraries is not like for like). A problem the compiled method cannot start is not one of them."""
+    lines = stderr.decode(errors="replace").splitlines()
+    library = ("compiled solver", "rebuild it")
+    return sorted(
+        {ln.strip()[:300] for ln in lines if "FastSolverFallbackWarning" in ln and any(w in ln for w in library)}
+    )
+
+
+def _sweep_once(
+    checkout: Path, spec: Path, out: Path, timeout_s: float
+) -> tuple[tuple[float, float] | None, str, list[str]]:
     """(wall s, CPU s) of one `python -m sim.sweep` (one worker, fresh --out: nothing resumed) run from `checkout`;
-    CPU = user + system time of it and its workers (RUSAGE_CHILDREN), which a loaded machine inflates far less."""
+    CPU = user + system time of it and its workers (RUSAGE_CHILDREN), which a loaded machine inflates far less.
+    Then why it failed ("" if it did not), and its warnings of compiled solvers it could not load."""
     import resource
 
     env = dict(os.environ)
@@ -973,12 +989,13 @@ def _sweep_once(checkout: Path, spec: Path, out: Path, timeout_s: float) -> tupl
             cmd + ["--no-progress", "--no-plot"], cwd=checkout, env=env, capture_output=True, timeout=timeout_s
         )
     except subprocess.TimeoutExpired:
-        return None, f"sweep from {checkout} did not finish within {timeout_s:g} s"
+        return None, f"sweep from {checkout} did not finish within {timeout_s:g} s", []
     wall, ru1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
+    missing = _unavailable_solvers(proc.stderr or b"")
     if proc.returncode != 0 or not (out / "results.csv").is_file():
         tail = (proc.stderr or proc.stdout).decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
-        return None, f"sweep from {checkout} failed (exit {proc.returncode}): {tail[0][:200]}"
-    return (wall, (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)), ""
+        return None, f"sweep from {checkout} failed (exit {proc.returncode}): {tail[0][:200]}", missing
+    return (wall, (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)), "", missing
 
 
 def _sweep_rows(path: Path) -> dict[str, dict[str, str]]:
@@ -1021,14 +1038,16 @@ def bench_sweep(
     walls: dict[str, list[float]] = {"new": [], "baseline": []}
     cpus: dict[str, list[float]] = {"new": [], "baseline": []}
     notes: list[str] = []
+    sides = {"new": ROOT} | ({"baseline": baseline} if baseline is not None else {})
+    unavailable: dict[str, set[str]] = {name: set() for name in sides}
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as d:
-        sides = {"new": ROOT} | ({"baseline": baseline} if baseline is not None else {})
         for i in range(repeats):
             for name, checkout in sides.items():
                 spec = Path(d) / f"{name}.toml"
                 base = (checkout / "config" / "paper.toml").as_posix()
                 spec.write_text(sweep_spec(base, cases, duration_s, new_sets if name == "new" else ()))
-                took, why = _sweep_once(checkout, spec, Path(d) / f"{name}-{i}", 60.0 + 30.0 * runs)
+                took, why, missing = _sweep_once(checkout, spec, Path(d) / f"{name}-{i}", 60.0 + 30.0 * runs)
+                unavailable[name].update(missing)
                 if took is None:
                     notes.append(why)
                 else:
@@ -1040,6 +1059,9 @@ def bench_sweep(
             )
     rate = {k: runs / float(np.median(v)) for k, v in walls.items() if v}
     cpu_rate = {k: runs / float(np.median(v)) for k, v in cpus.items() if v}
+    # a side whose compiled solvers did not load ran its stage 2 as Clarabel: its runs/s is not comparable
+    doc["compiled_solvers_loaded"] = {name: not lines for name, lines in unavailable.items()}
+    notes += [f"{name}: {line}" for name, lines in unavailable.items() for line in sorted(lines)]
     doc.update({"wall_s": walls, "cpu_s": cpus, "runs_per_s": rate, "runs_per_cpu_s": cpu_rate, "notes": notes})
     doc["ratio_new_over_baseline"] = rate["new"] / rate["baseline"] if len(rate) == 2 else None
     doc["cpu_ratio_new_over_baseline"] = cpu_rate["new"] / cpu_rate["baseline"] if len(cpu_rate) == 2 else None
