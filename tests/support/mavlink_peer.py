@@ -201,8 +201,9 @@ class ScriptedAutopilot:
     def _advance(self, dt: float) -> None:
         if not self.engaged:
             return  # held as configured until GUIDED / OFFBOARD (the test's initial condition)
-        # explicit Euler is stable only for steps well under α₀ V / g ≈ 0.15 s: a real-time harness starved
-        # by a loaded machine advances in steps of at most MAX_STEP_S (a normal 2 ms step is one step)
+        # γ's pole is −g / (α₀ V) ≈ −6.5 /s: explicit Euler is unstable above 2 α₀ V / g ≈ 0.3 s and poor well
+        # below it, so a real-time harness starved by a loaded machine advances in steps of at most MAX_STEP_S
+        # (a normal 2 ms step stays one step, with the same bits)
         steps = max(1, math.ceil(dt / self.MAX_STEP_S))
         for _ in range(steps):
             self._euler(dt / steps)
