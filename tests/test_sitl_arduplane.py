@@ -16,7 +16,15 @@ from typing import Any
 
 import pytest
 
-from support.sitl import MANUAL_MODES, PLANE_MODES, ArduPlaneSitl, course_deg, daemon_argv, flight_path_deg
+from support.sitl import (
+    MANUAL_MODES,
+    PLANE_MODES,
+    ArduPlaneSitl,
+    TcpRelay,
+    course_deg,
+    daemon_argv,
+    flight_path_deg,
+)
 
 pytestmark = [pytest.mark.loopback, pytest.mark.sitl, pytest.mark.timeout(240)]
 
@@ -42,10 +50,10 @@ def sitl(tmp_path: Path, mavutil: Any, request: pytest.FixtureRequest) -> Iterat
         s.close()
 
 
-def start_daemon(sitl: ArduPlaneSitl, duration_s: float, tmp_path: Path) -> subprocess.Popen:
+def start_daemon(sitl: ArduPlaneSitl, duration_s: float, tmp_path: Path, url: str | None = None) -> subprocess.Popen:
     log = (tmp_path / "daemon.log").open("w")
     return subprocess.Popen(
-        daemon_argv(sitl.daemon_url, duration_s, *DAEMON_SETS),
+        daemon_argv(url or sitl.daemon_url, duration_s, *DAEMON_SETS),
         stdout=log,
         stderr=subprocess.STDOUT,
         stdin=subprocess.DEVNULL,
@@ -106,6 +114,48 @@ def test_course_change_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) ->
     )
     assert min(airspeed) >= AIRSPEED_MIN_M_S + 3.0, f"airspeed down to {min(airspeed):.1f} m/s"
     assert sitl.mode() not in MANUAL_MODES, f"left in mode {sitl.mode()}"
+
+
+def test_a_telemetry_gap_on_arduplane_sitl_is_held_and_flown_through(sitl: ArduPlaneSitl, tmp_path: Path) -> None:
+    """The SITL's telemetry cut mid-flight until the daemon holds (longer than its stale limit, shorter than its
+    link timeout): the daemon holds wings level, re-engages from the measurement, and χ, γ converge again;
+    ArduPlane stays in GUIDED throughout."""
+    duration = 30.0
+    relay = TcpRelay(int(sitl.daemon_url.rsplit(":", 1)[1]))
+    d = start_daemon(sitl, duration, tmp_path, relay.url)
+    try:
+        t_engaged = wait_mode(sitl, GUIDED, 20.0)
+        time.sleep(10.0)  # converged (the course test's γ is within 1° from 15 s on; here only the gap matters)
+        t_cut = time.monotonic()
+        relay.mute_until(b"stale: holding")
+        held = relay.unmuted.wait(2.0)
+        gap_s = time.monotonic() - t_cut
+        assert held, f"no hold within 2 s of the cut: {(tmp_path / 'daemon.log').read_text()[-2000:]}"
+        assert stop(d, duration + 20.0) == 0, (tmp_path / "daemon.log").read_text()[-3000:]
+    finally:
+        relay.close()
+        if d.poll() is None:
+            d.kill()
+    t_end = time.monotonic()
+    time.sleep(1.0)
+    log = (tmp_path / "daemon.log").read_text()
+    assert relay.dropped_bytes > 0
+    assert "re-engaged" in log[log.index("stale: holding") :], log[-3000:]
+    # through the gap and the recovery (the daemon's exit later restores the mode it engaged from)
+    modes = {int(m.custom_mode) for t, m in sitl.record.since("HEARTBEAT", t_engaged + 1.0) if t <= t_cut + 8.0}
+    assert modes == {GUIDED}, f"modes around the gap: {sorted(modes)}"
+    gpi = [(t, m) for t, m in sitl.record.since("GLOBAL_POSITION_INT", t_cut) if t <= t_end - 0.5]
+    gamma_after = [flight_path_deg(m) for _, m in gpi]
+    last5 = [m for t, m in gpi if t >= t_end - 5.5]
+    chi = [course_deg(m) for m in last5]
+    gamma = [flight_path_deg(m) for m in last5]
+    print(  # the numbers, for the log of a CI run (pytest -s)
+        f"SITL telemetry gap {gap_s:.2f} s: |γ| ≤ {max(map(abs, gamma_after)):.2f}° after it; last 5 s: χ "
+        f"{min(chi):.1f}..{max(chi):.1f}°, γ {min(gamma):.2f}..{max(gamma):.2f}°"
+    )
+    assert max(abs(g) for g in gamma_after) <= 5.0, f"γ after the gap: {gamma_after}"
+    assert max(abs((c - 90.0 + 180.0) % 360.0 - 180.0) for c in chi) <= 3.0, f"χ over the last 5 s: {chi}"
+    assert max(abs(g) for g in gamma) <= 1.0, f"γ over the last 5 s: {gamma}"
 
 
 # FS_SHORT_ACTN / FS_LONG_ACTN 1: CIRCLE, then RTL, also from GUIDED (0 would keep flying GUIDED)

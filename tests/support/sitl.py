@@ -251,6 +251,70 @@ class ArduPlaneSitl:
         self.log.close()
 
 
+class TcpRelay:
+    """daemon ⇄ relay ⇄ SITL's SERIAL1 over TCP. ``mute_until(text)`` drops the SITL's bytes (the daemon hears
+    nothing, its targets still reach the vehicle: a downlink gap, as a telemetry radio has) until the daemon's
+    own bytes carry ``text`` (e.g. its STATUSTEXT on holding), so the gap ends on what the daemon did, not on a
+    sleep a loaded machine can overrun."""
+
+    def __init__(self, sitl_port: int) -> None:
+        self._listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self._listener.getsockname()[1]
+        self._sitl_port = sitl_port
+        self._muted = threading.Event()
+        self.unmuted = threading.Event()
+        self._until = b""
+        self.dropped_bytes = 0
+        self._sockets: list[socket.socket] = [self._listener]
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    @property
+    def url(self) -> str:
+        return f"tcp:127.0.0.1:{self.port}"
+
+    def mute_until(self, text: bytes) -> None:
+        self._until = text
+        self.unmuted.clear()
+        self._muted.set()
+
+    def _accept(self) -> None:
+        try:
+            daemon, _ = self._listener.accept()
+            sitl = socket.create_connection(("127.0.0.1", self._sitl_port), timeout=5.0)
+        except OSError:
+            return
+        sitl.settimeout(None)
+        self._sockets += [daemon, sitl]
+        threading.Thread(target=self._pump, args=(sitl, daemon, True), daemon=True).start()
+        self._pump(daemon, sitl, False)
+
+    def _pump(self, src: socket.socket, dst: socket.socket, downlink: bool) -> None:
+        tail = b""  # the end of the previous chunk: a text split across two reads is still seen
+        while True:
+            try:
+                data = src.recv(65536)
+                if not data:
+                    return
+                if downlink and self._muted.is_set():
+                    self.dropped_bytes += len(data)
+                    continue
+                if not downlink and self._muted.is_set() and self._until in tail + data:
+                    self._muted.clear()
+                    self.unmuted.set()
+                tail = data[-64:]
+                dst.sendall(data)
+            except OSError:
+                return
+
+    def close(self) -> None:
+        self._muted.clear()
+        for s in self._sockets:
+            try:
+                s.close()
+            except OSError:
+                pass
+
+
 def daemon_argv(url: str, duration_s: float, *sets: str) -> list[str]:
     """`fcbridge daemon` on the SITL's SERIAL1 with --engage."""
     argv = [sys.executable, "-m", "fcbridge.cli", "daemon", "--connect", url, "--autopilot", "ardupilot", "--engage"]
