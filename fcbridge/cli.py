@@ -171,6 +171,13 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
             f"{args.heartbeat_wait:g} s (is it running, and is the URL right?)",
             file=sys.stderr,
         )
+    elif reason is ExitReason.LINK_LOST:
+        print(
+            f"fcbridge daemon: the link to the vehicle at {args.connect} was lost after engagement (no message "
+            f"within {opts.link_timeout_s:g} s): the {args.duration:g} s flight ended early, no mode was commanded "
+            "(without --duration the daemon waits for the vehicle and re-engages)",
+            file=sys.stderr,
+        )
     return EXIT_OK if reason in (ExitReason.COMPLETED, ExitReason.STOPPED) else EXIT_FAIL
 
 

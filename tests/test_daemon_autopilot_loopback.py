@@ -24,9 +24,12 @@ REPO = Path(__file__).resolve().parents[1]
 HARNESS_STALL_S = 0.2
 
 
-def _fly(autopilot: str, log_path: Path) -> tuple[int, str, ScriptedAutopilot, float]:
+def _fly(
+    autopilot: str, log_path: Path, *, silent_after_targets: int | None = None
+) -> tuple[int, str, ScriptedAutopilot, float]:
     """One real-time flight of the daemon process against the scripted peer: (exit code, daemon log, peer, the
-    longest gap between two iterations of this loop after the first target)."""
+    longest gap between two iterations of this loop after the first target). silent_after_targets: the peer
+    falls silent for good (a lost link) once it has received that many targets."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
@@ -75,11 +78,16 @@ def _fly(autopilot: str, log_path: Path) -> tuple[int, str, ScriptedAutopilot, f
             if last is not None and peer.targets:
                 stall = max(stall, now - last)
             last = now
+            if silent_after_targets is not None and len(peer.targets) >= silent_after_targets:
+                peer.silent = True
+                queue.clear()  # nothing already queued reaches the daemon either
             while True:
                 try:
                     data, addr = sock.recvfrom(65536)
                 except BlockingIOError:
                     break
+                if peer.silent:
+                    continue
                 for at, reply in peer.receive(data, now):
                     heapq.heappush(queue, (at, seq, reply))
                     seq += 1
@@ -118,3 +126,13 @@ def test_the_daemon_process_flies_a_scripted_autopilot_on_its_own_clock(autopilo
     times = np.array([t for t, _ in peer.targets])
     assert np.diff(times[times > times[0] + 3.0]).max() < 0.3, f"harness stall {stall:.3f} s"
     assert math.isfinite(peer.chi)
+
+
+@pytest.mark.timeout(90)
+def test_a_timed_flight_ends_with_a_clear_message_when_the_link_is_lost(tmp_path):
+    rc, text, peer, _ = _fly("ardupilot", tmp_path / "daemon.log", silent_after_targets=300)
+    assert peer.silent and "engaged" in text
+    assert rc == 1, text[-3000:]
+    assert "was lost after engagement" in text and "without --duration the daemon waits" in text, text[-2000:]
+    # it ended on the lost link (0.5 s after the silence), not at the end of its 14 s
+    assert "daemon stopping" in text and "FCB: stopping" not in text, text[-2000:]
