@@ -192,6 +192,29 @@ def test_other_scenarios_settle_and_are_certified_exactly_where_a_region_exists(
         assert not rec.certified.any() and not rec.lmi_ok.any()
 
 
+@pytest.mark.loopback
+def test_a_start_that_loops_is_recorded_as_flown_and_settles():
+    # n_z = 3 from a 70° climb at 14 m/s takes the aircraft over the top: the record holds the state as flown
+    # (|γ| ≤ π/2, inverted while over the top), so the errors and their ITAE are those of the flight, not of a 2π
+    cfg = load_config(
+        None,
+        [
+            "scenario.flight_path0_deg=70",
+            "scenario.load_factor0=3",
+            "scenario.airspeed_m_s=14",
+            "scenario.roll0_deg=0",
+            "scenario.disturbance_level=0",
+            "scenario.duration_s=15",
+        ],
+    )
+    flown = fly(cfg, Variant("fixed_K", cfg.controller.gains, "off"))
+    rec, m = flown.record, flown.metrics
+    assert np.any(np.abs(rec.u[:, 0]) > math.pi / 2)  # the loop was flown
+    assert np.all(np.abs(rec.x[:, 1]) <= math.pi / 2) and np.all(np.abs(rec.e[:, 1]) < math.pi)
+    assert m["e_chi"]["final_abs"] < 0.01 and m["e_gamma"]["final_abs"] < 0.01
+    assert m["e_gamma"]["itae"] < 3 * ITAE_OK["e_gamma"]
+
+
 def test_the_estimate_error_the_certificate_ignores_is_small_against_the_region_on_the_paper_run(paper_off):
     # The flags are computed at ξ̂ (the EKF's estimate) and take it as exact. In this simulator (noise-free
     # velocity measurements, disturbance L = 0.5) that assumption costs < 2 % of c and flips no verdict.

@@ -69,3 +69,49 @@ def test_step_refuses_non_finite_command(bad: float) -> None:
         ac.step(AttitudeCommand(roll_rad=bad, load_factor=1.0, airspeed_m_s=25.0), 0.01)
     with pytest.raises(ValueError, match="non-finite"):
         ac.step(AttitudeCommand(roll_rad=0.0, load_factor=bad, airspeed_m_s=25.0), 0.01)
+
+
+def _body_axes(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """The body-to-NED rotation of the Euler angles (yaw ψ, pitch θ, roll φ: ZYX); columns are the body axes."""
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(roll),
+        math.sin(roll),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(yaw),
+        math.sin(yaw),
+    )
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+@pytest.mark.parametrize("load_factor", [2.5, 3.0])
+def test_a_loop_is_reported_as_the_flown_velocity_and_orientation(load_factor: float) -> None:
+    # pulling n_z > 1 from a steep climb takes the model's γ over the vertical and round a loop: every reported
+    # state keeps |γ| ≤ π/2, χ and γ of the velocity, and an Euler triple whose orientation moves continuously
+    ac = KinematicAircraft(
+        KinematicAircraftConfig(airspeed_m_s=14.0, flight_path0_rad=1.2, roll0_rad=0.1, disturbance_level=0.0)
+    )
+    cmd = AttitudeCommand(roll_rad=0.1, load_factor=load_factor, airspeed_m_s=14.0)
+    st = ac.state()
+    R_prev, inverted, upright_again = _body_axes(st.roll_rad, st.pitch_rad, st.yaw_rad), 0, 0
+    for _ in range(700):
+        st = ac.step(cmd, 0.01)
+        assert abs(st.flight_path_rad) <= math.pi / 2 and st.pitch_rad == st.flight_path_rad
+        v = np.array([st.v_north_m_s, st.v_east_m_s, st.v_down_m_s])
+        assert st.flight_path_rad == pytest.approx(math.atan2(-v[2], math.hypot(v[0], v[1])), abs=1e-9)
+        if math.hypot(v[0], v[1]) > 1e-3:
+            assert math.cos(st.course_rad - math.atan2(v[1], v[0])) == pytest.approx(1.0, abs=1e-9)
+        R = _body_axes(st.roll_rad, st.pitch_rad, st.yaw_rad)
+        np.testing.assert_allclose(R[:, 0], v / np.linalg.norm(v), atol=1e-9)  # nose along the velocity (α = β = 0)
+        assert np.max(np.abs(R - R_prev)) < 0.1  # no jump where the Euler triple flips
+        R_prev = R
+        inverted += abs(st.roll_rad) > math.pi / 2
+        upright_again += inverted > 0 and abs(st.roll_rad) < math.pi / 2
+        assert st.yaw_rad == st.course_rad and st.load_factor == load_factor
+    assert inverted > 0 and upright_again > 0  # over the top inverted, and out of the loop upright

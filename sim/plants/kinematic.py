@@ -15,6 +15,8 @@ from sim.plants.aircraft import AircraftState, AttitudeCommand
 
 __all__ = ["KinematicAircraftConfig", "KinematicAircraft", "rk4_step", "aircraft_from_config"]
 
+_HALF_PI = 0.5 * math.pi
+
 
 def rk4_step(f, x: np.ndarray, dt_s: float) -> np.ndarray:
     """One classical Runge–Kutta step of ẋ = f(x) over dt_s (inputs held)."""
@@ -66,7 +68,10 @@ class KinematicAircraft:
 
     Roll and load factor are applied as commanded (the paper's u is the command, no inner-loop
     lag). Position integrates V (cos γ cos χ, cos γ sin χ, −sin γ). Zero sideslip and zero angle
-    of attack are assumed for the reported attitude: pitch = γ, yaw = χ.
+    of attack are assumed for the reported attitude: pitch = γ, yaw = χ. The model's γ runs on past
+    ±π/2 (a loop, the roll held relative to its plane); the state reports it as flown, χ and γ of the
+    velocity (|γ| ≤ π/2) and the Euler angles of the same orientation, (φ + π, π − γ, χ + π) while inverted,
+    as the MAVLink vehicle and the offline loop's record then need.
     """
 
     def __init__(self, config: KinematicAircraftConfig, rng: np.random.Generator | None = None) -> None:
@@ -147,14 +152,23 @@ class KinematicAircraft:
         chi, gamma = self._x
         cg = math.cos(gamma)
         vn, ve, vd = V * cg * math.cos(chi), V * cg * math.sin(chi), -V * math.sin(gamma)
+        roll, pitch_rate = self._u[0], self._rates[1]
+        if not -_HALF_PI <= gamma <= _HALF_PI:
+            # past the vertical (the model's γ runs on through a loop): the same velocity and orientation as
+            # AircraftState defines them, χ = atan2(v_E, v_N), |γ| ≤ π/2, and the Euler triple (φ + π, π − γ, χ + π)
+            gamma_w = wrap_angle(gamma)
+            if not -_HALF_PI <= gamma_w <= _HALF_PI:
+                gamma_w = math.copysign(math.pi, gamma_w) - gamma_w
+                chi, roll, pitch_rate = chi + math.pi, wrap_angle(roll + math.pi), -pitch_rate
+            gamma = gamma_w
         wrapped = wrap_angle(chi)
         return AircraftState(
             time_s=self._t,
-            roll_rad=self._u[0],
+            roll_rad=roll,
             pitch_rad=gamma,
             yaw_rad=wrapped,
             roll_rate_rad_s=self._rates[0],
-            pitch_rate_rad_s=self._rates[1],
+            pitch_rate_rad_s=pitch_rate,
             yaw_rate_rad_s=self._rates[2],
             north_m=self._pos[0],
             east_m=self._pos[1],
