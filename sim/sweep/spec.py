@@ -21,15 +21,18 @@ from sim.sweep.digest import base_digest
 from sim.sweep.seeds import case_seed, drawn
 from sim.sweep.spec_types import SINGLE_PART, CalibrationSpec, SweepConfigError, SweepPart, SweepSpec
 
-__all__ = [
-    "DEFAULT_VARIANTS",
-    "DEFAULT_PID_OMEGA_N",
-    "DEFAULT_PID_ZETA",
-    "load_sweep",
-]
+__all__ = ["DEFAULT_VARIANTS", "DEFAULT_PID_OMEGA_N", "DEFAULT_PID_ZETA", "load_sweep"]
 
 
-DEFAULT_VARIANTS = ("paper_K", "paper_K+paper_dK_fixed", "sound_K", "sound_K+online_dK", "decoupled_PID")
+# the paper's gains and fixed ΔK; the sound K alone, with online ΔK under the paper's objective and the daemon's; a PID
+DEFAULT_VARIANTS = (
+    "paper_K",
+    "paper_K+paper_dK_fixed",
+    "sound_K",
+    "sound_K+online_dK",
+    "sound_K+tracking_dK",
+    "decoupled_PID",
+)
 # the (ω_n, ζ) grid tuned_decoupled_PID searches unless [calibration] names its own (the configured
 # baseline's own pair is always a candidate too, so the tuned PID is never worse on the calibration cases)
 DEFAULT_PID_OMEGA_N = (0.4, 0.6, 0.8, 1.0, 1.2, 1.5)
