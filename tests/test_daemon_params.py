@@ -80,6 +80,36 @@ def test_fcb_mode_switches_between_every_mode():
     assert d.controller.gains.source == "paper"
 
 
+def _sent(daemon: ControllerDaemon, kind: str) -> list:
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    mav = mavlink.MAVLink(None)
+    return [m for data in daemon.link.sent for m in (mav.parse_buffer(data) or []) if m.get_type() == kind]
+
+
+@pytest.mark.parametrize(
+    "name, value, why",
+    [
+        ("FCB_MODE", 7, "7 outside [0, 3]"),
+        ("FCB_MODE", 2.5, "2.5 is not an integer"),
+        ("FCB_KMAX", -3, "-3 outside [0.5, 50]"),
+        ("FCB_KP11", 1e9, "1e+09 outside [-50, 50]"),
+    ],
+)
+def test_a_value_outside_a_parameter_is_refused_naming_its_range_and_nothing_changes(name, value, why):
+    # clamped, FCB_MODE 7 would fly the paper's fixed ΔK and FCB_KMAX −3 would redesign the gains for 0.5
+    d = captured_daemon()
+    before, config = dict(d.params.values()), d.config
+    compensation, K = d.controller.compensation, d.controller.gains.K.copy()
+    gcs_param_set(d, name, value)
+    assert dict(d.params.values()) == before and d.config == config
+    assert d.controller.compensation == compensation and np.array_equal(d.controller.gains.K, K)
+    replies = [m for m in _sent(d, "PARAM_VALUE") if m.param_id == name]
+    assert replies and replies[-1].param_value == before[name]
+    texts = [m.text for m in _sent(d, "STATUSTEXT")]
+    assert f"FCB: {name} rejected: {why}" in texts, texts
+
+
 def test_parameter_ranges_are_the_config_bounds():
     d = captured_daemon()
     same = {

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from fcbridge.link.framing import MavCodec
@@ -46,8 +47,35 @@ def test_request_read_by_index_and_by_name():
     assert t.request_read(b"", 99).messages == ()
 
 
-def test_set_clamps_and_replies_the_stored_value():
+@pytest.mark.parametrize(
+    "name, value, reason",
+    [
+        ("ROLL_LIMIT_DEG", 120.0, "120 outside [5, 85]"),
+        ("NZ_LIM_MIN", -2.5, "-2.5 outside [-2, 1]"),
+        ("SR1_EXTRA1", 1001.0, "1001 outside [0, 1000]"),
+        ("SR1_EXTRA1", 49.6, "49.6 is not an integer"),
+    ],
+)
+def test_set_outside_the_parameter_is_refused_and_reply_carries_current_value(name, value, reason):
     t = table()
+    before = dict(t.values())
+    r = t.set(name, value)
+    assert r.changed == () and r.rejected[0].reason == reason
+    assert r.messages[0].param_value == before[name] and dict(t.values()) == before
+
+
+def test_set_either_end_as_the_wire_carries_it_is_accepted():
+    t = table()
+    for name, end in (("NZ_LIM_MAX", 1.0), ("ROLL_LIMIT_DEG", 85.0), ("SR1_EXTRA1", 1000.0)):
+        assert t.set(name, end).rejected == () and t.value(name) == end
+    narrow = ParamTable([ParamDef("RHO", R, 0.05, 0.01, 0.1, "ρ")])
+    for end in (0.01, 0.1):
+        wire = float(np.float32(end))  # a ground station sends the float32 next to the end, on either side
+        assert narrow.set("RHO", wire).rejected == ()
+
+
+def test_a_clamping_table_clamps_and_replies_the_stored_value():
+    t = table(clamp_to_range=True)
     r = t.set("ROLL_LIMIT_DEG", 120.0)
     assert r.messages[0].param_value == 85.0 and t.value("ROLL_LIMIT_DEG") == 85.0
     assert r.changed[0].new_value == 85.0 and r.changed[0].clamped and r.changed[0].old_value == 60.0
@@ -60,8 +88,8 @@ def test_set_real32_stores_the_float32_value():
     assert t.value("NZ_LIM_MAX") == pytest.approx(2.1, abs=1e-6)
 
 
-def test_set_int32_rounds():
-    t = table()
+def test_a_clamping_table_rounds_int32():
+    t = table(clamp_to_range=True)
     t.set("SR1_EXTRA1", 49.6)
     assert t.value("SR1_EXTRA1") == 50.0
 

@@ -68,6 +68,16 @@ class ParamDef:
                 f"parameter {self.name}: need min <= default <= max, got {self.min_value}, {self.default}, {self.max_value}"
             )
 
+    def refusal(self, value: float) -> str | None:
+        """Why a finite request is not a value of this parameter (None: it is): an INT32 that is not an integer,
+        or a value outside [min, max]. The float32 of either end, which the wire carries, counts as inside."""
+        if self.param_type is ParamType.INT32 and value != int(value):
+            return f"{value:g} is not an integer"
+        lo, hi = self.min_value, self.max_value
+        if self.param_type is ParamType.REAL32:
+            lo, hi = min(lo, _to_f32(lo)), max(hi, _to_f32(hi))
+        return None if lo <= value <= hi else f"{value:g} outside [{self.min_value:g}, {self.max_value:g}]"
+
     def coerce(self, value: float) -> tuple[float, bool]:
         """The value this parameter would store for a finite request, and whether it was clamped."""
         clamped = min(self.max_value, max(self.min_value, value))
@@ -126,8 +136,10 @@ class ParamTable:
 
     The table never touches a socket. Each handler returns the PARAM_VALUE messages to send and
     the parameters that changed (so the owner can apply them). PARAM_SET is validated: non-finite
-    values and values an owner's validator calls unsafe are refused (the reply carries the current
-    value), others are clamped to [min, max], and the reply carries the value actually stored.
+    values, values outside the parameter's own (ParamDef.refusal: outside [min, max], or an INT32 that
+    is not an integer) and values an owner's validator calls unsafe are refused, and the reply carries the
+    current value; otherwise the reply carries the value actually stored. ``clamp_to_range``: values
+    outside [min, max] are clamped (and INT32s rounded) instead of refused, as the simulated vehicle does.
     INT32 values travel as floats by C cast, as ArduPilot does (PARAM_ENCODE_C_CAST).
     """
 
@@ -137,6 +149,7 @@ class ParamTable:
         *,
         validators: Mapping[str, Validator] | None = None,
         values: Mapping[str, float] | None = None,
+        clamp_to_range: bool = False,
     ) -> None:
         defs = tuple(definitions)
         if not defs:
@@ -148,6 +161,7 @@ class ParamTable:
         if len(self._index) != len(defs):
             raise ValueError("parameter names must be unique")
         self._validators = dict(validators or {})
+        self._clamp = bool(clamp_to_range)
         unknown = set(self._validators) - set(self._index)
         if unknown:
             raise ValueError(f"validators for unknown parameters: {sorted(unknown)}")
@@ -221,10 +235,11 @@ class ParamTable:
         return ParamResult(messages=(self.param_value_message(name),))
 
     def set(self, param_id: object, value: float) -> ParamResult:
-        """PARAM_SET (also for local changes by the owner): validate, clamp, store, reply.
+        """PARAM_SET (also for local changes by the owner): validate, store, reply.
 
-        Unknown name: no change, no reply. Non-finite or refused by the validator: no change, the
-        reply carries the current value. Otherwise the reply carries the value actually stored.
+        Unknown name: no change, no reply. Non-finite, outside the parameter's values (unless the table
+        clamps) or refused by the validator: no change, the reply carries the current value. Otherwise the
+        reply carries the value actually stored.
         """
         name = _param_id_text(param_id)
         try:
@@ -238,6 +253,11 @@ class ParamTable:
             return ParamResult(
                 messages=(self.param_value_message(name),),
                 rejected=(ParamRejection(name, requested, "non-finite value"),),
+            )
+        outside = None if self._clamp else d.refusal(requested)
+        if outside is not None:
+            return ParamResult(
+                messages=(self.param_value_message(name),), rejected=(ParamRejection(name, requested, outside),)
             )
         stored, clamped = d.coerce(requested)
         check = self._validators.get(name)

@@ -20,13 +20,15 @@ def vehicle_param_definitions(config: VehicleConfig, personality: Personality) -
 
 
 def vehicle_params(config: VehicleConfig, personality: Personality) -> ParamTable:
-    """The parameter table, with the cross-check that keeps NZ_LIM_MIN < NZ_LIM_MAX."""
+    """The parameter table, with the cross-check that keeps NZ_LIM_MIN < NZ_LIM_MAX; a value outside a
+    parameter's range is clamped to it."""
     return ParamTable(
         vehicle_param_definitions(config, personality),
         validators={
             "NZ_LIM_MIN": lambda v, cur: None if v < cur["NZ_LIM_MAX"] else "must be < NZ_LIM_MAX",
             "NZ_LIM_MAX": lambda v, cur: None if v > cur["NZ_LIM_MIN"] else "must be > NZ_LIM_MIN",
         },
+        clamp_to_range=True,
     )
 
 
