@@ -11,6 +11,20 @@ __all__ = ["LimitReader"]
 _log = logging.getLogger(__name__)
 
 
+# the degrees each kind of limit can be: a reported value outside is no limit (a wrong parameter, not the
+# autopilot's intent) and is ignored, else a negative roll limit would pin the bank and crossed pitch limits the pitch
+_PLAUSIBLE_DEG = {
+    "roll": (0.0, 90.0, "(0, 90]"),
+    "pitch_max": (0.0, 90.0, "(0, 90]"),
+    "pitch_min": (-90.0, 0.0, "[-90, 0)"),
+}
+
+
+def _plausible(which: str, deg: float) -> bool:
+    lo, hi, _ = _PLAUSIBLE_DEG[which]
+    return lo < deg <= hi if which != "pitch_min" else lo <= deg < hi
+
+
 class LimitReader:
     """``params``: parameter name → (``roll`` | ``pitch_min`` | ``pitch_max``, scale to degrees);
     ``roll_max_deg``: the daemon's own roll limit (a smaller autopilot limit is worth a warning)."""
@@ -28,7 +42,13 @@ class LimitReader:
         if name not in self.params or not math.isfinite(value):
             return []
         which, scale = self.params[name]
-        self.limits[which] = math.radians(float(value) * scale)
+        deg = float(value) * scale
+        if not _plausible(which, deg):
+            _log.warning(
+                "autopilot limit %s = %g ignored: %g deg is outside %s", name, value, deg, _PLAUSIBLE_DEG[which][2]
+            )
+            return [f"FCB: ignoring {name} = {value:g}: not a {which} limit"]
+        self.limits[which] = math.radians(deg)
         apply(self.limits.get("roll"), self.limits.get("pitch_min"), self.limits.get("pitch_max"))
         _log.info("autopilot limit %s = %g", name, value)
         roll_deg = math.degrees(self.limits.get("roll", math.inf))
