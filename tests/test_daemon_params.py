@@ -90,10 +90,10 @@ def _sent(daemon: ControllerDaemon, kind: str) -> list:
 @pytest.mark.parametrize(
     "name, value, why",
     [
-        ("FCB_MODE", 7, "7 outside [0, 3]"),
-        ("FCB_MODE", 2.5, "2.5 is not an integer"),
-        ("FCB_KMAX", -3, "-3 outside [0.5, 50]"),
-        ("FCB_KP11", 1e9, "1e+09 outside [-50, 50]"),
+        ("FCB_MODE", 7, "not in [0, 3]"),
+        ("FCB_MODE", 2.5, "not an integer"),
+        ("FCB_KMAX", -3, "not in [0.5, 50]"),
+        ("FCB_KP11", 1e9, "not in [-50, 50]"),
     ],
 )
 def test_a_value_outside_a_parameter_is_refused_naming_its_range_and_nothing_changes(name, value, why):
@@ -107,7 +107,7 @@ def test_a_value_outside_a_parameter_is_refused_naming_its_range_and_nothing_cha
     replies = [m for m in _sent(d, "PARAM_VALUE") if m.param_id == name]
     assert replies and replies[-1].param_value == before[name]
     texts = [m.text for m in _sent(d, "STATUSTEXT")]
-    assert f"FCB: {name} rejected: {why}" in texts, texts
+    assert f"FCB: {name} rejected: {why}" in texts and all(len(t) <= 50 for t in texts), texts
 
 
 def test_parameter_ranges_are_the_config_bounds():

@@ -50,10 +50,10 @@ def test_request_read_by_index_and_by_name():
 @pytest.mark.parametrize(
     "name, value, reason",
     [
-        ("ROLL_LIMIT_DEG", 120.0, "120 outside [5, 85]"),
-        ("NZ_LIM_MIN", -2.5, "-2.5 outside [-2, 1]"),
-        ("SR1_EXTRA1", 1001.0, "1001 outside [0, 1000]"),
-        ("SR1_EXTRA1", 49.6, "49.6 is not an integer"),
+        ("ROLL_LIMIT_DEG", 120.0, "not in [5, 85]"),
+        ("NZ_LIM_MIN", -2.5, "not in [-2, 1]"),
+        ("SR1_EXTRA1", 1001.0, "not in [0, 1000]"),
+        ("SR1_EXTRA1", 49.6, "not an integer"),
     ],
 )
 def test_set_outside_the_parameter_is_refused_and_reply_carries_current_value(name, value, reason):

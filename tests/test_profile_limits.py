@@ -34,7 +34,6 @@ def test_a_value_that_is_no_limit_is_ignored_and_said_so(name, value):
     r.read("LIM_PITCH_MAX", 2500, lambda *a: applied.append(a))
     r.read("LIM_PITCH_MIN", -2000, lambda *a: applied.append(a))
     before, n = dict(r.limits), len(applied)
-    assert r.read(name, value, lambda *a: applied.append(a)) == [
-        f"FCB: ignoring {name} = {value:g}: not a " + LIMIT_PARAMS[name][0] + " limit"
-    ]
+    said = r.read(name, value, lambda *a: applied.append(a))
+    assert said == [f"FCB: bad {name}={value:g} ignored"] and len(said[0]) <= 50  # one STATUSTEXT, uncut
     assert r.limits == before and len(applied) == n

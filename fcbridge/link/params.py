@@ -72,11 +72,12 @@ class ParamDef:
         """Why a finite request is not a value of this parameter (None: it is): an INT32 that is not an integer,
         or a value outside [min, max]. The float32 of either end, which the wire carries, counts as inside."""
         if self.param_type is ParamType.INT32 and value != int(value):
-            return f"{value:g} is not an integer"
+            return "not an integer"
         lo, hi = self.min_value, self.max_value
         if self.param_type is ParamType.REAL32:
             lo, hi = min(lo, _to_f32(lo)), max(hi, _to_f32(hi))
-        return None if lo <= value <= hi else f"{value:g} outside [{self.min_value:g}, {self.max_value:g}]"
+        # short enough for a STATUSTEXT with the name before it (the ground station knows what it sent)
+        return None if lo <= value <= hi else f"not in [{self.min_value:g}, {self.max_value:g}]"
 
     def coerce(self, value: float) -> tuple[float, bool]:
         """The value this parameter would store for a finite request, and whether it was clamped."""

@@ -47,7 +47,7 @@ class LimitReader:
             _log.warning(
                 "autopilot limit %s = %g ignored: %g deg is outside %s", name, value, deg, _PLAUSIBLE_DEG[which][2]
             )
-            return [f"FCB: ignoring {name} = {value:g}: not a {which} limit"]
+            return [f"FCB: bad {name}={value:g} ignored"]  # within a STATUSTEXT's 50 characters
         self.limits[which] = math.radians(deg)
         apply(self.limits.get("roll"), self.limits.get("pitch_min"), self.limits.get("pitch_max"))
         _log.info("autopilot limit %s = %g", name, value)
