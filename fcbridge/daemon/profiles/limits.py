@@ -11,18 +11,11 @@ __all__ = ["LimitReader"]
 _log = logging.getLogger(__name__)
 
 
-# the degrees each kind of limit can be: a reported value outside is no limit (a wrong parameter, not the
-# autopilot's intent) and is ignored, else a negative roll limit would pin the bank and crossed pitch limits the pitch
-_PLAUSIBLE_DEG = {
-    "roll": (0.0, 90.0, "(0, 90]"),
-    "pitch_max": (0.0, 90.0, "(0, 90]"),
-    "pitch_min": (-90.0, 0.0, "[-90, 0)"),
-}
-
-
 def _plausible(which: str, deg: float) -> bool:
-    lo, hi, _ = _PLAUSIBLE_DEG[which]
-    return lo < deg <= hi if which != "pitch_min" else lo <= deg < hi
+    """Whether a reported value can be a limit of this kind: 0 < |limit| ≤ 90°, pitch_min negative, the others
+    positive. Anything else is a wrong parameter, not the autopilot's intent: flown, a negative roll limit would
+    pin the bank and crossed pitch limits the pitch."""
+    return 0.0 < (-deg if which == "pitch_min" else deg) <= 90.0
 
 
 class LimitReader:
@@ -45,7 +38,7 @@ class LimitReader:
         deg = float(value) * scale
         if not _plausible(which, deg):
             _log.warning(
-                "autopilot limit %s = %g ignored: %g deg is outside %s", name, value, deg, _PLAUSIBLE_DEG[which][2]
+                "autopilot limit %s = %g ignored: %g deg is no %s limit (0 < |limit| ≤ 90)", name, value, deg, which
             )
             return [f"FCB: bad {name}={value:g} ignored"]  # within a STATUSTEXT's 50 characters
         self.limits[which] = math.radians(deg)
