@@ -46,7 +46,9 @@ def test_mavproxy_reads_and_sets_controller_parameters_on_component_191(procs, t
     mark = len(mp.text)
     mp.write("param fetch")
     mp.wait_text(r"Received 16 parameters", 20.0, start=mark)
-    mp.wait_text(r"FCB: engaged", 20.0)  # the daemon flies (and reports) its gains once engaged
+    # the daemon flies (and reports) its gains once engaged; its own log, not MAVProxy's: MAVProxy prints only its
+    # target component's STATUSTEXT, and the daemon may engage before the switch to 191 above
+    d.wait_text(r"FCB: engaged", 20.0)
     mark = len(mp.text)
     mp.write("param show FCB_KP11")
     m = mp.wait_text(r"FCB_KP11\s+([-0-9.]+)", 10.0, start=mark)
