@@ -10,6 +10,7 @@ import pytest
 
 from fcbridge.config import ConfigError
 from fcbridge.daemon.loop import ControllerDaemon
+from fcbridge.link.params import Int32Encoding, ParamType, int32_to_wire
 from fcbridge.validation import CONFIG_BOUNDS, GAIN_ENTRY, RATE_HZ
 from support.fakes import captured_daemon, gcs_param_set
 
@@ -108,6 +109,25 @@ def test_a_value_outside_a_parameter_is_refused_naming_its_range_and_nothing_cha
     assert replies and replies[-1].param_value == before[name]
     texts = [m.text for m in _sent(d, "STATUSTEXT")]
     assert f"FCB: {name} rejected: {why}" in texts and all(len(t) <= 50 for t in texts), texts
+
+
+@pytest.mark.parametrize(
+    "autopilot, encoding",
+    [("px4", Int32Encoding.BYTEWISE), ("ardupilot", Int32Encoding.C_CAST), ("fcbridge", Int32Encoding.C_CAST)],
+)
+def test_fcb_mode_travels_as_the_vehicles_autopilot_sends_its_integers(autopilot, encoding):
+    # MAVProxy and MAVSDK encode an integer for any component of a system as its autopilot does: bytewise
+    # for PX4, so FCB_MODE 1 from MAVSDK on a PX4 arrives as the float whose bits are 1
+    d = captured_daemon(autopilot=autopilot)
+    gcs_param_set(d, "FCB_MODE", int32_to_wire(1, encoding), ParamType.INT32)
+    assert d.params.value("FCB_MODE") == 1 and d.controller.compensation == "off"
+    reply = [m for m in _sent(d, "PARAM_VALUE") if m.param_id == "FCB_MODE"][-1]
+    assert reply.param_type == ParamType.INT32 and reply.param_value == int32_to_wire(1, encoding)
+    # the other encoding's 3 is not 3 here: refused as out of range (its bits or a fraction), never flown
+    other = next(e for e in Int32Encoding if e is not encoding)
+    gcs_param_set(d, "FCB_MODE", int32_to_wire(3, other), ParamType.INT32)
+    assert d.params.value("FCB_MODE") == 1 and d.controller.compensation == "off"
+    assert any(t.startswith("FCB: FCB_MODE rejected: ") for t in (m.text for m in _sent(d, "STATUSTEXT")))
 
 
 def test_parameter_ranges_are_the_config_bounds():

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pytest
 
+from fcbridge.link.constants import mavlink
 from fcbridge.link.framing import MavCodec
-from fcbridge.link.params import ParamDef, ParamTable, ParamType
+from fcbridge.link.params import Int32Encoding, ParamDef, ParamTable, ParamType, int32_to_wire, param_value_from_wire
 
 R, I = ParamType.REAL32, ParamType.INT32
 
@@ -177,3 +179,58 @@ def test_duplicate_names_and_bad_initial_values_are_refused():
 def test_sixteen_character_name_is_allowed():
     t = ParamTable([ParamDef("ABCDEFGHIJKLMNOP", R, 1.0, 0.0, 2.0, "")])
     assert t.request_read("ABCDEFGHIJKLMNOP", -1).messages[0].param_index == 0
+
+
+# -- integer encodings (C cast: ArduPilot; bytewise: PX4)
+
+
+@pytest.mark.parametrize("value", [0, 1, 3, -1, 1000, 123456, 2**31 - 1, -(2**31)])
+@pytest.mark.parametrize("encoding", list(Int32Encoding))
+def test_an_int32_comes_back_from_its_wire_value(value, encoding):
+    wire = int32_to_wire(value, encoding)
+    assert param_value_from_wire(wire, I, encoding) == value
+
+
+def test_bytewise_puts_the_integers_bytes_in_the_float_as_mavproxy_reads_them():
+    # MAVProxy's PX4 reading: struct.pack(">f", param_value) then struct.unpack(">i", ...)
+    for v in (1, 4, 2**20, -(2**31)):
+        wire = int32_to_wire(v, Int32Encoding.BYTEWISE)
+        assert struct.unpack(">i", struct.pack(">f", wire))[0] == v
+    assert int32_to_wire(1, Int32Encoding.BYTEWISE) == 2.0**-149  # the smallest denormal: bits 0x00000001
+    assert int32_to_wire(1, Int32Encoding.C_CAST) == 1.0
+
+
+def test_a_real32_or_a_c_cast_value_is_the_float_itself():
+    for enc in Int32Encoding:
+        assert param_value_from_wire(2.5, R, enc) == 2.5
+    assert param_value_from_wire(6.0, I, Int32Encoding.C_CAST) == 6.0
+    # the smaller integer types sit in the low bytes of the union (MAVProxy's ">xxh" for INT16)
+    int16 = struct.unpack("<f", struct.pack("<hxx", -45))[0]
+    assert param_value_from_wire(int16, mavlink.MAV_PARAM_TYPE_INT16, Int32Encoding.BYTEWISE) == -45
+    assert math.isnan(param_value_from_wire(1e300, I, Int32Encoding.BYTEWISE))  # no float32: no integer
+
+
+def test_a_bytewise_table_sends_and_reads_integers_bytewise():
+    t = table(int32_encoding=Int32Encoding.BYTEWISE)
+    m = t.param_value_message("SR1_EXTRA1")
+    assert m.param_type == I and m.param_value == int32_to_wire(100, Int32Encoding.BYTEWISE)
+    assert t.param_value_message("ROLL_LIMIT_DEG").param_value == 60.0  # REAL32 unchanged
+    r = t.set_from_wire(b"SR1_EXTRA1", int32_to_wire(250, Int32Encoding.BYTEWISE))
+    assert (
+        t.value("SR1_EXTRA1") == 250 and r.changed and r.messages[0].param_value == int32_to_wire(250, t.int32_encoding)
+    )
+    # a C-cast 7.0 here is the integer 1088421888: refused (out of range), the reply carries the current value
+    r = t.set_from_wire(b"SR1_EXTRA1", 7.0)
+    assert t.value("SR1_EXTRA1") == 250 and r.rejected and r.rejected[0].requested == 1088421888
+    codec = MavCodec(255, 190)
+    msg = codec.decode(
+        codec.encode(codec.mav.param_set_encode(1, 1, b"SR1_EXTRA1", int32_to_wire(9, t.int32_encoding), I))
+    )
+    assert t.handle(msg[0]).changed and t.value("SR1_EXTRA1") == 9
+
+
+def test_a_c_cast_table_reads_the_float_as_the_integer():
+    t = table()
+    assert t.int32_encoding is Int32Encoding.C_CAST
+    t.set_from_wire(b"SR1_EXTRA1", 7.0)
+    assert t.value("SR1_EXTRA1") == 7 and t.param_value_message("SR1_EXTRA1").param_value == 7.0

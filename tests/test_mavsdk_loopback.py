@@ -28,8 +28,10 @@ from mavsdk import (
 )
 from mavsdk.plugins.info.info import Info
 from mavsdk.plugins.mission_raw.mission_raw import MissionRaw
-from mavsdk.plugins.param.param import Param, ParamError, ParamResult, ProtocolVersion
+from mavsdk.plugins.param.param import Param
 from mavsdk.plugins.telemetry.telemetry import Telemetry
+
+from support.mavsdk_calls import select_component
 
 # one xdist worker for the module: the MAVSDK session fixture is then started once, not once per worker
 pytestmark = [pytest.mark.loopback, pytest.mark.timeout(240), pytest.mark.xdist_group("test_mavsdk_loopback")]
@@ -284,18 +286,9 @@ def _all_param_names(param: Param) -> list[str]:
     return [p.name for p in every.float_params + every.int_params + every.custom_params]
 
 
-def _select(param: Param, component_id: int) -> None:
-    try:
-        param.select_component(component_id, ProtocolVersion.V1)
-    except ParamError as exc:
-        # mavsdk 4.1's binding reports UNKNOWN although the selection takes effect (checked by the names)
-        if exc.result != ParamResult.UNKNOWN:
-            raise
-
-
 def test_parameters_of_the_autopilot_component(session):
     param = Param(session.system)
-    _select(param, 1)
+    select_component(param, 1)
     names = _all_param_names(param)
     assert names and len(names) == len(set(names)), names
     assert not any(n.startswith("FCB_") for n in names), names  # the controller's belong to 191
@@ -306,7 +299,7 @@ def test_parameters_of_the_autopilot_component(session):
 
 def test_parameters_of_the_controller_component_191(session):
     param = Param(session.system)
-    _select(param, 191)
+    select_component(param, 191)
     names = _all_param_names(param)
     assert "FCB_KP11" in names and all(n.startswith("FCB_") for n in names), names
     assert len(names) == len(set(names)), names

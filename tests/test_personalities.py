@@ -8,8 +8,10 @@ from typing import Any
 import pytest
 
 from fcbridge.config import ConfigError
+from fcbridge.link.constants import mavlink
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.geometry import quaternion_from_euler
+from fcbridge.link.params import Int32Encoding, ParamType, int32_to_wire
 from fcbridge.orchestrate.defaults import AUTOPILOTS
 from fcbridge.units import GRAVITY_M_S2
 from sim.plants.kinematic import KinematicAircraft, KinematicAircraftConfig
@@ -366,7 +368,8 @@ def test_px4_loses_offboard_after_com_of_loss_t_and_enters_position_mode():
 def test_px4_offboard_loss_action_hold_circles():
     c = Core("px4")
     c.ack(400, 1)
-    c.send(Link.COMPANION, c.gcs.mav.param_set_encode(1, 1, b"COM_OBL_RC_ACT", 5, 6))
+    hold = int32_to_wire(5, Int32Encoding.BYTEWISE)  # PX4's integers travel bytewise
+    c.send(Link.COMPANION, c.gcs.mav.param_set_encode(1, 1, b"COM_OBL_RC_ACT", hold, ParamType.INT32))
     for _ in range(3):
         c.send(Link.COMPANION, c.target(0.0, 0.0))
         c.t += 0.1
@@ -392,6 +395,34 @@ def test_autopilot_version_advertises_mission_int_and_a_uid_from_the_system_id(a
         if m.get_type() == "AUTOPILOT_VERSION"
     ][0]
     assert av2.uid != av.uid
+
+
+@pytest.mark.parametrize(
+    "autopilot, encoding, flag",
+    [
+        ("fcbridge", Int32Encoding.C_CAST, mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST),
+        ("ardupilot", Int32Encoding.C_CAST, mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST),
+        ("px4", Int32Encoding.BYTEWISE, mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE),
+    ],
+)
+def test_integer_parameters_travel_as_the_autopilot_sends_them_and_autopilot_version_says_how(
+    autopilot, encoding, flag
+):
+    # ArduPilot sends (float)v, PX4 the integer's bytes (mavlink_parameters.cpp): MAVSDK and MAVProxy decode a
+    # PX4's NAV_RCL_ACT 2 as 1073741824 if it comes as the float 2.0
+    c = Core(autopilot)
+    both = mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    av = [m for _, m in c.command(512, 148) if m.get_type() == "AUTOPILOT_VERSION"][0]
+    assert av.capabilities & both == flag
+    name = "SR0_EXTRA1" if autopilot != "px4" else "NAV_RCL_ACT"
+    req = c.gcs.mav.param_request_read_encode(1, 1, name.encode(), -1)
+    pv = next(m for _, m in c.send(Link.GCS, req) if m.get_type() == "PARAM_VALUE")
+    assert pv.param_type == ParamType.INT32 and pv.param_value == int32_to_wire(
+        int(c.core.params.value(name)), encoding
+    )
+    set_ = c.gcs.mav.param_set_encode(1, 1, name.encode(), int32_to_wire(3, encoding), ParamType.INT32)
+    c.send(Link.GCS, set_)
+    assert c.core.params.value(name) == 3
 
 
 @pytest.mark.parametrize("autopilot", AUTOPILOTS)

@@ -7,6 +7,7 @@ import pytest
 
 from fcbridge.link.constants import mavlink
 from fcbridge.link.geometry import quaternion_from_euler
+from fcbridge.link.params import ParamType, int32_to_wire, param_value_from_wire
 from sim.plants.kinematic import KinematicAircraftConfig
 from sim.vehicle.links import Link
 from sim.vehicle.personalities.ardupilot import ArduPlaneMode
@@ -95,8 +96,11 @@ def test_the_fcbridge_and_px4_personalities_report_a_centred_rudder():
 
 
 def _read(c: Core, name: str) -> list[float]:
+    """The values the vehicle reports for name, decoded as its autopilot encodes integers."""
     msg = c.daemon.mav.param_request_read_encode(1, 1, name.encode(), -1)
-    return [m.param_value for _, m in c.send(Link.COMPANION, msg) if m.get_type() == "PARAM_VALUE"]
+    enc = c.core.params.int32_encoding
+    replies = [m for _, m in c.send(Link.COMPANION, msg) if m.get_type() == "PARAM_VALUE"]
+    return [param_value_from_wire(m.param_value, m.param_type, enc) for m in replies]
 
 
 def test_ardupilot_serves_its_failsafe_and_energy_parameters_and_flies_guid_timeout():
@@ -122,8 +126,10 @@ def test_px4_serves_its_rc_and_offboard_parameters():
 # -------------------------------------------------------------------------------- the autopilots' own failsafes
 
 
-def _set(c: Core, name: str, value: float) -> None:
-    c.send(Link.GCS, c.gcs.mav.param_set_encode(1, 1, name.encode(), value, 6))
+def _set(c: Core, name: str, value: int) -> None:
+    """PARAM_SET of an INT32 parameter, encoded as the vehicle's autopilot encodes integers."""
+    wire = int32_to_wire(value, c.core.params.int32_encoding)
+    c.send(Link.GCS, c.gcs.mav.param_set_encode(1, 1, name.encode(), wire, ParamType.INT32))
 
 
 def test_ardupilot_rc_loss_goes_to_circle_then_rtl_on_its_own():

@@ -17,7 +17,10 @@ from typing import Any
 import pytest
 from mavsdk import Autopilot, ComponentType, Configuration, ConnectionResult, Mavsdk
 from mavsdk.plugins.mission_raw.mission_raw import MissionRaw
+from mavsdk.plugins.param.param import Param
 from mavsdk.plugins.telemetry.telemetry import Telemetry
+
+from support.mavsdk_calls import select_component
 
 pytestmark = [pytest.mark.loopback, pytest.mark.timeout(120)]
 
@@ -96,3 +99,66 @@ def test_mavsdk_sees_a_healthy_parked_vehicle_of_that_autopilot_with_an_empty_mi
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout=5)
+
+
+@pytest.mark.parametrize("autopilot, vehicle_int", [("ardupilot", "SR0_EXTRA1"), ("px4", "NAV_RCL_ACT")])
+def test_mavsdk_sets_integer_parameters_of_the_vehicle_and_the_controller_as_that_autopilot_encodes_them(
+    autopilot, vehicle_int
+):
+    # MAVSDK encodes an integer for every component of a PX4 system bytewise and of an ArduPilot one by C cast:
+    # FCB_MODE on component 191 must be read the same way as the autopilot's own integers
+    port = _free_udp_port()
+    instance = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    procs: list[subprocess.Popen] = []
+    try:
+        assert instance.add_any_connection(f"udpin://127.0.0.1:{port}") == ConnectionResult.SUCCESS
+        vehicle = _start(
+            [
+                "-m",
+                "sim.serve",
+                "--autopilot",
+                autopilot,
+                "--listen",
+                "udpin:127.0.0.1:0",
+                "--gcs",
+                f"udpout:127.0.0.1:{port}",
+            ]
+        )
+        procs.append(vehicle)
+        line = vehicle.stdout.readline()  # type: ignore[union-attr]
+        assert line.startswith("READY "), line
+        companion = json.loads(line[6:])["companion"].split(":", 1)[1]
+        procs.append(_start(["-m", "fcbridge.cli", "daemon", "--connect", f"udpout:{companion}"]))
+        system = _within(25.0, "first_autopilot", lambda: instance.first_autopilot(20.0))
+        assert system is not None
+        _wait_until(30.0, "component 191 seen by MAVSDK", lambda: 191 in system.component_ids())
+        param = Param(system)
+        select_component(param, 1)
+        if autopilot == "px4":  # PX4's NAV_RCL_ACT default (Return), as sent bytewise
+            assert _within(15.0, "get NAV_RCL_ACT", lambda: param.get_param_int(vehicle_int)) == 2
+        _within(15.0, f"set {vehicle_int}", lambda: param.set_param_int(vehicle_int, 3))
+        assert _within(15.0, f"get {vehicle_int}", lambda: param.get_param_int(vehicle_int)) == 3
+        select_component(param, 191)
+        assert _within(15.0, "get FCB_MODE", lambda: param.get_param_int("FCB_MODE")) == 0
+        _within(15.0, "set FCB_MODE", lambda: param.set_param_int("FCB_MODE", 1))  # fixed K
+        assert _within(15.0, "get FCB_MODE", lambda: param.get_param_int("FCB_MODE")) == 1
+    finally:
+        instance.destroy()
+        for p in reversed(procs):
+            p.terminate()
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)
+
+
+def _start(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )

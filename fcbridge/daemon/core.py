@@ -31,7 +31,7 @@ from fcbridge.daemon.options import DaemonOptions
 from fcbridge.daemon.outbox import Outbox
 from fcbridge.daemon.phase import Event, ExitReason, Phase, PhaseState
 from fcbridge.daemon.profiles import make_profile
-from fcbridge.daemon.profiles.base import Profile, autopilot_settings, param_name, vehicle_report_warnings
+from fcbridge.daemon.profiles.base import Profile, autopilot_settings, vehicle_parameter, vehicle_report_warnings
 from fcbridge.daemon.streams import StreamSetup
 from fcbridge.daemon.telemetry_sync import IMU_MESSAGES, TELEMETRY_MESSAGES, decode_telemetry
 from fcbridge.daemon.tick_source import LockstepSource, TickSource
@@ -164,6 +164,7 @@ class DaemonCore:
     # -- profile and target -------------------------------------------------------------------------
     def _set_profile(self, name: str) -> None:
         self.profile = make_profile(name, self._settings)
+        self.gcs.params.int32_encoding = self.profile.int32_encoding  # FCB_MODE as the autopilot sends integers
         ap = self.config.autopilot
         self.engagement = Engagement(
             self.profile,
@@ -298,8 +299,8 @@ class DaemonCore:
             self.path.on_airspeed(float(msg.airspeed), now)  # the stall guard's airspeed
         if self.profile is None:
             return
-        if msg.get_type() == "PARAM_VALUE" and math.isfinite(msg.param_value):
-            self.path.on_parameter(param_name(msg), float(msg.param_value))
+        if msg.get_type() == "PARAM_VALUE" and (parameter := vehicle_parameter(self.profile, msg)) is not None:
+            self.path.on_parameter(*parameter)
         for text in vehicle_report_warnings(self.profile, msg):
             self._status(4, text, key=text)
 
@@ -345,11 +346,8 @@ class DaemonCore:
         self.link.start(now)
         self.outbox.heartbeat(now)
         if self.phase is Phase.WAITING and self.link.gave_up(now):
-            _log.error(
-                "no MAVLink traffic from vehicle %s within %.1f s",
-                self.options.connect_url,
-                self.options.heartbeat_wait_s,
-            )
+            o = self.options
+            _log.error("no MAVLink traffic from vehicle %s within %.1f s", o.connect_url, o.heartbeat_wait_s)
             return ExitReason.NO_VEHICLE
         if self.link_up and self.link.timed_out(now):
             self._event(Event.LINK_LOST)

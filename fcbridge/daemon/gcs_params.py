@@ -187,7 +187,7 @@ class GcsParams:
         elif name == "PARAM_REQUEST_READ":
             res = self.params.request_read(msg.param_id, int(msg.param_index))
         else:
-            res = self.params.set(msg.param_id, float(msg.param_value))
+            res = self.params.set_from_wire(msg.param_id, float(msg.param_value))
         for m in res.messages:
             self._send(m)
         for rj in res.rejected:

@@ -1,4 +1,12 @@
-"""A pure MAVLink parameter table: definitions, current values, and the parameter-protocol handlers."""
+"""A pure MAVLink parameter table: definitions, current values, and the parameter-protocol handlers.
+
+PARAM_VALUE and PARAM_SET carry every value in a float field. An integer travels in it one of two ways, and the
+autopilot of the system decides which for all of its components (MAVProxy and MAVSDK choose by the autopilot
+in the HEARTBEAT of component 1; the MAVLink parameter protocol's MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_*):
+
+- C cast (ArduPilot): the float whose value is the integer, param_value = (float)v;
+- bytewise (PX4): the integer's four bytes in the float's place, memcpy(&param_value, &v, 4).
+"""
 
 from __future__ import annotations
 
@@ -13,6 +21,9 @@ from types import MappingProxyType
 from fcbridge.link.constants import mavlink
 
 __all__ = [
+    "Int32Encoding",
+    "int32_to_wire",
+    "param_value_from_wire",
     "ParamType",
     "ParamDef",
     "Validator",
@@ -27,6 +38,45 @@ PARAM_NAME_MAX_LEN = 16
 _NAME_RE = re.compile(r"^[A-Za-z0-9_]{1,16}$")
 _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
 _F32 = struct.Struct("<f")
+_I32 = struct.Struct("<i")
+# the integer MAV_PARAM_TYPEs and the struct format of each as it sits in the low bytes of the 4-byte union
+_INT_FORMATS = {
+    mavlink.MAV_PARAM_TYPE_UINT8: "<Bxxx",
+    mavlink.MAV_PARAM_TYPE_INT8: "<bxxx",
+    mavlink.MAV_PARAM_TYPE_UINT16: "<Hxx",
+    mavlink.MAV_PARAM_TYPE_INT16: "<hxx",
+    mavlink.MAV_PARAM_TYPE_UINT32: "<I",
+    mavlink.MAV_PARAM_TYPE_INT32: "<i",
+}
+
+
+class Int32Encoding(enum.Enum):
+    """How an integer parameter travels in PARAM_VALUE/PARAM_SET's float (see the module docstring)."""
+
+    C_CAST = "c_cast"
+    BYTEWISE = "bytewise"
+
+
+def int32_to_wire(value: int, encoding: Int32Encoding) -> float:
+    """The param_value that carries the int32 ``value``."""
+    if encoding is Int32Encoding.C_CAST:
+        return float(value)
+    return float(_F32.unpack(_I32.pack(int(value)))[0])
+
+
+def param_value_from_wire(param_value: float, param_type: int, encoding: Int32Encoding) -> float:
+    """The number a PARAM_VALUE/PARAM_SET carries: param_value itself for REAL32 or a C-cast integer, the
+    integer in its bytes for a bytewise one (of the integer type ``param_type``; NaN if ``param_value`` is no
+    float32, which no bytewise integer is). A bytewise integer whose bytes are a signalling NaN's comes back
+    quieted, so as a different, out-of-range integer (|v| > 4·10⁶)."""
+    fmt = _INT_FORMATS.get(int(param_type)) if encoding is Int32Encoding.BYTEWISE else None
+    if fmt is None:
+        return float(param_value)
+    try:
+        raw = _F32.pack(param_value)
+    except (OverflowError, TypeError, struct.error):
+        return math.nan
+    return float(struct.unpack(fmt, raw)[0])
 
 
 class ParamType(enum.IntEnum):
@@ -141,7 +191,9 @@ class ParamTable:
     is not an integer) and values an owner's validator calls unsafe are refused, and the reply carries the
     current value; otherwise the reply carries the value actually stored. ``clamp_to_range``: values
     outside [min, max] are clamped (and INT32s rounded) instead of refused, as the simulated vehicle does.
-    INT32 values travel as floats by C cast, as ArduPilot does (PARAM_ENCODE_C_CAST).
+    INT32 values travel as ``int32_encoding`` says (C cast, as ArduPilot, unless the owner sets it otherwise):
+    ``param_value_message`` encodes them and ``set_from_wire`` decodes a PARAM_SET's value; ``set`` takes the
+    number itself.
     """
 
     def __init__(
@@ -151,8 +203,10 @@ class ParamTable:
         validators: Mapping[str, Validator] | None = None,
         values: Mapping[str, float] | None = None,
         clamp_to_range: bool = False,
+        int32_encoding: Int32Encoding = Int32Encoding.C_CAST,
     ) -> None:
         defs = tuple(definitions)
+        self.int32_encoding = Int32Encoding(int32_encoding)
         if not defs:
             raise ValueError("a parameter table needs at least one definition")
         if len(defs) > 65535:
@@ -214,9 +268,9 @@ class ParamTable:
     def param_value_message(self, name: str) -> mavlink.MAVLink_param_value_message:
         i = self._index[name]
         d = self._defs[i]
-        return mavlink.MAVLink_param_value_message(
-            d.name.encode("ascii"), float(self._values[name]), int(d.param_type), len(self._defs), i
-        )
+        v = self._values[name]
+        wire = int32_to_wire(int(v), self.int32_encoding) if d.param_type is ParamType.INT32 else float(v)
+        return mavlink.MAVLink_param_value_message(d.name.encode("ascii"), wire, int(d.param_type), len(self._defs), i)
 
     # -- protocol handlers
 
@@ -274,6 +328,14 @@ class ParamTable:
         changed = (ParamChange(name, old, stored, clamped),) if stored != old else ()
         return ParamResult(messages=(self.param_value_message(name),), changed=changed)
 
+    def set_from_wire(self, param_id: object, param_value: float) -> ParamResult:
+        """PARAM_SET as it came: the value decoded by this table's ``int32_encoding`` for an INT32 parameter (by
+        the parameter's own type: a ground station's param_type is its guess), then ``set``."""
+        name = _param_id_text(param_id)
+        if name is not None and name in self._index and self.definition(name).param_type is ParamType.INT32:
+            param_value = param_value_from_wire(param_value, ParamType.INT32, self.int32_encoding)
+        return self.set(param_id, param_value)
+
     def handle(self, msg: mavlink.MAVLink_message) -> ParamResult | None:
         """Dispatch a PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET; None for other messages.
 
@@ -285,5 +347,5 @@ class ParamTable:
         if kind == "PARAM_REQUEST_READ":
             return self.request_read(msg.param_id, int(msg.param_index))
         if kind == "PARAM_SET":
-            return self.set(msg.param_id, msg.param_value)
+            return self.set_from_wire(msg.param_id, msg.param_value)
         return None

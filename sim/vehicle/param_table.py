@@ -21,7 +21,7 @@ def vehicle_param_definitions(config: VehicleConfig, personality: Personality) -
 
 def vehicle_params(config: VehicleConfig, personality: Personality) -> ParamTable:
     """The parameter table, with the cross-check that keeps NZ_LIM_MIN < NZ_LIM_MAX; a value outside a
-    parameter's range is clamped to it."""
+    parameter's range is clamped to it; integers travel as the personality's autopilot sends them."""
     return ParamTable(
         vehicle_param_definitions(config, personality),
         validators={
@@ -29,6 +29,7 @@ def vehicle_params(config: VehicleConfig, personality: Personality) -> ParamTabl
             "NZ_LIM_MAX": lambda v, cur: None if v > cur["NZ_LIM_MIN"] else "must be > NZ_LIM_MIN",
         },
         clamp_to_range=True,
+        int32_encoding=personality.int32_encoding,
     )
 
 

@@ -28,6 +28,7 @@ from fcbridge.link.messages.telemetry import (
     scaled_imu_to_wire,
     vfr_hud_to_wire,
 )
+from fcbridge.link.params import Int32Encoding
 from sim.plants.aircraft import AircraftState, AttitudeCommand
 from sim.vehicle.config import VehicleConfig
 from sim.vehicle.counters import VehicleCounters
@@ -57,7 +58,8 @@ _CONTROLS = (
     | _MSG.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 )
 # ArduPlane's AUTOPILOT_VERSION capabilities (GCS_MAVLink_Plane.cpp + GCS_Common.cpp) that this vehicle honours
-# or answers: missions are INT (an empty one downloads; uploads are refused), parameters C-cast encoded
+# or answers: missions are INT (an empty one downloads; uploads are refused), parameters C-cast encoded (a
+# personality whose integers travel bytewise, as PX4's, advertises PARAM_ENCODE_BYTEWISE instead)
 CAPABILITIES = (
     _MSG.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
     | _MSG.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -84,6 +86,7 @@ class HeartbeatRules(Protocol):
 
     autopilot: int
     manual_mode: enum.IntEnum
+    int32_encoding: Int32Encoding  # how its integer parameters travel, as AUTOPILOT_VERSION says
 
     def base_flags(self, mode: enum.IntEnum) -> int:
         """HEARTBEAT.base_mode of mode, without SAFETY_ARMED."""
@@ -378,8 +381,14 @@ class Telemetry:
     def autopilot_version(self) -> MAVLinkMessage:
         version = (0 << 24) | (1 << 16) | (0 << 8) | _MSG.FIRMWARE_VERSION_TYPE_DEV
         uid, uid2 = vehicle_uid(self._cfg.system_id)
+        caps = CAPABILITIES
+        if self._personality.int32_encoding is Int32Encoding.BYTEWISE:
+            caps = (
+                caps & ~_MSG.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                | _MSG.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            )
         return _MSG.MAVLink_autopilot_version_message(
-            CAPABILITIES, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, uid2
+            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, uid2
         )
 
     def _lat_lon(self, m: Measured) -> tuple[float, float]:

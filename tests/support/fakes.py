@@ -42,22 +42,23 @@ class FakeClock:
         self.t += dt
 
 
-def captured_daemon(*overrides: str) -> Any:
+def captured_daemon(*overrides: str, autopilot: str = "fcbridge") -> Any:
     """An in-process ControllerDaemon on the default config with ``--set``-style overrides, sending into a
-    CaptureLink (``daemon.link.sent``), its stage-2 budget off."""
+    CaptureLink (``daemon.link.sent``), its stage-2 budget off; ``autopilot`` as ``--autopilot``."""
     from fcbridge.config import load_config
     from fcbridge.daemon.loop import ControllerDaemon
     from fcbridge.daemon.options import DaemonOptions
 
-    return ControllerDaemon(
-        load_config(None, list(overrides)), DaemonOptions(enforce_solve_budget=False), link=CaptureLink()
-    )
+    options = DaemonOptions(autopilot=autopilot, enforce_solve_budget=False)
+    return ControllerDaemon(load_config(None, list(overrides)), options, link=CaptureLink())
 
 
-def gcs_param_set(daemon: Any, name: str, value: float) -> None:
-    """A ground station's PARAM_SET (system 255) to component 191 through the daemon's own decoder."""
+def gcs_param_set(daemon: Any, name: str, value: float, param_type: int | None = None) -> None:
+    """A ground station's PARAM_SET (system 255) to component 191 through the daemon's own decoder; ``value``
+    is the wire's param_value, of ``param_type`` (default REAL32)."""
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
     gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-    msg = mavlink.MAVLink_param_set_message(1, 191, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
+    kind = mavlink.MAV_PARAM_TYPE_REAL32 if param_type is None else param_type
+    msg = mavlink.MAVLink_param_set_message(1, 191, name.encode(), value, kind)
     daemon.process_datagram(msg.pack(gcs))

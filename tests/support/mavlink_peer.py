@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from fcbridge.daemon.phase import ExitReason
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.geometry import euler_from_quaternion
+from fcbridge.link.params import Int32Encoding, int32_to_wire
 
 __all__ = ["PeerConfig", "ScriptedAutopilot", "Session", "run_session"]
 
@@ -63,7 +64,7 @@ class PeerConfig:
     armed: bool = True
     # like our simulated vehicle: attitude reported level (φ = θ = 0) until armed, when the scenario starts
     parked_until_armed: bool = False
-    # more parameters it answers PARAM_REQUEST_READ for (name → value), beside LIM_ROLL_CD
+    # more parameters it answers PARAM_REQUEST_READ for (name → value: an int as INT32), beside LIM_ROLL_CD
     params: dict[str, float] = field(default_factory=lambda: {"FENCE_ACTION": 0.0})
     # PX4: EXTENDED_SYS_STATE with each HEARTBEAT, in the air unless ``landed`` (a plane still on the ground)
     landed: bool = False
@@ -157,11 +158,7 @@ class ScriptedAutopilot:
                 pid = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode().rstrip("\x00")
                 self.log.append((now, "param_read", pid))
                 if pid in self.cfg.params:
-                    out.append(
-                        mavlink.MAVLink_param_value_message(
-                            pid.encode(), float(self.cfg.params[pid]), mavlink.MAV_PARAM_TYPE_REAL32, 1, 0
-                        )
-                    )
+                    out.append(self._param_value(pid, self.cfg.params[pid]))
                 if pid == "LIM_ROLL_CD":
                     out.append(
                         mavlink.MAVLink_param_value_message(
@@ -169,6 +166,16 @@ class ScriptedAutopilot:
                         )
                     )
         return [(now + self._latency(), self.codec.encode(m)) for m in out]
+
+    def _param_value(self, name: str, value: float) -> Any:
+        """PARAM_VALUE of a configured parameter: an int as INT32, encoded as this autopilot encodes integers
+        (PX4 bytewise, ArduPilot by C cast), a float as REAL32."""
+        if isinstance(value, int):
+            enc = Int32Encoding.BYTEWISE if self.cfg.autopilot == "px4" else Int32Encoding.C_CAST
+            wire, kind = int32_to_wire(value, enc), mavlink.MAV_PARAM_TYPE_INT32
+        else:
+            wire, kind = float(value), mavlink.MAV_PARAM_TYPE_REAL32
+        return mavlink.MAVLink_param_value_message(name.encode(), wire, kind, 1, 0)
 
     def _command(self, m: Any, now: float) -> list[Any]:
         cmd, res = int(m.command), mavlink.MAV_RESULT_UNSUPPORTED

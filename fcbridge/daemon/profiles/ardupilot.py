@@ -35,6 +35,7 @@ from fcbridge.daemon.profiles.pitch_loop import ARDUPLANE_FLIGHT_PATH_GAIN, ARDU
 from fcbridge.daemon.profiles.safety import ArduPlaneSafety
 from fcbridge.link.constants import PlaneMode
 from fcbridge.link.geometry import quaternion_from_euler
+from fcbridge.link.params import Int32Encoding
 
 __all__ = ["LIMIT_PARAMS", "REPOSITION_PERIOD_S", "TYPE_MASK_ANGLES_ONLY", "ArduPilotProfile", "reposition_here"]
 
@@ -141,6 +142,7 @@ class ArduPilotProfile:
 
     name = "ardupilot"
     engaged_mode_name = "GUIDED"
+    int32_encoding = Int32Encoding.C_CAST  # ArduPilot casts an integer parameter to the float
     lockstep = False
     imu_message_id = mavlink.MAVLINK_MSG_ID_RAW_IMU  # SITL's IMU0 arrives as RAW_IMU (milli-g)
     streams_first_s = 0.0

@@ -9,6 +9,7 @@ from typing import Any, Protocol, runtime_checkable
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.config import Config
+from fcbridge.link.params import Int32Encoding, param_value_from_wire
 
 __all__ = [
     "AutopilotSettings",
@@ -18,6 +19,8 @@ __all__ = [
     "TargetInputs",
     "autopilot_settings",
     "level_attitude_target",
+    "param_name",
+    "vehicle_parameter",
     "set_mode_command",
     "vehicle_report_warnings",
 ]
@@ -161,6 +164,8 @@ class Profile(Protocol):
     target stream must have run before the mode switch (PX4 refuses OFFBOARD otherwise).
     ``parameter_names``: the autopilot parameters read at link-up; ``on_parameter`` takes each value the
     autopilot reports and returns the warnings to tell the ground station.
+    ``int32_encoding``: how this autopilot's system carries integer parameters (fcbridge.link.params), for
+    the parameters the daemon reads and for its own FCB_* table (a ground station encodes them so too).
     ``safety``: the autopilot's pilot and safe modes and the parameters read before engaging (`Safety`).
     ``level_targets``: wings level at trim pitch, what the daemon holds with on stale telemetry.
     ``restore_mode_command``: the command leaving the vehicle in a mode on exit, or None when the
@@ -173,6 +178,7 @@ class Profile(Protocol):
     imu_message_id: int
     streams_first_s: float
     parameter_names: tuple[str, ...]
+    int32_encoding: Int32Encoding
 
     def in_engaged_mode(self, custom_mode: int) -> bool: ...
 
@@ -200,6 +206,13 @@ def param_name(msg: Any) -> str:
     return pid.rstrip("\x00")
 
 
+def vehicle_parameter(profile: Profile, msg: Any) -> tuple[str, float] | None:
+    """A PARAM_VALUE's name and number, decoded as the profile's autopilot encodes its type; None if the
+    number is not finite."""
+    value = param_value_from_wire(msg.param_value, int(msg.param_type), profile.int32_encoding)
+    return (param_name(msg), value) if math.isfinite(value) else None
+
+
 def vehicle_report_warnings(profile: Profile, msg: Any) -> list[str]:
     """What a PARAM_VALUE (the profile's and its safety's parameters), an EXTENDED_SYS_STATE (the landed
     state) or a VFR_HUD (the airspeed, for a profile with ``on_airspeed``) tells the profile, as the warnings for the ground station; a non-finite value is ignored."""
@@ -210,9 +223,10 @@ def vehicle_report_warnings(profile: Profile, msg: Any) -> list[str]:
         if take is not None:
             take(float(msg.airspeed))
         return []
-    name, value = param_name(msg), float(msg.param_value)
-    if not math.isfinite(value):
+    parameter = vehicle_parameter(profile, msg)
+    if parameter is None:
         return []
+    name, value = parameter
     return profile.on_parameter(name, value) + profile.safety.on_parameter(name, value)
 
 

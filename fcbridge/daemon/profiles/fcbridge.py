@@ -16,6 +16,7 @@ from fcbridge.link.messages.housekeeping import (
     named_value_float_to_wire,
 )
 from fcbridge.link.messages.targets import attitude_target_to_wire
+from fcbridge.link.params import Int32Encoding
 
 __all__ = ["FcbridgeProfile"]
 
@@ -29,6 +30,7 @@ class FcbridgeProfile:
 
     name = "fcbridge"
     engaged_mode_name = "GUIDED"
+    int32_encoding = Int32Encoding.C_CAST  # the simulator sends its integers as ArduPlane does
     lockstep = True
     imu_message_id = 26  # SCALED_IMU
     streams_first_s = 0.0

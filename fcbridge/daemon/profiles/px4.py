@@ -32,6 +32,7 @@ from fcbridge.daemon.profiles.base import (
 from fcbridge.daemon.profiles.pitch_loop import FIRST_ORDER_FLIGHT_PATH_GAIN, FIRST_ORDER_LEAD_S, PitchLoop
 from fcbridge.daemon.profiles.safety import Px4Safety
 from fcbridge.link.geometry import quaternion_from_euler
+from fcbridge.link.params import Int32Encoding
 
 __all__ = ["PX4_OFFBOARD_MAIN_MODE", "TYPE_MASK_ATTITUDE_THRUST", "Px4Profile"]
 
@@ -54,6 +55,7 @@ class Px4Profile:
 
     name = "px4"
     engaged_mode_name = "OFFBOARD"
+    int32_encoding = Int32Encoding.BYTEWISE  # PX4 copies an INT32 parameter's bytes into the float
     lockstep = False
     imu_message_id = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU  # m/s²
     parameter_names = ("FW_AIRSPD_TRIM",)

@@ -7,7 +7,7 @@ import math
 
 from fcbridge.link.constants import PlaneMode, mavlink
 from fcbridge.link.framing import MAVLinkMessage
-from fcbridge.link.params import ParamDef, ParamType
+from fcbridge.link.params import Int32Encoding, ParamDef, ParamType
 from sim.plants.aircraft import AircraftState
 from sim.vehicle.angle_targets import AngleLimitParams, AngleTargetBehaviour
 from sim.vehicle.config import VehicleConfig
@@ -228,6 +228,7 @@ class ArduPlanePersonality:
 
     name = "ardupilot"
     autopilot = _MSG.MAV_AUTOPILOT_ARDUPILOTMEGA
+    int32_encoding = Int32Encoding.C_CAST  # AP_Param sends (float)v
     guided_mode = ArduPlaneMode.GUIDED
     manual_mode = ArduPlaneMode.MANUAL
     unknown_mode_result = _MSG.MAV_RESULT_FAILED

@@ -5,7 +5,7 @@ from __future__ import annotations
 import enum
 
 from fcbridge.link.constants import PlaneMode, mavlink
-from fcbridge.link.params import ParamDef
+from fcbridge.link.params import Int32Encoding, ParamDef
 from sim.vehicle.config import VehicleConfig
 from sim.vehicle.links import StreamGroup, StreamRates
 from sim.vehicle.personalities.base import stream_groups_with
@@ -47,6 +47,7 @@ class FcbridgePersonality:
 
     name = "fcbridge"
     autopilot = _MSG.MAV_AUTOPILOT_ARDUPILOTMEGA
+    int32_encoding = Int32Encoding.C_CAST  # ArduPlane-like
     guided_mode = PlaneMode.GUIDED
     manual_mode = PlaneMode.MANUAL
     unknown_mode_result = _MSG.MAV_RESULT_DENIED

@@ -8,7 +8,7 @@ import math
 
 from fcbridge.link.constants import PlaneMode, mavlink
 from fcbridge.link.framing import MAVLinkMessage
-from fcbridge.link.params import ParamDef, ParamType
+from fcbridge.link.params import Int32Encoding, ParamDef, ParamType
 from sim.vehicle.angle_targets import AngleLimitParams, AngleTargetBehaviour
 from sim.vehicle.config import VehicleConfig
 from sim.vehicle.energy import tecs_throttle
@@ -200,6 +200,7 @@ class Px4Personality:
 
     name = "px4"
     autopilot = _MSG.MAV_AUTOPILOT_PX4
+    int32_encoding = Int32Encoding.BYTEWISE  # mavlink_parameters.cpp copies an INT32's bytes into the float
     guided_mode = Px4Mode.OFFBOARD
     manual_mode = Px4Mode.MANUAL
     unknown_mode_result = _MSG.MAV_RESULT_FAILED
