@@ -75,6 +75,36 @@ def test_mavproxy_reads_and_sets_controller_parameters_on_component_191(procs, t
 
 @pytest.mark.timeout(120)
 @pytest.mark.skipif(not MAVPROXY.exists(), reason="mavproxy.py is not installed in this venv")
+def test_mavproxy_sets_fcb_mode_on_a_px4_and_reads_the_autopilots_integers_bytewise(procs, tmp_path):
+    # MAVProxy decodes the autopilot's integers bytewise on a PX4 but sends component 191's by C cast (it keeps
+    # the autopilot type per component): the daemon takes FCB_MODE 1.0 as 1 there and echoes it so
+    v = start_vehicle(realtime=True, gcs_url="udpin:127.0.0.1:0", autopilot="px4")
+    procs.append(v)
+    d = _daemon(v.companion_port)
+    procs.append(d)
+    mp = mavproxy(url_port(v.ports["gcs"]), tmp_path)
+    procs.append(mp)
+    mp.wait_text(r"Received \d+ parameters", 30.0)
+    mark = len(mp.text)
+    mp.write("param show NAV_RCL_ACT")
+    mp.wait_text(r"NAV_RCL_ACT\s+2\b", 10.0, start=mark)  # PX4's default (Return), sent bytewise
+    mp.wait_text(r"Detected vehicle 1:191", 20.0)
+    mp.write("set target_component 191")
+    mp.wait_text(r"change target_component 191", 10.0, start=mark)
+    mark = len(mp.text)
+    mp.write("param fetch")
+    mp.wait_text(r"Received 16 parameters", 20.0, start=mark)
+    mark = len(mp.text)
+    mp.write("param set FCB_MODE 1")
+    d.wait_text(r"FCB: controller mode fixed_k", 10.0)
+    mp.write("param show FCB_MODE")
+    mp.wait_text(r"FCB_MODE\s+1(\.0+)?\b", 10.0, start=mark)
+    assert "Failed to set FCB_MODE" not in mp.text[mark:]
+    quit_mavproxy(mp)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.skipif(not MAVPROXY.exists(), reason="mavproxy.py is not installed in this venv")
 def test_mavproxy_as_it_comes_asks_for_mavftp_first_and_is_refused_at_once(procs, tmp_path):
     v = start_vehicle(realtime=True, gcs_url="udpin:127.0.0.1:0")
     procs.append(v)

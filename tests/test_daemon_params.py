@@ -123,11 +123,18 @@ def test_fcb_mode_travels_as_the_vehicles_autopilot_sends_its_integers(autopilot
     assert d.params.value("FCB_MODE") == 1 and d.controller.compensation == "off"
     reply = [m for m in _sent(d, "PARAM_VALUE") if m.param_id == "FCB_MODE"][-1]
     assert reply.param_type == ParamType.INT32 and reply.param_value == int32_to_wire(1, encoding)
-    # the other encoding's 3 is not 3 here: refused as out of range (its bits or a fraction), never flown
+    # MAVProxy sends a companion's integers by C cast even on a PX4: a value only the other encoding makes one
+    # of FCB_MODE's is taken so, and echoed so (the sender checks the echo)
     other = next(e for e in Int32Encoding if e is not encoding)
     gcs_param_set(d, "FCB_MODE", int32_to_wire(3, other), ParamType.INT32)
-    assert d.params.value("FCB_MODE") == 1 and d.controller.compensation == "off"
-    assert any(t.startswith("FCB: FCB_MODE rejected: ") for t in (m.text for m in _sent(d, "STATUSTEXT")))
+    assert d.params.value("FCB_MODE") == 3 and d.controller.compensation == "fixed"
+    reply = [m for m in _sent(d, "PARAM_VALUE") if m.param_id == "FCB_MODE"][-1]
+    assert reply.param_value == int32_to_wire(3, other)
+    # in neither encoding a value of FCB_MODE (7 either way): refused, nothing changes
+    for enc in Int32Encoding:
+        gcs_param_set(d, "FCB_MODE", int32_to_wire(7, enc), ParamType.INT32)
+    assert d.params.value("FCB_MODE") == 3 and d.controller.compensation == "fixed"
+    assert "FCB: FCB_MODE rejected: not in [0, 3]" in [m.text for m in _sent(d, "STATUSTEXT")]
 
 
 def test_parameter_ranges_are_the_config_bounds():

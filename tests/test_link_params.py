@@ -234,3 +234,20 @@ def test_a_c_cast_table_reads_the_float_as_the_integer():
     assert t.int32_encoding is Int32Encoding.C_CAST
     t.set_from_wire(b"SR1_EXTRA1", 7.0)
     assert t.value("SR1_EXTRA1") == 7 and t.param_value_message("SR1_EXTRA1").param_value == 7.0
+
+
+def test_either_encoding_takes_the_other_only_where_the_tables_own_is_no_value():
+    defs = [ParamDef("MODE", I, 0, 0, 3, "mode"), ParamDef("WIDE", I, 0, 0, 2**31 - 1, "wide")]
+    t = ParamTable(defs, int32_encoding=Int32Encoding.BYTEWISE, either_int32_encoding=True)
+    r = t.set_from_wire(b"MODE", 2.0)  # C cast: bytewise it is 1073741824, no mode
+    assert t.value("MODE") == 2 and r.messages[0].param_value == 2.0  # echoed as sent
+    r = t.set_from_wire(b"MODE", int32_to_wire(1, Int32Encoding.BYTEWISE))
+    assert t.value("MODE") == 1 and r.messages[0].param_value == int32_to_wire(1, Int32Encoding.BYTEWISE)
+    # where the table's own encoding gives a value, it is the one taken (C cast 5.0 is 1084227584 bytewise)
+    t.set_from_wire(b"WIDE", 5.0)
+    assert t.value("WIDE") == 1084227584
+    # neither: refused with the own encoding's reason
+    r = t.set_from_wire(b"MODE", 2.5)
+    assert t.value("MODE") == 1 and r.rejected[0].reason == "not in [0, 3]"
+    strict = ParamTable(defs, int32_encoding=Int32Encoding.BYTEWISE)
+    assert strict.set_from_wire(b"MODE", 2.0).rejected and strict.value("MODE") == 0

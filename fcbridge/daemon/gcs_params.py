@@ -159,7 +159,8 @@ class GcsParams:
         self.host = host
         self._status, self._send = status, send
         # gain changes are certified as a whole matrix in _apply_params (a per-value validator cannot)
-        self.params = ParamTable(_param_defs(config, gains))
+        # FCB_MODE from MAVProxy comes by C cast even on a PX4, from MAVSDK bytewise (fcbridge.link.params)
+        self.params = ParamTable(_param_defs(config, gains), either_int32_encoding=True)
 
     def handle_request(self, msg: Any, name: str, src_sys: int, src_comp: int) -> None:
         """A request to component 191: the parameter protocol (or broadcast), COMMAND_LONG, which it answers

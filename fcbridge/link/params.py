@@ -192,7 +192,8 @@ class ParamTable:
     current value; otherwise the reply carries the value actually stored. ``clamp_to_range``: values
     outside [min, max] are clamped (and INT32s rounded) instead of refused, as the simulated vehicle does.
     INT32 values travel as ``int32_encoding`` says (C cast, as ArduPilot, unless the owner sets it otherwise):
-    ``param_value_message`` encodes them and ``set_from_wire`` decodes a PARAM_SET's value; ``set`` takes the
+    ``param_value_message`` encodes them and ``set_from_wire`` decodes a PARAM_SET's value (with
+    ``either_int32_encoding``, also one in the other encoding where only that one is a value); ``set`` takes the
     number itself.
     """
 
@@ -204,9 +205,11 @@ class ParamTable:
         values: Mapping[str, float] | None = None,
         clamp_to_range: bool = False,
         int32_encoding: Int32Encoding = Int32Encoding.C_CAST,
+        either_int32_encoding: bool = False,
     ) -> None:
         defs = tuple(definitions)
         self.int32_encoding = Int32Encoding(int32_encoding)
+        self.either_int32_encoding = bool(either_int32_encoding)
         if not defs:
             raise ValueError("a parameter table needs at least one definition")
         if len(defs) > 65535:
@@ -265,11 +268,15 @@ class ParamTable:
         """A read-only snapshot of every current value."""
         return MappingProxyType(dict(self._values))
 
-    def param_value_message(self, name: str) -> mavlink.MAVLink_param_value_message:
+    def param_value_message(
+        self, name: str, encoding: Int32Encoding | None = None
+    ) -> mavlink.MAVLink_param_value_message:
+        """PARAM_VALUE of name, an INT32 in ``encoding`` (default the table's)."""
         i = self._index[name]
         d = self._defs[i]
         v = self._values[name]
-        wire = int32_to_wire(int(v), self.int32_encoding) if d.param_type is ParamType.INT32 else float(v)
+        enc = self.int32_encoding if encoding is None else encoding
+        wire = int32_to_wire(int(v), enc) if d.param_type is ParamType.INT32 else float(v)
         return mavlink.MAVLink_param_value_message(d.name.encode("ascii"), wire, int(d.param_type), len(self._defs), i)
 
     # -- protocol handlers
@@ -289,8 +296,9 @@ class ParamTable:
             return ParamResult()
         return ParamResult(messages=(self.param_value_message(name),))
 
-    def set(self, param_id: object, value: float) -> ParamResult:
-        """PARAM_SET (also for local changes by the owner): validate, store, reply.
+    def set(self, param_id: object, value: float, reply_encoding: Int32Encoding | None = None) -> ParamResult:
+        """PARAM_SET (also for local changes by the owner): validate, store, reply (an INT32 in
+        ``reply_encoding``, default the table's).
 
         Unknown name: no change, no reply. Non-finite, outside the parameter's values (unless the table
         clamps) or refused by the validator: no change, the reply carries the current value. Otherwise the
@@ -306,13 +314,14 @@ class ParamTable:
         d = self._defs[self._index[name]]
         if not math.isfinite(requested):
             return ParamResult(
-                messages=(self.param_value_message(name),),
+                messages=(self.param_value_message(name, reply_encoding),),
                 rejected=(ParamRejection(name, requested, "non-finite value"),),
             )
         outside = None if self._clamp else d.refusal(requested)
         if outside is not None:
             return ParamResult(
-                messages=(self.param_value_message(name),), rejected=(ParamRejection(name, requested, outside),)
+                messages=(self.param_value_message(name, reply_encoding),),
+                rejected=(ParamRejection(name, requested, outside),),
             )
         stored, clamped = d.coerce(requested)
         check = self._validators.get(name)
@@ -320,21 +329,36 @@ class ParamTable:
             reason = check(stored, self.values())
             if reason is not None:
                 return ParamResult(
-                    messages=(self.param_value_message(name),),
+                    messages=(self.param_value_message(name, reply_encoding),),
                     rejected=(ParamRejection(name, requested, reason),),
                 )
         old = self._values[name]
         self._values[name] = stored
         changed = (ParamChange(name, old, stored, clamped),) if stored != old else ()
-        return ParamResult(messages=(self.param_value_message(name),), changed=changed)
+        return ParamResult(messages=(self.param_value_message(name, reply_encoding),), changed=changed)
 
     def set_from_wire(self, param_id: object, param_value: float) -> ParamResult:
-        """PARAM_SET as it came: the value decoded by this table's ``int32_encoding`` for an INT32 parameter (by
-        the parameter's own type: a ground station's param_type is its guess), then ``set``."""
+        """PARAM_SET as it came: for an INT32 parameter (by its own type: a ground station's param_type is its
+        guess) the value decoded by this table's ``int32_encoding``, then ``set``.
+
+        With ``either_int32_encoding``, a value that is no value of the parameter in the table's encoding but is
+        one in the other is taken in the other, and the reply goes in the sender's encoding, so that its
+        check of the echo passes. Ground stations disagree on a companion of a PX4: MAVSDK sends its integers
+        bytewise, MAVProxy (which knows the autopilot type per component) by C cast. For a small range such as
+        [0, 3] the two never both fit (C cast 1.0 is 1065353216 bytewise, bytewise 1 is 1.4e-45 cast).
+        """
         name = _param_id_text(param_id)
-        if name is not None and name in self._index and self.definition(name).param_type is ParamType.INT32:
-            param_value = param_value_from_wire(param_value, ParamType.INT32, self.int32_encoding)
-        return self.set(param_id, param_value)
+        if name is None or name not in self._index or self.definition(name).param_type is not ParamType.INT32:
+            return self.set(param_id, param_value)
+        own = self.int32_encoding
+        value = param_value_from_wire(param_value, ParamType.INT32, own)
+        d = self.definition(name)
+        if self.either_int32_encoding and not (math.isfinite(value) and d.refusal(value) is None):
+            other = Int32Encoding.BYTEWISE if own is Int32Encoding.C_CAST else Int32Encoding.C_CAST
+            alt = param_value_from_wire(param_value, ParamType.INT32, other)
+            if math.isfinite(alt) and d.refusal(alt) is None:
+                return self.set(param_id, alt, reply_encoding=other)
+        return self.set(param_id, value)
 
     def handle(self, msg: mavlink.MAVLink_message) -> ParamResult | None:
         """Dispatch a PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET; None for other messages.
