@@ -231,8 +231,8 @@ def read_record_csv(path: Path) -> dict[str, np.ndarray]:
             reader = csv.reader(fh)
             header = next(reader, None)
             rows = list(reader)
-    except csv.Error as exc:
-        raise ValueError(f"{path.name}: not a CSV file ({exc})") from None
+    except (csv.Error, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path.name}: not a CSV text file ({exc})") from None
     if not header:
         raise ValueError(f"{path.name} is empty: no header row")
     if len(set(header)) != len(header):
