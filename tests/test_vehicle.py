@@ -333,13 +333,40 @@ def test_core_writes_its_frame_sink_after_the_lockstep_set_in_send_and_receive_o
     assert sunk[before:] == [o.frame for o in out] + incoming + [o.frame for o in stream]
 
 
+def _companion_heartbeat(h: Harness) -> list[str]:
+    return texts(h.send(Link.COMPANION, h.daemon.mav.heartbeat_encode(18, 8, 0, 0, 4)))
+
+
 def test_core_companion_link_loss_and_regain():
     h = Harness(companion_timeout_s=1.0)
-    h.send(Link.COMPANION, h.daemon.mav.heartbeat_encode(18, 8, 0, 0, 4))
-    h.wall_s += 1.5
+    h.send(Link.COMPANION, named_value_float_to_wire(NamedValueFloat(0, "TAU", 0.1)))
+    h.wall_s += 1.5  # a companion that streams without heartbeats: CMP_TIMEOUT
     assert "Companion link lost" in texts(h.service())
     assert h.core.companion_lost
-    assert "Companion link regained" in texts(h.send(Link.COMPANION, h.daemon.mav.heartbeat_encode(18, 8, 0, 0, 4)))
+    assert "Companion link regained" in _companion_heartbeat(h)
+
+
+def test_a_companion_that_only_heartbeats_is_not_lost_every_second_but_after_three_missed():
+    # a released daemon sends its 1 Hz HEARTBEAT and nothing else: with CMP_TIMEOUT 0.8 s the link flapped
+    # lost / regained each second, two STATUSTEXT a second on the ground station
+    h = Harness(companion_timeout_s=0.8)
+    h.send(Link.COMPANION, named_value_float_to_wire(NamedValueFloat(0, "TAU", 0.1)))
+    said = []
+    for _ in range(10):
+        said += _companion_heartbeat(h)
+        for _ in range(10):
+            h.wall_s += 0.1
+            said += texts(h.service())
+    assert not any("Companion link" in t for t in said) and not h.core.companion_lost
+    h.wall_s += 1.1  # 2.1 s after the last heartbeat: overdue
+    assert "Companion link lost" in texts(h.service())
+    assert "Companion link regained" in _companion_heartbeat(h)
+    # streaming with heartbeats, then silent: told once the heartbeat is overdue, within HEARTBEAT_GRACE_S
+    for _ in range(5):
+        h.wall_s += 0.1
+        h.send(Link.COMPANION, named_value_float_to_wire(NamedValueFloat(0, "TAU", 0.1)))
+    h.wall_s += 1.6  # 2.1 s after the heartbeat, 1.6 s after the last frame
+    assert "Companion link lost" in texts(h.service())
 
 
 @pytest.mark.parametrize(

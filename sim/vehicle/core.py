@@ -362,7 +362,7 @@ class VehicleCore:
             if to_sink:
                 outbox.log(bytes(msg.get_msgbuf()))
             if link is Link.COMPANION:
-                self._companion.heard()
+                self._companion.heard(heartbeat=msg.get_msgId() == _MSG.MAVLINK_MSG_ID_HEARTBEAT)
             if self._router.route(link, msg):
                 self._handle(link, msg)
         return self._outbox.take()
