@@ -15,24 +15,38 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from fcbridge.link.framing import MavCodec
 from fcbridge.link.tlog import read_tlog
 from support.mavlink import gcs_client, named_values, named_values_so_far, tlog_messages, wait_msg
-from support.mavproxy import MAVPROXY, mavproxy, quit_mavproxy
+from support.mavproxy import MAVPROXY, mavproxy, quit_mavproxy, reply_to
 from support.processes import daemon as _daemon
 from support.processes import start_vehicle, url_port, wait_until
 
 pytestmark = pytest.mark.loopback
 
 
+def _fetch_controller_params(mp) -> None:
+    """MAVProxy pointed at component 191 (the daemon), its 16 parameters fetched."""
+    mp.wait_text(r"Detected vehicle 1:191", 20.0)
+    reply_to(mp, "set target_component 191", r"change target_component 191", 10.0)
+    reply_to(mp, "param fetch", r"Received 16 parameters", 20.0)
+
+
+def _with_mavproxy(procs, tmp_path, *daemon_args: str, param_ftp: bool = False, **vehicle: str):
+    """A real-time vehicle (``vehicle``: VehicleArgs fields), the daemon on its companion port and MAVProxy on its
+    ground-station port, each in ``procs``: (vehicle, daemon, MAVProxy)."""
+    v = start_vehicle(realtime=True, gcs_url="udpin:127.0.0.1:0", **vehicle)
+    procs.append(v)
+    d = _daemon(v.companion_port, *daemon_args)
+    procs.append(d)
+    mp = mavproxy(url_port(v.ports["gcs"]), tmp_path, param_ftp=param_ftp)
+    procs.append(mp)
+    return v, d, mp
+
+
 @pytest.mark.timeout(120)
 @pytest.mark.skipif(not MAVPROXY.exists(), reason="mavproxy.py is not installed in this venv")
 def test_mavproxy_reads_and_sets_controller_parameters_on_component_191(procs, tmp_path):
-    v = start_vehicle(realtime=True, gcs_url="udpin:127.0.0.1:0")
-    procs.append(v)
     tlog = tmp_path / "daemon.tlog"
     # the ground station hands over (its GUIDED): a hand-over the daemon only takes with engage_on = any
-    d = _daemon(v.companion_port, "--tlog", str(tlog), "--set", "autopilot.engage_on=any")
-    procs.append(d)
-    mp = mavproxy(url_port(v.ports["gcs"]), tmp_path)
-    procs.append(mp)
+    _, d, mp = _with_mavproxy(procs, tmp_path, "--tlog", str(tlog), "--set", "autopilot.engage_on=any")
     mp.wait_text(r"Detected vehicle 1:1", 30.0)
     mark = len(mp.text)
     mp.write("mode GUIDED")
@@ -40,12 +54,7 @@ def test_mavproxy_reads_and_sets_controller_parameters_on_component_191(procs, t
     mark = len(mp.text)
     mp.write("arm throttle")
     mp.wait_text(r"(?i)armed|ARM_DISARM: ACCEPTED|Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", 10.0, start=mark)
-    mp.wait_text(r"Detected vehicle 1:191", 20.0)
-    mp.write("set target_component 191")
-    mp.wait_text(r"change target_component 191", 10.0, start=mark)
-    mark = len(mp.text)
-    mp.write("param fetch")
-    mp.wait_text(r"Received 16 parameters", 20.0, start=mark)
+    _fetch_controller_params(mp)
     # the daemon flies (and reports) its gains once engaged; its own log, not MAVProxy's: MAVProxy prints only its
     # target component's STATUSTEXT, and the daemon may engage before the switch to 191 above
     d.wait_text(r"FCB: engaged", 20.0)
@@ -78,22 +87,12 @@ def test_mavproxy_reads_and_sets_controller_parameters_on_component_191(procs, t
 def test_mavproxy_sets_fcb_mode_on_a_px4_and_reads_the_autopilots_integers_bytewise(procs, tmp_path):
     # MAVProxy decodes the autopilot's integers bytewise on a PX4 but sends component 191's by C cast (it keeps
     # the autopilot type per component): the daemon takes FCB_MODE 1.0 as 1 there and echoes it so
-    v = start_vehicle(realtime=True, gcs_url="udpin:127.0.0.1:0", autopilot="px4")
-    procs.append(v)
-    d = _daemon(v.companion_port)
-    procs.append(d)
-    mp = mavproxy(url_port(v.ports["gcs"]), tmp_path)
-    procs.append(mp)
-    mp.wait_text(r"Received \d+ parameters", 30.0)
-    mark = len(mp.text)
-    mp.write("param show NAV_RCL_ACT")
-    mp.wait_text(r"NAV_RCL_ACT\s+2\b", 10.0, start=mark)  # PX4's default (Return), sent bytewise
-    mp.wait_text(r"Detected vehicle 1:191", 20.0)
-    mp.write("set target_component 191")
-    mp.wait_text(r"change target_component 191", 10.0, start=mark)
-    mark = len(mp.text)
-    mp.write("param fetch")
-    mp.wait_text(r"Received 16 parameters", 20.0, start=mark)
+    _, d, mp = _with_mavproxy(procs, tmp_path, autopilot="px4")
+    mp.wait_text(r"online system 1", 30.0)
+    # fetched again: MAVProxy may ask before it has the autopilot's HEARTBEAT, and so decode them as C cast
+    reply_to(mp, "param fetch", r"Received \d+ parameters", 20.0)
+    reply_to(mp, "param show NAV_RCL_ACT", r"NAV_RCL_ACT\s+2(?![.\de])", 10.0)  # PX4's default (Return), bytewise
+    _fetch_controller_params(mp)
     mark = len(mp.text)
     mp.write("param set FCB_MODE 1")
     d.wait_text(r"FCB: controller mode fixed_k", 10.0)
@@ -106,12 +105,7 @@ def test_mavproxy_sets_fcb_mode_on_a_px4_and_reads_the_autopilots_integers_bytew
 @pytest.mark.timeout(120)
 @pytest.mark.skipif(not MAVPROXY.exists(), reason="mavproxy.py is not installed in this venv")
 def test_mavproxy_as_it_comes_asks_for_mavftp_first_and_is_refused_at_once(procs, tmp_path):
-    v = start_vehicle(realtime=True, gcs_url="udpin:127.0.0.1:0")
-    procs.append(v)
-    d = _daemon(v.companion_port)
-    procs.append(d)
-    mp = mavproxy(url_port(v.ports["gcs"]), tmp_path, param_ftp=True)
-    procs.append(mp)
+    _, _, mp = _with_mavproxy(procs, tmp_path, param_ftp=True)
     mp.wait_text(r"Detected vehicle 1:1", 30.0)
     # MAVProxy asks the vehicle for @PARAM/param.pck first: refused, it fetches the parameters at once, without
     # waiting out its FTP timeouts (≈ 7.5 s each, with a "request timed out" line)

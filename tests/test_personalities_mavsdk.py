@@ -50,34 +50,55 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def _start(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
+
+
+def _start_vehicle(autopilot: str, gcs_port: int, procs: list[subprocess.Popen]) -> dict[str, str]:
+    """`python -m sim.serve` with that personality pushing to the ground station's port; its READY ports."""
+    vehicle = _start(
+        [
+            "-m",
+            "sim.serve",
+            "--autopilot",
+            autopilot,
+            "--listen",
+            "udpin:127.0.0.1:0",
+            "--gcs",
+            f"udpout:127.0.0.1:{gcs_port}",
+        ]
+    )
+    procs.append(vehicle)
+    line = vehicle.stdout.readline()  # type: ignore[union-attr]
+    assert line.startswith("READY "), line
+    return json.loads(line[6:])
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for p in reversed(procs):
+        p.terminate()
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=5)
+
+
 @pytest.mark.parametrize("autopilot, expected", [("ardupilot", Autopilot.ARDUPILOT), ("px4", Autopilot.PX4)])
 def test_mavsdk_sees_a_healthy_parked_vehicle_of_that_autopilot_with_an_empty_mission(autopilot, expected):
     port = _free_udp_port()
     instance = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    proc = None
+    procs: list[subprocess.Popen] = []
     try:
         assert instance.add_any_connection(f"udpin://127.0.0.1:{port}") == ConnectionResult.SUCCESS
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "sim.serve",
-                "--autopilot",
-                autopilot,
-                "--listen",
-                "udpin:127.0.0.1:0",
-                "--gcs",
-                f"udpout:127.0.0.1:{port}",
-            ],
-            cwd=REPO,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-        )
-        line = proc.stdout.readline()  # type: ignore[union-attr]
-        assert line.startswith("READY "), line
-        json.loads(line[6:])
+        _start_vehicle(autopilot, port, procs)
         system = _within(25.0, "first_autopilot", lambda: instance.first_autopilot(20.0))
         assert system is not None and system.autopilot_type() == expected
         telemetry = Telemetry(system)
@@ -92,13 +113,7 @@ def test_mavsdk_sees_a_healthy_parked_vehicle_of_that_autopilot_with_an_empty_mi
         assert _within(30.0, "download_mission", MissionRaw(system).download_mission) == []
     finally:
         instance.destroy()
-        if proc is not None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
+        _stop(procs)
 
 
 @pytest.mark.parametrize("autopilot, vehicle_int", [("ardupilot", "SR0_EXTRA1"), ("px4", "NAV_RCL_ACT")])
@@ -112,22 +127,7 @@ def test_mavsdk_sets_integer_parameters_of_the_vehicle_and_the_controller_as_tha
     procs: list[subprocess.Popen] = []
     try:
         assert instance.add_any_connection(f"udpin://127.0.0.1:{port}") == ConnectionResult.SUCCESS
-        vehicle = _start(
-            [
-                "-m",
-                "sim.serve",
-                "--autopilot",
-                autopilot,
-                "--listen",
-                "udpin:127.0.0.1:0",
-                "--gcs",
-                f"udpout:127.0.0.1:{port}",
-            ]
-        )
-        procs.append(vehicle)
-        line = vehicle.stdout.readline()  # type: ignore[union-attr]
-        assert line.startswith("READY "), line
-        companion = json.loads(line[6:])["companion"].split(":", 1)[1]
+        companion = _start_vehicle(autopilot, port, procs)["companion"].split(":", 1)[1]
         procs.append(_start(["-m", "fcbridge.cli", "daemon", "--connect", f"udpout:{companion}"]))
         system = _within(25.0, "first_autopilot", lambda: instance.first_autopilot(20.0))
         assert system is not None
@@ -144,21 +144,4 @@ def test_mavsdk_sets_integer_parameters_of_the_vehicle_and_the_controller_as_tha
         assert _within(15.0, "get FCB_MODE", lambda: param.get_param_int("FCB_MODE")) == 1
     finally:
         instance.destroy()
-        for p in reversed(procs):
-            p.terminate()
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=5)
-
-
-def _start(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, *args],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-        env=dict(os.environ, PYTHONUNBUFFERED="1"),
-    )
+        _stop(procs)

@@ -14,7 +14,7 @@ from typing import Self
 
 from .processes import Proc, child_env
 
-__all__ = ["MAVPROXY", "GcsRelay", "mavproxy", "quit_mavproxy", "until_shown"]
+__all__ = ["MAVPROXY", "GcsRelay", "mavproxy", "quit_mavproxy", "reply_to", "until_shown"]
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 
@@ -85,6 +85,13 @@ class GcsRelay:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def reply_to(mp: Proc, command: str, pattern: str, timeout: float) -> re.Match[str]:
+    """Send `command` once and wait for `pattern` in what MAVProxy prints after it."""
+    mark = mp.mark()
+    mp.write(command)
+    return mp.wait_text(pattern, timeout, start=mark)
 
 
 def until_shown(mp: Proc, command: str, pattern: str, timeout: float, every: float = 0.5) -> re.Match[str]:
