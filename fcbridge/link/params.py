@@ -1,11 +1,14 @@
 """A pure MAVLink parameter table: definitions, current values, and the parameter-protocol handlers.
 
-PARAM_VALUE and PARAM_SET carry every value in a float field. An integer travels in it one of two ways, and the
-autopilot of the system decides which for all of its components (MAVProxy and MAVSDK choose by the autopilot
-in the HEARTBEAT of component 1; the MAVLink parameter protocol's MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_*):
+PARAM_VALUE and PARAM_SET carry every value in a float field. An integer travels in it one of two ways (the
+MAVLink parameter protocol's MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_*):
 
 - C cast (ArduPilot): the float whose value is the integer, param_value = (float)v;
 - bytewise (PX4): the integer's four bytes in the float's place, memcpy(&param_value, &v, 4).
+
+The autopilot's own parameters travel its way. For another component of its system ground stations differ:
+MAVSDK encodes them as the system's autopilot does (by the HEARTBEAT of component 1), MAVProxy by C cast (its
+parameter state is kept per component and learns the autopilot type only from component 1's HEARTBEAT).
 """
 
 from __future__ import annotations
