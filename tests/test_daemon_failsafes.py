@@ -63,6 +63,26 @@ def test_a_guided_the_daemon_did_not_set_is_not_an_engagement():
     assert peer.mode == 15 and core.engaged_at_s is None
     assert not any("engaged" in txt for _, txt in s.texts)
     assert _mode_commands(peer) == []
+    assert [txt for _, txt in s.texts if "not the daemon's" in txt] == ["FCB: GUIDED not the daemon's: not flying"]
+
+
+@pytest.mark.parametrize("autopilot, mode", [("ardupilot", 15), ("px4", 6 << 16)])
+def test_the_pilots_return_to_the_daemons_mode_after_a_release_is_told_once_and_not_flown(autopilot, mode):
+    # released by the pilot's mode change, then put back in GUIDED / OFFBOARD by hand: the aircraft flies the
+    # autopilot's own level hold, and the ground station hears why once
+    peer = ScriptedAutopilot(PeerConfig(autopilot=autopilot, armed=True, initial_mode=START[autopilot]))
+    core = _core()
+    pilot_at: list[float] = []
+
+    def pilot(to: int):
+        return lambda p, now: (setattr(p, "mode", to), pilot_at.append(now))
+
+    s = run_session(core, peer, 12.0, events={6.0: pilot(START[autopilot]), 8.0: pilot(mode)})
+    assert core.engaged_at_s is not None and len(pilot_at) == 2 and peer.mode == mode
+    assert _mode_commands(peer, after=pilot_at[0]) == []
+    name = "GUIDED" if autopilot == "ardupilot" else "OFFBOARD"
+    assert [txt for _, txt in s.texts if "not the daemon's" in txt] == [f"FCB: {name} not the daemon's: not flying"]
+    assert not core.engagement.engaged
 
 
 def test_engage_on_any_lets_a_pilots_guided_hand_over():

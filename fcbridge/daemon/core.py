@@ -247,7 +247,7 @@ class DaemonCore:
         self, eng: Engagement, msg: Any, name: str, from_vehicle: bool, now: float, src_sys: int, src_comp: int
     ) -> None:
         """One message of the vehicle's system once the profile is known."""
-        was_engaged, was_released = eng.engaged, eng.released
+        was_engaged, was_released, was_foreign = eng.engaged, eng.released, eng.foreign
         if name == "HEARTBEAT" and from_vehicle:
             eng.on_heartbeat(msg, now)
         elif name == "COMMAND_ACK" and from_vehicle:
@@ -265,6 +265,8 @@ class DaemonCore:
         if eng.released and not was_released:
             mode = self.profile.mode_name(eng.custom_mode) if self.profile and eng.custom_mode is not None else "?"
             self._status(4, f"FCB: vehicle in {mode}: released, no mode cmds")
+        if eng.foreign and not was_foreign:  # e.g. the pilot's GUIDED after a release: the vehicle flies level
+            self._status(4, f"FCB: {self.profile.engaged_mode_name} not the daemon's: not flying")
 
     def _on_telemetry(self, msg: Any, name: str, now: float) -> None:
         try:

@@ -70,6 +70,12 @@ class Engagement:
         taken = self.owned or self.engage_on == "any"
         return self.armed and self.in_mode and taken and self.profile.safety.refusal is None
 
+    @property
+    def foreign(self) -> bool:
+        """Armed in the profile's mode, but not one the daemon may fly: another set it (engage_on = "daemon"),
+        or the daemon was released."""
+        return self.armed and self.in_mode and not (self.owned or self.engage_on == "any")
+
     def on_heartbeat(self, msg: Any, now: float = 0.0) -> None:
         self.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         first = self.custom_mode is None
