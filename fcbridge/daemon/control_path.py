@@ -181,7 +181,7 @@ class ControlPath:
         runs meanwhile, so nothing winds up during a link loss."""
         if self.session.phase is Phase.ENGAGED:
             mode = "GUIDED" if self.profile is None else self.profile.engaged_mode_name
-            self.outbox.status(4, f"FCB: vehicle not in {mode}/armed: controller holding")
+            self.outbox.status(4, f"FCB: vehicle not armed in {mode}: holding")  # ≤ 50 characters
             self.session.fire(Event.DISENGAGE)
         self.flown.controller.reset(u_meas)
 

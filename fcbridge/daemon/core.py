@@ -264,7 +264,7 @@ class DaemonCore:
             self.path.engaged_since_s = now
         if eng.released and not was_released:
             mode = self.profile.mode_name(eng.custom_mode) if self.profile and eng.custom_mode is not None else "?"
-            self._status(4, f"FCB: vehicle in {mode}: released, no mode cmds")
+            self._status(4, f"FCB: in {mode}: released, no mode cmds")
         if eng.foreign and not was_foreign:  # e.g. the pilot's GUIDED after a release: the vehicle flies level
             self._status(4, f"FCB: {self.profile.engaged_mode_name} not the daemon's: not flying")
 
