@@ -157,3 +157,17 @@ def test_lossy_duplicating_reordering_link_keeps_control_finite_and_converging(m
     late = [m for m in drain(gcs, 0.3) if m.get_type() == "ATTITUDE"]
     att = late[-1]
     assert abs(att.roll) < math.radians(45) and math.isfinite(att.yaw), d.text[-3000:]
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_a_vehicle_at_its_default_1_hz_before_the_stream_request_is_not_lost_every_second(procs, autopilot):
+    # ArduPlane sends its stream groups at 1 Hz until the daemon asks for more (once it knows the autopilot):
+    # the 0.5 s link timeout made the link flap lost / up each second while it waited
+    v = start_vehicle(realtime=True, autopilot=autopilot)
+    procs.append(v)
+    d = _daemon(v.companion_port, "--autopilot", "auto", "--engage")
+    procs.append(d)
+    d.wait_text(r"FCB: engaged", 30.0)
+    time.sleep(1.0)
+    assert "link to vehicle lost" not in d.text, d.text[-2000:]
+    assert d.text.count("FCB: link to vehicle up") == 1, d.text[-2000:]

@@ -225,7 +225,7 @@ class DaemonCore:
             else:
                 self.foreign_ignored += 1
             return
-        self.link.heard(now)
+        self.link.heard(now, attitude=name == "ATTITUDE")
         if self.phase is Phase.WAITING:
             self._event(Event.LINK_UP)
             self._status(6, "FCB: link to vehicle up")
@@ -356,7 +356,7 @@ class DaemonCore:
             self.link_losses += 1
             if self.engagement is not None:
                 self.engagement.on_link_lost()
-            _log.warning("link to vehicle lost (%.1f s without a message)", self.options.link_timeout_s)
+            _log.warning("link to vehicle lost (%.1f s without a message)", self.link.timeout_s)
             if self.engaged_at_s is not None and self.options.duration_s > 0:
                 return ExitReason.COMPLETED if self.path.done() else ExitReason.LINK_LOST
         if self.profile is None and (guess := self.detector.poll(now)):
