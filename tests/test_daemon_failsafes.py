@@ -55,6 +55,50 @@ def test_an_autopilot_failsafe_to_rtl_gets_no_mode_command_afterwards_nor_on_exi
     assert _mode_commands(peer, after=failsafe_at[0]) == [] and peer.mode == RTL[autopilot]
 
 
+def _arm_commands(peer, after: float = -1.0) -> list[float]:
+    return [t for t, k, d in peer.log if k == "command" and d[0] == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and t > after]
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_a_disarm_by_anyone_else_is_never_followed_by_an_arm_command(autopilot):
+    # a ground station's disarm in flight (MAVSDK's action.disarm on fcbridge's simulator): the daemon used to
+    # arm the vehicle again within a retry period
+    peer = ScriptedAutopilot(PeerConfig(autopilot=autopilot, armed=True, initial_mode=START[autopilot]))
+    core = _core()
+    disarmed_at: list[float] = []
+
+    def disarm(p, now):
+        p.armed = False
+        disarmed_at.append(now)
+
+    s = run_session(core, peer, 12.0, events={6.0: disarm})
+    assert core.engaged_at_s is not None and disarmed_at and not peer.armed
+    assert [txt for _, txt in s.texts if "disarmed" in txt] == ["FCB: disarmed: released, no arm or mode cmds"]
+    assert _arm_commands(peer, after=disarmed_at[0]) == [] and _mode_commands(peer, after=disarmed_at[0]) == []
+    assert core.engagement.released and not core.engagement.engaged
+
+
+def test_a_disarmed_heartbeat_out_of_place_does_not_release_but_is_never_answered_by_arming():
+    # one HEARTBEAT that says disarmed between armed ones (a glitch, or forged on an unsigned link): the daemon
+    # flies on once the vehicle says armed again, and it sent no arm command meanwhile
+    peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=True, initial_mode=START["ardupilot"]))
+    core = _core()
+    sent_at: list[float] = []
+
+    def heartbeat_now(armed: bool):
+        def event(p, now):
+            p.armed, p.next_hb = armed, now  # this state in a HEARTBEAT at once
+            sent_at.append(now)
+
+        return event
+
+    s = run_session(core, peer, 12.0, events={6.0: heartbeat_now(False), 6.3: heartbeat_now(True)})
+    assert len(sent_at) == 2 and peer.armed
+    assert any("not armed" in txt for t, txt in s.texts if sent_at[0] <= t <= sent_at[1] + 0.1), s.texts
+    assert _arm_commands(peer, after=sent_at[0]) == []
+    assert not core.engagement.released and core.engagement.engaged
+
+
 def test_a_guided_the_daemon_did_not_set_is_not_an_engagement():
     # a fence recovery (or a ground station) puts the aircraft in GUIDED; the daemon was not asked to engage
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=True, initial_mode=5))

@@ -10,8 +10,8 @@ says so once and waits (a vehicle on the ground is never armed by the daemon; it
 COMMAND_ACK that accepts the request counts at once: the ack precedes the vehicle's next telemetry on
 this link, so engagement is seen at a deterministic point of a lockstep run (a 1 Hz HEARTBEAT would not
 be). The daemon engages once: when the vehicle leaves the mode by anyone else's hand (a failsafe, the
-pilot, a ground station), it is released — no mode command for the rest of the session, on exit
-neither. It never disarms. On exit, while the vehicle is still in the daemon's mode, it restores the
+pilot, a ground station), or is disarmed by anyone, it is released — no mode or arm command for the rest of
+the session, on exit neither. It never disarms. On exit, while the vehicle is still in the daemon's mode, it restores the
 mode the vehicle had before (or a configured one), never a manual mode: the safe mode instead.
 """
 
@@ -26,11 +26,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from fcbridge.daemon.profiles.base import Profile
 from fcbridge.link.messages.housekeeping import arm_command_to_wire, statustext_to_wire
 
-__all__ = ["Engagement"]
+__all__ = ["DISARM_RELEASE_S", "Engagement"]
+
+DISARM_RELEASE_S = 1.5  # disarmed this long (beyond one HEARTBEAT period): released
 
 _log = logging.getLogger(__name__)
 _RETRY_S = 0.5
 _GROUND_TEXT = "FCB: not in the air: not arming, thrust 0"
+_DISARMED_TEXT = "FCB: disarmed: released, no arm or mode cmds"
 # a HEARTBEAT sent before the vehicle took the daemon's mode can arrive just after its ack
 _ACK_GRACE_S = 0.3
 
@@ -64,6 +67,7 @@ class Engagement:
         self._stream_since: float | None = None
         self._checks_from: float | None = None  # link-up: the safety parameters were asked for then
         self._ground_said = False
+        self._disarmed_at: float | None = None  # when an armed vehicle was seen disarmed (and has stayed so)
 
     @property
     def engaged(self) -> bool:
@@ -77,7 +81,12 @@ class Engagement:
         return self.armed and self.in_mode and not (self.owned or self.engage_on == "any")
 
     def on_heartbeat(self, msg: Any, now: float = 0.0) -> None:
+        was_armed = self.armed
         self.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        if self.armed:
+            self._disarmed_at = None
+        elif was_armed and self._disarmed_at is None:
+            self._disarmed_at = now  # by the pilot, a ground station or the autopilot: never armed again
         first = self.custom_mode is None
         self.custom_mode = int(msg.custom_mode)
         self.in_mode = self.profile.in_engaged_mode(self.custom_mode)
@@ -123,6 +132,14 @@ class Engagement:
     def requests(self, now: float, target_system: int, target_component: int) -> list[Any]:
         """The next mode or arm request, if one is due."""
         safety = self.profile.safety
+        if self._disarmed_at is not None:
+            # a disarm is the pilot's or the autopilot's word: no arm request ever follows it; one that lasts
+            # (not a HEARTBEAT out of place) releases the vehicle
+            if now - self._disarmed_at >= DISARM_RELEASE_S and not self.released:
+                _log.warning("the vehicle was disarmed: released, no arm or mode commands")
+                self.owned, self.released = False, True
+                return [statustext_to_wire(4, _DISARMED_TEXT)]
+            return []
         if not self.auto_engage or self.engaged or self.released or safety.refusal is not None:
             return []
         if now - self._last_request < _RETRY_S:
