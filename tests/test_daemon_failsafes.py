@@ -30,6 +30,17 @@ def _mode_commands(peer, after: float = -1.0) -> list[float]:
     return [t for t, k, d in peer.log if k == "command" and d[0] == mavlink.MAV_CMD_DO_SET_MODE and t > after]
 
 
+def _set(times: list[float], **state):
+    """An event that sets the peer's attributes (its mode, armed, ...) and notes when it struck in ``times``."""
+
+    def event(p, now):
+        for k, v in state.items():
+            setattr(p, k, now if v == "now" else v)
+        times.append(now)
+
+    return event
+
+
 def _shutdown_into(core, peer) -> None:
     core.shutdown()
     for frames in core.take_outgoing():
@@ -41,12 +52,7 @@ def test_an_autopilot_failsafe_to_rtl_gets_no_mode_command_afterwards_nor_on_exi
     peer = ScriptedAutopilot(PeerConfig(autopilot=autopilot, armed=True, initial_mode=START[autopilot]))
     core = _core()
     failsafe_at: list[float] = []
-
-    def failsafe(p, now):
-        p.mode = RTL[autopilot]
-        failsafe_at.append(now)
-
-    s = run_session(core, peer, 12.0, events={7.0: failsafe})
+    s = run_session(core, peer, 12.0, events={7.0: _set(failsafe_at, mode=RTL[autopilot])})
     assert core.engaged_at_s is not None and failsafe_at  # it flew, then the failsafe struck
     assert _mode_commands(peer, after=failsafe_at[0]) == []
     assert peer.mode == RTL[autopilot]
@@ -66,12 +72,7 @@ def test_a_disarm_by_anyone_else_is_never_followed_by_an_arm_command(autopilot):
     peer = ScriptedAutopilot(PeerConfig(autopilot=autopilot, armed=True, initial_mode=START[autopilot]))
     core = _core()
     disarmed_at: list[float] = []
-
-    def disarm(p, now):
-        p.armed = False
-        disarmed_at.append(now)
-
-    s = run_session(core, peer, 12.0, events={6.0: disarm})
+    s = run_session(core, peer, 12.0, events={6.0: _set(disarmed_at, armed=False)})
     assert core.engaged_at_s is not None and disarmed_at and not peer.armed
     assert [txt for _, txt in s.texts if "disarmed" in txt] == ["FCB: disarmed: released, no arm or mode cmds"]
     assert _arm_commands(peer, after=disarmed_at[0]) == [] and _mode_commands(peer, after=disarmed_at[0]) == []
@@ -83,16 +84,9 @@ def test_a_disarmed_heartbeat_out_of_place_does_not_release_but_is_never_answere
     # flies on once the vehicle says armed again, and it sent no arm command meanwhile
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=True, initial_mode=START["ardupilot"]))
     core = _core()
-    sent_at: list[float] = []
-
-    def heartbeat_now(armed: bool):
-        def event(p, now):
-            p.armed, p.next_hb = armed, now  # this state in a HEARTBEAT at once
-            sent_at.append(now)
-
-        return event
-
-    s = run_session(core, peer, 12.0, events={6.0: heartbeat_now(False), 6.3: heartbeat_now(True)})
+    sent_at: list[float] = []  # each state in a HEARTBEAT at once (next_hb now)
+    events = {6.0: _set(sent_at, armed=False, next_hb="now"), 6.3: _set(sent_at, armed=True, next_hb="now")}
+    s = run_session(core, peer, 12.0, events=events)
     assert len(sent_at) == 2 and peer.armed
     assert any("not armed" in txt for t, txt in s.texts if sent_at[0] <= t <= sent_at[1] + 0.1), s.texts
     assert _arm_commands(peer, after=sent_at[0]) == []
@@ -117,11 +111,8 @@ def test_the_pilots_return_to_the_daemons_mode_after_a_release_is_told_once_and_
     peer = ScriptedAutopilot(PeerConfig(autopilot=autopilot, armed=True, initial_mode=START[autopilot]))
     core = _core()
     pilot_at: list[float] = []
-
-    def pilot(to: int):
-        return lambda p, now: (setattr(p, "mode", to), pilot_at.append(now))
-
-    s = run_session(core, peer, 12.0, events={6.0: pilot(START[autopilot]), 8.0: pilot(mode)})
+    events = {6.0: _set(pilot_at, mode=START[autopilot]), 8.0: _set(pilot_at, mode=mode)}
+    s = run_session(core, peer, 12.0, events=events)
     assert core.engaged_at_s is not None and len(pilot_at) == 2 and peer.mode == mode
     assert _mode_commands(peer, after=pilot_at[0]) == []
     name = "GUIDED" if autopilot == "ardupilot" else "OFFBOARD"
