@@ -1,6 +1,7 @@
 """Tests for fcbridge.daemon.link_watch: when a silent vehicle counts as lost."""
 
-from fcbridge.daemon.link_watch import SLOW_LINK_TIMEOUT_S, LinkWatch
+from fcbridge.daemon.link_watch import LinkWatch
+from fcbridge.link.constants import HEARTBEAT_GRACE_S
 
 
 def _silent_until_lost(w: LinkWatch, last: float, step: float = 0.01) -> float:
@@ -32,8 +33,8 @@ def test_before_any_attitude_the_heartbeat_sets_the_pace_and_the_stretch_is_capp
     assert not w.timed_out(1.5)
     assert w.timed_out(2.01)
     w.heard(3.0, attitude=True)
-    w.heard(13.0, attitude=True)  # a 10 s gap: at most SLOW_LINK_TIMEOUT_S, never longer
-    assert _silent_until_lost(w, 13.0) <= SLOW_LINK_TIMEOUT_S + 0.02
+    w.heard(13.0, attitude=True)  # a 10 s gap: at most HEARTBEAT_GRACE_S, never longer
+    assert _silent_until_lost(w, 13.0) <= HEARTBEAT_GRACE_S + 0.02
     slow = LinkWatch(heartbeat_wait_s=10.0, link_timeout_s=5.0)  # a configured timeout above the cap stands
     slow.heard(0.0, attitude=True)
     assert not slow.timed_out(4.9) and slow.timed_out(5.01)

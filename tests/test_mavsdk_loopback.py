@@ -5,14 +5,11 @@ import math
 import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
-from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,23 +28,13 @@ from mavsdk.plugins.mission_raw.mission_raw import MissionRaw
 from mavsdk.plugins.param.param import Param
 from mavsdk.plugins.telemetry.telemetry import Telemetry
 
-from support.mavsdk_calls import select_component
+from support.mavsdk_calls import free_udp_port, select_component, within
 
 # one xdist worker for the module: the MAVSDK session fixture is then started once, not once per worker
 pytestmark = [pytest.mark.loopback, pytest.mark.timeout(240), pytest.mark.xdist_group("test_mavsdk_loopback")]
 
 REPO = Path(__file__).resolve().parents[1]
 EARTH_RADIUS_M = 6_371_000.0
-# One executor for the blocking MAVSDK calls, so each can be given a timeout of its own.
-_POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mavsdk-call")
-
-
-def _within(timeout_s: float, what: str, fn: Callable[[], Any]) -> Any:
-    """Run a blocking MAVSDK call with a wall-clock timeout (its own retries may take longer than we allow)."""
-    try:
-        return _POOL.submit(fn).result(timeout=timeout_s)
-    except FutureTimeout:
-        raise AssertionError(f"{what}: no answer within {timeout_s} s") from None
 
 
 def _wait_until(timeout_s: float, what: str, predicate: Callable[[], bool], poll_s: float = 0.1) -> float:
@@ -58,12 +45,6 @@ def _wait_until(timeout_s: float, what: str, predicate: Callable[[], bool], poll
             return time.monotonic() - t0
         time.sleep(poll_s)
     raise AssertionError(f"{what}: not within {timeout_s} s")
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class _Child:
@@ -158,7 +139,7 @@ def _subscribe(telemetry: Telemetry, samples: _Samples) -> None:
 @pytest.fixture(scope="module")
 def session():
     children: list[_Child] = []
-    gcs_port = _free_udp_port()
+    gcs_port = free_udp_port()
     timings: dict[str, float] = {}
     instance = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
@@ -182,7 +163,7 @@ def session():
         children.append(vehicle)
         ports = json.loads(vehicle.wait_line("READY ", 30.0)[len("READY ") :])
         t0 = time.monotonic()
-        system = _within(25.0, "first_autopilot", lambda: instance.first_autopilot(20.0))
+        system = within(25.0, "first_autopilot", lambda: instance.first_autopilot(20.0))
         assert system is not None, "MAVSDK discovered no autopilot within 20 s"
         timings["discovery"] = time.monotonic() - t0
         telemetry = Telemetry(system)
@@ -190,8 +171,8 @@ def session():
         _subscribe(telemetry, samples)
         # MAVSDK asks for no streams by itself; a user who wants smooth telemetry sets the rates (an ArduPlane
         # defaults to 1 Hz per stream group), so the checks below do not depend on the vehicle's defaults
-        _within(10.0, "set_rate_attitude_euler", lambda: telemetry.set_rate_attitude_euler(10.0))
-        _within(10.0, "set_rate_position", lambda: telemetry.set_rate_position(5.0))
+        within(10.0, "set_rate_attitude_euler", lambda: telemetry.set_rate_attitude_euler(10.0))
+        within(10.0, "set_rate_position", lambda: telemetry.set_rate_position(5.0))
         # before arming: what a ground station sees of a vehicle that has not been engaged yet
         pre0 = time.monotonic()
         time.sleep(3.0)
@@ -282,7 +263,7 @@ def test_health_is_all_ok(session):
 
 
 def _all_param_names(param: Param) -> list[str]:
-    every = _within(30.0, "get_all_params", param.get_all_params)
+    every = within(30.0, "get_all_params", param.get_all_params)
     return [p.name for p in every.float_params + every.int_params + every.custom_params]
 
 
@@ -292,9 +273,9 @@ def test_parameters_of_the_autopilot_component(session):
     names = _all_param_names(param)
     assert names and len(names) == len(set(names)), names
     assert not any(n.startswith("FCB_") for n in names), names  # the controller's belong to 191
-    floats = {p.name: p.value for p in _within(30.0, "get_all_params", param.get_all_params).float_params}
+    floats = {p.name: p.value for p in within(30.0, "get_all_params", param.get_all_params).float_params}
     name, value = next(iter(floats.items()))
-    assert _within(15.0, f"get_param_float({name})", lambda: param.get_param_float(name)) == pytest.approx(value)
+    assert within(15.0, f"get_param_float({name})", lambda: param.get_param_float(name)) == pytest.approx(value)
 
 
 def test_parameters_of_the_controller_component_191(session):
@@ -306,7 +287,7 @@ def test_parameters_of_the_controller_component_191(session):
 
 
 def test_an_empty_mission_downloads(session):
-    items = _within(30.0, "download_mission", MissionRaw(session.system).download_mission)
+    items = within(30.0, "download_mission", MissionRaw(session.system).download_mission)
     assert items == []
 
 
@@ -333,5 +314,5 @@ def test_battery_reports_a_plausible_state(session):
 
 
 def test_the_vehicle_has_a_nonzero_hardware_uid(session):
-    ident = _within(15.0, "get_identification", Info(session.system).get_identification)
+    ident = within(15.0, "get_identification", Info(session.system).get_identification)
     assert ident.hardware_uid.strip("0") or ident.legacy_uid != 0, str(ident)

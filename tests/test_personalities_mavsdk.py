@@ -4,15 +4,10 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
-from concurrent.futures import TimeoutError as FutureTimeout
 from pathlib import Path
-from typing import Any
 
 import pytest
 from mavsdk import Autopilot, ComponentType, Configuration, ConnectionResult, Mavsdk
@@ -20,34 +15,12 @@ from mavsdk.plugins.mission_raw.mission_raw import MissionRaw
 from mavsdk.plugins.param.param import Param
 from mavsdk.plugins.telemetry.telemetry import Telemetry
 
-from support.mavsdk_calls import select_component
+from support.mavsdk_calls import free_udp_port, select_component, within
+from support.processes import wait_until
 
 pytestmark = [pytest.mark.loopback, pytest.mark.timeout(120)]
 
 REPO = Path(__file__).resolve().parents[1]
-_POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mavsdk-call")
-
-
-def _within(timeout_s: float, what: str, fn: Callable[[], Any]) -> Any:
-    try:
-        return _POOL.submit(fn).result(timeout=timeout_s)
-    except FutureTimeout:
-        raise AssertionError(f"{what}: no answer within {timeout_s} s") from None
-
-
-def _wait_until(timeout_s: float, what: str, predicate: Callable[[], bool]) -> None:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if predicate():
-            return
-        time.sleep(0.1)
-    raise AssertionError(f"{what}: not within {timeout_s} s")
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _start(args: list[str]) -> subprocess.Popen:
@@ -93,24 +66,24 @@ def _stop(procs: list[subprocess.Popen]) -> None:
 
 @pytest.mark.parametrize("autopilot, expected", [("ardupilot", Autopilot.ARDUPILOT), ("px4", Autopilot.PX4)])
 def test_mavsdk_sees_a_healthy_parked_vehicle_of_that_autopilot_with_an_empty_mission(autopilot, expected):
-    port = _free_udp_port()
+    port = free_udp_port()
     instance = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     procs: list[subprocess.Popen] = []
     try:
         assert instance.add_any_connection(f"udpin://127.0.0.1:{port}") == ConnectionResult.SUCCESS
         _start_vehicle(autopilot, port, procs)
-        system = _within(25.0, "first_autopilot", lambda: instance.first_autopilot(20.0))
+        system = within(25.0, "first_autopilot", lambda: instance.first_autopilot(20.0))
         assert system is not None and system.autopilot_type() == expected
         telemetry = Telemetry(system)
-        _within(10.0, "set_rate_position", lambda: telemetry.set_rate_position(5.0))
-        _within(10.0, "set_rate_in_air", lambda: telemetry.set_rate_in_air(2.0))
-        _wait_until(10.0, "health_all_ok", telemetry.health_all_ok)
+        within(10.0, "set_rate_position", lambda: telemetry.set_rate_position(5.0))
+        within(10.0, "set_rate_in_air", lambda: telemetry.set_rate_in_air(2.0))
+        wait_until(telemetry.health_all_ok, 10.0, "health_all_ok")
         time.sleep(1.0)
         # PX4's air start (SIM_LANDED 0) reports in the air armed or not; the others on the ground before arming
         assert not telemetry.armed() and telemetry.in_air() == (autopilot == "px4")
         vel = telemetry.velocity_ned()
         assert (vel.north_m_s, vel.east_m_s, vel.down_m_s) == (0.0, 0.0, 0.0)  # parked before arming
-        assert _within(30.0, "download_mission", MissionRaw(system).download_mission) == []
+        assert within(30.0, "download_mission", MissionRaw(system).download_mission) == []
     finally:
         instance.destroy()
         _stop(procs)
@@ -122,26 +95,26 @@ def test_mavsdk_sets_integer_parameters_of_the_vehicle_and_the_controller_as_tha
 ):
     # MAVSDK encodes an integer for every component of a PX4 system bytewise and of an ArduPilot one by C cast:
     # FCB_MODE on component 191 must be read the same way as the autopilot's own integers
-    port = _free_udp_port()
+    port = free_udp_port()
     instance = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     procs: list[subprocess.Popen] = []
     try:
         assert instance.add_any_connection(f"udpin://127.0.0.1:{port}") == ConnectionResult.SUCCESS
         companion = _start_vehicle(autopilot, port, procs)["companion"].split(":", 1)[1]
         procs.append(_start(["-m", "fcbridge.cli", "daemon", "--connect", f"udpout:{companion}"]))
-        system = _within(25.0, "first_autopilot", lambda: instance.first_autopilot(20.0))
+        system = within(25.0, "first_autopilot", lambda: instance.first_autopilot(20.0))
         assert system is not None
-        _wait_until(30.0, "component 191 seen by MAVSDK", lambda: 191 in system.component_ids())
+        wait_until(lambda: 191 in system.component_ids(), 30.0, "component 191 seen by MAVSDK")
         param = Param(system)
         select_component(param, 1)
         if autopilot == "px4":  # PX4's NAV_RCL_ACT default (Return), as sent bytewise
-            assert _within(15.0, "get NAV_RCL_ACT", lambda: param.get_param_int(vehicle_int)) == 2
-        _within(15.0, f"set {vehicle_int}", lambda: param.set_param_int(vehicle_int, 3))
-        assert _within(15.0, f"get {vehicle_int}", lambda: param.get_param_int(vehicle_int)) == 3
+            assert within(15.0, "get NAV_RCL_ACT", lambda: param.get_param_int(vehicle_int)) == 2
+        within(15.0, f"set {vehicle_int}", lambda: param.set_param_int(vehicle_int, 3))
+        assert within(15.0, f"get {vehicle_int}", lambda: param.get_param_int(vehicle_int)) == 3
         select_component(param, 191)
-        assert _within(15.0, "get FCB_MODE", lambda: param.get_param_int("FCB_MODE")) == 0
-        _within(15.0, "set FCB_MODE", lambda: param.set_param_int("FCB_MODE", 1))  # fixed K
-        assert _within(15.0, "get FCB_MODE", lambda: param.get_param_int("FCB_MODE")) == 1
+        assert within(15.0, "get FCB_MODE", lambda: param.get_param_int("FCB_MODE")) == 0
+        within(15.0, "set FCB_MODE", lambda: param.set_param_int("FCB_MODE", 1))  # fixed K
+        assert within(15.0, "get FCB_MODE", lambda: param.get_param_int("FCB_MODE")) == 1
     finally:
         instance.destroy()
         _stop(procs)

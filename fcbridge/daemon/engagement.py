@@ -70,15 +70,19 @@ class Engagement:
         self._disarmed_at: float | None = None  # when an armed vehicle was seen disarmed (and has stayed so)
 
     @property
+    def _taken(self) -> bool:
+        """The mode the vehicle is in is the daemon's to fly: it set it, or any hand-over counts."""
+        return self.owned or self.engage_on == "any"
+
+    @property
     def engaged(self) -> bool:
-        taken = self.owned or self.engage_on == "any"
-        return self.armed and self.in_mode and taken and self.profile.safety.refusal is None
+        return self.armed and self.in_mode and self._taken and self.profile.safety.refusal is None
 
     @property
     def foreign(self) -> bool:
         """Armed in the profile's mode, but not one the daemon may fly: another set it (engage_on = "daemon"),
         or the daemon was released."""
-        return self.armed and self.in_mode and not (self.owned or self.engage_on == "any")
+        return self.armed and self.in_mode and not self._taken
 
     def on_heartbeat(self, msg: Any, now: float = 0.0) -> None:
         was_armed = self.armed
@@ -151,7 +155,7 @@ class Engagement:
         if lead > 0 and (self._stream_since is None or now - self._stream_since < lead):
             return []  # PX4 refuses OFFBOARD before the setpoint stream has run for a moment
         self._last_request = now
-        if not self.in_mode or not (self.owned or self.engage_on == "any"):
+        if not self.in_mode or not self._taken:
             self._requested = "mode"
             return [self.profile.mode_command(target_system, target_component)]
         if not self.armed and not safety.airborne:
@@ -170,7 +174,7 @@ class Engagement:
     def exit_request(self, target_system: int, target_component: int) -> tuple[Any, str] | None:
         """The mode to leave the vehicle in, as (command, description), or None to leave it as it is: only
         while the vehicle is still in the mode the daemon set, and never a manual mode."""
-        if self.released or not self.in_mode or not (self.owned or self.engage_on == "any"):
+        if self.released or not self.in_mode or not self._taken:
             return None
         mode = self.exit_mode if self.exit_mode >= 0 else self.mode_before
         if mode is None or self.custom_mode is None or mode == self.custom_mode:

@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["SLOW_LINK_TIMEOUT_S", "LinkWatch"]
+from fcbridge.link.constants import HEARTBEAT_GRACE_S
 
-# the longest the link timeout stretches for a vehicle that sends slowly: two periods of a 1 Hz HEARTBEAT
-SLOW_LINK_TIMEOUT_S = 2.0
+__all__ = ["LinkWatch"]
 
 
 class LinkWatch:
     """``heartbeat_wait_s``: how long to wait for the vehicle (at start, and again after a loss);
     ``link_timeout_s``: silence after which an up link counts as lost, stretched to two periods of the
-    vehicle's ATTITUDE (of its HEARTBEAT before any ATTITUDE) up to SLOW_LINK_TIMEOUT_S: before the daemon's
+    vehicle's ATTITUDE (of its HEARTBEAT before any ATTITUDE) up to HEARTBEAT_GRACE_S: before the daemon's
     stream request takes effect an autopilot may send at 1 Hz (ArduPlane's default rates, or its HEARTBEAT
     alone), and a 0.5 s timeout would call that link lost every second."""
 
@@ -25,7 +24,7 @@ class LinkWatch:
         self._lost_at: float | None = None
         self._last_attitude: float | None = None
         self._period_s = 1.0  # the vehicle's ATTITUDE period as last seen (a HEARTBEAT's until then)
-        self.timeout_s = link_timeout_s  # the silence that counts as a loss now
+        self.timeout_s = link_timeout_s  # the silence the last loss took (for its message)
 
     def start(self, now: float) -> None:
         if self._start is None:
@@ -39,9 +38,6 @@ class LinkWatch:
             self._last_attitude = now
         self._last_rx = now
         self._lost_at = None
-        self.timeout_s = min(
-            max(self.link_timeout_s, 2.0 * self._period_s), max(self.link_timeout_s, SLOW_LINK_TIMEOUT_S)
-        )
 
     def gave_up(self, now: float) -> bool:
         """The link is down and the vehicle has been silent for the whole wait."""
@@ -50,7 +46,9 @@ class LinkWatch:
 
     def timed_out(self, now: float) -> bool:
         """An up link silent for the link timeout: it is lost now (and the wait starts again)."""
-        if now - self._last_rx > self.timeout_s:
-            self._lost_at = now
+        base = self.link_timeout_s
+        timeout = min(max(base, 2.0 * self._period_s), max(base, HEARTBEAT_GRACE_S))
+        if now - self._last_rx > timeout:
+            self._lost_at, self.timeout_s = now, timeout
             return True
         return False

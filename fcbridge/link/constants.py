@@ -7,6 +7,7 @@ import enum
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 __all__ = [
+    "HEARTBEAT_GRACE_S",
     "mavlink",
     "AUTOPILOT_COMPONENT_ID",
     "COMPANION_COMPONENT_ID",
@@ -26,6 +27,9 @@ __all__ = [
 # `mavlink` is the one generated dialect (MAVLink 2, ardupilotmega) every fcbridge module speaks.
 
 AUTOPILOT_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+# two periods of the 1 Hz HEARTBEAT: the silence after which a peer that only heartbeats (or sends at 1 Hz)
+# counts as gone, where a timeout under 1 s would call it lost between every two of its messages
+HEARTBEAT_GRACE_S = 2.0
 COMPANION_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 
 

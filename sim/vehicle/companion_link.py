@@ -4,23 +4,21 @@ from __future__ import annotations
 
 import logging
 
-from fcbridge.link.constants import mavlink
+from fcbridge.link.constants import HEARTBEAT_GRACE_S, mavlink
 from fcbridge.link.params import ParamTable
 from sim.vehicle.counters import VehicleCounters
 from sim.vehicle.routing import Outbox
 
-__all__ = ["HEARTBEAT_GRACE_S", "CompanionLinkWatch"]
+__all__ = ["CompanionLinkWatch"]
 
 _MSG = mavlink
-# two periods of the companion's 1 Hz HEARTBEAT: a companion that stops streaming on purpose (a released
-# daemon) keeps heartbeating and is not lost; CMP_TIMEOUT alone (under 1 s) would flap every second
-HEARTBEAT_GRACE_S = 2.0
 
 
 class CompanionLinkWatch:
     """Declares the companion link lost after CMP_TIMEOUT s of wall time without a frame, regained at the next one;
     a companion that sends HEARTBEATs is lost only once its heartbeat is overdue too (none for
-    max(CMP_TIMEOUT, HEARTBEAT_GRACE_S)), so a crash while streaming is told within HEARTBEAT_GRACE_S.
+    max(CMP_TIMEOUT, HEARTBEAT_GRACE_S)), so a crash while streaming is told within HEARTBEAT_GRACE_S; a
+    companion that stops streaming on purpose (a released daemon) keeps heartbeating and is not lost.
 
     Each transition is logged (to ``log``, the core's logger) and told on both links by STATUSTEXT; a loss is
     counted. Nothing is lost before the companion was first heard. Times are the outbox's wall time.
