@@ -251,3 +251,12 @@ def test_either_encoding_takes_the_other_only_where_the_tables_own_is_no_value()
     assert t.value("MODE") == 1 and r.rejected[0].reason == "not in [0, 3]"
     strict = ParamTable(defs, int32_encoding=Int32Encoding.BYTEWISE)
     assert strict.set_from_wire(b"MODE", 2.0).rejected and strict.value("MODE") == 0
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e300, -1e300])
+@pytest.mark.parametrize("encoding", list(Int32Encoding))
+def test_garbage_for_an_integer_in_either_encoding_is_refused_and_nothing_changes(bad, encoding):
+    t = ParamTable([ParamDef("MODE", I, 1, 0, 3, "mode")], int32_encoding=encoding, either_int32_encoding=True)
+    r = t.set_from_wire(b"MODE", bad)
+    assert t.value("MODE") == 1 and r.rejected and not r.changed
+    assert r.messages and r.messages[0].param_value == int32_to_wire(1, encoding)  # the current value, as sent
