@@ -117,9 +117,9 @@ def test_the_pilots_return_to_the_daemons_mode_after_a_release_is_told_once_and_
     assert _mode_commands(peer, after=pilot_at[0]) == []
     name = "GUIDED" if autopilot == "ardupilot" else "OFFBOARD"
     texts = [txt for _, txt in s.texts]
-    # whole, not cut at STATUSTEXT's 50 characters
-    assert f"FCB: vehicle not armed in {name}: holding" in texts
+    # whole, not cut at STATUSTEXT's 50 characters; the release is the one reason told (the vehicle stayed armed)
     assert f"FCB: in {core.profile.mode_name(START[autopilot])}: released, no mode cmds" in texts
+    assert not any("holding" in txt for txt in texts), texts
     assert [txt for txt in texts if "not the daemon's" in txt] == [f"FCB: {name} not the daemon's: not flying"]
     assert not core.engagement.engaged
 

@@ -180,10 +180,21 @@ class ControlPath:
         """Not engaged: track the measured input until the vehicle hands over (again); no integrator
         runs meanwhile, so nothing winds up during a link loss."""
         if self.session.phase is Phase.ENGAGED:
-            mode = "GUIDED" if self.profile is None else self.profile.engaged_mode_name
-            self.outbox.status(4, f"FCB: vehicle not armed in {mode}: holding")  # ≤ 50 characters
+            text = self._disengaged_text()
+            if text is not None:
+                self.outbox.status(4, text)
             self.session.fire(Event.DISENGAGE)
         self.flown.controller.reset(u_meas)
+
+    def _disengaged_text(self) -> str | None:
+        """Why the vehicle is no longer flown (≤ 50 characters); None after a release, which DaemonCore tells."""
+        eng = self.engagement
+        mode = "GUIDED" if self.profile is None else self.profile.engaged_mode_name
+        if eng is None or not eng.armed:
+            return f"FCB: vehicle not armed in {mode}: holding"
+        if eng.released or eng.in_mode:  # armed in the mode, not engaged: a safety refusal, which says why
+            return None
+        return f"FCB: vehicle left {mode}: holding"
 
     def _engage_now(self, tick: Tick) -> None:
         first = self.source.origin is None
