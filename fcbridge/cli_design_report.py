@@ -71,8 +71,8 @@ def region_json(rd, config) -> dict:
 def region_lines(rd) -> list[str]:
     """Plain-language statement of what the region design proves and where it stops."""
     if rd.region is None or not rd.check_ok:
-        refusals = [f" - {n}" for n in rd.notes if n.startswith("refused")]
-        return [f"region: NONE ({rd.status}) - no tick can be certified with this K and envelope", *refusals]
+        reasons = [f" - {n}" for n in rd.notes if not n.startswith("β*")]  # the bisection's note is no reason
+        return [f"region: NONE ({rd.status}) - no tick can be certified with this K and envelope", *reasons]
     r = rd.region
     lines = [
         (

@@ -67,6 +67,8 @@ class GainSet:
     # None when no region exists for this K (then no tick is ever flagged certified)
     region: SaturationRegion | None = None
     region_vertices: np.ndarray | None = None
+    # why a region design found none, in a few words (region_design.REFUSAL_BRIEF); "" otherwise
+    region_refusal: str = ""
 
 
 def plant_from_config(config: Config) -> FixedWingKinematic:
@@ -390,6 +392,9 @@ def with_region(gains: GainSet, config: Config) -> GainSet:
         res = design_region_from_config(config, gains.K)
     except ValueError as exc:  # an envelope with no room for a region (e.g. no n_z margin at the roll limit)
         _log.warning("no saturation region: %s", exc)
-        return dataclasses.replace(gains, region=None, region_vertices=None)
-    region = res.region if res.check_ok else None
-    return dataclasses.replace(gains, region=region, region_vertices=res.vertices if region is not None else None)
+        return dataclasses.replace(gains, region=None, region_vertices=None, region_refusal="no envelope room")
+    if not res.check_ok:
+        _log.warning("no saturation region (%s): %s", res.status, "; ".join(res.notes))
+        brief = region_design.REFUSAL_BRIEF.get(res.status, res.status)
+        return dataclasses.replace(gains, region=None, region_vertices=None, region_refusal=brief)
+    return dataclasses.replace(gains, region=res.region, region_vertices=res.vertices, region_refusal="")

@@ -230,8 +230,10 @@ def test_design_says_so_when_no_region_exists_at_all():
     r = _fcb("design", "--json", *args)
     assert r.returncode == 0, r.stderr
     region = json.loads(r.stdout)["region"]
-    assert region["exists"] is False and not region["check_ok"]
-    assert "region: NONE" in _fcb("design", *args).stdout
+    assert region["exists"] is False and not region["check_ok"] and region["status"] == "no_level"
+    # the report gives the reason, not only the status
+    text = _fcb("design", *args).stdout
+    assert "region: NONE (no_level)" in text and "leaves no sector region" in text, text
 
 
 def test_a_file_region_checked_on_fewer_vertices_than_the_envelope_is_replaced(tmp_path):

@@ -150,6 +150,14 @@ def test_a_tighter_roll_limit_gets_a_region_designed_for_it():
     assert _holds_on_the_flown_envelope(d)
 
 
+def test_a_roll_limit_too_tight_for_any_region_is_told_with_its_reason():
+    d = captured_daemon()
+    gcs_param_set(d, "FCB_ROLL_MAX", 15.0)
+    # the rate limit at 15° leaves nothing once the disturbance takes its share (fcbridge design says so too)
+    assert d.config.limits.roll_max_deg == pytest.approx(15.0) and d.controller.region is None
+    assert "FCB: no region (limits too tight): uncertified" in _statustexts(d)
+
+
 def test_a_region_request_for_the_configured_gains_gives_their_region():
     cfg = load_config(None)
     gains = resolve_gains(cfg)

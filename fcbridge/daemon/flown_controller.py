@@ -137,7 +137,7 @@ class FlownController:
         if out.gains is None:
             return f"FCB: design failed: {out.error}"
         if out.request.kind == "region" and out.gains.region is None:
-            return "FCB: no region for these gains: uncertified"
+            return f"FCB: no region ({out.gains.region_refusal or 'none found'}): uncertified"
         try:
             if self._mode != "paper":  # the paper mode flies the printed gains whatever the design
                 self._build(self.config, out.gains, self._mode)

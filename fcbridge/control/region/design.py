@@ -60,7 +60,16 @@ from fcbridge.units import GRAVITY_M_S2
 if TYPE_CHECKING:
     from fcbridge.control.region.sdp import RegionProblem
 
-__all__ = ["RegionDesign", "RegionDesignSettings", "design_region", "level_for", "region_checks"]
+__all__ = ["REFUSAL_BRIEF", "RegionDesign", "RegionDesignSettings", "design_region", "level_for", "region_checks"]
+
+#: a refused design's status in a few words, for a ground station's 50-character STATUSTEXT
+REFUSAL_BRIEF: dict[str, str] = {
+    "infeasible_at_beta_0": "envelope too wide",
+    "infeasible_at_design_beta": "envelope too wide",
+    "no_level": "limits too tight",
+    "check_failed": "numpy check failed",
+    "sampled_rate_below_tau_min": "too slow at dt",
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,6 +109,9 @@ class RegionDesign:
     region: the certificate (None if infeasible); vertices : (v, 5) rows (sin γ, sec²φ, n_z sin φ, cos φ, V);
     beta_star: the largest rate with any region; start_scale α: α ξ₀ is on ∂E (≥ 1: start inside E);
     v_start = ξ₀ᵀPξ₀; iss_ok: μ‖d̄‖² ≤ c; d_bar_scale_max: the largest s with the ISS level of s d̄ ≤ c(s d̄);
+    status: "optimal", or why not: "infeasible_at_beta_0", "infeasible_at_design_beta", "no_level" (the rate
+    limits leave nothing once the disturbance takes its share), "check_failed" (a numpy re-check failed),
+    "sampled_rate_below_tau_min";
     check_ok: every LMI at every vertex and every inclusion row re-checked by numpy (and, with dt_s > 0, the
     sampled-data rate ≥ τ_min); d_bar_scale_max_split: as d_bar_scale_max for the two-channel level 2μ_s‖d̄‖².
     """
@@ -261,6 +273,14 @@ def _infeasible(
     )
 
 
+def _failed_status(checks_ok: bool, has_level: bool) -> str:
+    """Why a designed region is refused: no level (an empty region, whose inclusion rows the disturbance's share
+    breaks too), else a numpy re-check that failed, else the sampled rate."""
+    if not has_level:
+        return "no_level"
+    return "check_failed" if not checks_ok else "sampled_rate_below_tau_min"
+
+
 def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettings, xi0: np.ndarray) -> RegionDesign:
     """Design P, T, G, c for the fixed gain K over the envelope (module docstring); every result re-checked."""
     t0 = time.perf_counter()
@@ -298,13 +318,13 @@ def design_region(K: np.ndarray, env: EnvelopeSpec, settings: RegionDesignSettin
     region, beta_iss = _with_iss(region, K, blocks)
     v_start = float(xi0 @ region.P @ xi0)
     alpha = math.sqrt(region.level / v_start) if v_start > 0 else math.inf
-    ok, worst = region_checks(region, K, vertices, beta, env.gravity_m_s2)
-    if region.level <= 0:
-        ok = False
+    checks_ok, worst = region_checks(region, K, vertices, beta, env.gravity_m_s2)
+    if not (has_level := region.level > 0):
         notes.append("the disturbance's share of the rate limits leaves no sector region: level 0")
     region, refusal = sampled_check(region, K, blocks, settings.dt_s, settings.tau_min_fraction)
     notes, sampled_ok = notes + ([refusal] if refusal is not None else []), refusal is None
-    status = "optimal" if ok and sampled_ok else ("check_failed" if not ok else "sampled_rate_below_tau_min")
+    ok = checks_ok and has_level
+    status = "optimal" if ok and sampled_ok else _failed_status(checks_ok, has_level)
     return RegionDesign(
         status,
         region,
