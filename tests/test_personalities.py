@@ -242,6 +242,24 @@ def test_ardupilot_heartbeat_and_mode_results():
     assert hb.custom_mode == 15 and hb.base_mode & 8  # GUIDED_ENABLED
 
 
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_heartbeat_says_active_while_flying_by_each_autopilots_rule(autopilot):
+    # ArduPlane: ACTIVE exactly while is_flying(), armed or not (the air start flies; SIM_LANDED 1 stands on the
+    # ground); PX4 and fcbridge: ACTIVE while armed
+    c = Core(autopilot)
+    status = lambda: of(c.service(), "HEARTBEAT")[0].system_status  # noqa: E731
+    active, standby = mavlink.MAV_STATE_ACTIVE, mavlink.MAV_STATE_STANDBY
+    assert status() == (active if autopilot == "ardupilot" else standby)
+    if autopilot == "ardupilot":
+        c.send(Link.COMPANION, c.gcs.mav.param_set_encode(1, 1, b"SIM_LANDED", 1, ParamType.INT32))
+        c.t += 1.0
+        assert status() == standby
+        c.send(Link.COMPANION, c.gcs.mav.param_set_encode(1, 1, b"SIM_LANDED", 0, ParamType.INT32))
+    assert c.ack(400, 1) == 0
+    c.t += 1.0
+    assert status() == active
+
+
 def test_ardupilot_takes_roll_and_pitch_from_q_ignores_rates_and_drops_targets_outside_guided_silently():
     c = Core("ardupilot")
     c.ack(400, 1)

@@ -8,6 +8,7 @@ Each test takes off by script on SERIAL0 at 5× speed, returns the SITL to real 
 from __future__ import annotations
 
 import math
+import signal
 import subprocess
 import time
 from collections.abc import Iterator
@@ -190,3 +191,32 @@ def test_rc_failsafe_wins_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path)
     failsafe_modes = {PLANE_MODES["CIRCLE"], PLANE_MODES["RTL"]}
     assert set(changes) <= failsafe_modes, f"a mode command after the failsafe: mode changes {changes}"
     assert set(modes) <= failsafe_modes, f"a mode command after the failsafe: modes {sorted(set(modes))}"
+
+
+def test_engage_never_arms_an_arduplane_sitl_standing_on_the_ground(tmp_path: Path, mavutil: Any) -> None:
+    """Disarmed on the ground, ArduPlane says STANDBY (not is_flying()): `--engage` sends no arm command and says so."""
+    s = ArduPlaneSitl(tmp_path, mavutil)
+    try:
+        s.gcs.wait_heartbeat(timeout=20)
+        s.set_speedup(1)
+        s.gcs.mav.request_data_stream_send(1, 1, 0, 10, 1)
+        s.start_recording()
+        t0 = time.monotonic()
+        d = start_daemon(s, 30.0, tmp_path)
+        log_path = tmp_path / "daemon.log"
+        try:
+            deadline = time.monotonic() + 30.0
+            while "not arming" not in log_path.read_text():
+                assert time.monotonic() < deadline and d.poll() is None, log_path.read_text()[-3000:]
+                time.sleep(0.2)
+            time.sleep(3.0)  # well past the daemon's arm retry period
+        finally:
+            d.send_signal(signal.SIGINT)
+            stop(d, 15.0)
+        log = log_path.read_text()
+        heartbeats = [m for _, m in s.record.since("HEARTBEAT", t0)]
+        assert heartbeats and not any(m.base_mode & 128 for m in heartbeats), "the SITL was armed"
+        assert all(m.system_status == 3 for m in heartbeats)  # MAV_STATE_STANDBY throughout
+        assert log.count("FCB: not flying (STANDBY): not arming") == 1, log[-3000:]
+    finally:
+        s.close()

@@ -5,8 +5,8 @@ The daemon flies only while the vehicle is armed in the profile's mode (GUIDED, 
 the daemon did not set (a fence recovery, a ground station, the pilot) is never an engagement. With
 ``auto_engage`` it asks for the mode (MAV_CMD_DO_SET_MODE) and then for arming, at most every 0.5 s,
 after the profile's target-stream lead (PX4) and once the autopilot's safety parameters are read; it asks
-for arming only while the profile's safety says airborne (PX4: EXTENDED_SYS_STATE in the air), else it
-says so once and waits (a vehicle on the ground is never armed by the daemon; its thrust stays 0). A
+for arming only while the profile's safety says airborne (PX4: EXTENDED_SYS_STATE in the air; ArduPlane:
+HEARTBEAT ACTIVE), else it says so once and waits (a vehicle on the ground is never armed by the daemon; its thrust stays 0). A
 COMMAND_ACK that accepts the request counts at once: the ack precedes the vehicle's next telemetry on
 this link, so engagement is seen at a deterministic point of a lockstep run (a 1 Hz HEARTBEAT would not
 be). The daemon engages once: when the vehicle leaves the mode by anyone else's hand (a failsafe, the
@@ -32,7 +32,6 @@ DISARM_RELEASE_S = 1.5  # disarmed this long (beyond one HEARTBEAT period): rele
 
 _log = logging.getLogger(__name__)
 _RETRY_S = 0.5
-_GROUND_TEXT = "FCB: not in the air: not arming, thrust 0"
 _DISARMED_TEXT = "FCB: disarmed: released, no arm or mode cmds"
 # a HEARTBEAT sent before the vehicle took the daemon's mode can arrive just after its ack
 _ACK_GRACE_S = 0.3
@@ -91,6 +90,7 @@ class Engagement:
             self._disarmed_at = None
         elif was_armed and self._disarmed_at is None:
             self._disarmed_at = now  # by the pilot, a ground station or the autopilot: never armed again
+        self.profile.safety.on_system_status(int(msg.system_status))
         first = self.custom_mode is None
         self.custom_mode = int(msg.custom_mode)
         self.in_mode = self.profile.in_engaged_mode(self.custom_mode)
@@ -168,8 +168,9 @@ class Engagement:
         if self._ground_said or not self.profile.safety.landed_reported:
             return []
         self._ground_said = True
-        _log.warning("the vehicle is not reported in the air (EXTENDED_SYS_STATE): not arming it")
-        return [statustext_to_wire(4, _GROUND_TEXT)]
+        text = self.profile.safety.ground_text
+        _log.warning("%s (the vehicle says it is on the ground)", text)
+        return [statustext_to_wire(4, text)]
 
     def exit_request(self, target_system: int, target_component: int) -> tuple[Any, str] | None:
         """The mode to leave the vehicle in, as (command, description), or None to leave it as it is: only

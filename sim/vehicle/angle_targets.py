@@ -102,6 +102,10 @@ class AngleTargetBehaviour:
         """In the air while armed (EXTENDED_SYS_STATE); the scenario flies from arming."""
         return armed
 
+    def flying(self, armed: bool) -> bool:
+        """HEARTBEAT's ACTIVE while armed (PX4's: armed is active), STANDBY otherwise."""
+        return armed
+
     def note_setpoint(self, boot_s: float) -> None:
         """A valid setpoint arrived (in any mode): PX4 counts it as its offboard signal."""
 

@@ -65,7 +65,7 @@ class VehicleMessages:
                 cmds.mode, cmds.armed, {lk: c.counters() for lk, c in self._codecs.items()}, self._n, boot_s
             )
         if msg_id == _MSG.MAVLINK_MSG_ID_HEARTBEAT:
-            return tm.heartbeat(cmds.mode, cmds.armed)
+            return tm.heartbeat(cmds.mode, cmds.armed, self._targets.flying(cmds.armed))
         if msg_id == _MSG.MAVLINK_MSG_ID_SYSTEM_TIME:
             return tm.system_time(ms)
         if msg_id == _MSG.MAVLINK_MSG_ID_ATTITUDE:

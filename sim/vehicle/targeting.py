@@ -83,6 +83,10 @@ class TargetBehaviour(Protocol):
         """Reported in the air (EXTENDED_SYS_STATE.landed_state IN_AIR), else on the ground."""
         ...
 
+    def flying(self, armed: bool) -> bool:
+        """Reported flying (HEARTBEAT system_status MAV_STATE_ACTIVE), else MAV_STATE_STANDBY."""
+        ...
+
     def advance(self, dt_s: float, boot_s: float) -> None:
         """One physics step done: the autopilot's own state (the energy model) moves on."""
         ...
@@ -131,6 +135,9 @@ class RollLoadTargets:
         return 0.0
 
     def in_air(self, armed: bool) -> bool:
+        return armed
+
+    def flying(self, armed: bool) -> bool:
         return armed
 
     def advance(self, dt_s: float, boot_s: float) -> None:

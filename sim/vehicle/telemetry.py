@@ -305,12 +305,13 @@ class Telemetry:
             )
         )
 
-    def heartbeat(self, mode: enum.IntEnum, armed: bool) -> MAVLinkMessage:
+    def heartbeat(self, mode: enum.IntEnum, armed: bool, flying: bool) -> MAVLinkMessage:
+        """HEARTBEAT: system_status ACTIVE while ``flying`` (the personality's rule), STANDBY otherwise."""
         p = self._personality
         base = p.base_flags(mode)
         if armed:
             base |= _MSG.MAV_MODE_FLAG_SAFETY_ARMED
-        status = _MSG.MAV_STATE_ACTIVE if armed else _MSG.MAV_STATE_STANDBY
+        status = _MSG.MAV_STATE_ACTIVE if flying else _MSG.MAV_STATE_STANDBY
         return heartbeat_to_wire(HeartbeatInfo(_MSG.MAV_TYPE_FIXED_WING, p.autopilot, base, int(mode), status))
 
     def sys_status(

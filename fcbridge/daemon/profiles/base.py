@@ -132,9 +132,10 @@ class Safety(Protocol):
     ``refusal``: why the daemon must not engage (from a parameter read), else None; ``checked``: the
     parameters that decide it are in; ``parameter_wait_s``: how long engagement waits for them otherwise; ``guided_timeout_s``: how long the
     autopilot flies a forced target without a new one (None: no such limit);
-    ``airborne``: the vehicle's EXTENDED_SYS_STATE says in the air (``on_landed_state`` takes it; a profile
-    sending thrust sends 0 otherwise, and the daemon does not arm it); ``landed_reported``: a landed state has
-    come in (until then ``airborne`` is False unsaid); ``setpoint_timeout_s``: how long it flies the last setpoint at most.
+    ``airborne``: the vehicle says it is in the air (PX4: EXTENDED_SYS_STATE, ``on_landed_state``; ArduPlane:
+    HEARTBEAT system_status ACTIVE, ``on_system_status``); a profile sending thrust sends 0 otherwise, and the
+    daemon does not arm it; ``landed_reported``: the vehicle has said it is on the ground (until then
+    ``airborne`` is False unsaid), which ``ground_text`` tells once; ``setpoint_timeout_s``: how long it flies the last setpoint at most.
     """
 
     parameter_names: tuple[str, ...]
@@ -144,9 +145,12 @@ class Safety(Protocol):
     guided_timeout_s: float | None
     airborne: bool
     landed_reported: bool
+    ground_text: str
     setpoint_timeout_s: float | None
 
     def on_landed_state(self, landed_state: int) -> list[str]: ...
+
+    def on_system_status(self, system_status: int) -> list[str]: ...
 
     def on_parameter(self, name: str, value: float) -> list[str]: ...
 

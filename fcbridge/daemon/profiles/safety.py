@@ -8,6 +8,9 @@ A profile carries one of these as ``profile.safety``. Values read from the sourc
   ``AC_Fence::Action``): 6 GUIDED and 7 GUIDED_THROTTLE_PASS recover from a breach *in GUIDED*, the
   daemon's own mode, so the daemon refuses to engage where either is set. ``GUID_TIMEOUT`` (master, s):
   how long a forced attitude lasts without a new target (3 s hard-coded up to 4.6).
+- ArduPlane's HEARTBEAT system_status is MAV_STATE_ACTIVE exactly while ``is_flying()``
+  (GCS_MAVLINK_Plane::vehicle_system_status; CRITICAL in a failsafe, EMERGENCY after a crash, STANDBY else):
+  the daemon arms an ArduPlane only while it says ACTIVE, never one standing on the ground.
 - PX4 main modes (custom_mode bits 16–23, sub mode bits 24–31): MANUAL 1, ACRO 5, STABILIZED 7 are the
   pilot's; Hold is AUTO (4) / LOITER (3), RTL is AUTO (4) / RTL (5).
 """
@@ -16,6 +19,8 @@ from __future__ import annotations
 
 import logging
 import math
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 __all__ = ["ARDUPLANE_FENCE_GUIDED", "ArduPlaneSafety", "Px4Safety", "SimulatorSafety"]
 
@@ -30,15 +35,24 @@ _ARDUPLANE_GUIDED_TIMEOUT_S = 3.0
 
 
 class ArduPlaneSafety:
-    """ArduPlane: engaging waits for FENCE_ACTION (``checked``; at most ``parameter_wait_s``); GUID_TIMEOUT where it exists."""
+    """ArduPlane: engaging waits for FENCE_ACTION (``checked``; at most ``parameter_wait_s``); GUID_TIMEOUT where it
+    exists; ``airborne`` while the HEARTBEAT says ACTIVE (is_flying), ``landed_reported`` while it says STANDBY."""
 
     parameter_names = ("FENCE_ACTION", "GUID_TIMEOUT")
     parameter_wait_s = 1.5
+    ground_text = "FCB: not flying (STANDBY): not arming"
 
     def __init__(self) -> None:
         self.refusal: str | None = None
         self.checked = False  # FENCE_ACTION answered
         self.guided_timeout_s: float | None = _ARDUPLANE_GUIDED_TIMEOUT_S
+        self.airborne = False  # until a HEARTBEAT says ACTIVE; ArduPlane's TECS keeps the throttle either way
+        self.landed_reported = False
+
+    def on_system_status(self, system_status: int) -> list[str]:
+        self.airborne = system_status == mavlink.MAV_STATE_ACTIVE
+        self.landed_reported = system_status == mavlink.MAV_STATE_STANDBY
+        return []
 
     def on_parameter(self, name: str, value: float) -> list[str]:
         if not math.isfinite(value):
@@ -56,9 +70,6 @@ class ArduPlaneSafety:
             self.guided_timeout_s = float(value)
             _log.info("autopilot GUID_TIMEOUT = %g s", value)
         return []
-
-    airborne = True  # ArduPlane takes the daemon's angles only; TECS keeps the throttle
-    landed_reported = True
 
     @property
     def setpoint_timeout_s(self) -> float | None:
@@ -84,6 +95,10 @@ class SimulatorSafety(ArduPlaneSafety):
     def __init__(self) -> None:
         super().__init__()
         self.checked = True
+        self.airborne = True  # the simulator's air start: the scenario is a flight from its first state
+
+    def on_system_status(self, system_status: int) -> list[str]:
+        return []
 
 
 class Px4Safety:
@@ -92,6 +107,7 @@ class Px4Safety:
 
     parameter_names = PX4_PRECONDITION_PARAMS
     parameter_wait_s = 0.0
+    ground_text = "FCB: not in the air: not arming, thrust 0"
 
     def __init__(self) -> None:
         self.refusal: str | None = None
@@ -114,6 +130,9 @@ class Px4Safety:
 
     def on_landed_state(self, landed_state: int) -> list[str]:
         return self.preconditions.on_landed_state(landed_state)
+
+    def on_system_status(self, system_status: int) -> list[str]:
+        return []  # PX4 says in the air in EXTENDED_SYS_STATE
 
     def on_parameter(self, name: str, value: float) -> list[str]:
         return self.preconditions.on_parameter(name, value)

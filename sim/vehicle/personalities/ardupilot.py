@@ -106,6 +106,7 @@ def _params(config: VehicleConfig) -> tuple[ParamDef, ...]:
         ParamDef("SIM_RC_FAIL", int32, 0, 0, 2, "Simulated RC failure (0 none, 1 no pulses, 2 neutral)", ""),
         ParamDef("SIM_RUD_ROLL_DEG", real, 10.0, 0.0, 30.0, "Bank from full rudder (sideslip, dihedral)", "deg"),
         ParamDef("SIM_ENERGY", int32, 1, 0, 1, "Simulated airspeed from thrust, drag and climb; stall", ""),
+        ParamDef("SIM_LANDED", int32, 0, 0, 1, "Simulated: HEARTBEAT STANDBY (not flying) while 1 (0: air start)", ""),
     )
 
 
@@ -136,6 +137,12 @@ class ArduPlaneTargets(AngleTargetBehaviour):
         self._pitch = PitchResponse(ARDUPLANE_41_SITL)
         self._pitch.push(0.0, 0.0)  # the delay line starts at the level target flown outside GUIDED
         self._pitch_target_rad = 0.0  # the target of the step being flown, entering the delay line after it
+
+    def flying(self, armed: bool) -> bool:
+        """ArduPlane's HEARTBEAT says ACTIVE exactly while is_flying() (GCS_MAVLINK_Plane::vehicle_system_status),
+        armed or not. SIM_LANDED 0: the simulator's air start, flying armed or not (the scenario's initial state is
+        a flight); 1: on the ground, STANDBY, so the daemon does not arm it."""
+        return self._c.params.value("SIM_LANDED") == 0
 
     def pitch_load_factor(self, pitch_target_rad: float, s: AircraftState, roll_rad: float) -> float:
         """θ̇ of the identified response at the measured θ (its delay line fed by ``advance``), flown as
