@@ -22,7 +22,7 @@ from support.core_pair import fly_cores
 def test_arduplane_is_airborne_only_while_its_heartbeat_says_active(status, airborne, on_ground):
     s = ArduPlaneSafety()
     assert not s.airborne and not s.landed_reported  # nothing heard yet: not known to fly
-    assert s.on_system_status(status) == []
+    s.on_system_status(status)
     assert (s.airborne, s.landed_reported) == (airborne, on_ground)
     s.on_system_status(mavlink.MAV_STATE_ACTIVE)
     assert s.airborne and not s.landed_reported

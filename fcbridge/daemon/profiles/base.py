@@ -135,7 +135,8 @@ class Safety(Protocol):
     ``airborne``: the vehicle says it is in the air (PX4: EXTENDED_SYS_STATE, ``on_landed_state``; ArduPlane:
     HEARTBEAT system_status ACTIVE, ``on_system_status``); a profile sending thrust sends 0 otherwise, and the
     daemon does not arm it; ``landed_reported``: the vehicle has said it is on the ground (until then
-    ``airborne`` is False unsaid), which ``ground_text`` tells once; ``setpoint_timeout_s``: how long it flies the last setpoint at most.
+    ``airborne`` is False unsaid), which ``ground_text`` tells once; ``setpoint_timeout_s``: how long it flies
+    the last setpoint at most.
     """
 
     parameter_names: tuple[str, ...]
@@ -150,7 +151,7 @@ class Safety(Protocol):
 
     def on_landed_state(self, landed_state: int) -> list[str]: ...
 
-    def on_system_status(self, system_status: int) -> list[str]: ...
+    def on_system_status(self, system_status: int) -> None: ...
 
     def on_parameter(self, name: str, value: float) -> list[str]: ...
 

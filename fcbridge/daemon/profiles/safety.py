@@ -49,10 +49,9 @@ class ArduPlaneSafety:
         self.airborne = False  # until a HEARTBEAT says ACTIVE; ArduPlane's TECS keeps the throttle either way
         self.landed_reported = False
 
-    def on_system_status(self, system_status: int) -> list[str]:
+    def on_system_status(self, system_status: int) -> None:
         self.airborne = system_status == mavlink.MAV_STATE_ACTIVE
         self.landed_reported = system_status == mavlink.MAV_STATE_STANDBY
-        return []
 
     def on_parameter(self, name: str, value: float) -> list[str]:
         if not math.isfinite(value):
@@ -97,8 +96,8 @@ class SimulatorSafety(ArduPlaneSafety):
         self.checked = True
         self.airborne = True  # the simulator's air start: the scenario is a flight from its first state
 
-    def on_system_status(self, system_status: int) -> list[str]:
-        return []
+    def on_system_status(self, system_status: int) -> None:
+        return None
 
 
 class Px4Safety:
@@ -131,8 +130,8 @@ class Px4Safety:
     def on_landed_state(self, landed_state: int) -> list[str]:
         return self.preconditions.on_landed_state(landed_state)
 
-    def on_system_status(self, system_status: int) -> list[str]:
-        return []  # PX4 says in the air in EXTENDED_SYS_STATE
+    def on_system_status(self, system_status: int) -> None:
+        return None  # PX4 says in the air in EXTENDED_SYS_STATE
 
     def on_parameter(self, name: str, value: float) -> list[str]:
         return self.preconditions.on_parameter(name, value)
