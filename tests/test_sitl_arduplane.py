@@ -216,7 +216,9 @@ def test_engage_never_arms_an_arduplane_sitl_standing_on_the_ground(tmp_path: Pa
         log = log_path.read_text()
         heartbeats = [m for _, m in s.record.since("HEARTBEAT", t0)]
         assert heartbeats and not any(m.base_mode & 128 for m in heartbeats), "the SITL was armed"
-        assert all(m.system_status == 3 for m in heartbeats)  # MAV_STATE_STANDBY throughout
+        statuses = {m.system_status for m in heartbeats}
+        # never MAV_STATE_ACTIVE (4): not flying throughout (CALIBRATING while it initialises, then STANDBY)
+        assert 4 not in statuses and 3 in statuses, statuses
         assert log.count("FCB: not flying (STANDBY): not arming") == 1, log[-3000:]
     finally:
         s.close()
