@@ -58,6 +58,8 @@ def test_the_guard_trips_below_the_margin_says_so_once_and_resumes_above_the_hys
     assert not g.tripped and g.trips == 1
     g.on_airspeed(5.0, 10.0)
     assert g.update(12.0) is None and not g.tripped  # an airspeed older than 1 s is not acted on
+    g.on_airspeed(11.96, 13.0)  # just under the trip point 12: said as under it, not "12.0 < 12.0"
+    assert g.update(13.0) == "FCB: airspeed 11.9 < 12.0: stall guard, level"
 
 
 @pytest.mark.parametrize(

@@ -92,7 +92,8 @@ class StallGuard:
         if not self.tripped and v < floor:
             self.tripped = True
             self.trips += 1
-            return f"FCB: airspeed {v:.1f} < {floor:.1f}: stall guard, level"
+            # v to one decimal rounded down, so that 14.96 under a floor of 15 never reads "15.0 < 15.0"
+            return f"FCB: airspeed {math.floor(v * 10.0) / 10.0:.1f} < {floor:.1f}: stall guard, level"
         if self.tripped and v > floor + s.hysteresis_m_s:
             self.tripped = False
             return f"FCB: airspeed {v:.1f} recovered: resuming"
