@@ -94,6 +94,9 @@ def print_summary(summary: dict[str, Any]) -> str:
     if cert and not cert.get("covers_plant_flown", True):
         rows.append(("certificate", "of the kinematic model only: it does not cover this plant's inner loops"))
     rows.append(("fallback ticks", str(summary["fallback_ticks"])))
+    guard = (summary.get("faults") or {}).get("stall_guard_ticks", 0)
+    if guard:  # the daemon's stall guard flew these, not the controller: none of them is certified
+        rows.append(("stall guard ticks", f"{guard} (wings level, not K + ΔK: uncertified)"))
     rows.append(("solve p50 / p99", f"{summary['solve_ms']['p50']:.3f} / {summary['solve_ms']['p99']:.3f} ms"))
     rows.append(("tick p50 / p99", f"{summary['tick_ms']['p50']:.3f} / {summary['tick_ms']['p99']:.3f} ms"))
     rows.append(("dropped packets", str(summary["dropped_packets"])))

@@ -180,6 +180,26 @@ def test_a_sustained_climb_on_ardupilot_keeps_its_airspeed_with_do_reposition(mo
 
 
 @pytest.mark.loopback
+def test_ticks_the_stall_guard_flies_are_recorded_as_held_and_never_certified():
+    # the guard's command is not K + ΔK: what the certificate proves is not the loop flown on those ticks
+    daemons = []
+    fly_cores(
+        "ardupilot",
+        ["scenario.flight_path_ref_deg=15", "scenario.airspeed_m_s=16"],
+        duration_s=30.0,
+        observe=lambda _v, d, _t: daemons.append(d) if not daemons else None,
+    )
+    rec = daemons[0].path.recorder.arrays()
+    guarded = ~np.isfinite(rec["u_k_roll_rad"]) & np.isfinite(rec["roll_cmd_rad"])
+    assert 10 < guarded.sum() < guarded.size, guarded.sum()
+    for flag in ("certified", "certified_nominal", "lmi_ok", "in_region", "sampled_ok", "iss_ok"):
+        assert not rec[flag][guarded].any(), flag
+    assert np.all(np.abs(rec["roll_cmd_rad"][guarded]) < 1e-9)  # the guard's wings level is what is recorded
+    assert rec["certified_nominal"][~guarded].any()  # the controller's own ticks are certified where they hold
+    assert daemons[0].faults()["stall_guard_ticks"] == guarded.sum()  # summary.json counts them
+
+
+@pytest.mark.loopback
 @pytest.mark.parametrize("autopilot, v_min_param", [("ardupilot", "ARSPD_FBW_MIN"), ("px4", "FW_AIRSPD_MIN")])
 def test_a_climb_the_aircraft_cannot_sustain_stays_above_the_stall_with_the_guard(autopilot, v_min_param, caplog):
     caplog.set_level(logging.INFO, logger="fcbridge.daemon")
@@ -199,6 +219,7 @@ def test_a_climb_the_aircraft_cannot_sustain_stays_above_the_stall_with_the_guar
     assert tripped and resumed, texts[-10:]
     margin = load_config(None).autopilot.stall_margin_m_s
     assert f"< {v_min + margin:.1f}" in tripped[0]  # the autopilot's own minimum, read at link-up, + the margin
+    assert "FCB: UNCERTIFIED, the stall guard flies" in texts
     # the margin leaves room for the guard's reaction: the airspeed stays above the minimum + 3 m/s
     assert guarded.min() > v_min + 3.0, guarded.min()
 

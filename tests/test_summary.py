@@ -108,6 +108,19 @@ def test_the_printed_table_says_from_when_the_flags_hold_to_the_end():
         assert "the last tick not certified" in next(r for r in lost if r.startswith(line))
 
 
+def test_the_printed_table_says_how_many_ticks_the_stall_guard_flew_only_when_it_flew():
+    from fcbridge.summary_report import print_summary
+
+    rec = TickRecorder()
+    for k in range(3):
+        rec.append(_row(k, True))
+    summary = summarise(rec.arrays(), plant="kinematic", mode="m", seed=0, wall_s=1.0)
+    assert "stall guard" not in print_summary(summary)
+    summary["faults"] = {"stall_guard_ticks": 2}
+    line = next(r for r in print_summary(summary).splitlines() if r.startswith("stall guard ticks"))
+    assert "2 (wings level, not K + ΔK: uncertified)" in line
+
+
 def _record_file(tmp_path, n: int = 5):
     rec = TickRecorder(tmp_path / "r.csv")
     for k in range(n):

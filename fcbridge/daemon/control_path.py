@@ -9,6 +9,7 @@ An invalid estimate sends nothing: the vehicle's own target timeout takes over.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import Any
@@ -70,7 +71,7 @@ class ControlPath:
         # when the vehicle last became armed and in mode: (re-)engagement waits for telemetry newer than this
         self.engaged_since_s = -math.inf
         self._last_stamp: float | None = None  # the last control tick's stamp (for its dt)
-        self.hold_ticks = self.invalid_estimates = self.stale_holds = self.targets_sent = 0
+        self.hold_ticks = self.invalid_estimates = self.stale_holds = self.targets_sent = self.guard_ticks = 0
         self.stall: StallGuard | None = None  # asynchronous autopilots only (see use())
 
     def use(self, profile: Profile, engagement: Engagement, *, lockstep: bool) -> None:
@@ -88,6 +89,14 @@ class ControlPath:
                 load_factor_min=max(0.0, lim.load_factor_min),
             )
             self.stall = StallGuard(settings, MIN_AIRSPEED_PARAMS.get(profile.name, ()))
+
+    def counts(self) -> dict[str, int]:
+        """summary.json's fault counters of the control path: ticks held, estimates refused, ticks the guard flew."""
+        return {
+            "hold_ticks": self.hold_ticks,
+            "invalid_estimates": self.invalid_estimates,
+            "stall_guard_ticks": self.guard_ticks,
+        }
 
     def stall_requests(self, target_system: int, target_component: int) -> list[Any]:
         """At link-up: VFR_HUD at the guard's rate (SET_MESSAGE_INTERVAL) and the minimum airspeed parameters."""
@@ -214,8 +223,16 @@ class ControlPath:
         tk = controller.tick(est.state, est.rate, dt)
         if not tk.ok:
             self.hold_ticks += 1
-        self.reports.states(tk, controller.region is not None)
-        self.send_target(tick, self._guarded(tick, tk.u), dt)
+        u = self._guarded(tick, tk.u)
+        flown_by = None
+        if u is not tk.u:  # the stall guard's command flies, not K + ΔK: recorded as a held tick, nothing certified
+            self.guard_ticks += 1
+            tk, flown_by = (
+                dataclasses.replace(tk, u=u, certified=False, flags=None, u_held=None, k_applied=None),
+                "guard",
+            )
+        self.reports.states(tk, controller.region is not None, flown_by)
+        self.send_target(tick, u, dt)
         if isinstance(self.profile, EnergyCommands):
             p = tick.position
             ids = self.ids()

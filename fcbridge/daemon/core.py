@@ -148,8 +148,7 @@ class DaemonCore:
     def faults(self, transport_dropped: int = 0) -> dict[str, int]:
         """The fault counters of summary.json; transport_dropped: datagrams the transport refused."""
         stale_sets = self.source.triplets.stale_sets if isinstance(self.source, LockstepSource) else 0
-        counts = {"link_losses": self.link_losses, "hold_ticks": self.path.hold_ticks}
-        counts |= {"invalid_estimates": self.path.invalid_estimates, "stale_sets": stale_sets}
+        counts = {"link_losses": self.link_losses, "stale_sets": stale_sets, **self.path.counts()}
         return fault_counters(self.codec, transport_dropped, counts, self.flown.solver_faults())
 
     def _event(self, event: Event) -> None:

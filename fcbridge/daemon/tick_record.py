@@ -65,4 +65,6 @@ def certificate_statustext(state: str) -> tuple[int, str]:
         return 6, "FCB: certified with |d|<=dbar (xi in E, ISS)"
     if state == "nominal":
         return 5, "FCB: certified for d=0 only, flying K+dK"
+    if state == "guard":
+        return 5, "FCB: UNCERTIFIED, the stall guard flies"
     return 5, f"FCB: UNCERTIFIED ({state}), flying K+dK"

@@ -25,12 +25,13 @@ class TickReports:
         self._last_cert: str | None = None  # the certificate state last told to the ground station
         self._last_report = -math.inf
 
-    def states(self, tk: ControlTick, has_region: bool) -> None:
-        """A fallback newly engaged, the certificate's state when it changed."""
+    def states(self, tk: ControlTick, has_region: bool, flown_by: str | None = None) -> None:
+        """A fallback newly engaged, the certificate's state when it changed; ``flown_by``: who flies instead of
+        K + ΔK this tick (the stall guard: "guard"), which is then the state."""
         if tk.source != self._last_source and is_fallback(tk.source):
             self.outbox.status(4, f"FCB: fallback engaged ({tk.source}, {tk.status})"[:50], key="fallback")
         self._last_source = tk.source
-        cert = certificate_state(tk, has_region)
+        cert = flown_by or certificate_state(tk, has_region)
         if cert != self._last_cert:
             self._last_cert = cert
             # the kinematic model's certificate; what is flown is always K + ΔK, certified or not
