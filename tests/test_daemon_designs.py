@@ -14,6 +14,7 @@ from fcbridge.controller import region_fits_config
 from fcbridge.daemon.designs import BackgroundDesigns, DesignRequest, InlineDesigns, run_design
 from fcbridge.daemon.loop import ControllerDaemon
 from fcbridge.gains import envelope_from_config, resolve_gains
+from support.core_pair import fly_cores
 from support.fakes import captured_daemon, gcs_param_set
 
 
@@ -148,6 +149,54 @@ def test_a_tighter_roll_limit_gets_a_region_designed_for_it():
     # the region designed for 60° proves nothing where the clip now acts: the one flown is designed for 45°
     assert d.controller.region is not None and d.controller.region is not before
     assert _holds_on_the_flown_envelope(d)
+
+
+def _from_vehicle(daemon: ControllerDaemon, msg) -> None:
+    daemon.process_datagram(msg.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1)))
+
+
+def test_an_autopilot_roll_limit_below_fcb_roll_max_becomes_the_controllers_and_a_wider_one_is_refused():
+    # ArduPlane clips the roll target at its ROLL_LIMIT_DEG: a region designed for the daemon's 60° would certify a
+    # saturation that is not flown
+    d = captured_daemon(autopilot="ardupilot")
+    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 5, 4, 3)
+    _from_vehicle(d, hb)
+    _from_vehicle(d, mavlink.MAVLink_param_value_message(b"ROLL_LIMIT_DEG", 45.0, mavlink.MAV_PARAM_TYPE_REAL32, 1, 0))
+    assert d.config.limits.roll_max_deg == pytest.approx(45.0) and d.params.value("FCB_ROLL_MAX") == 45.0
+    assert "FCB: FCB_ROLL_MAX 45: the autopilot clips there" in _statustexts(d)
+    assert d.controller.region is not None and _holds_on_the_flown_envelope(d)  # designed for 45°
+    gcs_param_set(d, "FCB_ROLL_MAX", 50.0)
+    assert d.params.value("FCB_ROLL_MAX") == 45.0 and d.config.limits.roll_max_deg == pytest.approx(45.0)
+    assert "FCB: FCB_ROLL_MAX rejected: roll clipped at 45" in _statustexts(d)
+    gcs_param_set(d, "FCB_ROLL_MAX", 40.0)  # inside what is flown: taken
+    assert d.config.limits.roll_max_deg == pytest.approx(40.0)
+
+
+@pytest.mark.loopback
+def test_the_controller_flying_an_autopilot_with_a_tighter_roll_limit_commands_and_certifies_within_it():
+    daemons = []
+    fly_cores(
+        "ardupilot",
+        duration_s=20.0,
+        vehicle_params={"ROLL_LIMIT_DEG": 45.0},
+        observe=lambda _v, d, _t: daemons.append(d) if not daemons else None,
+    )
+    core = daemons[0]
+    rec = core.path.recorder.arrays()
+    assert core.config.limits.roll_max_deg == pytest.approx(45.0)
+    roll = np.degrees(np.abs(rec["roll_cmd_rad"]))
+    assert roll.max() <= 45.0 + 1e-9 and roll.max() > 44.0  # the course change saturates at the limit flown
+    assert rec["certified_nominal"].any() and region_fits_config(core.flown.controller.region, core.config)
+
+
+def test_an_autopilot_roll_limit_below_the_tables_range_takes_its_minimum_and_certifies_nothing():
+    d = captured_daemon(autopilot="ardupilot")
+    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 5, 4, 3)
+    _from_vehicle(d, hb)
+    _from_vehicle(d, mavlink.MAVLink_param_value_message(b"LIM_ROLL_CD", 300.0, mavlink.MAV_PARAM_TYPE_INT16, 1, 0))
+    assert d.params.value("FCB_ROLL_MAX") == 5.0  # FCB_ROLL_MAX's minimum, nearest to the 3° flown
+    assert "FCB: roll clipped at 3 deg: below FCB_ROLL_MAX" in _statustexts(d)
+    assert d.controller.region is None  # no region at such a limit: no tick is certified
 
 
 def test_a_roll_limit_too_tight_for_any_region_is_told_with_its_reason():

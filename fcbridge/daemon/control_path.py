@@ -90,6 +90,10 @@ class ControlPath:
             )
             self.stall = StallGuard(settings, MIN_AIRSPEED_PARAMS.get(profile.name, ()))
 
+    def roll_ceiling_deg(self) -> float:
+        """Where the profile clips the roll target (the autopilot's limit or the daemon's at its start; inf: none)."""
+        return math.degrees(getattr(self.profile, "roll_max_rad", math.inf))
+
     def counts(self) -> dict[str, int]:
         """summary.json's fault counters of the control path: ticks held, estimates refused, ticks the guard flew."""
         return {

@@ -87,6 +87,7 @@ class DaemonCore:
             reboot_jump_s=config.autopilot.reboot_jump_s,
             hold=StaleHold(config.autopilot.hold_s, config.autopilot.safe_mode),
         )
+        self.gcs.roll_ceiling_deg = self.path.roll_ceiling_deg
         self._next_tick_s: float | None = None
         self.link = LinkWatch(options.heartbeat_wait_s, options.link_timeout_s)
         self._goodbye_sent = False
@@ -136,9 +137,8 @@ class DaemonCore:
         return self._record
 
     def finish_tick(self) -> None:
-        """Book-keeping of the last control tick (its record row), kept off the path from telemetry to
-        target: a driver calls it after sending the target, so that in lockstep the vehicle is already
-        stepping while the row is built. Reading ``record`` or any later tick does it too."""
+        """The last control tick's record row, built off the path from telemetry to target: a driver calls it after
+        sending the target (in lockstep the vehicle steps meanwhile); reading record or a later tick does it too."""
         self.path.finish_tick()
 
     def take_outgoing(self) -> list[tuple[bytes, ...]]:
@@ -295,7 +295,7 @@ class DaemonCore:
             self.streams.on_message(int(msg.get_msgId()), now)
 
     def _on_vehicle_param(self, msg: Any, now: float) -> None:
-        """A parameter the profile asked for at link-up (ArduPlane's limits, say), the landed state, the airspeed."""
+        """A parameter the profile asked for at link-up (ArduPlane's limits), the landed state, the airspeed."""
         if msg.get_type() == "VFR_HUD" and math.isfinite(msg.airspeed):
             self.path.on_airspeed(float(msg.airspeed), now)  # the stall guard's airspeed
         if self.profile is None:
@@ -304,6 +304,7 @@ class DaemonCore:
             self.path.on_parameter(*parameter)
         for text in vehicle_report_warnings(self.profile, msg):
             self._status(4, text, key=text)
+        self.gcs.follow_roll_ceiling()  # the profile may clip the roll tighter now (the autopilot's limit)
 
     def _on_link_ready(self) -> None:
         """Link up (or back) with a known profile: ask for the streams and the profile's parameters."""

@@ -8,6 +8,7 @@ callables it is given, so it never sees a socket, a clock, the config or the pla
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -20,7 +21,7 @@ from fcbridge.gains import GainSet
 from fcbridge.link.constants import COMPANION_COMPONENT_ID
 from fcbridge.link.messages.ftp import ftp_reply_to_wire
 from fcbridge.link.messages.housekeeping import command_ack_to_wire
-from fcbridge.link.params import ParamDef, ParamTable, ParamType
+from fcbridge.link.params import ParamChange, ParamDef, ParamTable, ParamType
 from fcbridge.validation import GAIN_ENTRY, MODE_INDEX, RATE_HZ, bound_of
 
 __all__ = [
@@ -161,6 +162,27 @@ class GcsParams:
         # gain changes are certified as a whole matrix in _apply_params (a per-value validator cannot)
         # FCB_MODE from MAVProxy comes by C cast even on a PX4, from MAVSDK bytewise (fcbridge.link.params)
         self.params = ParamTable(_param_defs(config, gains), either_int32_encoding=True)
+        # where the profile clips the roll target (deg; the daemon core points this at its control path)
+        self.roll_ceiling_deg: Callable[[], float] = lambda: math.inf
+
+    def follow_roll_ceiling(self) -> None:
+        """The profile clips the roll target at ``roll_ceiling_deg()`` (the autopilot's own limit, or the daemon's
+        at its start): FCB_ROLL_MAX never stays above it, so the controller's saturation, its region and every
+        certified flag are those of the roll flown. A lower ceiling lowers FCB_ROLL_MAX (the ground stations are
+        told, the region is designed anew); a PARAM_SET above it is refused (_apply_params)."""
+        ceiling = self.roll_ceiling_deg()
+        if not math.isfinite(ceiling) or self.params.value("FCB_ROLL_MAX") <= ceiling * (1 + 1e-6):
+            return
+        # below the table's range: its minimum, the nearest the controller can come (no region is found there)
+        res = self.params.set(b"FCB_ROLL_MAX", max(ceiling, self.params.definition("FCB_ROLL_MAX").min_value))
+        for m in res.messages:
+            self._send(m)
+        if self.params.value("FCB_ROLL_MAX") > ceiling * (1 + 1e-6):
+            self._status(4, f"FCB: roll clipped at {ceiling:.4g} deg: below FCB_ROLL_MAX"[:50])
+        else:
+            self._status(5, f"FCB: FCB_ROLL_MAX {ceiling:.4g}: the autopilot clips there"[:50])
+        if res.changed:
+            self._apply_params({"FCB_ROLL_MAX"})
 
     def handle_request(self, msg: Any, name: str, src_sys: int, src_comp: int) -> None:
         """A request to component 191: the parameter protocol (or broadcast), COMMAND_LONG, which it answers
@@ -194,7 +216,20 @@ class GcsParams:
         for rj in res.rejected:
             self._status(4, f"FCB: {rj.name} rejected: {rj.reason}", key="param_rejected")
         if res.changed:
-            self._apply_params({c.name for c in res.changed})
+            self._apply_params(self._within_roll_ceiling(res.changed))
+
+    def _within_roll_ceiling(self, changed: tuple[ParamChange, ...]) -> set[str]:
+        """The changed names, without an FCB_ROLL_MAX above the roll ceiling: that one is put back (a wider limit
+        than the roll flown would certify a saturation that is not flown) and the ground station told so."""
+        names = {c.name for c in changed}
+        ceiling = self.roll_ceiling_deg()
+        roll = next((c for c in changed if c.name == "FCB_ROLL_MAX"), None)
+        if roll is None or roll.new_value <= ceiling * (1 + 1e-6):
+            return names
+        self.params.set(b"FCB_ROLL_MAX", roll.old_value)
+        self._send(self.params.param_value_message("FCB_ROLL_MAX"))
+        self._status(4, f"FCB: FCB_ROLL_MAX rejected: roll clipped at {ceiling:.4g}"[:50], key="roll")
+        return names - {"FCB_ROLL_MAX"}
 
     def _gain_matrix(self, values) -> np.ndarray:
         return np.array(
