@@ -316,8 +316,13 @@ def summarise(
     dropped_packets: int = 0,
     extra: dict[str, Any] | None = None,
     region: SaturationRegion | None = None,
+    command_path: str = "direct",
 ) -> dict[str, Any]:
     """summary.json content from a record with the RECORD_COLUMNS arrays (one row per tick).
+
+    command_path: what stands between the command and the plant: "direct" (flown as commanded, the model's
+    assumption), else a name such as "ardupilot pitch loop"; the certificate covers the loop flown only for
+    the kinematic plant flown directly.
 
     certified_fraction is the share certified under the disturbance bound, certified_nominal_fraction the share
     certified with d = 0 (lmi_ok, sampled_ok and in_region); region_level c and iss_level μ‖d̄‖² come from the
@@ -358,7 +363,8 @@ def summarise(
         "model": "kinematic point-mass (fcbridge.plant.FixedWingKinematic)",
         "scope": CERTIFICATE_SCOPE,
         "plant_flown": plant,
-        "covers_plant_flown": plant.startswith("kinematic"),
+        "command_path": command_path,
+        "covers_plant_flown": plant.startswith("kinematic") and command_path == "direct",
     }
     out["dropped_packets"] = int(dropped_packets)
     if extra:

@@ -92,7 +92,9 @@ def print_summary(summary: dict[str, Any]) -> str:
     )
     cert = summary.get("certificate") or {}
     if cert and not cert.get("covers_plant_flown", True):
-        rows.append(("certificate", "of the kinematic model only: it does not cover this plant's inner loops"))
+        path = cert.get("command_path", "direct")
+        what = "this plant's inner loops" if path == "direct" else f"the {path}"
+        rows.append(("certificate", f"of the kinematic model only: it does not cover {what}"))
     rows.append(("fallback ticks", str(summary["fallback_ticks"])))
     guard = (summary.get("faults") or {}).get("stall_guard_ticks", 0)
     if guard:  # the daemon's stall guard flew these, not the controller: none of them is certified

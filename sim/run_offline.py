@@ -103,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         seed=config.scenario.seed,
         wall_s=rec.wall_s,
         region=flown.gains.region,
+        command_path="direct" if config.actuation.mode == "direct" else f"{config.actuation.mode} pitch loop",
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -208,6 +208,13 @@ def test_injected_solver_faults_fly_on_verified_gains_and_are_counted(tmp_path):
     assert n == round(s["certified_nominal_fraction"] * s["ticks"])
 
 
+def test_a_run_through_an_autopilot_personality_says_its_certificate_does_not_cover_the_pitch_loop(tmp_path):
+    # the ardupilot personality flies n_z through a pitch target and its own pitch loop: not the model's loop
+    s = _run(tmp_path, "--autopilot", "ardupilot", "--duration", "3")
+    cert = s["certificate"]
+    assert cert["command_path"] == "ardupilot pitch loop" and cert["covers_plant_flown"] is False
+
+
 @pytest.mark.jsbsim
 def test_jsbsim_scenario_converges_over_mavlink_with_the_same_run_folder(tmp_path, two_runs):
     s = _run(tmp_path, "--sim", "jsbsim")

@@ -88,6 +88,10 @@ def test_the_summary_reports_the_strict_fractions_and_the_region_levels():
     assert s["first_certified_s"] == pytest.approx(0.03)
     assert s["region_level"] == 0.5 and s["iss_level"] == pytest.approx(0.2) and s["iss_inside"] is True
     assert s["certificate"]["covers_plant_flown"] is False
+    direct = summarise(rec.arrays(), plant="kinematic", mode="m", seed=0, wall_s=1.0, region=reg)
+    assert direct["certificate"]["covers_plant_flown"] is True
+    ap = summarise(rec.arrays(), plant="kinematic", mode="m", seed=0, wall_s=1.0, command_path="px4 pitch loop")
+    assert ap["certificate"]["covers_plant_flown"] is False
 
 
 def test_the_printed_table_says_from_when_the_flags_hold_to_the_end():
@@ -115,7 +119,9 @@ def test_the_printed_table_says_how_many_ticks_the_stall_guard_flew_only_when_it
     for k in range(3):
         rec.append(_row(k, True))
     summary = summarise(rec.arrays(), plant="kinematic", mode="m", seed=0, wall_s=1.0)
-    assert "stall guard" not in print_summary(summary)
+    assert "stall guard" not in print_summary(summary) and "certificate" not in print_summary(summary)
+    summary["certificate"] = {"covers_plant_flown": False, "command_path": "ardupilot pitch loop"}
+    assert "it does not cover the ardupilot pitch loop" in print_summary(summary)
     summary["faults"] = {"stall_guard_ticks": 2}
     line = next(r for r in print_summary(summary).splitlines() if r.startswith("stall guard ticks"))
     assert "2 (wings level, not K + ΔK: uncertified)" in line
