@@ -255,7 +255,6 @@ def _finish(
         wall_s=wall,
         dropped_packets=_dropped(faults, vrep),
         region=daemon.controller.region,
-        # the ardupilot and px4 personalities turn n_z into a pitch target for their own pitch loop
         command_path="direct" if opts.autopilot in (None, "fcbridge") else f"{opts.autopilot} pitch loop",
         extra={
             "lockstep": not opts.paced_by_wall_clock,

@@ -28,6 +28,7 @@ __all__ = [
     "record_row",
     "first_certified_s",
     "CERTIFICATE_SCOPE",
+    "certificate_scope",
     "DK_COLUMNS",
     "KA_COLUMNS",
 ]
@@ -306,6 +307,18 @@ def tick_statistics(rec: Mapping[str, np.ndarray]) -> dict[str, Any]:
     }
 
 
+def certificate_scope(plant: str, command_path: str) -> dict[str, Any]:
+    """summary.json's "certificate": the kinematic model's, whatever plant flew, so it covers the loop flown only
+    for the kinematic plant flown directly (JSBSim's airframe and inner loops, an autopilot's pitch loop: not)."""
+    return {
+        "model": "kinematic point-mass (fcbridge.plant.FixedWingKinematic)",
+        "scope": CERTIFICATE_SCOPE,
+        "plant_flown": plant,
+        "command_path": command_path,
+        "covers_plant_flown": plant.startswith("kinematic") and command_path == "direct",
+    }
+
+
 def summarise(
     rec: dict[str, np.ndarray],
     *,
@@ -358,14 +371,7 @@ def summarise(
     out["region_level"] = region.level if region is not None else None
     out["iss_level"] = region.iss_level if region is not None and math.isfinite(region.iss_level) else None
     out["iss_inside"] = bool(region.iss_inside) if region is not None else None
-    # the certificate is the kinematic model's, whatever plant flew (JSBSim: inner loops and airframe not covered)
-    out["certificate"] = {
-        "model": "kinematic point-mass (fcbridge.plant.FixedWingKinematic)",
-        "scope": CERTIFICATE_SCOPE,
-        "plant_flown": plant,
-        "command_path": command_path,
-        "covers_plant_flown": plant.startswith("kinematic") and command_path == "direct",
-    }
+    out["certificate"] = certificate_scope(plant, command_path)
     out["dropped_packets"] = int(dropped_packets)
     if extra:
         out.update(extra)
