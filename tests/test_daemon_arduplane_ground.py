@@ -55,9 +55,11 @@ def test_engage_arms_the_simulated_arduplane_only_at_its_air_start(landed):
     )
     msgs = _sent(sent)
     arms = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+    modes = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_DO_SET_MODE]
     texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
     if landed:
-        assert not arms and not seen_armed and not flight.engaged
+        # disarmed on the ground: not armed, and not put in GUIDED either (the pilot finds the mode they left)
+        assert not arms and not modes and not seen_armed and not flight.engaged
         assert texts.count("FCB: not flying (STANDBY): not arming") == 1, texts
     else:
         assert arms and flight.engaged and not any("not arming" in t for t in texts), texts

@@ -136,9 +136,10 @@ def test_engage_on_the_ground_does_not_arm_says_so_once_and_sends_thrust_0():
     )
     msgs = _sent_of(sent)
     arms = [m for _, m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400]
+    modes = [m for _, m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 176]
     texts = [m.text for _, m in msgs if m.get_type() == "STATUSTEXT"]
     thrusts = [float(m.thrust) for _, m in msgs if m.get_type() == "SET_ATTITUDE_TARGET"]
-    assert not arms and not seen_armed and not flight.engaged
+    assert not arms and not modes and not seen_armed and not flight.engaged
     assert sum("not arming" in t for t in texts) == 1, texts
     assert len(thrusts) > 100 and set(thrusts) == {0.0}
 

@@ -216,6 +216,7 @@ def test_engage_never_arms_an_arduplane_sitl_standing_on_the_ground(tmp_path: Pa
         log = log_path.read_text()
         heartbeats = [m for _, m in s.record.since("HEARTBEAT", t0)]
         assert heartbeats and not any(m.base_mode & 128 for m in heartbeats), "the SITL was armed"
+        assert GUIDED not in {m.custom_mode for m in heartbeats}, "a disarmed SITL on the ground was put in GUIDED"
         statuses = {m.system_status for m in heartbeats}
         # never MAV_STATE_ACTIVE (4): not flying throughout (CALIBRATING while it initialises, then STANDBY)
         assert 4 not in statuses and 3 in statuses, statuses

@@ -6,8 +6,8 @@ the daemon did not set (a fence recovery, a ground station, the pilot) is never 
 ``auto_engage`` it asks for the mode (MAV_CMD_DO_SET_MODE) and then for arming, at most every 0.5 s,
 after the profile's target-stream lead (PX4) and once the autopilot's safety parameters are read; it asks
 for arming only while the profile's safety says airborne (PX4: EXTENDED_SYS_STATE in the air; ArduPlane:
-HEARTBEAT ACTIVE), else it says so once and waits (a vehicle on the ground is never armed by the daemon;
-PX4's thrust stays 0). A COMMAND_ACK that accepts the request counts at once: the ack precedes the
+HEARTBEAT ACTIVE), else it says so once and waits (a vehicle on the ground is never armed by the daemon, nor,
+while disarmed, put in the daemon's mode; PX4's thrust stays 0). A COMMAND_ACK that accepts the request counts at once: the ack precedes the
 vehicle's next telemetry on this link, so engagement is seen at a deterministic point of a lockstep run
 (a 1 Hz HEARTBEAT would not be). The daemon engages once: when the vehicle leaves the mode by anyone else's hand (a failsafe, the
 pilot, a ground station), or is disarmed by anyone, it is released — no mode or arm command for the rest of
@@ -155,11 +155,12 @@ class Engagement:
         if lead > 0 and (self._stream_since is None or now - self._stream_since < lead):
             return []  # PX4 refuses OFFBOARD before the setpoint stream has run for a moment
         self._last_request = now
+        if not self.armed and not safety.airborne:
+            # standing disarmed on the ground: neither arm nor mode (a pilot who then arms finds the mode left)
+            return self._on_the_ground()
         if not self.in_mode or not self._taken:
             self._requested = "mode"
             return [self.profile.mode_command(target_system, target_component)]
-        if not self.armed and not safety.airborne:
-            return self._on_the_ground()
         self._requested = "arm"
         return [arm_command_to_wire(target_system, target_component)]
 
