@@ -174,14 +174,7 @@ def test_an_autopilot_roll_limit_below_fcb_roll_max_becomes_the_controllers_and_
 
 @pytest.mark.loopback
 def test_the_controller_flying_an_autopilot_with_a_tighter_roll_limit_commands_and_certifies_within_it():
-    daemons = []
-    fly_cores(
-        "ardupilot",
-        duration_s=20.0,
-        vehicle_params={"ROLL_LIMIT_DEG": 45.0},
-        observe=lambda _v, d, _t: daemons.append(d) if not daemons else None,
-    )
-    core = daemons[0]
+    core = fly_cores("ardupilot", duration_s=20.0, vehicle_params={"ROLL_LIMIT_DEG": 45.0}).daemon
     rec = core.path.recorder.arrays()
     assert core.config.limits.roll_max_deg == pytest.approx(45.0)
     roll = np.degrees(np.abs(rec["roll_cmd_rad"]))

@@ -182,21 +182,15 @@ def test_a_sustained_climb_on_ardupilot_keeps_its_airspeed_with_do_reposition(mo
 @pytest.mark.loopback
 def test_ticks_the_stall_guard_flies_are_recorded_as_held_and_never_certified():
     # the guard's command is not K + ΔK: what the certificate proves is not the loop flown on those ticks
-    daemons = []
-    fly_cores(
-        "ardupilot",
-        ["scenario.flight_path_ref_deg=15", "scenario.airspeed_m_s=16"],
-        duration_s=30.0,
-        observe=lambda _v, d, _t: daemons.append(d) if not daemons else None,
-    )
-    rec = daemons[0].path.recorder.arrays()
+    flight = fly_cores("ardupilot", ["scenario.flight_path_ref_deg=15", "scenario.airspeed_m_s=16"], duration_s=30.0)
+    rec = flight.daemon.path.recorder.arrays()
     guarded = ~np.isfinite(rec["u_k_roll_rad"]) & np.isfinite(rec["roll_cmd_rad"])
     assert 10 < guarded.sum() < guarded.size, guarded.sum()
     for flag in ("certified", "certified_nominal", "lmi_ok", "in_region", "sampled_ok", "iss_ok"):
         assert not rec[flag][guarded].any(), flag
     assert np.all(np.abs(rec["roll_cmd_rad"][guarded]) < 1e-9)  # the guard's wings level is what is recorded
     assert rec["certified_nominal"][~guarded].any()  # the controller's own ticks are certified where they hold
-    assert daemons[0].faults()["stall_guard_ticks"] == guarded.sum()  # summary.json counts them
+    assert flight.daemon.faults()["stall_guard_ticks"] == guarded.sum()  # summary.json counts them
 
 
 @pytest.mark.loopback

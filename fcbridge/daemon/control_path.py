@@ -95,11 +95,14 @@ class ControlPath:
         return math.degrees(getattr(self.profile, "roll_max_rad", math.inf))
 
     def counts(self) -> dict[str, int]:
-        """summary.json's fault counters of the control path: ticks held, estimates refused, ticks the guard flew."""
+        """summary.json's fault counters of the control path: ticks held, estimates refused, ticks the guard flew,
+        lockstep sets that came stale."""
+        src = self.source
         return {
             "hold_ticks": self.hold_ticks,
             "invalid_estimates": self.invalid_estimates,
             "stall_guard_ticks": self.guard_ticks,
+            "stale_sets": src.triplets.stale_sets if isinstance(src, LockstepSource) else 0,
         }
 
     def stall_requests(self, target_system: int, target_component: int) -> list[Any]:
@@ -231,10 +234,8 @@ class ControlPath:
         flown_by = None
         if u is not tk.u:  # the stall guard's command flies, not K + ΔK: recorded as a held tick, nothing certified
             self.guard_ticks += 1
-            tk, flown_by = (
-                dataclasses.replace(tk, u=u, certified=False, flags=None, u_held=None, k_applied=None),
-                "guard",
-            )
+            tk = dataclasses.replace(tk, u=u, certified=False, flags=None, u_held=None, k_applied=None)
+            flown_by = "guard"
         self.reports.states(tk, controller.region is not None, flown_by)
         self.send_target(tick, u, dt)
         if isinstance(self.profile, EnergyCommands):

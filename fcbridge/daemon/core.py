@@ -147,8 +147,7 @@ class DaemonCore:
 
     def faults(self, transport_dropped: int = 0) -> dict[str, int]:
         """The fault counters of summary.json; transport_dropped: datagrams the transport refused."""
-        stale_sets = self.source.triplets.stale_sets if isinstance(self.source, LockstepSource) else 0
-        counts = {"link_losses": self.link_losses, "stale_sets": stale_sets, **self.path.counts()}
+        counts = {"link_losses": self.link_losses, **self.path.counts()}
         return fault_counters(self.codec, transport_dropped, counts, self.flown.solver_faults())
 
     def _event(self, event: Event) -> None:
@@ -300,11 +299,12 @@ class DaemonCore:
             self.path.on_airspeed(float(msg.airspeed), now)  # the stall guard's airspeed
         if self.profile is None:
             return
-        if msg.get_type() == "PARAM_VALUE" and (parameter := vehicle_parameter(self.profile, msg)) is not None:
+        if (is_param := msg.get_type() == "PARAM_VALUE") and (parameter := vehicle_parameter(self.profile, msg)):
             self.path.on_parameter(*parameter)
         for text in vehicle_report_warnings(self.profile, msg):
             self._status(4, text, key=text)
-        self.gcs.follow_roll_ceiling()  # the profile may clip the roll tighter now (the autopilot's limit)
+        if is_param:  # the profile may clip the roll tighter now (the autopilot's limit): FCB_ROLL_MAX follows
+            self.gcs.follow_roll_ceiling()
 
     def _on_link_ready(self) -> None:
         """Link up (or back) with a known profile: ask for the streams and the profile's parameters."""

@@ -7,12 +7,13 @@ the daemon did not set (a fence recovery, a ground station, the pilot) is never 
 after the profile's target-stream lead (PX4) and once the autopilot's safety parameters are read; it asks
 for arming only while the profile's safety says airborne (PX4: EXTENDED_SYS_STATE in the air; ArduPlane:
 HEARTBEAT ACTIVE), else it says so once and waits (a vehicle on the ground is never armed by the daemon, nor,
-while disarmed, put in the daemon's mode; PX4's thrust stays 0). A COMMAND_ACK that accepts the request counts at once: the ack precedes the
-vehicle's next telemetry on this link, so engagement is seen at a deterministic point of a lockstep run
-(a 1 Hz HEARTBEAT would not be). The daemon engages once: when the vehicle leaves the mode by anyone else's hand (a failsafe, the
-pilot, a ground station), or is disarmed by anyone, it is released — no mode or arm command for the rest of
-the session, on exit neither. It never disarms. On exit, while the vehicle is still in the daemon's mode, it restores the
-mode the vehicle had before (or a configured one), never a manual mode: the safe mode instead.
+while disarmed, put in the daemon's mode; PX4's thrust stays 0). A COMMAND_ACK that accepts the request
+counts at once: the ack precedes the vehicle's next telemetry on this link, so engagement is seen at a
+deterministic point of a lockstep run (a 1 Hz HEARTBEAT would not be). The daemon engages once: when the
+vehicle leaves the mode by anyone else's hand (a failsafe, the pilot, a ground station), or is disarmed by
+anyone, it is released — no mode or arm command for the rest of the session, on exit neither. It never
+disarms. On exit, while the vehicle is still in the daemon's mode, it restores the mode the vehicle had
+before (or a configured one), never a manual mode: the safe mode instead.
 """
 
 from __future__ import annotations

@@ -41,6 +41,7 @@ class CoreFlight:
     exit_reason: ExitReason | None
     engaged: bool
     config: Config
+    daemon: DaemonCore  # as the flight left it: its record (path.recorder), faults and config
 
 
 def held_max_deg(flight: CoreFlight, last_s: float = 5.0) -> tuple[float, float]:
@@ -149,4 +150,4 @@ def fly_cores(
     engaged = daemon.engaged_at_s is not None
     if not t_hist:
         t_hist, chi_hist, gamma_hist = [0.0], [math.nan], [math.nan]
-    return CoreFlight(np.array(t_hist), np.array(chi_hist), np.array(gamma_hist), rc, engaged, config)
+    return CoreFlight(np.array(t_hist), np.array(chi_hist), np.array(gamma_hist), rc, engaged, config, daemon)
