@@ -83,7 +83,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 
 def _cmd_config(args: argparse.Namespace) -> int:
-    config = load_config(args.config, args.set)
+    config = load_config(args.config or _path_or_none(default_scenario(args.sim)), args.set)
     print(config_to_toml(config), end="")
     return EXIT_OK
 

@@ -29,9 +29,8 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _add_run_commands(sub: argparse._SubParsersAction) -> None:
+def _add_run_commands(sub: argparse._SubParsersAction, plants: tuple[str, ...]) -> None:
     """run, daemon and sim: the plant choices come from sim's registry (through the sim entry point)."""
-    plants = plant_names()
     run = sub.add_parser("run", help="run a scenario: simulated vehicle + controller daemon (the default command)")
     _add_config_args(run)
     run.add_argument(
@@ -184,6 +183,20 @@ def _add_sweep_command(sub: argparse._SubParsersAction) -> None:
     swp.add_argument("--no-plot", action="store_true", help="no PNG plots: results.csv and summary.md only")
 
 
+def _add_config_command(sub: argparse._SubParsersAction, plants: tuple[str, ...]) -> None:
+    """config show: the effective configuration as TOML (loadable again with --config)."""
+    cfg = sub.add_parser("config", help="configuration tools")
+    cfg_sub = cfg.add_subparsers(dest="config_command")
+    show = cfg_sub.add_parser("show", help="print the effective configuration")
+    _add_config_args(show)
+    show.add_argument(
+        "--sim",
+        choices=plants,
+        default="kinematic",
+        help="without --config, print this plant's own scenario (the one `fcbridge --sim PLANT` flies)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The `fcbridge` parser: global flags and every subcommand with its flags and help text."""
     ap = argparse.ArgumentParser(
@@ -192,7 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("-v", "--verbose", action="store_true", help="log at DEBUG level")
     sub = ap.add_subparsers(dest="command")
-    _add_run_commands(sub)
+    plants = plant_names()
+    _add_run_commands(sub, plants)
 
     design = sub.add_parser("design", help="stage-1 gain design at trim, with an independent certificate check")
     _add_config_args(design)
@@ -205,11 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="also write the certified gains (K, P, α, region) here for controller.gains = file",
     )
 
-    cfg = sub.add_parser("config", help="configuration tools")
-    cfg_sub = cfg.add_subparsers(dest="config_command")
-    show = cfg_sub.add_parser("show", help="print the effective configuration")
-    _add_config_args(show)
-
+    _add_config_command(sub, plants)
     _add_sweep_command(sub)
     ver = sub.add_parser(
         "verify",

@@ -168,7 +168,7 @@ def test_the_kinematic_closed_loop_converges_through_ardupilot_actuation():
 @pytest.mark.jsbsim
 @pytest.mark.loopback
 def test_the_jsbsim_closed_loop_converges_through_ardupilot_actuation():
-    cfg = load_config(ROOT / "config" / "jsbsim.toml", ["actuation.mode=ardupilot"])
+    cfg = load_config(ROOT / "sim" / "plants" / "jsbsim.toml", ["actuation.mode=ardupilot"])
     flown = fly(cfg, VARIANTS["sound_K+online_dK"], plant="jsbsim")
     assert flown.record.hold_ticks == 0 and _converged(flown, within_deg=0.5)
 

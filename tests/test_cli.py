@@ -60,6 +60,19 @@ def test_config_show_prints_effective_config_with_overrides():
     assert r.returncode == 0 and "seed = 7" in r.stdout
 
 
+def test_config_show_prints_a_plants_own_scenario_loadable_again(tmp_path):
+    from fcbridge.config import load_config
+    from fcbridge.orchestrate.sim_entry import default_scenario
+
+    r = _fcb("config", "show", "--sim", "jsbsim")
+    assert r.returncode == 0, r.stderr
+    mine = tmp_path / "mine.toml"
+    mine.write_text(r.stdout)
+    assert load_config(mine) == load_config(default_scenario("jsbsim"))
+    assert load_config(mine) != load_config(None)  # not the paper scenario
+    assert _fcb("config", "show", "--sim", "kinematic").stdout == _fcb("config", "show").stdout
+
+
 def test_bad_override_is_a_usage_error_naming_the_key():
     r = _fcb("design", "--set", "design.k_max=-1")
     assert r.returncode == 2 and "design.k_max" in r.stderr
@@ -91,7 +104,7 @@ def _first_flight_path_deg(sock, proc, timeout_s: float) -> float:
 @pytest.mark.loopback
 @pytest.mark.parametrize("plant, gamma0_deg", [("jsbsim", 4.0), ("kinematic", 45.0)])
 def test_sim_without_config_flies_the_plants_own_scenario(tmp_path, plant, gamma0_deg):
-    # `fcbridge sim --plant jsbsim` used to fly the paper's γ0 = 45° instead of config/jsbsim.toml
+    # `fcbridge sim --plant jsbsim` used to fly the paper's γ0 = 45° instead of its own scenario
     import socket
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
@@ -146,7 +159,7 @@ def test_offline_run_flies_the_chosen_plant_from_its_own_scenario(tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["plant"] == "jsbsim-offline" and s["ticks"] == 300
     rec = np.genfromtxt(tmp_path / "record.csv", delimiter=",", names=True)
-    # config/jsbsim.toml starts at γ0 = 4°, not the paper's 45°
+    # the jsbsim scenario starts at γ0 = 4°, not the paper's 45°
     assert np.degrees(rec["flight_path_rad"][0]) == pytest.approx(4.0, abs=1.0)
 
 

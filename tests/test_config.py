@@ -302,11 +302,11 @@ def test_jsbsim_limits_start_the_plant_inside_and_name_the_scenario_key_outside(
 
     bound = _jsbsim_bounds()[key]
     for v in bound.extremes():
-        cfg = load_config(str(ROOT / "config" / "jsbsim.toml"), [f"{key}={_text(v)}"])
+        cfg = load_config(str(ROOT / "sim" / "plants" / "jsbsim.toml"), [f"{key}={_text(v)}"])
         state = jsbsim_aircraft_from_config(cfg).step(_trim_command(cfg), cfg.scenario.dt_s)
         assert np.isfinite(state.course_rad) and np.isfinite(state.flight_path_rad), (key, v)
     for v in bound.outside():
-        cfg = load_config(str(ROOT / "config" / "jsbsim.toml"), [f"{key}={_text(v)}"])  # the loader accepts it
+        cfg = load_config(str(ROOT / "sim" / "plants" / "jsbsim.toml"), [f"{key}={_text(v)}"])  # the loader accepts it
         with pytest.raises(ConfigError, match=rf"^{re.escape(key)} must be {re.escape(bound.describe())}, got"):
             jsbsim_aircraft_from_config(cfg)
 

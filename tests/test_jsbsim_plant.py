@@ -28,7 +28,7 @@ from sim.plants.jsbsim_properties import Props
 
 pytestmark = pytest.mark.jsbsim
 
-SCENARIO = Path(__file__).resolve().parents[1] / "config" / "jsbsim.toml"
+SCENARIO = Path(__file__).resolve().parents[1] / "sim" / "plants" / "jsbsim.toml"
 DT = 0.01
 V = 25.0
 

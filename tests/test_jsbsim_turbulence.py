@@ -22,7 +22,7 @@ from sim.plants.jsbsim_plant import atmosphere_fields, jsbsim_aircraft_from_conf
 from sim.plants.jsbsim_properties import Props
 
 ROOT = Path(__file__).resolve().parents[1]
-SCENARIO = ROOT / "config" / "jsbsim.toml"
+SCENARIO = ROOT / "sim" / "plants" / "jsbsim.toml"
 DT = 0.01
 KNOT_M_S = 1852.0 / 3600.0
 
@@ -278,5 +278,5 @@ def test_mavlink_vehicle_flies_the_seeded_turbulence_from_command_line_overrides
     first = _mavlink_record(tmp_path / "a", "scenario.seed=31")
     assert len(first) == 301  # header + 300 ticks
     assert _mavlink_record(tmp_path / "b", "scenario.seed=31") == first  # lockstep: one seed, one record
-    # config/jsbsim.toml adds no white noise: the seed reaches the flight only through the turbulence
+    # the jsbsim scenario adds no white noise: the seed reaches the flight only through the turbulence
     assert _mavlink_record(tmp_path / "c", "scenario.seed=32") != first

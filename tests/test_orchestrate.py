@@ -30,10 +30,10 @@ def test_the_daemon_and_the_vehicle_default_to_the_same_urls():
 
 
 def test_run_options_pass_the_scenario_on_and_are_frozen():
-    opts = RunOptions(config_path="config/jsbsim.toml", overrides=("scenario.seed=7", "limits.roll_max_deg=30"))
+    opts = RunOptions(config_path="sim/plants/jsbsim.toml", overrides=("scenario.seed=7", "limits.roll_max_deg=30"))
     assert opts.config_args() == [
         "--config",
-        "config/jsbsim.toml",
+        "sim/plants/jsbsim.toml",
         "--set",
         "scenario.seed=7",
         "--set",

@@ -21,6 +21,22 @@ def test_registry_names_kinematic_and_jsbsim_with_their_scenarios():
     assert all(p.scenario.is_file() for p in table.values() if p.scenario is not None)
 
 
+def test_every_scenario_the_registry_names_ships_as_package_data():
+    # a wheel holds the packages and their package data only: a scenario elsewhere (the repository's config/)
+    # is missing after `pip install .`, and `fcbridge --sim jsbsim` could not start
+    import fnmatch
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    globs = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["sim"]
+    sim_dir = root / "sim"
+    shipped = [REGISTRY_FILE.resolve()] + [p.scenario.resolve() for p in registry().values() if p.scenario]
+    for path in shipped:
+        assert path.is_relative_to(sim_dir), path
+        assert any(fnmatch.fnmatch(path.relative_to(sim_dir).as_posix(), g) for g in globs), (path, globs)
+
+
 def test_fcbridge_sees_the_same_plants_without_importing_sim():
     assert sim_entry.plants() == registry()
     assert sim_entry.plant_names() == plant_names()

@@ -201,7 +201,7 @@ def test_cli_sweep_runs_the_engine_and_passes_its_config_error_exit_code(tmp_pat
 @pytest.mark.jsbsim
 def test_a_jsbsim_sweep_flies_the_registered_plant_from_its_own_scenario(tmp_path):
     text = (
-        f'[sweep]\nbase = "{(ROOT / "config" / "jsbsim.toml").as_posix()}"\nplant = "jsbsim"\nseed = 3\n'
+        f'[sweep]\nbase = "{(ROOT / "sim" / "plants" / "jsbsim.toml").as_posix()}"\nplant = "jsbsim"\nseed = 3\n'
         'variants = ["sound_K"]\n[set.scenario]\nduration_s = 2.0\n'
     )
     spec = sweep.load_sweep(write_sweep(tmp_path, text))

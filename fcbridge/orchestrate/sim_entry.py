@@ -67,9 +67,10 @@ def sim_package_dir() -> Path:
 
 
 def read_plant_table(path: Path) -> dict[str, PlantInfo]:
-    """The plant table in file order; scenario paths are resolved against the folder holding sim/."""
+    """The plant table in file order; scenario paths are resolved against the table's own folder (package data
+    of sim, so that an installed wheel has them too)."""
     doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    root = path.resolve().parents[2]
+    root = path.resolve().parent
     out: dict[str, PlantInfo] = {}
     for name, row in doc.items():
         if not (

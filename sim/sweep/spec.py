@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import re
 import tomllib
 import typing
@@ -176,7 +177,8 @@ def load_sweep(path: str | Path) -> SweepSpec:
 def _load_base(p: Path, base: Any, key: str, where: str) -> tuple[Path | None, dict[str, Any], Config]:
     """A base scenario (sweep.base or part.NAME.base): its path, its TOML data and its validated Config."""
     _need(isinstance(base, str), where, key, 'a path string ("" = the embedded paper scenario)', base)
-    base_path = (p.parent / base) if base else None
+    # normpath: a base beside the file ("../sim/plants/jsbsim.toml") is named without its ".." in the report
+    base_path = Path(os.path.normpath(p.parent / base)) if base else None
     base_data: dict[str, Any] = {}
     if base_path is not None:
         try:
