@@ -309,6 +309,33 @@ def test_auto_detection_keeps_lockstep_for_a_peer_that_stamps_sets_with_one_time
     assert core.profile.name == "fcbridge" and core.lockstep
 
 
+def test_a_simulator_restarted_after_a_link_loss_is_heard_at_once_not_taken_for_late_copies():
+    # its clock starts at 0 again within a minute of the old session's last set: the daemon ignored its sets
+    # (and stayed in STREAMS) until the new clock passed the old stamps
+    from fcbridge.daemon.phase import Phase
+
+    core = _core(autopilot="fcbridge")
+    veh = MavCodec(1, 1)
+    m = veh.mav
+
+    def fly(t0_ms: int, now: float, seconds: float) -> float:
+        core.receive(veh.encode(m.heartbeat_encode(1, 3, 129, 0, 4)), now)
+        for k in range(int(seconds * 100)):
+            for msg in _set_msgs(m, t0_ms + 10 * k):
+                core.receive(veh.encode(msg), now)
+            core.poll(now)
+            now += 0.01
+        return now
+
+    now = fly(1000, 10.0, 3.0)
+    assert core.phase is Phase.READY and core.source.triplets.last_set_ms == 3990
+    core.poll(now + 2.0)  # silence: the link is lost
+    assert core.phase is Phase.WAITING and core.link_losses == 1
+    fly(100, now + 2.5, 0.5)  # the restarted simulator, its clock at 0.1 s
+    assert core.phase is Phase.READY and core.source.triplets.last_set_ms == 590
+    assert core.source.triplets.stale_sets == 0
+
+
 def _set_msgs(m, t):
     return (
         m.attitude_encode(t, 0.3, 0.1, 0.2, 0, 0, 0),

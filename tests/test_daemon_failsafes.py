@@ -124,6 +124,41 @@ def test_the_pilots_return_to_the_daemons_mode_after_a_release_is_told_once_and_
     assert not core.engagement.engaged
 
 
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_a_manual_mode_and_a_disarm_in_one_heartbeat_is_told_as_the_release_alone(autopilot):
+    # the pilot's manual mode and disarm at once (or a vehicle restarted in its start mode): the release is the
+    # one reason told; "not armed in GUIDED: holding" after it said the daemon would fly again
+    peer = ScriptedAutopilot(PeerConfig(autopilot=autopilot, armed=True, initial_mode=START[autopilot]))
+    core = _core()
+    at: list[float] = []
+    s = run_session(core, peer, 10.0, events={6.0: _set(at, mode=START[autopilot], armed=False, next_hb="now")})
+    assert core.engaged_at_s is not None and at and not peer.armed
+    texts = [txt for t, txt in s.texts if t >= at[0]]
+    assert f"FCB: in {core.profile.mode_name(START[autopilot])}: released, no mode cmds" in texts, texts
+    assert not any("holding" in txt for txt in texts), texts
+    assert _arm_commands(peer, after=at[0]) == [] and _mode_commands(peer, after=at[0]) == []
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+@pytest.mark.parametrize("change", ["rtl", "disarm"])
+def test_a_failsafe_or_a_disarm_during_a_link_loss_is_obeyed_when_the_link_returns(autopilot, change):
+    # the daemon forgot the vehicle's state at the link loss and asked for its mode and arming before the first
+    # HEARTBEAT after it: a vehicle the pilot had disarmed meanwhile was armed again
+    peer = ScriptedAutopilot(PeerConfig(autopilot=autopilot, armed=True, initial_mode=START[autopilot]))
+    core = _core()
+    at: list[float] = []
+    state = {"mode": RTL[autopilot]} if change == "rtl" else {"armed": False}
+    events = {6.0: _set(at, silent=True), 6.5: _set(at, **state), 7.5: _set(at, silent=False)}
+    s = run_session(core, peer, 11.0, events=events)
+    assert core.engaged_at_s is not None and len(at) == 3 and core.link_losses == 1
+    assert _arm_commands(peer, after=at[0]) == [] and _mode_commands(peer, after=at[0]) == []
+    assert peer.armed == (change == "rtl") and core.engagement.released and not core.engagement.engaged
+    texts = [txt for t, txt in s.texts if t >= at[2]]
+    assert any("released" in txt for txt in texts), texts
+    _shutdown_into(core, peer)
+    assert _mode_commands(peer, after=at[0]) == []  # on exit neither
+
+
 def test_engage_on_any_lets_a_pilots_guided_hand_over():
     peer = ScriptedAutopilot(PeerConfig(autopilot="ardupilot", armed=True, initial_mode=5))
     core = _core("autopilot.engage_on=any", auto_engage=False)

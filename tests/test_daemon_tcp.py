@@ -154,3 +154,35 @@ def test_a_flood_of_garbage_and_foreign_frames_over_tcp_does_not_stop_the_daemon
         rc, err = _stop(proc)
         ap.link.close()
     assert rc == 0, err[-2000:]
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.xdist_group("cpu_bound_loopback")
+def test_a_vehicle_restarted_under_the_daemon_is_heard_released_and_never_armed():
+    # the restarted vehicle is disarmed in MANUAL: someone else's act, whatever the daemon saw of the restart (a
+    # link loss, or a reconnect inside the link timeout); before, a reconnect after a link loss was answered by
+    # a mode and an arm command sent before the vehicle's first HEARTBEAT
+    from support.processes import Proc, ServeProc, child_env
+
+    args = ("--plant", "kinematic", "--gcs", "none", "--realtime")
+    first = ServeProc(*args, "--listen", "tcpin:127.0.0.1:0")
+    port = first.companion_port
+    argv = ["daemon", "--connect", f"tcp:127.0.0.1:{port}", "--engage", "--heartbeat-wait", "30"]
+    d = Proc([sys.executable, "-m", "fcbridge.cli", *argv], env=child_env())
+    second = None
+    try:
+        d.wait_text("FCB: engaged", 45.0)
+        time.sleep(3.0)
+        assert first.report()["counters"]["targets_accepted"] > 100
+        mark = d.mark()
+        second = ServeProc(*args, "--listen", f"tcpin:127.0.0.1:{port}")
+        d.wait_text(r"FCB: (in MANUAL|disarmed): released", 15.0, start=mark)
+        time.sleep(2.0)
+        new = second.report()
+        assert new["counters"]["commands"] == 0, new["counters"]  # neither a mode nor an arm command
+        assert "FCB: engaged" not in d.text[mark:] and "re-engaged" not in d.text[mark:]
+    finally:
+        d.stop(15.0)
+        for v in (first, second):
+            if v is not None:
+                v.stop()

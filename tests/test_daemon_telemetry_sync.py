@@ -42,6 +42,32 @@ def test_a_set_after_a_reboot_starts_afresh():
     assert done[2] is not None and sync.stale_sets == 0
 
 
+def _offer_set(sync: TripletSync, t_ms: int):
+    return [sync.offer(m.get_type(), decode_telemetry(m)) for m in _set(t_ms)][2]
+
+
+def test_a_jump_back_beyond_the_reboot_jump_is_a_restart_and_a_shorter_one_a_late_copy():
+    sync = TripletSync(reboot_jump_s=1.0)
+    assert _offer_set(sync, 8_000) is not None
+    assert _offer_set(sync, 7_500) is None and sync.stale_sets == 3  # half a second late: a reordered copy
+    st = _offer_set(sync, 200)  # a simulator restarted 8 s into its clock: its clock starts again
+    assert st is not None and st.restarted and sync.restarts == 1
+    nxt = _offer_set(sync, 210)
+    assert nxt is not None and not nxt.restarted
+
+
+def test_after_a_link_loss_any_step_back_is_a_restart_and_a_step_forward_continues():
+    sync = TripletSync(reboot_jump_s=1.0)
+    _offer_set(sync, 8_000)
+    sync.forget()
+    st = _offer_set(sync, 7_990)  # within the late-copy window, but no copy outlives the silence
+    assert st is not None and st.restarted and sync.stale_sets == 0
+    sync.forget()
+    on = _offer_set(sync, 12_000)  # the same vehicle, its clock running on through the silence
+    assert on is not None and not on.restarted
+    assert _offer_set(sync, 11_990) is None and sync.stale_sets == 3  # the silence is over: a late copy again
+
+
 @pytest.mark.parametrize("latency_seed", [0, 1, 2])
 def test_jittered_arrivals_map_to_the_send_times_within_the_least_latency(latency_seed):
     rng = np.random.default_rng(latency_seed)

@@ -64,6 +64,7 @@ class ControlPath:
         self.hold = hold
         self._pending_row: tuple | None = None  # the last tick's row, built by finish_tick()
         self.estimator = FlightPathEstimator(flown.plant, EstimatorConfig())
+        self._reboot_jump_s = reboot_jump_s
         self.source: TickSource = LatestSource(reboot_jump_s)
         self.profile: Profile | None = None
         self.engagement: Engagement | None = None
@@ -78,7 +79,7 @@ class ControlPath:
         """The profile is known: fly it, on lockstep sets or on the latest samples."""
         self.profile, self.engagement = profile, engagement
         if lockstep:
-            self.source = LockstepSource()
+            self.source = LockstepSource(self._reboot_jump_s)
         else:
             ap, lim = self.flown.config.autopilot, self.flown.config.limits
             settings = StallGuardSettings(
@@ -89,6 +90,14 @@ class ControlPath:
                 load_factor_min=max(0.0, lim.load_factor_min),
             )
             self.stall = StallGuard(settings, MIN_AIRSPEED_PARAMS.get(profile.name, ()))
+
+    def on_link_lost(self) -> None:
+        """No message within the link timeout: the engagement forgets the vehicle's state, and a lockstep stamp
+        at or before the last set is a restarted simulator (its clock starts at 0 again), not a late copy."""
+        if self.engagement is not None:
+            self.engagement.on_link_lost()
+        if isinstance(self.source, LockstepSource):
+            self.source.triplets.forget()
 
     def roll_ceiling_deg(self) -> float:
         """Where the profile clips the roll target (the autopilot's limit or the daemon's at its start; inf: none)."""
@@ -206,10 +215,10 @@ class ControlPath:
         """Why the vehicle is no longer flown (≤ 50 characters); None after a release, which DaemonCore tells."""
         eng = self.engagement
         mode = "GUIDED" if self.profile is None else self.profile.engaged_mode_name
+        if eng is not None and (eng.released or (eng.armed and eng.in_mode)):
+            return None  # released, or armed in the mode and not engaged: a safety refusal, which says why
         if eng is None or not eng.armed:
             return f"FCB: vehicle not armed in {mode}: holding"
-        if eng.released or eng.in_mode:  # armed in the mode, not engaged: a safety refusal, which says why
-            return None
         return f"FCB: vehicle left {mode}: holding"
 
     def _engage_now(self, tick: Tick) -> None:

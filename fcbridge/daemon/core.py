@@ -354,8 +354,7 @@ class DaemonCore:
         if self.link_up and self.link.timed_out(now):
             self._event(Event.LINK_LOST)
             self.link_losses += 1
-            if self.engagement is not None:
-                self.engagement.on_link_lost()
+            self.path.on_link_lost()
             _log.warning("link to vehicle lost (%.1f s without a message)", self.link.timeout_s)
             if self.engaged_at_s is not None and self.options.duration_s > 0:
                 return ExitReason.COMPLETED if self.path.done() else ExitReason.LINK_LOST

@@ -11,7 +11,8 @@ while disarmed, put in the daemon's mode; PX4's thrust stays 0). A COMMAND_ACK t
 counts at once: the ack precedes the vehicle's next telemetry on this link, so engagement is seen at a
 deterministic point of a lockstep run (a 1 Hz HEARTBEAT would not be). The daemon engages once: when the
 vehicle leaves the mode by anyone else's hand (a failsafe, the pilot, a ground station), or is disarmed by
-anyone, it is released — no mode or arm command for the rest of the session, on exit neither. It never
+anyone, it is released — no mode or arm command for the rest of the session, on exit neither; after a link
+loss it asks for nothing until the vehicle's next HEARTBEAT, read against the last one before the silence. It never
 disarms. On exit, while the vehicle is still in the daemon's mode, it restores the mode the vehicle had
 before (or a configured one), never a manual mode: the safe mode instead.
 """
@@ -68,6 +69,7 @@ class Engagement:
         self._checks_from: float | None = None  # link-up: the safety parameters were asked for then
         self._ground_said = False
         self._disarmed_at: float | None = None  # when an armed vehicle was seen disarmed (and has stayed so)
+        self._silenced = False  # the link was lost: the vehicle's state is unknown until its next HEARTBEAT
 
     @property
     def _taken(self) -> bool:
@@ -76,7 +78,9 @@ class Engagement:
 
     @property
     def engaged(self) -> bool:
-        return self.armed and self.in_mode and self._taken and self.profile.safety.refusal is None
+        return (
+            self.armed and self.in_mode and self._taken and not self._silenced and self.profile.safety.refusal is None
+        )
 
     @property
     def foreign(self) -> bool:
@@ -102,6 +106,7 @@ class Engagement:
             self.owned, self.released = False, True
         if not self.in_mode and self._requested == "":
             self.mode_before = self.custom_mode  # the pilot's mode, until the daemon first asks for its own
+        self._silenced = False
 
     def on_ack(self, msg: Any, now: float = 0.0) -> None:
         if msg.result != mavlink.MAV_RESULT_ACCEPTED:
@@ -126,7 +131,11 @@ class Engagement:
             self._checks_from = now
 
     def on_link_lost(self) -> None:
-        self.armed = self.in_mode = False
+        """No message within the link timeout: nothing is requested until the vehicle's next HEARTBEAT, which is
+        read against the last one heard before the silence (a disarm or another's mode meanwhile releases, as
+        ever: a request sent first would have armed a vehicle the pilot disarmed); PX4's setpoint stream starts
+        again."""
+        self._silenced = True
         self._stream_since = None
 
     def note_target_sent(self, now: float) -> None:
@@ -137,6 +146,8 @@ class Engagement:
     def requests(self, now: float, target_system: int, target_component: int) -> list[Any]:
         """The next mode or arm request, if one is due."""
         safety = self.profile.safety
+        if self._silenced:
+            return []
         if self._disarmed_at is not None:
             # a disarm is the pilot's or the autopilot's word: no arm request ever follows it; one that lasts
             # (not a HEARTBEAT out of place) releases the vehicle
@@ -177,8 +188,8 @@ class Engagement:
     def exit_request(self, target_system: int, target_component: int) -> tuple[Any, str] | None:
         """The mode to leave the vehicle in, as (command, description), or None to leave it as it is: only
         while the vehicle is still in the mode the daemon set, and never a manual mode."""
-        if self.released or not self.in_mode or not self._taken:
-            return None
+        if self._silenced or self.released or not self.in_mode or not self._taken:
+            return None  # silenced: the mode it is in now is unknown (a failsafe may have taken it)
         mode = self.exit_mode if self.exit_mode >= 0 else self.mode_before
         if mode is None or self.custom_mode is None or mode == self.custom_mode:
             return None

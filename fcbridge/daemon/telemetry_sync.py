@@ -91,34 +91,51 @@ class TripletSet:
     attitude: AttitudeTelemetry
     position: PositionTelemetry
     imu: ImuSample
+    restarted: bool = False  # the first set of a vehicle whose clock started again
 
 
 class TripletSync:
     """Lockstep's rule: act on a complete set for one ``time_boot_ms``, once.
 
-    ``offer`` returns the completed set or None. A stamp at or before the last set acted on (and
-    less than a minute before it) is a duplicate or a reordered late copy: counted in ``stale_sets``
-    and ignored. A jump back of more than a minute is a vehicle reboot and starts afresh.
+    ``offer`` returns the completed set or None. A stamp at or before the last set acted on, by at most
+    ``reboot_jump_s``, is a duplicate or a reordered late copy: counted in ``stale_sets`` and ignored. A
+    jump back further is a vehicle restart, and so is any step back after a link loss (`forget`: no late
+    copy outlives the silence): the set starts afresh and says ``restarted``.
     """
 
     _KIND: ClassVar[dict[str, str]] = {"ATTITUDE": "attitude", "GLOBAL_POSITION_INT": "position"}
 
-    def __init__(self) -> None:
+    def __init__(self, reboot_jump_s: float = 1.0) -> None:
+        if not (math.isfinite(reboot_jump_s) and reboot_jump_s > 0):
+            raise ValueError(f"reboot_jump_s must be > 0, got {reboot_jump_s}")
+        self._reboot_ms = reboot_jump_s * 1000.0
         self._pending: dict[int, dict[str, object]] = {}
         self.last_set_ms: int | None = None
-        self.stale_sets = 0
+        self.stale_sets = self.restarts = 0
+        self._after_silence = self._restarting = False
+
+    def forget(self) -> None:
+        """A link loss: the next stamp at or before the last set is a restarted vehicle, not a late copy."""
+        self._pending = {}
+        self._after_silence = True
 
     def offer(self, name: str, decoded: Any) -> TripletSet | None:
         t_ms = int(decoded.time_boot_ms)
-        if self.last_set_ms is not None and self.last_set_ms - 60_000 < t_ms <= self.last_set_ms:
-            self.stale_sets += 1
-            return None
+        last = self.last_set_ms
+        if last is not None and t_ms <= last:
+            if not self._after_silence and last - t_ms <= self._reboot_ms:
+                self.stale_sets += 1
+                return None
+            self._pending, self.last_set_ms, self._restarting = {}, None, True
+            self.restarts += 1
         slot = self._pending.setdefault(t_ms, {})
         slot[self._KIND.get(name, "imu")] = decoded
         if len(slot) == 3:
             self._pending = {k: s for k, s in self._pending.items() if k > t_ms}
             self.last_set_ms = t_ms
-            return TripletSet(t_ms, slot["attitude"], slot["position"], slot["imu"])  # type: ignore[arg-type]
+            restarted, self._restarting, self._after_silence = self._restarting, False, False
+            att, pos, imu = slot["attitude"], slot["position"], slot["imu"]
+            return TripletSet(t_ms, att, pos, imu, restarted)  # type: ignore[arg-type]
         if len(self._pending) > 16:
             self._pending = dict(sorted(self._pending.items())[-8:])
         return None

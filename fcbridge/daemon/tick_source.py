@@ -72,8 +72,8 @@ class LockstepSource:
 
     per_second = 1000.0
 
-    def __init__(self) -> None:
-        self.triplets = TripletSync()
+    def __init__(self, reboot_jump_s: float = 1.0) -> None:
+        self.triplets = TripletSync(reboot_jump_s)
         self.origin: float | None = None
 
     def offer(self, name: str, decoded: Any) -> tuple[Tick | None, bool]:
@@ -83,7 +83,7 @@ class LockstepSource:
             return None, False
         boot_ms, att, pos = st.time_boot_ms, st.attitude, st.position
         t0 = self.origin if self.origin is not None else boot_ms
-        rebooted = boot_ms < t0  # its clock starts again, and so does the scenario
+        rebooted = st.restarted or boot_ms < t0  # its clock starts again, and so does the scenario
         if rebooted:
             self.origin, t0 = None, boot_ms
         # time relative to the hand-over: dt = (t_k − t_{k−1}) must round identically in every run
