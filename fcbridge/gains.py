@@ -266,6 +266,8 @@ def load_gains(path: str | Path, plant: PlantModel) -> GainSet:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ConfigError(f"cannot read gains file {path}: {exc}") from exc
+    except RecursionError:  # json parses nested arrays recursively
+        raise ConfigError(f"cannot read gains file {path}: it nests too deeply") from None
     if not isinstance(doc, dict) or doc.get("format") != "fcbridge-gains-1":
         raise ConfigError(f"{path} is not an fcbridge gains file")
     try:

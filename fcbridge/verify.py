@@ -146,6 +146,8 @@ def verify_run(folder: Path) -> VerifyReport:
         doc = json.loads((folder / "design.json").read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"design.json is not JSON text: {exc}") from None
+    except RecursionError:  # json parses nested arrays recursively
+        raise ValueError("design.json nests too deeply") from None
     rec = read_record_csv(folder / "record.csv")
     missing = [c for c in ("xhat_chi_rad", "u_k_roll_rad", "ka_k00", "dhat_chi_rad_s", *FLAGS) if c not in rec]
     if missing:

@@ -55,6 +55,15 @@ def test_tampered_gains_file_is_rejected(tmp_path):
         load_gains(out, FixedWingKinematic())
 
 
+def test_a_gains_file_nested_too_deeply_is_rejected_cleanly(tmp_path):
+    from fcbridge.config import ConfigError
+
+    out = tmp_path / "deep.json"
+    out.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ConfigError, match="nests too deeply"):
+        load_gains(out, FixedWingKinematic())
+
+
 def test_config_show_prints_effective_config_with_overrides():
     r = _fcb("config", "show", "--set", "scenario.seed=7")
     assert r.returncode == 0 and "seed = 7" in r.stdout

@@ -62,6 +62,17 @@ def test_bad_values_give_clear_errors(override, fragment):
     assert fragment in str(err.value)
 
 
+def test_a_value_nested_too_deeply_is_a_clear_error_not_a_recursion_crash(tmp_path):
+    # tomllib parses nested arrays recursively: a hostile file or --set value ended in a RecursionError traceback
+    deep = "[" * 3000 + "]" * 3000
+    bad = tmp_path / "deep.toml"
+    bad.write_text(f"[scenario]\nseed = {deep}\n")
+    with pytest.raises(ConfigError, match="nests too deeply"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="--set scenario.seed: the value nests too deeply"):
+        load_config(None, [f"scenario.seed={deep}"])
+
+
 def test_bad_files_give_clear_errors(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         load_config(tmp_path / "missing.toml")

@@ -164,6 +164,17 @@ def test_sweep_file_errors_name_the_file_key_and_value(tmp_path, edit, message):
     assert str(path) in str(err.value) and message in str(err.value)
 
 
+def test_a_sweep_file_or_base_nested_too_deeply_is_a_clear_error(tmp_path):
+    deep = "[" * 3000 + "]" * 3000
+    with pytest.raises(sweep.SweepConfigError, match="nests too deeply"):
+        sweep.load_sweep(write_sweep(tmp_path, TINY.replace("seed = 7", f"seed = {deep}", 1)))
+    (tmp_path / "deep_base.toml").write_text(f"[scenario]\nseed = {deep}\n")
+    assert f'base = "{BASE}"' in TINY
+    text = TINY.replace(f'base = "{BASE}"', 'base = "deep_base.toml"', 1)
+    with pytest.raises(sweep.SweepConfigError, match="deep_base.toml nests too deeply"):
+        sweep.load_sweep(write_sweep(tmp_path, text))
+
+
 def test_cases_do_not_depend_on_key_order_or_sample_count(tmp_path):
     a = sweep.plan_runs(sweep.load_sweep(write_sweep(tmp_path, TINY, "a.toml")))
     reordered = TINY.replace(

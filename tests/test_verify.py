@@ -159,6 +159,7 @@ def test_the_default_mavlink_run_folder_verifies_and_says_which_flag_holds(tmp_p
         (lambda folder: _append(folder / "record.csv", "1,2,3\n"), "record.csv line"),
         (lambda folder: (folder / "record.csv").write_bytes(b"t_s\xff\xfe\n"), "record.csv: not a CSV text file"),
         (lambda folder: (folder / "design.json").write_bytes(b'{"K": "\xff"}'), "design.json is not JSON text"),
+        (lambda folder: (folder / "design.json").write_text("[" * 100_000 + "]" * 100_000), "nests too deeply"),
     ],
 )
 def test_a_damaged_run_folder_exits_2_naming_the_damage(near_trim, tmp_path, edit, named, capsys):

@@ -93,6 +93,8 @@ def _parse_override(item: str) -> tuple[list[str], Any]:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()  # a bare word is a string, as users type it on a shell
+    except RecursionError:  # tomllib parses nested arrays recursively
+        raise ConfigError(f"--set {key.strip()}: the value nests too deeply") from None
     return parts, value
 
 
@@ -123,6 +125,8 @@ def load_config(path: str | Path | None = None, overrides: typing.Iterable[str] 
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"config file {p} is not valid TOML: {exc}") from exc
+        except RecursionError:  # tomllib parses nested arrays recursively
+            raise ConfigError(f"config file {p} nests too deeply") from None
     try:
         return config_from_dict(apply_overrides(data, overrides))
     except ConfigError as exc:

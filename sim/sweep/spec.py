@@ -131,6 +131,8 @@ def load_sweep(path: str | Path) -> SweepSpec:
         raise SweepConfigError(f"sweep file {p} is not UTF-8 text") from exc
     except tomllib.TOMLDecodeError as exc:
         raise SweepConfigError(f"sweep file {p} is not valid TOML: {exc}") from exc
+    except RecursionError:  # tomllib parses nested arrays recursively
+        raise SweepConfigError(f"sweep file {p} nests too deeply") from None
     for table in doc:
         if table not in _TABLES:
             raise SweepConfigError(f"{where}: [{table}] is not a sweep table (known: {', '.join(_TABLES)})")
@@ -185,6 +187,8 @@ def _load_base(p: Path, base: Any, key: str, where: str) -> tuple[Path | None, d
             base_data = tomllib.loads(base_path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise SweepConfigError(f"{where}: {key} = {base!r}: cannot load {base_path}: {exc}") from exc
+        except RecursionError:
+            raise SweepConfigError(f"{where}: {key} = {base!r}: {base_path} nests too deeply") from None
     try:
         base_config = config_from_dict(base_data)
     except ConfigError as exc:
