@@ -51,10 +51,12 @@ def sitl(tmp_path: Path, mavutil: Any, request: pytest.FixtureRequest) -> Iterat
         s.close()
 
 
-def start_daemon(sitl: ArduPlaneSitl, duration_s: float, tmp_path: Path, url: str | None = None) -> subprocess.Popen:
+def start_daemon(
+    sitl: ArduPlaneSitl, duration_s: float, tmp_path: Path, url: str | None = None, *sets: str
+) -> subprocess.Popen:
     log = (tmp_path / "daemon.log").open("w")
     return subprocess.Popen(
-        daemon_argv(url or sitl.daemon_url, duration_s, *DAEMON_SETS),
+        daemon_argv(url or sitl.daemon_url, duration_s, *DAEMON_SETS, *sets),
         stdout=log,
         stderr=subprocess.STDOUT,
         stdin=subprocess.DEVNULL,
@@ -157,6 +159,45 @@ def test_a_telemetry_gap_on_arduplane_sitl_is_held_and_flown_through(sitl: ArduP
     assert max(abs(g) for g in gamma_after) <= 5.0, f"γ after the gap: {gamma_after}"
     assert max(abs((c - 90.0 + 180.0) % 360.0 - 180.0) for c in chi) <= 3.0, f"χ over the last 5 s: {chi}"
     assert max(abs(g) for g in gamma) <= 1.0, f"γ over the last 5 s: {gamma}"
+
+
+def test_a_pilots_mode_during_a_link_loss_wins_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) -> None:
+    """The daemon's telemetry cut beyond its link timeout while the ground station puts the plane in FBWA: when
+    the telemetry returns, the daemon reads the vehicle's HEARTBEAT before it asks for anything, and lets the
+    plane go (it used to command GUIDED again at once, and on exit the mode it had engaged from)."""
+    fbwa = PLANE_MODES["FBWA"]
+    relay = TcpRelay(int(sitl.daemon_url.rsplit(":", 1)[1]))
+    log = tmp_path / "daemon.log"
+    # the stale hold's safe mode as late as this SITL allows (80 % of its 3 s guided timeout): the gap ends before
+    d = start_daemon(sitl, 0.0, tmp_path, relay.url, "autopilot.hold_s=2.4")
+    try:
+        wait_mode(sitl, GUIDED, 20.0)
+        time.sleep(4.0)
+        t_cut = time.monotonic()
+        relay.mute_until(b"a text the daemon never sends")
+        while "link to vehicle lost" not in log.read_text():
+            assert time.monotonic() < t_cut + 3.0, f"no link loss: {log.read_text()[-2000:]}"
+            time.sleep(0.02)
+        sitl.command(176, 1, fbwa)  # MAV_CMD_DO_SET_MODE from the ground station, on SERIAL0
+        wait_mode(sitl, fbwa, 3.0)
+        relay.unmute()
+        print(f"SITL link gap {time.monotonic() - t_cut:.2f} s")  # for the log of a CI run (pytest -s)
+        t_back = time.monotonic()
+        time.sleep(5.0)
+        d.terminate()
+        stop(d, 10.0)
+        time.sleep(2.0)
+    finally:
+        relay.close()
+        if d.poll() is None:
+            d.kill()
+    text = log.read_text()
+    after = text[text.index("link to vehicle lost") :]
+    assert "released" in after and "re-engaged" not in after, after[-2000:]
+    # FBWA from the ground station's change on, through the daemon's exit; the stale hold's safe mode (LOITER)
+    # only if the cut outlasted it on a loaded machine; never GUIDED again
+    modes = {int(m.custom_mode) for _, m in sitl.record.since("HEARTBEAT", t_back + 1.5)}
+    assert GUIDED not in modes and modes <= {fbwa, PLANE_MODES["LOITER"]}, f"modes after the gap: {sorted(modes)}"
 
 
 # FS_SHORT_ACTN / FS_LONG_ACTN 1: CIRCLE, then RTL, also from GUIDED (0 would keep flying GUIDED)

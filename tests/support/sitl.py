@@ -277,6 +277,11 @@ class TcpRelay:
         self.unmuted.clear()
         self._muted.set()
 
+    def unmute(self) -> None:
+        """End the gap now, whatever ``mute_until`` waits for."""
+        self._muted.clear()
+        self.unmuted.set()
+
     def _accept(self) -> None:
         try:
             daemon, _ = self._listener.accept()
