@@ -53,6 +53,15 @@ def _since(t: float | None) -> str:
     return "the last tick not certified" if t is None else f"all from {t:.2f} s on"
 
 
+def _not_covered(cert: dict[str, Any]) -> str:
+    """What stands between the command and the airframe that the kinematic certificate does not model."""
+    plant, path = str(cert.get("plant_flown", "")), cert.get("command_path", "direct")
+    parts = [] if plant.startswith("kinematic") else [f"the {plant or 'plant'} airframe and its inner loops"]
+    if path != "direct":
+        parts.append(f"the {path}")
+    return " nor ".join(parts) or "the loop flown"
+
+
 def print_summary(summary: dict[str, Any]) -> str:
     """A short human table of the summary."""
     rows = [
@@ -92,9 +101,7 @@ def print_summary(summary: dict[str, Any]) -> str:
     )
     cert = summary.get("certificate") or {}
     if cert and not cert.get("covers_plant_flown", True):
-        path = cert.get("command_path", "direct")
-        what = "this plant's inner loops" if path == "direct" else f"the {path}"
-        rows.append(("certificate", f"of the kinematic model only: it does not cover {what}"))
+        rows.append(("certificate", f"of the kinematic model only: it does not cover {_not_covered(cert)}"))
     rows.append(("fallback ticks", str(summary["fallback_ticks"])))
     guard = (summary.get("faults") or {}).get("stall_guard_ticks", 0)
     if guard:  # the daemon's stall guard flew these, not the controller: none of them is certified

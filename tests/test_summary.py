@@ -120,8 +120,17 @@ def test_the_printed_table_says_how_many_ticks_the_stall_guard_flew_only_when_it
         rec.append(_row(k, True))
     summary = summarise(rec.arrays(), plant="kinematic", mode="m", seed=0, wall_s=1.0)
     assert "stall guard" not in print_summary(summary) and "certificate" not in print_summary(summary)
-    summary["certificate"] = {"covers_plant_flown": False, "command_path": "ardupilot pitch loop"}
-    assert "it does not cover the ardupilot pitch loop" in print_summary(summary)
+    summary["certificate"] = {
+        "covers_plant_flown": False,
+        "plant_flown": "kinematic",
+        "command_path": "ardupilot pitch loop",
+    }
+    assert "it does not cover the ardupilot pitch loop\n" in print_summary(summary)
+    # JSBSim through an autopilot: both stand outside the model
+    summary["certificate"].update(plant_flown="jsbsim", command_path="px4 pitch loop")
+    assert "it does not cover the jsbsim airframe and its inner loops nor the px4 pitch loop" in print_summary(summary)
+    summary["certificate"].update(command_path="direct")
+    assert "it does not cover the jsbsim airframe and its inner loops\n" in print_summary(summary)
     summary["faults"] = {"stall_guard_ticks": 2}
     line = next(r for r in print_summary(summary).splitlines() if r.startswith("stall guard ticks"))
     assert "2 (wings level, not K + ΔK: uncertified)" in line
