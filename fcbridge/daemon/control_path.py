@@ -92,8 +92,9 @@ class ControlPath:
             self.stall = StallGuard(settings, MIN_AIRSPEED_PARAMS.get(profile.name, ()))
 
     def on_link_lost(self) -> None:
-        """No message within the link timeout: the engagement forgets the vehicle's state, and a lockstep stamp
-        at or before the last set is a restarted simulator (its clock starts at 0 again), not a late copy."""
+        """No message within the link timeout: the engagement asks for nothing until the vehicle's next HEARTBEAT,
+        and a lockstep stamp at or before the last set is a restarted simulator (its clock at 0 again), not a
+        late copy."""
         if self.engagement is not None:
             self.engagement.on_link_lost()
         if isinstance(self.source, LockstepSource):
