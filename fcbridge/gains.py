@@ -255,8 +255,7 @@ def save_gains(path: str | Path, gains: GainSet, extra: dict | None = None) -> N
     }
     if gains.region is not None and gains.region_vertices is not None:
         doc["region"] = region_to_json(gains.region, gains.region_vertices)
-    if extra:
-        doc.update(extra)
+    doc.update(extra or {})
     Path(path).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
 
 
@@ -264,10 +263,9 @@ def load_gains(path: str | Path, plant: PlantModel) -> GainSet:
     """Read a gains file and re-check its certificate at this plant's trim (never trust the file)."""
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"cannot read gains file {path}: {exc}") from exc
-    except RecursionError:  # json parses nested arrays recursively
-        raise ConfigError(f"cannot read gains file {path}: it nests too deeply") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:  # json recurses on nesting
+        why = "it nests too deeply" if isinstance(exc, RecursionError) else exc
+        raise ConfigError(f"cannot read gains file {path}: {why}") from None
     if not isinstance(doc, dict) or doc.get("format") != "fcbridge-gains-1":
         raise ConfigError(f"{path} is not an fcbridge gains file")
     try:

@@ -171,7 +171,7 @@ def test_a_sweep_file_or_base_nested_too_deeply_is_a_clear_error(tmp_path):
     (tmp_path / "deep_base.toml").write_text(f"[scenario]\nseed = {deep}\n")
     assert f'base = "{BASE}"' in TINY
     text = TINY.replace(f'base = "{BASE}"', 'base = "deep_base.toml"', 1)
-    with pytest.raises(sweep.SweepConfigError, match="deep_base.toml nests too deeply"):
+    with pytest.raises(sweep.SweepConfigError, match="scenario .*deep_base.toml nests too deeply"):
         sweep.load_sweep(write_sweep(tmp_path, text))
 
 

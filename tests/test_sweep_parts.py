@@ -176,7 +176,10 @@ def test_each_part_is_calibrated_on_cases_from_its_own_distributions(tmp_path):
         (("[part.set.limits]", "[part.set.limtis]"), "part.fast.set.limtis is not a config section"),
         (("roll_max_deg = 50.0", "roll_max_deg = 500.0"), "part.fast.set.limits.roll_max_deg = 500.0 is not a valid"),
         (('name = "fast"', 'name = "fast"\nplant = "glider"'), "part.fast.plant must be one of kinematic, jsbsim"),
-        (('name = "fast"', 'name = "fast"\nbase = "nowhere.toml"'), "part.fast.base = 'nowhere.toml': cannot load"),
+        (
+            ('name = "fast"', 'name = "fast"\nbase = "nowhere.toml"'),
+            "part.fast.base = 'nowhere.toml': cannot read scenario",
+        ),
         (
             ("[part.set.scenario]\nduration_s = 1.5", "[part.set.scenario]\nseed = 3"),
             "part.fast.set.scenario.seed cannot",

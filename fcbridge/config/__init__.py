@@ -20,7 +20,7 @@ from fcbridge.config.control import (
 )
 from fcbridge.config.model import Config
 from fcbridge.config.scenario import AtmosphereConfig, ScenarioConfig
-from fcbridge.config.toml_io import apply_overrides, config_from_dict, config_to_toml, load_config
+from fcbridge.config.toml_io import apply_overrides, config_from_dict, config_to_toml, load_config, read_toml
 from fcbridge.config.vehicle import ACTUATION_MODES, ActuationConfig, AutopilotConfig
 from fcbridge.validation import ConfigError
 
@@ -44,4 +44,5 @@ __all__ = [
     "config_from_dict",
     "config_to_toml",
     "load_config",
+    "read_toml",
 ]

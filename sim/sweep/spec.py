@@ -8,13 +8,12 @@ import json
 import math
 import os
 import re
-import tomllib
 import typing
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from fcbridge.config import Config, apply_overrides, config_from_dict
+from fcbridge.config import Config, apply_overrides, config_from_dict, read_toml
 from fcbridge.validation import Bound, ConfigError, bound_of, need, need_choice, need_in_range, need_int
 from sim.closed_loop import VARIANTS, Variant
 from sim.plants.registry import plant_names
@@ -124,15 +123,9 @@ def load_sweep(path: str | Path) -> SweepSpec:
     p = Path(path)
     where = str(p)
     try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise SweepConfigError(f"cannot read sweep file {p}: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise SweepConfigError(f"sweep file {p} is not UTF-8 text") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepConfigError(f"sweep file {p} is not valid TOML: {exc}") from exc
-    except RecursionError:  # tomllib parses nested arrays recursively
-        raise SweepConfigError(f"sweep file {p} nests too deeply") from None
+        doc = read_toml(p, "sweep file")
+    except ConfigError as exc:
+        raise SweepConfigError(str(exc)) from None
     for table in doc:
         if table not in _TABLES:
             raise SweepConfigError(f"{where}: [{table}] is not a sweep table (known: {', '.join(_TABLES)})")
@@ -184,11 +177,9 @@ def _load_base(p: Path, base: Any, key: str, where: str) -> tuple[Path | None, d
     base_data: dict[str, Any] = {}
     if base_path is not None:
         try:
-            base_data = tomllib.loads(base_path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise SweepConfigError(f"{where}: {key} = {base!r}: cannot load {base_path}: {exc}") from exc
-        except RecursionError:
-            raise SweepConfigError(f"{where}: {key} = {base!r}: {base_path} nests too deeply") from None
+            base_data = read_toml(base_path, "scenario")
+        except ConfigError as exc:
+            raise SweepConfigError(f"{where}: {key} = {base!r}: {exc}") from None
     try:
         base_config = config_from_dict(base_data)
     except ConfigError as exc:
