@@ -29,16 +29,19 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+_OWN_SCENARIO = "plant to simulate (without --config it flies the plant's own scenario)"
+
+
+def _add_scenario_args(p: argparse.ArgumentParser, plants: tuple[str, ...], flag: str, help_text: str) -> None:
+    """--config, --set and the plant whose own scenario applies without --config."""
+    _add_config_args(p)
+    p.add_argument(flag, choices=plants, default="kinematic", help=help_text)
+
+
 def _add_run_commands(sub: argparse._SubParsersAction, plants: tuple[str, ...]) -> None:
     """run, daemon and sim: the plant choices come from sim's registry (through the sim entry point)."""
     run = sub.add_parser("run", help="run a scenario: simulated vehicle + controller daemon (the default command)")
-    _add_config_args(run)
-    run.add_argument(
-        "--sim",
-        choices=plants,
-        default="kinematic",
-        help="plant to simulate (without --config it flies the plant's own scenario)",
-    )
+    _add_scenario_args(run, plants, "--sim", _OWN_SCENARIO)
     run.add_argument(
         "--duration",
         type=float,
@@ -129,13 +132,7 @@ def _add_daemon_command(sub: argparse._SubParsersAction) -> None:
 def _add_sim_command(sub: argparse._SubParsersAction, plants: tuple[str, ...]) -> None:
     """sim: the simulated vehicle alone (the link it serves, pacing, personality)."""
     sm = sub.add_parser("sim", help="run only the simulated vehicle")
-    _add_config_args(sm)
-    sm.add_argument(
-        "--plant",
-        choices=plants,
-        default="kinematic",
-        help="plant to simulate (without --config it flies the plant's own scenario)",
-    )
+    _add_scenario_args(sm, plants, "--plant", _OWN_SCENARIO)
     sm.add_argument(
         "--listen",
         default=defaults.COMPANION_LISTEN_URL,
@@ -188,13 +185,8 @@ def _add_config_command(sub: argparse._SubParsersAction, plants: tuple[str, ...]
     cfg = sub.add_parser("config", help="configuration tools")
     cfg_sub = cfg.add_subparsers(dest="config_command")
     show = cfg_sub.add_parser("show", help="print the effective configuration")
-    _add_config_args(show)
-    show.add_argument(
-        "--sim",
-        choices=plants,
-        default="kinematic",
-        help="without --config, print this plant's own scenario (the one `fcbridge --sim PLANT` flies)",
-    )
+    own = "without --config, print this plant's own scenario (the one `fcbridge --sim PLANT` flies)"
+    _add_scenario_args(show, plants, "--sim", own)
 
 
 def build_parser() -> argparse.ArgumentParser:
