@@ -336,6 +336,23 @@ def test_a_simulator_restarted_after_a_link_loss_is_heard_at_once_not_taken_for_
     assert core.source.triplets.stale_sets == 0
 
 
+def test_a_command_to_the_daemon_long_or_int_is_answered_unsupported_and_one_to_the_autopilot_is_not():
+    # unanswered, a ground station (MAVSDK sends COMMAND_INT) retries and times out
+    core = _core(autopilot="fcbridge")
+    veh, gcs = MavCodec(1, 1), MavCodec(255, 190)
+    core.receive(veh.encode(veh.mav.heartbeat_encode(1, 3, 129, 0, 4)), 10.0)
+    core.take_outgoing()
+    cmd = mavlink.MAV_CMD_REQUEST_MESSAGE
+    core.receive(gcs.encode(gcs.mav.command_long_encode(1, 191, cmd, 0, 148, 0, 0, 0, 0, 0, 0)), 10.1)
+    core.receive(gcs.encode(gcs.mav.command_int_encode(1, 191, 0, cmd, 0, 0, 148, 0, 0, 0, 0, 0, 0)), 10.2)
+    core.receive(gcs.encode(gcs.mav.command_int_encode(1, 1, 0, cmd, 0, 0, 148, 0, 0, 0, 0, 0, 0)), 10.3)
+    rx = MavCodec(9, 9)
+    acks = [m for frames in core.take_outgoing() for m in rx.decode(b"".join(frames)) if m.get_type() == "COMMAND_ACK"]
+    assert [(a.command, a.result, a.target_system, a.target_component) for a in acks] == [
+        (cmd, mavlink.MAV_RESULT_UNSUPPORTED, 255, 190)
+    ] * 2
+
+
 def _set_msgs(m, t):
     return (
         m.attitude_encode(t, 0.3, 0.1, 0.2, 0, 0, 0),

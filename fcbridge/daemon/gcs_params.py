@@ -42,7 +42,7 @@ MODE_COMPENSATION = {"sound": "online", "fixed_k": "off", "paper": "off", "paper
 MODE_INDEX_OF = {"online": 0, "off": 1, "paper_fixed": 3}
 
 PARAM_REQUESTS = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
-GCS_REQUESTS = (*PARAM_REQUESTS, "COMMAND_LONG", "FILE_TRANSFER_PROTOCOL")  # what handle_request answers
+GCS_REQUESTS = (*PARAM_REQUESTS, "COMMAND_LONG", "COMMAND_INT", "FILE_TRANSFER_PROTOCOL")  # what handle_request answers
 
 
 @dataclass(frozen=True, slots=True)
@@ -185,15 +185,15 @@ class GcsParams:
             self._apply_params({"FCB_ROLL_MAX"})
 
     def handle_request(self, msg: Any, name: str, src_sys: int, src_comp: int) -> None:
-        """A request to component 191: the parameter protocol (or broadcast), COMMAND_LONG, which it answers
-        UNSUPPORTED (it takes no commands), and MAVFTP, refused at once (it serves no files; a broadcast is the
-        vehicle's to answer)."""
+        """A request to component 191: the parameter protocol (or broadcast), COMMAND_LONG and COMMAND_INT, which
+        it answers UNSUPPORTED (it takes no commands; unanswered, a ground station retries and times out), and
+        MAVFTP, refused at once (it serves no files; a broadcast is the vehicle's to answer)."""
         if name == "FILE_TRANSFER_PROTOCOL":
             reply = ftp_reply_to_wire(msg) if msg.target_component == COMPANION_COMPONENT_ID else None
             if reply is not None:
                 self._send(reply)
             return
-        if name == "COMMAND_LONG":
+        if name in ("COMMAND_LONG", "COMMAND_INT"):
             if msg.target_component == COMPANION_COMPONENT_ID:
                 ack = command_ack_to_wire(
                     msg.command, mavlink.MAV_RESULT_UNSUPPORTED, target_system=src_sys, target_component=src_comp
