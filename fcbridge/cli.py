@@ -32,8 +32,10 @@ def threading_is_main() -> bool:
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
 
-def _path_or_none(path: Path | None) -> str | None:
-    return None if path is None else str(path)
+def _scenario_path(config: str | None, plant: str) -> str | None:
+    """--config if given, else the plant's own scenario (None: the embedded paper default)."""
+    own = default_scenario(plant)
+    return config or (None if own is None else str(own))
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
@@ -83,7 +85,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 
 def _cmd_config(args: argparse.Namespace) -> int:
-    config = load_config(args.config or _path_or_none(default_scenario(args.sim)), args.set)
+    config = load_config(_scenario_path(args.config, args.sim), args.set)
     print(config_to_toml(config), end="")
     return EXIT_OK
 
@@ -110,7 +112,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from fcbridge.run import RunError, run_scenario
 
     # without --config a plant flies its own scenario: the paper's γ0 = 45° is beyond a real airframe
-    args.config = args.config or _path_or_none(default_scenario(args.sim))
+    args.config = _scenario_path(args.config, args.sim)
     opts = _run_options(args)
     config = load_config(opts.config_path, list(opts.overrides))
     try:
@@ -184,7 +186,7 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
 def _cmd_sim(args: argparse.Namespace) -> int:
     from fcbridge.orchestrate.vehicle_process import VehicleArgs, VehicleProcess
 
-    config = args.config or _path_or_none(default_scenario(args.plant))
+    config = _scenario_path(args.config, args.plant)
     config_args = (["--config", config] if config else []) + [a for s in args.set for a in ("--set", s)]
     vargs = VehicleArgs(
         plant=args.plant,

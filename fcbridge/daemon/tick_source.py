@@ -82,10 +82,10 @@ class LockstepSource:
         if st is None:
             return None, False
         boot_ms, att, pos = st.time_boot_ms, st.attitude, st.position
-        t0 = self.origin if self.origin is not None else boot_ms
-        rebooted = st.restarted or boot_ms < t0  # its clock starts again, and so does the scenario
+        rebooted = st.restarted  # its clock starts again, and so does the scenario
         if rebooted:
-            self.origin, t0 = None, boot_ms
+            self.origin = None
+        t0 = self.origin if self.origin is not None else boot_ms
         # time relative to the hand-over: dt = (t_k − t_{k−1}) must round identically in every run
         meas = measurement_from_velocity(
             (boot_ms - t0) / 1000.0, pos.v_north_m_s, pos.v_east_m_s, pos.v_down_m_s, att.roll_rad, st.imu.load_factor
