@@ -75,14 +75,14 @@ FROZEN_TIME_LIBRARY = LibrarySpec(
 )
 REGION_LIBRARY = LibrarySpec(
     "_fcb_stage2_region",
-    1,
+    2,
     "fcb_region_abi_version",
     (("solve", "fcb_region_solve", "ppppp", ctypes.c_int), ("data_size", "fcb_region_data_size", "p", ctypes.c_long)),
     (("n_options", "fcb_region_n_options"), ("n_info", "fcb_region_n_info"), ("n_dims", "fcb_region_n_dims")),
 )
 TRACKING_LIBRARY = LibrarySpec(
     "_fcb_stage2_tracking",
-    3,
+    4,
     "fcb_tracking_abi_version",
     (
         ("solve", "fcb_tracking_solve", "ppppp", ctypes.c_int),

@@ -45,7 +45,7 @@
 
 #include "fcb_linalg.h"
 
-#define FCB_REGION_ABI 1
+#define FCB_REGION_ABI 2
 
 /* FCB_QUADRATIC (defined by fcb_stage2_tracking.c before including this file) builds the same method for
  * the objective ½xᵀQx + qᵀx + c (data appended after the LMIs) under the fcb_tracking_ names; without
@@ -640,8 +640,10 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
         const double f = objective(D, &q, x, tau_index);
         if (nu / t <= gap_tol * (fabs(f) > 1.0 ? fabs(f) : 1.0)) { status = FCB_R_SOLVED; break; }
         /* predictor along the central path x*(t): t∇f0 + ∇B = 0 gives (d/dt) x*(t) = −H_t⁻¹∇f0, with H_t the
-         * Hessian just factored at this x; step (μ − 1)t along it, halved until strictly feasible and
-         * lowering φ at the new t (else no predictor: the centring starts from x as before) */
+         * Hessian just factored at this x. Near the optimum x*(t) − x* ∝ 1/t, so the point at μt is the tangent
+         * extrapolated in 1/t: a step of (1 − 1/μ)t along it (the step (μ − 1)t of extrapolating in t overshoots
+         * μ-fold, and its halvings cost a barrier evaluation each), halved until strictly feasible and lowering φ
+         * at the new t (else no predictor: the centring starts from x as before) */
 #ifdef FCB_QUADRATIC
         if (q.quad)
             fcb_quad_descent(nv, q.Qo, q.qo, x, dx);
@@ -654,7 +656,7 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
         }
         fcb_chol_solve(nv, Lh, dx);
         const double t_new = t * mu, phi0 = barrier(D, &q, x, t_new, tau_index);
-        double step = (t_new - t);
+        double step = t - t / mu;
         for (int h = 0; h < 30; ++h, step *= 0.5) {
             for (int k = 0; k < nv; ++k) xn[k] = x[k] + step * dx[k];
             if (barrier(D, &q, xn, t_new, tau_index) < phi0) {

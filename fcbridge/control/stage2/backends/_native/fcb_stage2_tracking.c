@@ -23,7 +23,7 @@
  */
 
 #define FCB_QUADRATIC 1
-#define FCB_ABI 3
+#define FCB_ABI 4
 
 #include "fcb_stage2_region.c"
 
