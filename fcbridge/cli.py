@@ -19,6 +19,7 @@ from fcbridge.cli_parser import build_parser
 from fcbridge.config import ConfigError, config_to_toml, load_config
 from fcbridge.orchestrate.options import RunOptions
 from fcbridge.orchestrate.sim_entry import SWEEP, call_module, default_scenario
+from fcbridge.output_paths import OutputPathError, check_output_file
 
 __all__ = ["main"]
 
@@ -49,6 +50,12 @@ def _cmd_design(args: argparse.Namespace) -> int:
     )
 
     config = load_config(args.config, args.set)
+    if args.gains_out:  # checked before the design: a path that cannot be written is one line, not a traceback
+        try:
+            check_output_file(Path(args.gains_out), "--gains-out")
+        except OutputPathError as exc:
+            print(f"fcbridge design: {exc}", file=sys.stderr)
+            return EXIT_USAGE
     method = {"sound": "sound", "hinf": "hinf", "paper": "paper", "paper-hinf": "paper_hinf"}[args.mode]
     res = design_from_config(config, method)
     gains_path = None
@@ -70,6 +77,9 @@ def _cmd_design(args: argparse.Namespace) -> int:
                 gains_path = str(args.gains_out)
         except ConfigError as exc:
             logging.getLogger(__name__).warning("gains not written: %s", exc)
+        except OSError as exc:  # checked above; the disk can still fill
+            print(f"fcbridge design: cannot write --gains-out {args.gains_out}: {exc.strerror or exc}", file=sys.stderr)
+            return EXIT_FAIL
     if args.json:
         doc = design_json(res, gains_path)
         if rd is not None:

@@ -19,6 +19,7 @@ from fcbridge.orchestrate.defaults import READY_TIMEOUT_S, RUNS_DIR, companion_c
 from fcbridge.orchestrate.options import RunOptions
 from fcbridge.orchestrate.sim_entry import RUN_OFFLINE, module_argv
 from fcbridge.orchestrate.vehicle_process import VehicleArgs, VehicleProcess, VehicleStartError
+from fcbridge.output_paths import OutputPathError, check_output_file, prepare_output_dir
 from fcbridge.run_folder import design_document, write_design_json
 from fcbridge.summary import summarise, write_record_csv, write_summary
 from fcbridge.summary_report import plot_record, print_summary
@@ -140,6 +141,27 @@ def _vehicle_args(config: Config, opts: RunOptions, out: Path, duration: float) 
     )
 
 
+def _prepare_outputs(opts: RunOptions, out: Path) -> None:
+    """The run folder created and --summary-json checked before anything flies: a path that cannot be written is
+    one line (RunError, exit 2), not a traceback after the run."""
+    try:
+        if opts.summary_json:
+            check_output_file(Path(opts.summary_json), "--summary-json")
+        prepare_output_dir(out, "the run folder")
+    except OutputPathError as exc:
+        raise RunError(str(exc)) from None
+
+
+def _write_summary_copy(path: Path, summary: dict) -> str | None:
+    """summary.json's copy at --summary-json; why it could not be written (None if it was): the path was checked at
+    the start, but the disk can still fill or the folder go away."""
+    try:
+        write_summary(path, summary)
+    except OSError as exc:
+        return f"cannot write --summary-json {path}: {exc.strerror or exc}"
+    return None
+
+
 def run_scenario(config: Config, opts: RunOptions, report: Callable[[str], None]) -> int:
     """Run the scenario end to end and write the run folder; returns the exit code, raises RunError.
 
@@ -151,7 +173,7 @@ def run_scenario(config: Config, opts: RunOptions, report: Callable[[str], None]
     out = opts.out if opts.out is not None else default_run_dir()
     duration = _checked_duration(config, opts)
     signing = _signing(opts)
-    out.mkdir(parents=True, exist_ok=True)
+    _prepare_outputs(opts, out)
     if opts.offline:
         return _run_offline(opts, out)
     stop_requested: list[bool] = []
@@ -226,6 +248,16 @@ def _dropped(faults: dict, vrep: dict) -> int:
     )
 
 
+# the vehicle report's counters a summary.json carries
+_VEHICLE_COUNTERS = (
+    "targets_accepted",
+    "target_timeouts",
+    "companion_link_losses",
+    "lockstep_timeouts",
+    "wrong_target",
+)
+
+
 def _finish(
     config: Config,
     opts: RunOptions,
@@ -262,27 +294,19 @@ def _finish(
             "faults": faults,
             "stopped_early": bool(stopped_early),
             "expected_ticks": n_expected,
-            "vehicle": {
-                k: vrep.get("counters", {}).get(k)
-                for k in (
-                    "targets_accepted",
-                    "target_timeouts",
-                    "companion_link_losses",
-                    "lockstep_timeouts",
-                    "wrong_target",
-                )
-            },
+            "vehicle": {k: vrep.get("counters", {}).get(k) for k in _VEHICLE_COUNTERS},
         },
     )
     write_summary(out / "summary.json", summary)
     write_design_json(out / "design.json", design_document(config, daemon.controller))
-    if opts.summary_json:
-        write_summary(Path(opts.summary_json), summary)
+    copy_error = _write_summary_copy(Path(opts.summary_json), summary) if opts.summary_json else None
     if daemon.record.path is None:
         write_record_csv(out / "record.csv", rec)
     if rec["t_s"].size and opts.plot:
         plot_record(out / "run.png", rec, f"{opts.plant} over MAVLink, seed {config.scenario.seed}")
     report(print_summary(summary) + f"\nrun folder: {out}")
+    if copy_error is not None:
+        raise RunError(copy_error, code=1)
     if stopped:
         return 0
     return 0 if rc == 0 else 1

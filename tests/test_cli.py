@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -284,3 +285,37 @@ def test_design_writes_no_file_unless_asked(tmp_path):
     assert r.returncode == 0, r.stderr
     assert list(tmp_path.iterdir()) == []
     assert json.loads(r.stdout)["gains_file"] is None
+
+
+@pytest.mark.parametrize(
+    "make_args",
+    [
+        lambda d: ["run", "--no-plot", "--out", str(d / "a-file")],  # a file where the run folder should be
+        lambda d: ["run", "--no-plot", "--out", str(d / "a-file" / "run")],  # a folder under a file
+        lambda d: ["run", "--no-plot", "--out", str(d / "run"), "--summary-json", str(d)],  # a folder, not a file
+        lambda d: ["run", "--no-plot", "--out", str(d / "run"), "--summary-json", str(d / "a-file" / "s.json")],
+        lambda d: ["design", "--gains-out", str(d)],
+        lambda d: ["design", "--gains-out", str(d / "a-file" / "gains.json")],
+        lambda d: ["sweep", "--config", "config/sweep.toml", "--out", str(d / "a-file")],
+    ],
+    ids=[
+        "run-out-file",
+        "run-out-under-file",
+        "summary-json-folder",
+        "summary-json-under-file",
+        "gains-out-folder",
+        "gains-out-under-file",
+        "sweep-out-file",
+    ],
+)
+def test_an_output_path_that_cannot_be_written_is_one_line_before_any_work(tmp_path, make_args):
+    (tmp_path / "a-file").write_text("not a folder\n")
+    root = Path(__file__).resolve().parents[1]
+    r = _fcb(*make_args(tmp_path), cwd=root)
+    assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
+    assert "Traceback" not in r.stderr, r.stderr[-2000:]
+    last = r.stderr.strip().splitlines()[-1]
+    assert str(tmp_path) in last and ("folder" in last or "file" in last), last
+    # refused before anything flew or was designed: no run folder, no vehicle log, the file untouched
+    assert not (tmp_path / "run").exists()
+    assert (tmp_path / "a-file").read_text() == "not a folder\n"

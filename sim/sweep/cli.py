@@ -7,6 +7,7 @@ import os
 import sys
 from pathlib import Path
 
+from fcbridge.output_paths import OutputPathError, prepare_output_dir
 from fcbridge.validation import ConfigError
 from sim.sweep.calibrate import CalibrationError
 from sim.sweep.report import SweepOutcome
@@ -59,8 +60,9 @@ def _argument_error(args: argparse.Namespace, workers: int) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the sweep the arguments name. Exit code 0 on success, 2 for a bad sweep file or argument, 1 when
-    the Dask scheduler cannot be reached or a calibration has no value, 130 on Ctrl-C."""
+    """Run the sweep the arguments name. Exit code 0 on success, 2 for a bad sweep file or argument (an --out that
+    cannot be written included), 1 when the Dask scheduler cannot be reached, a calibration has no value or a table
+    cannot be written, 130 on Ctrl-C."""
     args = _parser().parse_args(argv)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     error = _argument_error(args, workers)
@@ -72,6 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         spec = load_sweep(args.config)
         out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.config).stem}"
+        prepare_output_dir(out, "the sweep folder")
         outcome = run_sweep(
             spec,
             out,
@@ -84,8 +87,14 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"sim.sweep: ConfigError: {exc}", file=sys.stderr)
         return 2
+    except OutputPathError as exc:
+        print(f"sim.sweep: {exc}", file=sys.stderr)
+        return 2
     except (ConnectionError, CalibrationError) as exc:
         print(f"sim.sweep: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # a table that cannot be written mid-sweep (disk full): finished runs stay in it
+        print(f"sim.sweep: {exc}; rerun the same command to resume", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(
