@@ -7,7 +7,8 @@ the sampled-data rate (sampled_ok), ξ̂ ∈ E (in_region), the two-channel ISS 
 as recorded), and the flags
 certified_nominal = lmi_ok ∧ sampled_ok ∧ in_region and certified = certified_nominal ∧ iss_ok. A recorded
 flag that disagrees with its recomputation is a disagreement, unless the recomputed quantity lies within a
-relative 1e-9 of its threshold (then it is counted as borderline).
+relative 1e-9 of its threshold (then it is counted as borderline). Where the folder has summary.json, what it
+claims (the tick count, each flag's share, the first-certified times) must be what record.csv's flags give.
 """
 
 from __future__ import annotations
@@ -20,10 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from fcbridge import verify_math as vm
-from fcbridge.summary import read_record_csv
+from fcbridge.summary import first_certified_s, read_record_csv
 from fcbridge.verify_design import DesignData, design_data, design_failures
 
-__all__ = ["FLAGS", "VerifyReport", "verify_run", "report_lines"]
+__all__ = ["FLAGS", "VerifyReport", "report_lines", "summary_failures", "verify_run"]
 
 FLAGS = ("lmi_ok", "sampled_ok", "in_region", "iss_ok", "certified_nominal", "certified")
 _BORDER = 1e-9
@@ -39,6 +40,7 @@ class VerifyReport:
     disagreements: dict[str, int]
     borderline: dict[str, int]
     failures: tuple[str, ...] = field(default_factory=tuple)
+    summary_compared: bool = False  # summary.json was there and its claims were compared with record.csv
 
     @property
     def ok(self) -> bool:
@@ -140,14 +142,10 @@ def _xi(d: DesignData, xhat: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def verify_run(folder: Path) -> VerifyReport:
-    """Recheck a run folder (design.json, record.csv); raises OSError or ValueError when they cannot be read."""
+    """Recheck a run folder (design.json, record.csv, and summary.json's claims when it is there); raises OSError or
+    ValueError when they cannot be read."""
     folder = Path(folder)
-    try:
-        doc = json.loads((folder / "design.json").read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"design.json is not JSON text: {exc}") from None
-    except RecursionError:  # json parses nested arrays recursively
-        raise ValueError("design.json nests too deeply") from None
+    doc = _read_json_object(folder / "design.json")
     rec = read_record_csv(folder / "record.csv")
     missing = [c for c in ("xhat_chi_rad", "u_k_roll_rad", "ka_k00", "dhat_chi_rad_s", *FLAGS) if c not in rec]
     if missing:
@@ -160,7 +158,50 @@ def verify_run(folder: Path) -> VerifyReport:
     recorded, recomputed, dis, border, tick_failures = _check_ticks(d, rec)
     failures += tick_failures
     failures += [f"{f}: {dis[f]} ticks disagree with the recheck" for f in FLAGS if dis[f]]
-    return VerifyReport(int(rec["t_s"].size), recorded, recomputed, dis, border, tuple(failures))
+    summary = _read_json_object(folder / "summary.json") if (folder / "summary.json").is_file() else None
+    if summary is not None:
+        failures += summary_failures(summary, rec)
+    ticks = int(rec["t_s"].size)
+    return VerifyReport(ticks, recorded, recomputed, dis, border, tuple(failures), summary is not None)
+
+
+def _read_json_object(path: Path) -> dict:
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path.name} is not JSON text: {exc}") from None
+    except RecursionError:  # json parses nested arrays recursively
+        raise ValueError(f"{path.name} nests too deeply") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path.name} is not a JSON object")
+    return doc
+
+
+def _same_number(claimed: object, value: float | None) -> bool:
+    if value is None or claimed is None:
+        return claimed is None and value is None
+    ok_type = isinstance(claimed, (int, float)) and not isinstance(claimed, bool)
+    return ok_type and math.isclose(float(claimed), value, rel_tol=1e-9, abs_tol=1e-9)
+
+
+def summary_failures(summary: dict, rec: dict[str, np.ndarray]) -> list[str]:
+    """What summary.json claims that record.csv does not bear out: the tick count, each flag's share of the ticks
+    (``<flag>_fraction``) and the times from which on every tick is certified (first_certified_s and
+    first_certified_nominal_s, from the record's first tick). The flags themselves are rechecked tick by tick,
+    so a claim that matches the record matches the recheck."""
+    n = int(rec["t_s"].size)
+    if summary.get("ticks") != n:
+        return [f"summary.json claims {summary.get('ticks')!r} ticks, record.csv has {n}"]
+    out = []
+    for f in FLAGS:
+        key, share = f"{f}_fraction", float(np.mean(rec[f])) if n else 0.0
+        if key in summary and not _same_number(summary[key], share):
+            out.append(f"summary.json claims {key} {summary[key]!r}, record.csv's flags give {share:.6g}")
+    t = rec["t_s"] - rec["t_s"][0] if n else rec["t_s"]
+    for f, key in (("certified", "first_certified_s"), ("certified_nominal", "first_certified_nominal_s")):
+        if key in summary and not _same_number(summary[key], first := first_certified_s(t, rec[f])):
+            out.append(f"summary.json claims {key} {summary[key]!r}, record.csv's flags give {first!r}")
+    return out
 
 
 def report_lines(rep: VerifyReport) -> list[str]:
@@ -170,6 +211,11 @@ def report_lines(rep: VerifyReport) -> list[str]:
         lines.append(
             f"{f:<18} {rep.recorded[f]:>9} {rep.recomputed[f]:>9} {rep.disagreements[f]:>9} {rep.borderline[f]:>7}"
         )
+    lines.append(
+        "summary.json: its ticks, flag shares and first-certified times compared with record.csv"
+        if rep.summary_compared
+        else "summary.json: absent, its claims not compared"
+    )
     lines += [f"FAILED: {m}" for m in rep.failures]
     lines.append("verify: OK" if rep.ok else "verify: FAILED")
     return lines

@@ -179,3 +179,43 @@ def _edit_design(folder, change):
     doc = json.loads((folder / "design.json").read_text())
     change(doc)
     (folder / "design.json").write_text(json.dumps(doc))
+
+
+@pytest.mark.parametrize(
+    "edit, named",
+    [
+        (lambda f: _keep_rows(f / "record.csv", 0), "claims 400 ticks, record.csv has 0"),  # the header alone
+        (lambda f: _keep_rows(f / "record.csv", 250), "claims 400 ticks, record.csv has 250"),
+        (lambda f: _edit_summary(f, certified_nominal_fraction=0.99), "certified_nominal_fraction 0.99"),
+        (lambda f: _edit_summary(f, first_certified_nominal_s=0.0), "first_certified_nominal_s 0.0"),
+    ],
+    ids=["no-rows", "rows-cut", "share-raised", "first-time-moved"],
+)
+def test_a_summary_the_record_does_not_bear_out_fails_verify(near_trim, tmp_path, edit, named, capsys):
+    shutil.copytree(near_trim, tmp_path / "run")
+    folder = tmp_path / "run"
+    assert verify_run(folder).ok and verify_run(folder).summary_compared  # as written, every claim holds
+    edit(folder)
+    rep = verify_run(folder)
+    assert not rep.ok and any(named in m for m in rep.failures), rep.failures
+    assert cli_main(["verify", str(folder)]) == 1
+    assert named in capsys.readouterr().out
+
+
+def test_a_folder_without_summary_json_says_its_claims_were_not_compared(near_trim, tmp_path, capsys):
+    shutil.copytree(near_trim, tmp_path / "run")
+    (tmp_path / "run" / "summary.json").unlink()
+    assert cli_main(["verify", str(tmp_path / "run")]) == 0
+    assert "summary.json: absent" in capsys.readouterr().out
+
+
+def _keep_rows(path, rows):
+    lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
+    path.write_text("".join(lines[: 1 + rows]), encoding="utf-8")
+
+
+def _edit_summary(folder, **claims):
+    doc = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+    assert all(k in doc for k in claims) and all(doc[k] != v for k, v in claims.items())
+    doc.update(claims)
+    (folder / "summary.json").write_text(json.dumps(doc), encoding="utf-8")
