@@ -375,3 +375,28 @@ def test_engagement_waits_for_telemetry_sampled_after_the_vehicle_armed(seed):
     # sample or two later ≈ 16–20°), θ0 = γ0 + incidence ≈ 11.6°; the parked sample would give 0°, 0°
     assert 12.0 < math.degrees(roll) <= 20.0 + 1e-6
     assert math.degrees(pitch) > 6.0
+
+
+def test_a_repeated_param_request_list_is_answered_once_per_interval_and_counted():
+    # every value answers a PARAM_REQUEST_LIST: a ground station repeating it (or a hostile one) must not fill
+    # the link the targets share; the values sent reach every ground station on the link anyway
+    now = [100.0]
+    d = ControllerDaemon(
+        _config(), DaemonOptions(auto_engage=False), clock=lambda: now[0], wall_clock=lambda: WALL, link=CaptureLink()
+    )
+    gcs = MavCodec(255, 190)
+    count = len(d.core.gcs.params.values())
+
+    def values_after(request_at: float) -> int:
+        now[0] = request_at
+        d.link.sent.clear()
+        d.process_datagram(gcs.encode(gcs.mav.param_request_list_encode(1, 191)))
+        frames = [m for data in d.link.sent for m in MavCodec(1, 1).decode(data)]
+        return sum(m.get_type() == "PARAM_VALUE" for m in frames)
+
+    interval = d.core.gcs.LIST_INTERVAL_S
+    assert values_after(100.0) == count  # the first: every value
+    assert [values_after(100.0 + k * interval / 10) for k in range(1, 10)] == [0] * 9  # repeats within it: none
+    assert values_after(100.0 + interval) == count  # the next interval: every value again
+    assert d.faults()["param_list_repeats"] == 9
+    d.close()

@@ -64,7 +64,7 @@ class DaemonCore:
         self.flown = FlownController(config, options)
         self.codec = MavCodec(options.system_id or 1, COMPONENT_ID, signing=options.signing, wall_clock=wall_clock)
         self.outbox = Outbox(self.codec, budget=link_budget_for(options.connect_url, config))
-        self.gcs = GcsParams(config, self.flown.gains, self.flown, status=self.outbox.status, send=self.outbox.send)
+        self.gcs = GcsParams(config, self.flown.gains, self.flown, self.outbox)
         self._record = recorder if recorder is not None else TickRecorder(None)
         self._settings = autopilot_settings(config)
         self.session = PhaseState()
@@ -147,7 +147,7 @@ class DaemonCore:
 
     def faults(self, transport_dropped: int = 0) -> dict[str, int]:
         """The fault counters of summary.json; transport_dropped: datagrams the transport refused."""
-        counts = {"link_losses": self.link_losses, **self.path.counts()}
+        counts = {"link_losses": self.link_losses, "param_list_repeats": self.gcs.list_repeats, **self.path.counts()}
         return fault_counters(self.codec, transport_dropped, counts, self.flown.solver_faults())
 
     def _event(self, event: Event) -> None:

@@ -1,8 +1,8 @@
 """The daemon's ground-station parameters: the FCB_* table, PARAM_* handling, and the checks a gain change passes.
 
 `GcsParams` owns the parameter table only. It changes the controller flown through the narrow
-`ControllerHost` interface (try a gain matrix, apply a `ControlSettings`) and sends through the
-callables it is given, so it never sees a socket, a clock, the config or the plant.
+`ControllerHost` interface (try a gain matrix, apply a `ControlSettings`) and sends through the daemon
+core's `Outbox` (whose ``now`` it reads), so it never sees a socket, a clock or the plant.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from fcbridge.config import Config, ConfigError
+from fcbridge.daemon.outbox import Outbox
 from fcbridge.gains import GainSet
 from fcbridge.link.constants import COMPANION_COMPONENT_ID
 from fcbridge.link.messages.ftp import ftp_reply_to_wire
@@ -144,21 +145,29 @@ def _param_defs(config: Config, gains: GainSet) -> list[ParamDef]:
 class GcsParams:
     """The FCB_* parameters a ground station changes the controller flown with.
 
-    ``host`` is that controller; ``status(severity, text, key)`` sends a (rate-limited) STATUSTEXT,
-    ``send(msg)`` one message; both belong to the daemon core.
+    ``host`` is that controller; ``outbox`` the daemon core's: its ``status(severity, text, key)`` sends a
+    (rate-limited) STATUSTEXT, ``send(msg)`` one message, and ``now`` is the time a request is handled (s).
+
+    A PARAM_REQUEST_LIST is answered with every value, at most once per LIST_INTERVAL_S: one within that time of
+    the last answered one is dropped and counted (``list_repeats``). The values just sent reach every ground station
+    on the link (PARAM_VALUE has no target), and a request sixteen times as many values answer must not let a
+    ground station that repeats it (or a hostile one) fill the link the targets share.
     """
+
+    LIST_INTERVAL_S = 0.25
 
     def __init__(
         self,
         config: Config,
         gains: GainSet,
         host: ControllerHost,
-        *,
-        status: Callable[..., None],
-        send: Callable[[Any], None],
+        outbox: Outbox,
     ) -> None:
         self.host = host
-        self._status, self._send = status, send
+        self._outbox = outbox
+        self._status, self._send = outbox.status, outbox.send
+        self._last_list_s = -math.inf
+        self.list_repeats = 0
         # gain changes are certified as a whole matrix in _apply_params (a per-value validator cannot)
         # FCB_MODE from MAVProxy comes by C cast even on a PX4, from MAVSDK bytewise (fcbridge.link.params)
         self.params = ParamTable(_param_defs(config, gains), either_int32_encoding=True)
@@ -206,6 +215,11 @@ class GcsParams:
     def handle(self, msg: Any, name: str) -> None:
         """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET addressed to component 191 (or broadcast)."""
         if name == "PARAM_REQUEST_LIST":
+            now = self._outbox.now
+            if now - self._last_list_s < self.LIST_INTERVAL_S:
+                self.list_repeats += 1
+                return
+            self._last_list_s = now
             res = self.params.request_list()
         elif name == "PARAM_REQUEST_READ":
             res = self.params.request_read(msg.param_id, int(msg.param_index))
