@@ -157,6 +157,8 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
         signing = (
             SigningConfig.from_passphrase_file(args.signing_passphrase_file) if args.signing_passphrase_file else None
         )
+        if args.tlog:
+            check_output_file(Path(args.tlog), "--tlog")  # an OutputPathError is a ValueError: exit 2 below
         opts = DaemonOptions(
             connect_url=args.connect,
             auto_engage=args.engage,

@@ -12,10 +12,12 @@ import logging
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
 from fcbridge.config import Config, ConfigError, load_config
 from fcbridge.link.signing import SigningConfig
+from fcbridge.output_paths import check_output_file
 from sim.plants.aircraft import SimAircraft
 from sim.plants.registry import build_plant, get_plant, plant_names
 from sim.vehicle.config import NoiseConfig, VehicleConfig
@@ -181,7 +183,10 @@ def _setup(args: argparse.Namespace) -> tuple[VehicleConfig, SimAircraft]:
             raise _UsageError(f"error: {exc}") from exc
     try:
         vc = _vehicle_config(args, config, signing)
-    except ValueError as exc:  # ConfigError is a ValueError
+        for path, option in ((args.tlog, "--tlog"), (args.report_json, "--report-json")):
+            if path:
+                check_output_file(Path(path), option)
+    except ValueError as exc:  # ConfigError and OutputPathError are ValueErrors
         raise _UsageError(f"error: {exc}") from exc
     return vc, _aircraft(args.plant, config)
 

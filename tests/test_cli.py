@@ -297,6 +297,8 @@ def test_design_writes_no_file_unless_asked(tmp_path):
         lambda d: ["design", "--gains-out", str(d)],
         lambda d: ["design", "--gains-out", str(d / "a-file" / "gains.json")],
         lambda d: ["sweep", "--config", "config/sweep.toml", "--out", str(d / "a-file")],
+        lambda d: ["daemon", "--heartbeat-wait", "1", "--tlog", str(d)],
+        lambda d: ["sim", "--listen", "udpin:127.0.0.1:0", "--gcs", "none", "--tlog", str(d / "a-file" / "t.tlog")],
     ],
     ids=[
         "run-out-file",
@@ -306,6 +308,8 @@ def test_design_writes_no_file_unless_asked(tmp_path):
         "gains-out-folder",
         "gains-out-under-file",
         "sweep-out-file",
+        "daemon-tlog-folder",
+        "sim-tlog-under-file",
     ],
 )
 def test_an_output_path_that_cannot_be_written_is_one_line_before_any_work(tmp_path, make_args):
