@@ -13,6 +13,7 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from fcbridge.cli_design_report import design_json, design_lines, region_json
 from fcbridge.cli_parser import build_parser
@@ -179,20 +180,28 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
         daemon.close()
         return EXIT_OK
     reason = daemon.run()
-    if reason is ExitReason.NO_VEHICLE:
-        print(
-            f"fcbridge daemon: no MAVLink traffic from the vehicle at {args.connect} within "
-            f"{args.heartbeat_wait:g} s (is it running, and is the URL right?)",
-            file=sys.stderr,
-        )
-    elif reason is ExitReason.LINK_LOST:
-        print(
-            f"fcbridge daemon: the link to the vehicle at {args.connect} was lost after engagement (no message "
-            f"within {opts.link_timeout_s:g} s): the {args.duration:g} s flight ended early, no mode was commanded "
-            "(without --duration the daemon waits for the vehicle and re-engages)",
-            file=sys.stderr,
-        )
+    why = _daemon_failure(reason, args, opts.link_timeout_s)
+    if why is not None:
+        print(f"fcbridge daemon: {why}", file=sys.stderr)
     return EXIT_OK if reason in (ExitReason.COMPLETED, ExitReason.STOPPED) else EXIT_FAIL
+
+
+def _daemon_failure(reason: Any, args: argparse.Namespace, link_timeout_s: float) -> str | None:
+    """What the user is told when the daemon ends without a vehicle or with its link lost (None otherwise)."""
+    from fcbridge.daemon.phase import ExitReason
+
+    if reason is ExitReason.NO_VEHICLE:
+        return (
+            f"no MAVLink traffic from the vehicle at {args.connect} within {args.heartbeat_wait:g} s "
+            "(is it running, and is the URL right?)"
+        )
+    if reason is ExitReason.LINK_LOST:
+        return (
+            f"the link to the vehicle at {args.connect} was lost after engagement (no message within "
+            f"{link_timeout_s:g} s): the {args.duration:g} s flight ended early, no mode was commanded "
+            "(without --duration the daemon waits for the vehicle and re-engages)"
+        )
+    return None
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
