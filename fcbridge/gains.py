@@ -22,6 +22,7 @@ from fcbridge.control.region.certificate import SaturationRegion
 from fcbridge.control.region.envelope import EnvelopeSpec, envelope_vertices
 from fcbridge.control.region.json_form import region_from_json, region_to_json
 from fcbridge.plant import FixedWingKinematic, PlantModel
+from fcbridge.text_input import MAX_JSON_BYTES, read_text_bounded
 from fcbridge.units import wrap_angle
 from fcbridge.validation import ConfigError
 
@@ -31,8 +32,7 @@ if TYPE_CHECKING:
     from fcbridge.control.stage1.result import Stage1Result
 
 _log = logging.getLogger(__name__)
-# The modules that design (stage 1's SDPs and the LQR: cvxpy and scipy, ≈ 0.7 s to import) are imported by the
-# functions that design, so a process that only reads configs and gain sets (the sweep's parent) starts without them.
+# stage 1 and the LQR (cvxpy, scipy: ≈ 0.7 s to import) are imported where they design: the sweep's parent needs neither
 
 __all__ = [
     "GainSet",
@@ -262,8 +262,8 @@ def save_gains(path: str | Path, gains: GainSet, extra: dict | None = None) -> N
 def load_gains(path: str | Path, plant: PlantModel) -> GainSet:
     """Read a gains file and re-check its certificate at this plant's trim (never trust the file)."""
     try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:  # json recurses on nesting
+        doc = json.loads(read_text_bounded(path, MAX_JSON_BYTES))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:  # json recurses on nesting
         why = "it nests too deeply" if isinstance(exc, RecursionError) else exc
         raise ConfigError(f"cannot read gains file {path}: {why}") from None
     if not isinstance(doc, dict) or doc.get("format") != "fcbridge-gains-1":

@@ -225,8 +225,11 @@ def read_record_csv(path: Path) -> dict[str, np.ndarray]:
 
     A run folder is outside input: ValueError for a file without a header or with a repeated column name, a
     row whose field count is not the header's (a torn or edited file: reading it by position would shift
-    every later column), a value that is not a number, or a flag column holding anything but 0 and 1.
+    every later column), a value that is not a number, or a flag column holding anything but 0 and 1; and for a
+    path that is not a regular file (a device such as /dev/zero would be read without end).
     """
+    if path.exists() and not path.is_file():
+        raise ValueError(f"{path.name} is not a regular file")
     try:
         with open(path, newline="", encoding="utf-8") as fh:
             reader = csv.reader(fh)

@@ -22,6 +22,7 @@ import numpy as np
 
 from fcbridge import verify_math as vm
 from fcbridge.summary import first_certified_s, read_record_csv
+from fcbridge.text_input import MAX_JSON_BYTES, InputTooLargeError, read_text_bounded
 from fcbridge.verify_design import DesignData, design_data, design_failures
 
 __all__ = ["FLAGS", "VerifyReport", "report_lines", "summary_failures", "verify_run"]
@@ -167,7 +168,9 @@ def verify_run(folder: Path) -> VerifyReport:
 
 def _read_json_object(path: Path) -> dict:
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(read_text_bounded(path, MAX_JSON_BYTES))
+    except InputTooLargeError as exc:
+        raise ValueError(f"{path.name}: {exc}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path.name} is not JSON text: {exc}") from None
     except RecursionError:  # json parses nested arrays recursively

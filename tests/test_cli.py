@@ -323,3 +323,58 @@ def test_an_output_path_that_cannot_be_written_is_one_line_before_any_work(tmp_p
     # refused before anything flew or was designed: no run folder, no vehicle log, the file untouched
     assert not (tmp_path / "run").exists()
     assert (tmp_path / "a-file").read_text() == "not a folder\n"
+
+
+def _limited_memory() -> None:
+    # a child that reads /dev/zero without end must fail here, not take the test machine's memory
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+
+
+@pytest.mark.skipif(not Path("/dev/zero").exists(), reason="needs /dev/zero")
+@pytest.mark.parametrize(
+    "make_args, named",
+    [
+        (lambda d: ["config", "show", "--config", "/dev/zero"], "larger than"),
+        (lambda d: ["sweep", "--config", "/dev/zero"], "larger than"),
+        (
+            lambda d: [
+                "run",
+                "--no-plot",
+                "--out",
+                str(d / "r"),
+                "--set",
+                "controller.gains=file",
+                "--set",
+                "controller.gains_file=/dev/zero",
+            ],
+            "larger than",
+        ),
+        (lambda d: ["daemon", "--heartbeat-wait", "1", "--signing-passphrase-file", "/dev/zero"], "larger than"),
+        (lambda d: ["verify", str(_folder_with(d, "design.json"))], "larger than"),
+        (lambda d: ["verify", str(_folder_with(d, "record.csv"))], "not a regular file"),
+    ],
+    ids=["config", "sweep-file", "gains-file", "passphrase", "design-json", "record-csv"],
+)
+def test_an_input_file_that_never_ends_is_refused_with_one_line(tmp_path, make_args, named):
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run(
+        [sys.executable, "-m", "fcbridge.cli", *make_args(tmp_path)],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        timeout=120,
+        preexec_fn=_limited_memory,
+    )
+    assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
+    assert "Traceback" not in r.stderr and named in r.stderr.strip().splitlines()[-1], r.stderr[-2000:]
+
+
+def _folder_with(tmp_path, name):
+    """A run folder of the default scenario's design (design.json, record.csv) with `name` pointing at /dev/zero."""
+    folder = tmp_path / "run"
+    assert _fcb("run", "--offline", "--no-plot", "--duration", "0.2", "--out", str(folder)).returncode == 0
+    (folder / name).unlink()
+    (folder / name).symlink_to("/dev/zero")
+    return folder

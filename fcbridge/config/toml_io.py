@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from fcbridge.config.model import Config
+from fcbridge.text_input import MAX_TOML_BYTES, InputTooLargeError, read_text_bounded
 from fcbridge.validation import ConfigError
 
 __all__ = ["apply_overrides", "config_from_dict", "config_to_toml", "load_config"]
@@ -114,7 +115,9 @@ def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:
     """A TOML file's data; each way reading it can fail is a ConfigError naming the file as ``what``."""
     p = Path(path)
     try:
-        return tomllib.loads(p.read_text(encoding="utf-8"))
+        return tomllib.loads(read_text_bounded(p, MAX_TOML_BYTES))
+    except InputTooLargeError:
+        raise ConfigError(f"{what} {p} is larger than {MAX_TOML_BYTES} bytes: not a scenario or sweep file") from None
     except OSError as exc:
         raise ConfigError(f"cannot read {what} {p}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:

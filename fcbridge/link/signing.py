@@ -9,6 +9,7 @@ import hashlib
 from dataclasses import dataclass
 
 from fcbridge.link.constants import MSG_ID_SETUP_SIGNING, mavlink
+from fcbridge.text_input import MAX_PASSPHRASE_BYTES, InputTooLargeError, read_text_bounded
 
 __all__ = ["SigningConfig", "SIGNING_EPOCH_UNIX_S"]
 
@@ -54,9 +55,8 @@ class SigningConfig:
         Raises ValueError with the reason (missing, unreadable, empty) so the CLI can exit cleanly.
         """
         try:
-            with open(path, encoding="utf-8") as fh:
-                text = fh.read().strip()
-        except (OSError, UnicodeDecodeError) as exc:
+            text = read_text_bounded(path, MAX_PASSPHRASE_BYTES).strip()
+        except (OSError, UnicodeDecodeError, InputTooLargeError) as exc:
             raise ValueError(f"cannot read signing passphrase file {path}: {exc}") from exc
         if not text:
             raise ValueError(f"signing passphrase file {path} is empty")
