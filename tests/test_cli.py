@@ -354,8 +354,9 @@ def _limited_memory() -> None:
         (lambda d: ["daemon", "--heartbeat-wait", "1", "--signing-passphrase-file", "/dev/zero"], "larger than"),
         (lambda d: ["verify", str(_folder_with(d, "design.json"))], "larger than"),
         (lambda d: ["verify", str(_folder_with(d, "record.csv"))], "not a regular file"),
+        (lambda d: ["sweep", "--config", "config/sweep.toml", "--out", str(_sweep_out_with_zero_table(d))], "regular"),
     ],
-    ids=["config", "sweep-file", "gains-file", "passphrase", "design-json", "record-csv"],
+    ids=["config", "sweep-file", "gains-file", "passphrase", "design-json", "record-csv", "sweep-table"],
 )
 def test_an_input_file_that_never_ends_is_refused_with_one_line(tmp_path, make_args, named):
     root = Path(__file__).resolve().parents[1]
@@ -378,3 +379,11 @@ def _folder_with(tmp_path, name):
     (folder / name).unlink()
     (folder / name).symlink_to("/dev/zero")
     return folder
+
+
+def _sweep_out_with_zero_table(tmp_path):
+    """A sweep folder whose results.csv (the table a sweep resumes from) points at /dev/zero."""
+    out = tmp_path / "sweep"
+    out.mkdir()
+    (out / "results.csv").symlink_to("/dev/zero")
+    return out

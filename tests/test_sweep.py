@@ -242,3 +242,13 @@ def test_cli_sweep_no_plot_writes_the_table_and_summary_but_no_png(tmp_path):
     assert cli.main(argv) == 0
     assert read_table(out / "results.csv") and "## Failures" in (out / "summary.md").read_text(encoding="utf-8")
     assert not list(out.glob("*.png"))
+
+
+def test_a_table_in_the_out_folder_that_is_not_csv_text_is_refused_before_any_run(tmp_path):
+    spec = sweep.load_sweep(write_sweep(tmp_path, TINY))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.csv").write_bytes(bytes(range(128, 256)) * 8)  # not UTF-8
+    with pytest.raises(sweep.SweepConfigError, match="not a CSV table"):
+        sweep.run_sweep(spec, out, executor="local", workers=1, progress=False)
+    assert sorted(p.name for p in out.iterdir()) == ["results.csv"]  # nothing flown, nothing written

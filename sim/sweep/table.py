@@ -25,20 +25,26 @@ def _cell(v: Any) -> str:
 
 
 def _read_table(path: Path, header: list[str], plan_ids: set[str]) -> dict[str, dict[str, str]]:
-    """Rows already in results.csv, keyed by run id (a line cut short by a kill is dropped)."""
+    """Rows already in results.csv, keyed by run id (a line cut short by a kill is dropped). A path that is not a
+    regular file (a device would be read without end) or not CSV text is refused, as a foreign table is."""
     if not path.exists():
         return {}
-    with path.open(newline="", encoding="utf-8") as fh:
-        reader = csv.reader(fh)
-        first = next(reader, None)
-        if first is None:
-            return {}
-        if first != header:
-            raise SweepConfigError(
-                f"{path} was written by a different sweep (its columns differ); use another --out or delete it"
-            )
-        at = header.index("run_id")
-        rows = {r[at]: dict(zip(header, r)) for r in reader if len(r) == len(header)}
+    if not path.is_file():
+        raise SweepConfigError(f"{path} is not a regular file; use another --out or delete it")
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            first = next(reader, None)
+            if first is None:
+                return {}
+            if first != header:
+                raise SweepConfigError(
+                    f"{path} was written by a different sweep (its columns differ); use another --out or delete it"
+                )
+            at = header.index("run_id")
+            rows = {r[at]: dict(zip(header, r)) for r in reader if len(r) == len(header)}
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise SweepConfigError(f"{path} is not a CSV table ({exc}); use another --out or delete it") from None
     stale = set(rows) - plan_ids
     if stale:
         raise SweepConfigError(
