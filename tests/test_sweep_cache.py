@@ -73,6 +73,32 @@ def test_a_torn_or_foreign_cache_file_is_recomputed(tmp_path):
     assert DesignCache(tmp_path).gains(config, "decoupled").K.tobytes() == gains.K.tobytes()
 
 
+class _Runs:
+    """A pickle that, loaded by pickle.load, would run a shell command (it writes the marker file)."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_cache_file_naming_anything_but_a_gain_set_is_never_run_only_recomputed(tmp_path):
+    # the --out folder is outside input: a planted pickle must not execute
+    import pickle
+
+    config = _config("scenario.airspeed_m_s=26.0")
+    marker = tmp_path / "ran"
+    key = design_key(config, "decoupled")
+    (tmp_path / f"{key}.pickle").write_bytes(pickle.dumps({"key": key, "gains": _Runs(marker)}))
+    cache = DesignCache(tmp_path)
+    gains = cache.gains(config, "decoupled")
+    assert not marker.exists(), "the planted pickle ran a command"
+    assert cache.misses == 1 and np.array_equal(gains.K, resolve_gains(config, "decoupled").K)
+
+
 @pytest.mark.loopback
 @pytest.mark.timeout(300)
 def test_a_sweep_writes_the_same_bytes_with_and_without_the_cache_and_resumed_from_it(tmp_path):

@@ -1,5 +1,10 @@
 """The sweep's design cache: a run's gain set (stage 1 and its region) remembered by a content key of the inputs
-that determine it, in memory within a worker and as files in the sweep's --out folder across workers and resumes."""
+that determine it, in memory within a worker and as files in the sweep's --out folder across workers and resumes.
+
+The files are pickles, read back by an unpickler that builds only what a gain set is made of (GainSet,
+SaturationRegion, numpy arrays and scalars): the --out folder is outside input, and a pickle that names any other
+callable (os.system, …) is refused and the design recomputed, never run.
+"""
 
 from __future__ import annotations
 
@@ -24,6 +29,24 @@ _IGNORED_KEYS = {"scenario": ("seed", "duration_s"), "controller": ("compensatio
 # "file" reads a gains file whose bytes the config does not hold: never cached
 _CACHED_KINDS = ("design", "paper", "decoupled", "lqr")
 _FORMAT = 1
+# the globals a cached GainSet's pickle names (numpy's are spelled per version); nothing else is ever loaded
+_PICKLE_GLOBALS = {
+    ("fcbridge.gains", "GainSet"),
+    ("fcbridge.control.region.certificate", "SaturationRegion"),
+    ("numpy", "dtype"),
+    ("numpy", "ndarray"),
+    *((m, n) for m in ("numpy._core.multiarray", "numpy.core.multiarray") for n in ("scalar", "_reconstruct")),
+    *((m, "_frombuffer") for m in ("numpy._core.numeric", "numpy.core.numeric")),
+}
+
+
+class _GainSetUnpickler(pickle.Unpickler):
+    """pickle.Unpickler that resolves only _PICKLE_GLOBALS."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) not in _PICKLE_GLOBALS:
+            raise pickle.UnpicklingError(f"{module}.{name} is not part of a cached gain set")
+        return super().find_class(module, name)
 
 
 def design_key(config: Config, kind: str) -> str:
@@ -76,7 +99,7 @@ class DesignCache:
             return None
         try:
             with path.open("rb") as fh:
-                doc = pickle.load(fh)
+                doc = _GainSetUnpickler(fh).load()
         except Exception:  # a torn or foreign file: recompute it
             return None
         ok = isinstance(doc, dict) and doc.get("key") == key and isinstance(doc.get("gains"), GainSet)
