@@ -175,6 +175,8 @@ def _read_json_object(path: Path) -> dict:
         raise ValueError(f"{path.name} is not JSON text: {exc}") from None
     except RecursionError:  # json parses nested arrays recursively
         raise ValueError(f"{path.name} nests too deeply") from None
+    except ValueError as exc:  # not JSON's own error: an integer past Python's digit limit
+        raise ValueError(f"{path.name}: {exc}") from None
     if not isinstance(doc, dict):
         raise ValueError(f"{path.name} is not a JSON object")
     return doc

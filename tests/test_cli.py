@@ -387,3 +387,16 @@ def _sweep_out_with_zero_table(tmp_path):
     out.mkdir()
     (out / "results.csv").symlink_to("/dev/zero")
     return out
+
+
+@pytest.mark.parametrize("where", ["override", "file"])
+def test_an_integer_past_pythons_digit_limit_is_a_config_error(tmp_path, where):
+    # tomllib reads it with int(), which refuses more than 4300 digits with a plain ValueError (not TOML's own)
+    digits = "9" * 5000
+    if where == "override":
+        r = _fcb("config", "show", "--set", f"scenario.seed={digits}")
+    else:
+        (tmp_path / "big.toml").write_text(f"[scenario]\nseed = {digits}\n")
+        r = _fcb("config", "show", "--config", str(tmp_path / "big.toml"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert "ConfigError" in r.stderr and "digits" in r.stderr.strip().splitlines()[-1]

@@ -96,6 +96,8 @@ def _parse_override(item: str) -> tuple[list[str], Any]:
         value = raw.strip()  # a bare word is a string, as users type it on a shell
     except RecursionError:  # tomllib parses nested arrays recursively
         raise ConfigError(f"--set {key.strip()}: the value nests too deeply") from None
+    except ValueError as exc:  # not TOML's own error: an integer past Python's digit limit
+        raise ConfigError(f"--set {key.strip()}: {exc}") from None
     return parts, value
 
 
@@ -126,6 +128,8 @@ def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:
         raise ConfigError(f"{what} {p} is not valid TOML: {exc}") from None
     except RecursionError:  # tomllib parses nested arrays recursively
         raise ConfigError(f"{what} {p} nests too deeply") from None
+    except ValueError as exc:  # not TOML's own error: an integer past Python's digit limit
+        raise ConfigError(f"{what} {p}: {exc}") from None
 
 
 def load_config(path: str | Path | None = None, overrides: typing.Iterable[str] = ()) -> Config:
