@@ -22,7 +22,7 @@ from fcbridge.control.region.certificate import SaturationRegion
 from fcbridge.control.region.envelope import EnvelopeSpec, envelope_vertices
 from fcbridge.control.region.json_form import region_from_json, region_to_json
 from fcbridge.plant import FixedWingKinematic, PlantModel
-from fcbridge.text_input import MAX_JSON_BYTES, read_text_bounded
+from fcbridge.text_input import read_json_bounded
 from fcbridge.units import wrap_angle
 from fcbridge.validation import ConfigError
 
@@ -262,10 +262,9 @@ def save_gains(path: str | Path, gains: GainSet, extra: dict | None = None) -> N
 def load_gains(path: str | Path, plant: PlantModel) -> GainSet:
     """Read a gains file and re-check its certificate at this plant's trim (never trust the file)."""
     try:
-        doc = json.loads(read_text_bounded(path, MAX_JSON_BYTES))
-    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:  # json recurses on nesting
-        why = "it nests too deeply" if isinstance(exc, RecursionError) else exc
-        raise ConfigError(f"cannot read gains file {path}: {why}") from None
+        doc = read_json_bounded(path)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"cannot read gains file {path}: {exc}") from None
     if not isinstance(doc, dict) or doc.get("format") != "fcbridge-gains-1":
         raise ConfigError(f"{path} is not an fcbridge gains file")
     try:

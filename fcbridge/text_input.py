@@ -7,9 +7,18 @@ refuses the file if there were more.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
-__all__ = ["MAX_JSON_BYTES", "MAX_PASSPHRASE_BYTES", "MAX_TOML_BYTES", "InputTooLargeError", "read_text_bounded"]
+__all__ = [
+    "MAX_JSON_BYTES",
+    "MAX_PASSPHRASE_BYTES",
+    "MAX_TOML_BYTES",
+    "InputTooLargeError",
+    "read_json_bounded",
+    "read_text_bounded",
+]
 
 MAX_TOML_BYTES = 4 << 20  # a scenario or sweep file: a few kB
 MAX_JSON_BYTES = 16 << 20  # a gains file, a run folder's design.json or summary.json: tens of kB
@@ -27,3 +36,19 @@ def read_text_bounded(path: str | Path, max_bytes: int) -> str:
     if len(data) > max_bytes:
         raise InputTooLargeError(f"{path} is larger than {max_bytes} bytes")
     return data.decode("utf-8")
+
+
+def read_json_bounded(path: str | Path, max_bytes: int = MAX_JSON_BYTES) -> Any:
+    """The JSON document in `path`, read with ``read_text_bounded``; raises OSError, or ValueError naming `path` and
+    why it is not one: too large, not UTF-8 JSON text, nested too deeply for the parser (json recurses), or an
+    integer past Python's 4300-digit limit (int() refuses it with a plain ValueError)."""
+    try:
+        return json.loads(read_text_bounded(path, max_bytes))
+    except InputTooLargeError:
+        raise
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path} is not JSON text: {exc}") from None
+    except RecursionError:
+        raise ValueError(f"{path} nests too deeply") from None
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None

@@ -13,7 +13,6 @@ claims (the tick count, each flag's share, the first-certified times) must be wh
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +21,7 @@ import numpy as np
 
 from fcbridge import verify_math as vm
 from fcbridge.summary import first_certified_s, read_record_csv
-from fcbridge.text_input import MAX_JSON_BYTES, InputTooLargeError, read_text_bounded
+from fcbridge.text_input import read_json_bounded
 from fcbridge.verify_design import DesignData, design_data, design_failures
 
 __all__ = ["FLAGS", "VerifyReport", "report_lines", "summary_failures", "verify_run"]
@@ -167,16 +166,7 @@ def verify_run(folder: Path) -> VerifyReport:
 
 
 def _read_json_object(path: Path) -> dict:
-    try:
-        doc = json.loads(read_text_bounded(path, MAX_JSON_BYTES))
-    except InputTooLargeError as exc:
-        raise ValueError(f"{path.name}: {exc}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path.name} is not JSON text: {exc}") from None
-    except RecursionError:  # json parses nested arrays recursively
-        raise ValueError(f"{path.name} nests too deeply") from None
-    except ValueError as exc:  # not JSON's own error: an integer past Python's digit limit
-        raise ValueError(f"{path.name}: {exc}") from None
+    doc = read_json_bounded(path)
     if not isinstance(doc, dict):
         raise ValueError(f"{path.name} is not a JSON object")
     return doc
