@@ -43,10 +43,11 @@ from fcbridge.control.stage2.solution import SOLUTION_STATUSES, RawStage2Solutio
 
 __all__ = ["TRACKING_SETTINGS", "FastTrackingSolver", "make_fast_tracking_solver"]
 
-#: the region schedule with a tighter gap (the objective's f(0) = 1 makes ν/t an absolute bound on f − f*) and a later
-#: start; intermediate stages are centred as the region's are (stage_tol 0.1): centred only to 1.0, a stage can leave
-#: the next one so far from its centre that the Newton budget runs out (13 of 2000 ticks of the default run)
-TRACKING_SETTINGS = FastRegionSettings(t0=1000.0, gap_tol=1e-9, loose_tol=1e-7, stage_tol=0.1)
+#: the gap ν/t ≤ 1e-7 (the objective's f(0) = 1 makes it an absolute bound on f − f*): agreement with Clarabel
+#: is then Clarabel's own tolerance (≈ 1e-8); a later start than the region's, a smaller μ and intermediate stages
+#: centred to λ²/2 ≤ 0.3 take the fewest Newton steps without a budget failure (intermediate stages centred only
+#: to 1.0 leave the next one so far from its centre that the budget runs out on some ticks)
+TRACKING_SETTINGS = FastRegionSettings(t0=1000.0, mu=15.0, gap_tol=1e-7, loose_tol=1e-6, stage_tol=0.3)
 
 
 def _data_parts(pr: TrackingProblem) -> list[np.ndarray]:
