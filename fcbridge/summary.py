@@ -269,8 +269,9 @@ def first_certified_s(t: np.ndarray, certified: np.ndarray) -> float | None:
     return float(t[0] if bad.size == 0 else t[bad[-1] + 1])
 
 
-def _pct(a: np.ndarray, q: float) -> float:
-    return float(np.percentile(a, q)) if a.size else 0.0
+def _pct(a: np.ndarray, q: float) -> float | None:
+    """The q-th percentile of a, None when a is empty (no value was measured: not 0)."""
+    return float(np.percentile(a, q)) if a.size else None
 
 
 def response_metrics(
@@ -293,7 +294,8 @@ def response_metrics(
 
 def tick_statistics(rec: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """Per-run shares and latencies of a record with the certified, saturated, fallback, solve_ms and
-    tick_ms columns: certified and saturated fractions, fallback ticks, solve (when solved) and tick p50/p99."""
+    tick_ms columns: certified and saturated fractions, fallback ticks, solve (when solved) and tick p50/p99
+    (None where there is nothing to measure: no solve with stage 2 off, no tick in a run shorter than one period)."""
     solve = rec["solve_ms"][rec["solve_ms"] > 0]
     return {
         "certified_fraction": float(np.mean(rec["certified"])) if rec["certified"].size else 0.0,

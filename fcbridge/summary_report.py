@@ -62,6 +62,13 @@ def _not_covered(cert: dict[str, Any]) -> str:
     return " nor ".join(parts) or "the loop flown"
 
 
+def _latency(ms: dict[str, float | None], none: str) -> str:
+    """ "p50 / p99 ms", or what was not measured (summary.json holds null there)."""
+    if ms["p50"] is None or ms["p99"] is None:
+        return f"none ({none})"
+    return f"{ms['p50']:.3f} / {ms['p99']:.3f} ms"
+
+
 def print_summary(summary: dict[str, Any]) -> str:
     """A short human table of the summary."""
     rows = [
@@ -106,8 +113,8 @@ def print_summary(summary: dict[str, Any]) -> str:
     guard = (summary.get("faults") or {}).get("stall_guard_ticks", 0)
     if guard:  # the daemon's stall guard flew these, not the controller: none of them is certified
         rows.append(("stall guard ticks", f"{guard} (wings level, not K + ΔK: uncertified)"))
-    rows.append(("solve p50 / p99", f"{summary['solve_ms']['p50']:.3f} / {summary['solve_ms']['p99']:.3f} ms"))
-    rows.append(("tick p50 / p99", f"{summary['tick_ms']['p50']:.3f} / {summary['tick_ms']['p99']:.3f} ms"))
+    rows.append(("solve p50 / p99", _latency(summary["solve_ms"], "no stage-2 solve in this run")))
+    rows.append(("tick p50 / p99", _latency(summary["tick_ms"], "no tick in this run")))
     rows.append(("dropped packets", str(summary["dropped_packets"])))
     w = max(len(r[0]) for r in rows)
     return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)

@@ -183,3 +183,26 @@ def test_a_flag_column_holds_only_0_and_1(tmp_path):
     path.write_text("\n".join([lines[0], ",".join(cells), *lines[2:]]) + "\n")
     with pytest.raises(ValueError, match="column certified: a flag must be 0 or 1"):
         read_record_csv(path)
+
+
+def test_a_latency_nothing_measured_is_null_and_printed_as_none_not_zero():
+    from fcbridge.summary_report import print_summary
+
+    def summary(solve_ms: list[float]) -> dict:
+        rec = TickRecorder()
+        for k, ms in enumerate(solve_ms):
+            row = dict(zip(RECORD_COLUMNS, _row(k)))
+            row.update(solve_ms=ms, tick_ms=0.25)
+            rec.append(tuple(row[c] for c in RECORD_COLUMNS))
+        return summarise(rec.arrays(), plant="kinematic", mode="m", seed=0, wall_s=1.0)
+
+    def line(s: dict, name: str) -> str:
+        return next(r for r in print_summary(s).splitlines() if r.startswith(name))
+
+    solved = summary([0.1, 0.3, 0.2])  # stage 2 solved every tick
+    assert solved["solve_ms"]["p50"] == pytest.approx(0.2) and "0.200 /" in line(solved, "solve p50")
+    off = summary([0.0, 0.0, 0.0])  # stage 2 off: no solve was timed
+    assert off["solve_ms"] == {"p50": None, "p99": None}
+    assert "none (no stage-2 solve" in line(off, "solve p50") and "0.250 / 0.250 ms" in line(off, "tick p50")
+    empty = summary([])  # a run shorter than one control period
+    assert empty["tick_ms"] == {"p50": None, "p99": None} and "none (no tick" in line(empty, "tick p50")

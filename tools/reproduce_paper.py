@@ -74,9 +74,20 @@ def _fmt_table(results: dict, seeds: int) -> str:
         row += f"{m['e_chi']['overshoot_pct']:11.1f}{m['e_gamma']['overshoot_pct']:11.1f}"
         row += f"{m['e_chi']['peak_time_s']:9.2f}{m['e_gamma']['peak_time_s']:9.2f}"
         # certified with d = 0 (the disturbance-bound flag is 0 at the paper's L = 0.5: its ISS level exceeds c)
-        row += f"{100 * r['certified_nominal_fraction']:8.1f}{r['solve_ms']['p50']:9.3f}/{r['solve_ms']['p99']:.3f}"
+        row += f"{100 * r['certified_nominal_fraction']:8.1f}" + _solve_cell(r["solve_ms"])
         lines.append(row)
     return "\n".join(lines)
+
+
+def _solve_cell(ms: dict) -> str:
+    if ms["p50"] is None or ms["p99"] is None:
+        return f"{'none':>9s}"
+    return f"{ms['p50']:9.3f}/{ms['p99']:.3f}"
+
+
+def _max_or_none(values: list) -> float | None:
+    present = [v for v in values if v is not None]
+    return float(np.max(present)) if present else None
 
 
 def _aggregate(per_seed: list[dict]) -> dict:
@@ -89,7 +100,8 @@ def _aggregate(per_seed: list[dict]) -> dict:
     out["certified_nominal_fraction"] = float(np.mean([p["certified_nominal_fraction"] for p in per_seed]))
     out["saturated_fraction"] = float(np.mean([p["saturated_fraction"] for p in per_seed]))
     out["fallback_ticks"] = int(np.sum([p["fallback_ticks"] for p in per_seed]))
-    out["solve_ms"] = {k: float(np.max([p["solve_ms"][k] for p in per_seed])) for k in ("p50", "p99")}
+    # the slowest seed's; None for a controller without stage-2 solves
+    out["solve_ms"] = {k: _max_or_none([p["solve_ms"][k] for p in per_seed]) for k in ("p50", "p99")}
     out["alpha_trim"] = per_seed[0]["alpha_trim"]
     out["K"] = per_seed[0]["K"]
     out["per_seed_itae"] = {s: [p["metrics"][s]["itae"] for p in per_seed] for s in ("e_chi", "e_gamma")}
