@@ -382,9 +382,11 @@ def _folder_with(tmp_path, name):
 
 
 def _sweep_out_with_zero_table(tmp_path):
-    """A sweep folder whose results.csv (the table a sweep resumes from) points at /dev/zero."""
+    """A sweep folder of this build whose results.csv (the table a sweep resumes from) points at /dev/zero."""
+    from sim.sweep.build import build_identity, claim_out_folder
+
     out = tmp_path / "sweep"
-    out.mkdir()
+    claim_out_folder(out, build_identity())
     (out / "results.csv").symlink_to("/dev/zero")
     return out
 

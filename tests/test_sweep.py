@@ -9,6 +9,7 @@ import pytest
 
 from fcbridge import cli
 from sim import sweep
+from sim.sweep.build import build_identity, claim_out_folder
 from support.sweep_files import read_table, write_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -247,8 +248,8 @@ def test_cli_sweep_no_plot_writes_the_table_and_summary_but_no_png(tmp_path):
 def test_a_table_in_the_out_folder_that_is_not_csv_text_is_refused_before_any_run(tmp_path):
     spec = sweep.load_sweep(write_sweep(tmp_path, TINY))
     out = tmp_path / "out"
-    out.mkdir()
+    claim_out_folder(out, build_identity())  # this build's folder: the table itself is what is refused
     (out / "results.csv").write_bytes(bytes(range(128, 256)) * 8)  # not UTF-8
     with pytest.raises(sweep.SweepConfigError, match="not a CSV table"):
         sweep.run_sweep(spec, out, executor="local", workers=1, progress=False)
-    assert sorted(p.name for p in out.iterdir()) == ["results.csv"]  # nothing flown, nothing written
+    assert sorted(p.name for p in out.iterdir()) == ["build.json", "results.csv"]  # nothing flown, nothing written

@@ -13,6 +13,8 @@
 #
 # Each run is keyed by a run id hashed from everything that determines it (base scenario, plant,
 # variant, overrides), so rerunning with the same --out skips the runs already in results.csv.
+# A run id does not hash the code: --out/build.json names the build that wrote the folder (``build``: a digest
+# of the fcbridge and sim sources, the libraries' versions), and another build's folder is refused, not resumed.
 #
 # Calibrated variants (sound_K+mean_dK, tuned_decoupled_PID, tuned_lqr_PI) are tuned first, on calibration cases drawn
 # from the same distributions on a seed stream of their own (SeedSequence([calibration seed, tag, grid
@@ -29,7 +31,7 @@
 # ``spec_types`` and the base digest of ``digest``), ``seeds`` (the case seed streams), ``plan`` (cases,
 # RunSpec, the table's columns), ``calibrate`` (the calibration runs and the overrides they yield),
 # ``executors`` (run_one, the local pool and Dask), ``table`` (results.csv cells, resume, the atomic rewrite),
-# ``design_cache`` and ``schedule`` (what a worker uses), ``report`` (summary.md; its paired sections are
+# ``design_cache`` and ``schedule`` (what a worker uses), ``build`` (whose --out folder it is), ``report`` (summary.md; its paired sections are
 # ``report_paired``'s, their statistics ``stats``'), ``plots`` (boxplots.png, cdfs.png,
 # paired.png; ``columns`` holds what both read of results.csv), ``run`` (run_sweep, which ties them together)
 # and ``cli`` (main; ``__main__`` runs it).

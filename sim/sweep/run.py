@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from sim.sweep.build import build_identity, claim_out_folder
 from sim.sweep.calibrate import Calibration, calibrate, calibration_columns, calibration_json, plan_calibration
 from sim.sweep.design_cache import CACHE_FOLDER
 from sim.sweep.executors import _iter_dask, _iter_local, dask_client, local_pool
@@ -129,8 +130,10 @@ def run_calibration(
 ) -> CalibrationOutcome:
     """Fly the calibration runs not already in out_dir/calibration.csv and write calibration.json (the
     calibrated overrides per part and variant). A sweep without calibrated variants writes nothing.
-    Raises SweepConfigError for a foreign table and CalibrationError when a calibration has no value.
+    Raises SweepConfigError for a foreign table or a folder another build wrote (sim.sweep.build), and
+    CalibrationError when a calibration has no value.
     design_cache: remember each design in out_dir/design-cache (sim.sweep.design_cache), else design every run."""
+    claim_out_folder(Path(out_dir), build_identity())
     with _Executor(executor, workers, scheduler, _cache_dir(Path(out_dir), design_cache)) as ex:
         return _calibrate(spec, Path(out_dir), ex, progress)
 
@@ -171,9 +174,9 @@ def run_sweep(
     already in out_dir/results.csv, streaming rows as they finish; then rewrite the table in plan order and
     write the report (plots=False: summary.md without its PNGs). design_cache: as run_calibration's (the same
     results either way: a design is reused only for identical design inputs). Raises SweepConfigError for a
-    foreign table."""
+    foreign table or a folder another build of fcbridge wrote (sim.sweep.build: never a resume across builds)."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    claim_out_folder(out, build_identity())
     with _Executor(executor, workers, scheduler, _cache_dir(out, design_cache)) as ex:
         cal = _calibrate(spec, out, ex, progress)
         runs = plan_runs(spec, cal.calibration.overrides if cal.calibration is not None else None)
