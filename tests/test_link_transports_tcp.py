@@ -287,3 +287,50 @@ def test_frames_split_at_every_byte_position_over_tcp_arrive_exactly_once():
                 assert n == len(part)
         got += rx.end_stream()
         assert [bytes(m.get_msgbuf()) for m in got] == frames * (len(unit) + 1)
+
+
+class _HangUpServer:
+    """A listening socket whose thread accepts every client, sends it `greeting` and closes it at once."""
+
+    def __init__(self, greeting: bytes) -> None:
+        import threading
+
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._sock.bind(("127.0.0.1", 0))
+        self._sock.listen(64)
+        self.port = self._sock.getsockname()[1]
+        self.accepts = 0
+        self._greeting = greeting
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                conn, _ = self._sock.accept()
+            except OSError:
+                return
+            self.accepts += 1
+            if self._greeting:
+                conn.sendall(self._greeting)
+            conn.close()
+
+    def close(self) -> None:
+        self._sock.close()
+
+
+@pytest.mark.timeout(20)
+@pytest.mark.parametrize("greeting", [b"", b"\xfd\x09garbage"], ids=["silent", "a-few-bytes"])
+def test_a_peer_that_hangs_up_at_once_is_retried_with_backoff_not_in_a_loop(greeting):
+    server = _HangUpServer(greeting)
+    try:
+        with TcpClient(f"tcp:127.0.0.1:{server.port}") as client:
+            deadline = time.monotonic() + 2.5
+            while time.monotonic() < deadline:
+                wait_readable([client], 0.05)
+                client.recv(0.0)
+            # backoff 0.1, 0.2, 0.4, 0.8, 1.0 s: about six connects in 2.5 s (retried at once: thousands)
+            assert 3 <= server.accepts <= 10, server.accepts
+            assert client.connect_failures >= server.accepts - 1
+    finally:
+        server.close()

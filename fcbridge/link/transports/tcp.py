@@ -84,10 +84,14 @@ class TcpClient(_TcpLink):
     when the connection fails or the autopilot restarts.
 
     Attempts are nonblocking and happen inside ``recv``/``send`` (and are signalled to
-    ``wait_readable`` by ``service_due_in_s``). A lost connection is retried at once; after a failed
-    attempt the next waits ``backoff_initial_s``, doubling up to ``backoff_max_s`` (≈ 1 s, so a
-    restarted autopilot is back within 2 s). ``connection`` and ``counters().reconnects`` tell the
-    owner that a new connection started (request the streams again, reset the stream decoder).
+    ``wait_readable`` by ``service_due_in_s``). A lost connection that had held for ``backoff_max_s`` is
+    retried at once; after a failed attempt the next waits ``backoff_initial_s``, doubling up to
+    ``backoff_max_s`` (≈ 1 s, so a restarted autopilot is back within 2 s). A connection the peer closes
+    sooner (a port that is not an autopilot's, one that refuses this client, a peer that sends a few bytes
+    and hangs up) counts as a failed attempt, so such a port is retried with backoff, not thousands of
+    times a second.
+    ``connection`` and ``counters().reconnects`` tell the owner that a new connection started (request the
+    streams again, reset the stream decoder).
     """
 
     def __init__(
@@ -116,6 +120,7 @@ class TcpClient(_TcpLink):
         self._next_attempt = self._clock()
         self._failures = 0
         self._local: tuple[str, int] | None = None
+        self._connected_at = math.inf  # when the current connection started
         self._service()
         _log.debug("opened %s", self._url)
 
@@ -131,7 +136,8 @@ class TcpClient(_TcpLink):
 
     @property
     def connect_failures(self) -> int:
-        """Attempts that failed (refused, unreachable, timed out) since the link was opened."""
+        """Attempts that failed (refused, unreachable, timed out, closed by the peer within backoff_max_s) since
+        the link was opened."""
         return self._failures
 
     def service_due_in_s(self) -> float:
@@ -197,7 +203,8 @@ class TcpClient(_TcpLink):
             sock.close()
 
     def _established(self, sock: socket.socket) -> None:
-        self._backoff.reset()
+        # the backoff is reset only by a connection that held (_on_lost): accepting is not enough
+        self._connected_at = self._clock()
         self._local = _address(sock.getsockname())
         self._connected(sock, _address(sock.getpeername()))
 
@@ -210,8 +217,14 @@ class TcpClient(_TcpLink):
         self._next_attempt = self._clock() + delay
 
     def _on_lost(self) -> None:
-        # the autopilot was there a moment ago: try again at once, then back off
-        self._next_attempt = self._clock()
+        if self._clock() - self._connected_at >= self._backoff.max_s:
+            # the autopilot was there a moment ago: try again at once, then back off
+            self._backoff.reset()
+            self._next_attempt = self._clock()
+        else:
+            # closed by the peer within a second of the connect: retried at once, such a peer spun a core at
+            # ≈ 4000 connects a second
+            self._failed(f"closed by the peer within {self._backoff.max_s:g} s")
 
     def _close_extra(self) -> None:
         self._unpend(close=True)
