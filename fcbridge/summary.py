@@ -12,12 +12,11 @@ from typing import Any
 
 import numpy as np
 
-from fcbridge.control.metrics import final_abs_error, itae, overshoot_and_peak_time
+from fcbridge.control.metrics import response_metrics
 from fcbridge.control.region.certificate import SaturationRegion
 
 __all__ = [
     "summarise",
-    "response_metrics",
     "tick_statistics",
     "write_record_csv",
     "write_summary",
@@ -220,6 +219,10 @@ class TickRecorder:
         return {c: np.array(v, dtype=bool if c in _BOOL_COLUMNS else float) for c, v in zip(RECORD_COLUMNS, cols)}
 
 
+#: rows of record.csv converted to arrays at a time (the strings of one chunk: ≈ 35 MB)
+_RECORD_CHUNK = 8192
+
+
 def read_record_csv(path: Path) -> dict[str, np.ndarray]:
     """A record.csv back as arrays, one per column its header names (empty arrays for a record with no rows).
 
@@ -227,6 +230,9 @@ def read_record_csv(path: Path) -> dict[str, np.ndarray]:
     row whose field count is not the header's (a torn or edited file: reading it by position would shift
     every later column), a value that is not a number, or a flag column holding anything but 0 and 1; and for a
     path that is not a regular file (a device such as /dev/zero would be read without end).
+
+    Rows are converted _RECORD_CHUNK at a time, so reading needs about the arrays' own memory (≈ 330 bytes a tick)
+    and not the text's as Python strings (≈ 4 kB a tick: a day's flight at 100 Hz would need ≈ 36 GB).
     """
     if path.exists() and not path.is_file():
         raise ValueError(f"{path.name} is not a regular file")
@@ -234,16 +240,30 @@ def read_record_csv(path: Path) -> dict[str, np.ndarray]:
         with open(path, newline="", encoding="utf-8") as fh:
             reader = csv.reader(fh)
             header = next(reader, None)
-            rows = list(reader)
+            if not header:
+                raise ValueError(f"{path.name} is empty: no header row")
+            if len(set(header)) != len(header):
+                raise ValueError(f"{path.name}: the header repeats a column name")
+            chunks: list[dict[str, np.ndarray]] = []
+            rows: list[list[str]] = []
+            for line, row in enumerate(reader, start=2):
+                if len(row) != len(header):
+                    raise ValueError(f"{path.name} line {line}: {len(row)} fields, the header has {len(header)}")
+                rows.append(row)
+                if len(rows) == _RECORD_CHUNK:
+                    chunks.append(_record_columns(path, header, rows))
+                    rows = []
+            if rows or not chunks:
+                chunks.append(_record_columns(path, header, rows))
     except (csv.Error, UnicodeDecodeError) as exc:
         raise ValueError(f"{path.name}: not a CSV text file ({exc})") from None
-    if not header:
-        raise ValueError(f"{path.name} is empty: no header row")
-    if len(set(header)) != len(header):
-        raise ValueError(f"{path.name}: the header repeats a column name")
-    for line, row in enumerate(rows, start=2):
-        if len(row) != len(header):
-            raise ValueError(f"{path.name} line {line}: {len(row)} fields, the header has {len(header)}")
+    if len(chunks) == 1:
+        return chunks[0]
+    return {c: np.concatenate([ch[c] for ch in chunks]) for c in header}
+
+
+def _record_columns(path: Path, header: list[str], rows: list[list[str]]) -> dict[str, np.ndarray]:
+    """Rows of record.csv (each of the header's length) as one array per column."""
     cols = list(zip(*rows)) if rows else [()] * len(header)
     out: dict[str, np.ndarray] = {}
     for c, v in zip(header, cols):
@@ -272,24 +292,6 @@ def first_certified_s(t: np.ndarray, certified: np.ndarray) -> float | None:
 def _pct(a: np.ndarray, q: float) -> float | None:
     """The q-th percentile of a, None when a is empty (no value was measured: not 0)."""
     return float(np.percentile(a, q)) if a.size else None
-
-
-def response_metrics(
-    t_s: np.ndarray, signals: Mapping[str, np.ndarray], final_window_s: float = 2.0
-) -> dict[str, dict[str, float]]:
-    """ITAE, max overshoot (%), peak time (s) and final |e| (mean over the last final_window_s) of each
-    signal, with time measured from the record's first sample. t_s : (N,), each signal : (N,), N ≥ 2."""
-    t = t_s - t_s[0]
-    out: dict[str, dict[str, float]] = {}
-    for name, sig in signals.items():
-        os_pct, tp = overshoot_and_peak_time(t, sig)
-        out[name] = {
-            "itae": itae(t, sig),
-            "overshoot_pct": os_pct,
-            "peak_time_s": tp,
-            "final_abs": final_abs_error(t, sig, final_window_s),
-        }
-    return out
 
 
 def tick_statistics(rec: Mapping[str, np.ndarray]) -> dict[str, Any]:

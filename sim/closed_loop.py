@@ -11,6 +11,7 @@ import numpy as np
 
 from fcbridge.config import Config
 from fcbridge.config.toml_io import apply_overrides, config_from_dict, config_to_toml
+from fcbridge.control.metrics import response_metrics as _signal_metrics
 from fcbridge.control.region.flags_batch import FlagLog
 from fcbridge.controller import Controller, ControlTick, build_controller
 from fcbridge.estimate.flight_path.config import EstimatorConfig
@@ -18,7 +19,6 @@ from fcbridge.estimate.flight_path.estimator import FlightPathEstimator
 from fcbridge.estimate.flight_path.measurement import measurement_from_velocity
 from fcbridge.gains import GainSet, plant_from_config, resolve_gains
 from fcbridge.plant import FixedWingKinematic
-from fcbridge.summary import response_metrics as _signal_metrics
 from fcbridge.summary import tick_statistics
 from fcbridge.units import wrap_angle
 from sim.plants.aircraft import AircraftState, AttitudeCommand

@@ -206,3 +206,42 @@ def test_a_latency_nothing_measured_is_null_and_printed_as_none_not_zero():
     assert "none (no stage-2 solve" in line(off, "solve p50") and "0.250 / 0.250 ms" in line(off, "tick p50")
     empty = summary([])  # a run shorter than one control period
     assert empty["tick_ms"] == {"p50": None, "p99": None} and "none (no tick" in line(empty, "tick p50")
+
+
+def test_a_record_read_in_chunks_is_the_record_read_whole_and_errors_still_name_their_line(tmp_path, monkeypatch):
+    import fcbridge.summary as summary
+
+    path = _record_file(tmp_path, n=10)
+    whole = read_record_csv(path)
+    monkeypatch.setattr(summary, "_RECORD_CHUNK", 3)  # 10 rows: chunks of 3, 3, 3 and 1
+    chunked = read_record_csv(path)
+    assert set(chunked) == set(whole)
+    for c in whole:
+        assert chunked[c].dtype == whole[c].dtype and chunked[c].tobytes() == whole[c].tobytes(), c
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines[:9] + [lines[9] + ",0"] + lines[10:]) + "\n")  # line 10, in the fourth chunk
+    with pytest.raises(ValueError, match="line 10"):
+        read_record_csv(path)
+    i = lines[0].split(",").index("certified")
+    row = lines[8].split(",")
+    row[i] = "2"
+    path.write_text("\n".join(lines[:8] + [",".join(row)] + lines[9:]) + "\n")  # a flag in the third chunk
+    with pytest.raises(ValueError, match="column certified"):
+        read_record_csv(path)
+
+
+@pytest.mark.slow
+def test_reading_a_long_record_needs_about_its_arrays_memory_not_its_text_as_strings(tmp_path):
+    import tracemalloc
+
+    n = 60_000
+    path = _record_file(tmp_path, n=n)
+    tracemalloc.start()
+    try:
+        arrays = read_record_csv(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert len(arrays["t_s"]) == n
+    # every row held as strings at once was ≈ 4 kB a row; chunks of rows cost ≈ 1 kB a row here
+    assert peak / n < 2000, f"{peak / n:.0f} bytes a row"

@@ -41,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 
 from fcbridge import cli  # noqa: E402
 from fcbridge.config import ConfigError, load_config  # noqa: E402
-from fcbridge.summary import response_metrics  # noqa: E402
+from fcbridge.control.metrics import response_metrics  # noqa: E402
 from sim.closed_loop import fly  # noqa: E402
 
 __all__ = ["EngagementState", "engagement_state", "compare", "main"]

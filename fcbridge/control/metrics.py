@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
-__all__ = ["itae", "overshoot_and_peak_time", "final_abs_error"]
+__all__ = ["itae", "overshoot_and_peak_time", "final_abs_error", "response_metrics"]
 
 
 def itae(t_s: np.ndarray, e: np.ndarray) -> float:
@@ -48,3 +50,21 @@ def final_abs_error(t_s: np.ndarray, e: np.ndarray, window_s: float = 2.0) -> fl
     t_s = np.asarray(t_s, dtype=float)
     mask = t_s >= t_s[-1] - window_s
     return float(np.mean(np.abs(np.asarray(e, dtype=float)[mask])))
+
+
+def response_metrics(
+    t_s: np.ndarray, signals: Mapping[str, np.ndarray], final_window_s: float = 2.0
+) -> dict[str, dict[str, float]]:
+    """ITAE, max overshoot (%), peak time (s) and final |e| (mean over the last final_window_s) of each
+    signal, with time measured from the record's first sample. t_s : (N,), each signal : (N,), N ≥ 2."""
+    t = t_s - t_s[0]
+    out: dict[str, dict[str, float]] = {}
+    for name, sig in signals.items():
+        os_pct, tp = overshoot_and_peak_time(t, sig)
+        out[name] = {
+            "itae": itae(t, sig),
+            "overshoot_pct": os_pct,
+            "peak_time_s": tp,
+            "final_abs": final_abs_error(t, sig, final_window_s),
+        }
+    return out
