@@ -185,6 +185,11 @@ class _TickLog:
         )
 
 
+#: the most ticks whose flags are checked after the flight (FlagLog keeps each tick's certificate inputs, ≈ 3.5 kB
+#: a tick): a longer run checks them tick by tick (the same bits), so its memory is its record's (≈ 0.6 kB a tick)
+DEFERRED_FLAGS_MAX_TICKS = 200_000
+
+
 def run_closed_loop(
     config: Config,
     controller: Controller,
@@ -199,9 +204,13 @@ def run_closed_loop(
     φ and n_z, through the same estimator. The error-rate record ė = −f(x, u) is the disturbance-free
     part (the white disturbance sample itself has no meaningful rate metric).
     """
-    rec = _run(config, controller, estimator_config, duration_s, plant, deferred=True)
-    # None: a tick's flags raised, where Controller.tick would have held: fly the run with each tick's own flags
-    return rec if rec is not None else _run(config, controller, estimator_config, duration_s, plant, deferred=False)
+    sc = config.scenario
+    if round((sc.duration_s if duration_s is None else duration_s) / sc.dt_s) <= DEFERRED_FLAGS_MAX_TICKS:
+        rec = _run(config, controller, estimator_config, duration_s, plant, deferred=True)
+        if rec is not None:
+            return rec
+    # a long run, or a deferred tick's flags raised where Controller.tick would have held: each tick's own flags
+    return _run(config, controller, estimator_config, duration_s, plant, deferred=False)
 
 
 def _run(

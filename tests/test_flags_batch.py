@@ -140,3 +140,23 @@ def test_the_closed_loops_deferred_record_equals_the_tick_by_tick_record():
             assert _same(getattr(a, field.name), getattr(b, field.name)), field.name
     # the first 2.5 s: outside E, with the sector and sampled-data rates met
     assert a.lmi_ok.all() and a.sampled_ok.all() and not a.in_region.any() and np.isfinite(a.tau).all()
+
+
+def test_a_run_longer_than_the_deferred_limit_checks_its_flags_tick_by_tick(monkeypatch):
+    # FlagLog keeps every tick's certificate inputs (≈ 3.5 kB a tick): a long run must not defer
+    from fcbridge.controller import Controller
+    from sim import closed_loop
+
+    cfg = load_config(None, ["scenario.duration_s=1.0"])  # 100 ticks
+    gains, plant = resolve_gains(cfg), plant_from_config(cfg)
+    short = closed_loop.run_closed_loop(cfg, build_controller(cfg, gains, plant, "off"))
+    monkeypatch.setattr(closed_loop, "DEFERRED_FLAGS_MAX_TICKS", 99)
+
+    def refuse(self):
+        raise AssertionError("a run above the limit deferred its flags")
+
+    monkeypatch.setattr(Controller, "defer_flags", refuse)
+    long = closed_loop.run_closed_loop(cfg, build_controller(cfg, gains, plant, "off"))
+    for field in dataclasses.fields(short):
+        if field.name not in ("tick_ms", "solve_ms", "wall_s"):
+            assert _same(getattr(short, field.name), getattr(long, field.name)), field.name
