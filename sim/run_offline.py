@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -18,6 +19,28 @@ from sim.closed_loop import ClosedLoopRecord, fly
 from sim.plants.registry import plant_names
 
 __all__ = ["record_arrays", "main"]
+
+#: memory an offline run holds per tick, its record and what is built from it at the end (≈ 0.6 kB measured, rounded up)
+RECORD_BYTES_PER_TICK = 1000
+
+
+def physical_memory_bytes() -> int | None:
+    """This machine's physical memory, None where the platform does not say."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def record_too_large(n_ticks: int, memory_bytes: int | None) -> str | None:
+    """Why an offline run of n_ticks cannot keep its record in memory (more than half of it), or None."""
+    need = n_ticks * RECORD_BYTES_PER_TICK
+    if memory_bytes is None or need <= memory_bytes // 2:
+        return None
+    return (
+        f"an offline run of {n_ticks} ticks keeps its record in memory (≈ {need / 1e9:.1f} GB), more than half of "
+        f"this machine's {memory_bytes / 1e9:.1f} GB: shorten --duration or raise scenario.dt_s"
+    )
 
 
 def record_arrays(rec: ClosedLoopRecord) -> dict[str, np.ndarray]:
@@ -87,6 +110,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         config = load_config(args.config, args.set)
+        duration = config.scenario.duration_s if args.duration is None else args.duration
+        if not (0.0 <= duration < float("inf")):
+            print(f"--duration must be a finite number ≥ 0, got {args.duration}", file=sys.stderr)
+            return 2
+        too_large = record_too_large(round(duration / config.scenario.dt_s), physical_memory_bytes())
+        if too_large:  # refused before flying: it would be killed hours into the flight
+            print(too_large, file=sys.stderr)
+            return 2
         flown = fly(config, plant=args.plant, duration_s=args.duration)
         rec = flown.record
     except ConfigError as exc:

@@ -350,3 +350,21 @@ def test_inside_the_iss_envelope_v_decays_at_tau_min_on_certified_ticks_where_th
     # on the saturated ticks themselves V still decays at ≥ τ_min, one tick at a time
     s = np.flatnonzero(sat[:-1] & cert[1:])
     assert s.size >= 10 and np.all(V[s + 1] <= np.exp(-tau_min * dt) * V[s])
+
+
+def test_an_offline_run_whose_record_would_not_fit_in_memory_is_refused_before_it_flies(tmp_path, monkeypatch, capsys):
+    from sim import run_offline
+
+    monkeypatch.setattr(run_offline, "physical_memory_bytes", lambda: 4 * 10**9)  # a 4 GB machine
+    flown = []
+    monkeypatch.setattr(run_offline, "fly", lambda *a, **k: flown.append(1))
+    argv = ["--out", str(tmp_path / "run"), "--no-plot", "--set", "scenario.dt_s=0.002"]
+    assert run_offline.main([*argv, "--duration", "86400"]) == 2  # 43.2 M ticks
+    assert "keeps its record in memory" in capsys.readouterr().err and not flown
+    assert not (tmp_path / "run").exists()
+    for bad in ("nan", "inf", "-1"):
+        assert run_offline.main([*argv, "--duration", bad]) == 2
+        assert "finite number" in capsys.readouterr().err
+    assert run_offline.record_too_large(1_000_000, 4 * 10**9) is None  # 1 GB of record on 4 GB: flown
+    assert run_offline.record_too_large(3_000_000, 4 * 10**9) is not None
+    assert run_offline.record_too_large(10**9, None) is None  # a platform that does not say: not refused
