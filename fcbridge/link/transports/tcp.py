@@ -222,8 +222,8 @@ class TcpClient(_TcpLink):
             self._backoff.reset()
             self._next_attempt = self._clock()
         else:
-            # closed by the peer within a second of the connect: retried at once, such a peer spun a core at
-            # ≈ 4000 connects a second
+            # closed by the peer within a second of the connect: retried at once, such a peer would be reconnected
+            # thousands of times a second
             self._failed(f"closed by the peer within {self._backoff.max_s:g} s")
 
     def _close_extra(self) -> None:
