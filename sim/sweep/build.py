@@ -20,11 +20,13 @@ from pathlib import Path
 import fcbridge
 import sim
 from fcbridge.control.stage2.backends import native
+from fcbridge.text_input import read_json_bounded
 from sim.sweep.spec_types import SweepConfigError
 
 __all__ = ["BUILD_FILE", "build_identity", "claim_out_folder", "source_digest"]
 
 BUILD_FILE = "build.json"
+_MAX_BUILD_FILE = 65536  # a build.json is a few hundred bytes
 # what a sweep writes into --out besides build.json: a folder holding any of them has been written by some build
 _SWEEP_OUTPUTS = ("results.csv", "calibration.csv", "calibration.json", "design-cache")
 _SOURCE_SUFFIXES = (".py", ".c", ".h", ".toml")
@@ -80,11 +82,9 @@ def claim_out_folder(out: Path, ident: Mapping[str, str]) -> None:
     path = out / BUILD_FILE
     written = [name for name in _SWEEP_OUTPUTS if (out / name).exists()]
     if path.exists() or written:
-        try:
-            found = (
-                json.loads(path.read_text(encoding="utf-8")) if path.is_file() and path.stat().st_size < 65536 else None
-            )
-        except (OSError, UnicodeDecodeError, ValueError):
+        try:  # a device or a link to one is not read at all, a regular file at most _MAX_BUILD_FILE bytes
+            found = read_json_bounded(path, _MAX_BUILD_FILE) if path.is_file() else None
+        except (OSError, ValueError):
             found = None
         if not isinstance(found, dict):
             raise SweepConfigError(
