@@ -24,7 +24,16 @@ from fcbridge.units import wrap_angle
 from sim.plants.aircraft import AircraftState, AttitudeCommand
 from sim.plants.registry import build_aircraft
 
-__all__ = ["ClosedLoopRecord", "Variant", "VARIANTS", "FlownRun", "fly", "run_closed_loop", "response_metrics"]
+__all__ = [
+    "ClosedLoopRecord",
+    "Variant",
+    "VARIANTS",
+    "FlownRun",
+    "fly",
+    "run_closed_loop",
+    "response_metrics",
+    "tick_count",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,6 +199,12 @@ class _TickLog:
 DEFERRED_FLAGS_MAX_TICKS = 200_000
 
 
+def tick_count(config: Config, duration_s: float | None = None) -> int:
+    """The control ticks an offline run flies: round(T / dt), T = duration_s or the scenario's duration."""
+    sc = config.scenario
+    return int(round((sc.duration_s if duration_s is None else duration_s) / sc.dt_s))
+
+
 def run_closed_loop(
     config: Config,
     controller: Controller,
@@ -204,8 +219,7 @@ def run_closed_loop(
     φ and n_z, through the same estimator. The error-rate record ė = −f(x, u) is the disturbance-free
     part (the white disturbance sample itself has no meaningful rate metric).
     """
-    sc = config.scenario
-    if round((sc.duration_s if duration_s is None else duration_s) / sc.dt_s) <= DEFERRED_FLAGS_MAX_TICKS:
+    if tick_count(config, duration_s) <= DEFERRED_FLAGS_MAX_TICKS:
         rec = _run(config, controller, estimator_config, duration_s, plant, deferred=True)
         if rec is not None:
             return rec
@@ -226,7 +240,7 @@ def _run(
     same bits: they never feed back), else tick by tick. None where a deferred tick's flags raise."""
     sc = config.scenario
     dt = sc.dt_s
-    n_ticks = int(round((sc.duration_s if duration_s is None else duration_s) / dt))
+    n_ticks = tick_count(config, duration_s)
     aircraft = build_aircraft(plant, config)
     model = FixedWingKinematic(airspeed_m_s=sc.airspeed_m_s)
     est = FlightPathEstimator(model, estimator_config or EstimatorConfig())

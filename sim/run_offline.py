@@ -15,7 +15,7 @@ from fcbridge.gains import plant_from_config
 from fcbridge.run_folder import design_document, write_design_json
 from fcbridge.summary import summarise, write_record_csv, write_summary
 from fcbridge.summary_report import plot_record, print_summary
-from sim.closed_loop import ClosedLoopRecord, fly
+from sim.closed_loop import ClosedLoopRecord, fly, tick_count
 from sim.plants.registry import plant_names
 
 __all__ = ["record_arrays", "main"]
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         if not (0.0 <= duration < float("inf")):
             print(f"--duration must be a finite number ≥ 0, got {args.duration}", file=sys.stderr)
             return 2
-        too_large = record_too_large(round(duration / config.scenario.dt_s), physical_memory_bytes())
+        too_large = record_too_large(tick_count(config, duration), physical_memory_bytes())
         if too_large:  # refused before flying: it would be killed hours into the flight
             print(too_large, file=sys.stderr)
             return 2
