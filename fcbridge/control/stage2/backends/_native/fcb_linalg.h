@@ -72,6 +72,31 @@ FCB_INLINE void fcb_chol_solve(int n, const double *L, double *b)
     }
 }
 
+#define FCB_INVERSE_MAXN 16
+
+/* W = (L Lᵀ)⁻¹ by n solves L Lᵀ w_c = e_c. The forward solve starts at row c: above it the unknowns are 0 and
+ * below it the terms of those zeros add nothing (the values fcb_chol_solve computes, without the zero work).
+ * n ≤ FCB_INVERSE_MAXN. */
+FCB_INLINE void fcb_chol_inverse(int n, const double *L, double *W)
+{
+    double e[FCB_INVERSE_MAXN];
+    for (int c = 0; c < n; ++c) {
+        for (int r = 0; r < c; ++r) e[r] = 0.0;
+        e[c] = 1.0 / L[c * n + c];
+        for (int i = c + 1; i < n; ++i) {
+            double s = 0.0;
+            for (int k = c; k < i; ++k) s -= L[i * n + k] * e[k];
+            e[i] = s / L[i * n + i];
+        }
+        for (int i = n - 1; i >= 0; --i) {
+            double s = e[i];
+            for (int k = i + 1; k < n; ++k) s -= L[k * n + i] * e[k];
+            e[i] = s / L[i * n + i];
+        }
+        for (int r = 0; r < n; ++r) W[r * n + c] = e[r];
+    }
+}
+
 /* ½xᵀQx + qᵀx + c for the dense n×n Q. */
 FCB_INLINE double fcb_quad_value(int n, const double *Q, const double *q, double c, const double *x)
 {

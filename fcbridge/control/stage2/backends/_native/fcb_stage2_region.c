@@ -33,7 +33,9 @@
  *
  * Cost: coefficient matrices of the form u e_jᵀ + e_j uᵀ (the sector LMI's ΔK_ij, the norm LMI's) are
  * detected once per call and their Hessian terms use the rank-2 formulas in lmi_grad_hess; a
- * coefficient with few nonzeros is also stored sparsely for building S_l(x).
+ * coefficient with few nonzeros is also stored sparsely for building S_l(x). An LMI of the norm-bound form
+ * [[a I, M(x)], [·, b I]] (the norm LMI) is detected too, and its barrier is that of the Schur complement
+ * ab I − M Mᵀ (fcb_norm_lmi.h): the same function up to a constant, from a 2×2 Cholesky instead of a 6×6 one.
  *
  * Plain C99, no Python API, no allocation (fixed-size stack arrays, ≈ 100 kB), no I/O, reentrant.
  */
@@ -66,6 +68,8 @@
 #define MAXB 8   /* LMI size */
 #define MAXNZ 4  /* nonzeros per linear row */
 #define MAXSP 16 /* nonzeros of an LMI coefficient matrix stored sparsely (more: treated as dense) */
+
+#include "fcb_norm_lmi.h"
 
 /* Return codes (shared meaning with fcb_stage2.c where they overlap). */
 #define FCB_R_SOLVED 0
@@ -120,6 +124,9 @@ typedef struct {
     double r2u[2][MAXV][MAXB];
     int sparse[2], sparse_value[2], spn[2][MAXV], spr[2][MAXV][MAXSP], spc[2][MAXV][MAXSP];
     double spv[2][MAXV][MAXSP];
+    /* an LMI of the norm-bound form [[a I, M(x)], [·, b I]]: its barrier through the Schur complement */
+    int norm[2];
+    fcb_norm_lmi nl[2];
     double ZJZ[MAXS][MAXV * MAXV];
     int zn[MAXS], zc[MAXS][MAXV]; /* the columns of Z_i that are not zero */
 #ifdef FCB_QUADRATIC
@@ -128,28 +135,6 @@ typedef struct {
     double co;
 #endif
 } prob_t;
-
-/* W = (L Lᵀ)⁻¹ by n solves L Lᵀ w_c = e_c. The forward solve starts at row c: above it the unknowns are 0 and
- * below it the terms of those zeros add nothing (the values fcb_chol_solve computes, without the zero work). */
-FCB_INLINE void chol_inverse(int n, const double *L, double *W)
-{
-    double e[MAXB];
-    for (int c = 0; c < n; ++c) {
-        for (int r = 0; r < c; ++r) e[r] = 0.0;
-        e[c] = 1.0 / L[c * n + c];
-        for (int i = c + 1; i < n; ++i) {
-            double s = 0.0;
-            for (int k = c; k < i; ++k) s -= L[i * n + k] * e[k];
-            e[i] = s / L[i * n + i];
-        }
-        for (int i = n - 1; i >= 0; --i) {
-            double s = e[i];
-            for (int k = i + 1; k < n; ++k) s -= L[k * n + i] * e[k];
-            e[i] = s / L[i * n + i];
-        }
-        for (int r = 0; r < n; ++r) W[r * n + c] = e[r];
-    }
-}
 
 /* S = F0 + Σ_k x_k F_k for LMI l. */
 FCB_INLINE void lmi_value(const dims_t D, const prob_t *q, int l, const int nb, const double *x, double *S)
@@ -221,6 +206,12 @@ FCB_INLINE double logacc_value(const logacc_t *a) { return log(a->m) + (double)a
 FCB_INLINE int lmi_logdet(const dims_t D, const prob_t *q, const int l, const int nb, const double *x, logacc_t *acc)
 {
     double S[MAXB * MAXB], L[MAXB * MAXB];
+    if (q->norm[l]) { /* det Y of the Schur complement: det S_l up to the constant b^(n−m) */
+        const int m = q->nl[l].m;
+        if (fcb_norm_lmi_factor(&q->nl[l], x, S, L) != 0) return -1;
+        for (int j = 0; j < m; ++j) logacc_mul(acc, L[j * m + j] * L[j * m + j]);
+        return 0;
+    }
     lmi_value(D, q, l, nb, x, S);
     if (fcb_chol(nb, S, L) != 0) return -1;
     for (int j = 0; j < nb; ++j) logacc_mul(acc, L[j * nb + j] * L[j * nb + j]);
@@ -258,6 +249,7 @@ FCB_INLINE double barrier(const dims_t D, const prob_t *q, const double *x, doub
 FCB_INLINE int lmi_feasible(const dims_t D, const prob_t *q, int l, const int nb, const double *x)
 {
     double S[MAXB * MAXB], L[MAXB * MAXB];
+    if (q->norm[l]) return fcb_norm_lmi_factor(&q->nl[l], x, S, L) == 0;
     lmi_value(D, q, l, nb, x, S);
     return fcb_chol(nb, S, L) == 0;
 }
@@ -297,9 +289,10 @@ FCB_INLINE int lmi_grad_hess(const dims_t D, const prob_t *q, const int l, const
 {
     const int nv = D.nv, nn = nb * nb;
     double S[MAXB * MAXB], L[MAXB * MAXB], W[MAXB * MAXB], AW[MAXV][MAXB * MAXB];
+    if (q->norm[l]) return fcb_norm_lmi_grad_hess(&q->nl[l], nv, x, g, H);
     lmi_value(D, q, l, nb, x, S);
     if (fcb_chol(nb, S, L) != 0) return -1;
-    chol_inverse(nb, L, W);
+    fcb_chol_inverse(nb, L, W);
     if (q->sparse[l]) {
         /* tr(W F_k) = Σ_(a,b) f_ab W_ba;  tr(W F_k W F_j) = Σ_(a,b)∈F_k Σ_(c,d)∈F_j f_ab f_cd W_bc W_da */
         for (int k = 0; k < nv; ++k) {
@@ -491,6 +484,8 @@ FCB_INLINE int solve_impl(const dims_t D, const long size, const double *data, c
     }
     for (int l = 0; l < 2; ++l) {
         const int nn = NB(D, l) * NB(D, l);
+        q.norm[l] = fcb_norm_lmi_detect(NB(D, l), nv, q.F0[l], q.F[l], &q.nl[l]);
+        if (q.norm[l]) continue; /* its barrier needs none of the structure below */
         for (int k = 0; k < nv; ++k) {
             int nz = 0;
             for (int e = 0; e < nn; ++e) nz |= q.F[l][(size_t)k * nn + e] != 0.0;
