@@ -160,7 +160,8 @@ def cost_to_go_objective(
     N, m = L2.shape
     h = settings.step_s
     a = xi + h * (J @ xi)
-    B = h * np.kron(L2, xi[None, :])  # column iN + j: h L2[:, i] ẽ_j
+    # column iN + j: h L2[:, i] ẽ_j (np.kron(L2, ẽᵀ)'s products, by broadcasting: a tenth of kron's time)
+    B = h * (L2[:, :, None] * xi).reshape(N, m * N)
     SB = S @ B
     Qk = 2.0 * (B.T @ SB) + _regularisers(xi, settings, m, N)
     return _quadratic(Qk, 2.0 * (SB.T @ a), float(a @ S @ a), n_vars)
