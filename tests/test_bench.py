@@ -64,6 +64,7 @@ def test_quick_bench_emits_json_with_every_key(tmp_path: Path) -> None:
         assert r["fast_native"] is True and r["fast_native_failures"] == 0
     assert set(doc["tick"]) >= {"p50_ms", "p99_ms"}
     assert set(doc["tick_tracking_horizon"]) >= {"p50_ms", "p99_ms"} and doc["tick_tracking_over_decay_p50"] > 0
+    assert set(doc["tick_decay_fast"]) >= {"p50_ms", "p99_ms"}
     assert isinstance(doc["stage1_s"], float)
     assert set(doc["lockstep"]) >= {"kinematic_rtf", "jsbsim_rtf"}  # a value, or null with a note
     assert isinstance(doc["lockstep"]["kinematic_rtf"], float)

@@ -27,7 +27,9 @@ ratios are comparable on a noisy machine (this one varies about 2× between pass
   is the region policy with the compiled solver on the same states, interleaved, for the ratio in one run;
   fast and decay_fast ``sequential``: each alone over the states in trajectory order (the controller's order).
 * tick: estimator update + Controller.tick (stage 2 + PID) + encoding of the SET_ATTITUDE_TARGET
-  and NZ_TGT frames with fcbridge.link's MavCodec, replaying the same trajectory's measurements.
+  and NZ_TGT frames with fcbridge.link's MavCodec, replaying the same trajectory's measurements; tick_fast
+  the same with compensation.backend = "fast", tick_decay_fast and tick_tracking_horizon with the fast backend
+  and the objective "decay" and "horizon".
 * stage1_s: the sound stage-1 design (bisection) of the config.
 * lockstep: ``fcbridge --sim kinematic|jsbsim`` as a subprocess, real_time_factor from summary.json; then
   the run's received frames replayed into a fresh DaemonCore (``*_daemon_replay``): the daemon's own CPU
@@ -839,11 +841,11 @@ def tracking_lines(doc: dict[str, Any]) -> list[str]:
             f"in trajectory order, alone: fast p50 {fs['p50_ms']:.3f} / p99 {fs['p99_ms']:.3f} ms, "
             f"decay_fast p50 {ds['p50_ms']:.3f} / p99 {ds['p99_ms']:.3f} ms"
         )
-    tt, tf = doc.get("tick_tracking_horizon"), doc.get("tick_fast")
-    if tt and tf:
+    tt, td = doc.get("tick_tracking_horizon"), doc.get("tick_decay_fast")
+    if tt and td:
         lines.append(
             f"whole tick, fast, horizon objective: p50 {tt['p50_ms']:.3f} ms, p99 {tt['p99_ms']:.3f} ms "
-            f"({doc['tick_tracking_over_decay_p50']:.2f}× the decay tick's p50 in this run)"
+            f"({doc['tick_tracking_over_decay_p50']:.2f}× the decay objective's, p50 {td['p50_ms']:.3f} ms, in this run)"
         )
     return lines
 
@@ -1121,9 +1123,13 @@ def main(argv: list[str] | None = None) -> int:
     s2t = bench_stage2_tracking(config, rec, 50 if args.quick else 300)
     tick = bench_tick(config, rec, config.compensation.backend)
     tick_fast = bench_tick(config, rec, "fast")
-    # the whole tick with the horizon objective, beside the decay tick of the same run (tick_fast)
-    horizon = config.replace(compensation=dataclasses.replace(config.compensation, objective="horizon"))
-    tick_tracking = bench_tick(horizon, rec, "fast")
+    # the whole tick with the horizon objective beside the decay objective's, both fast, in this run
+    objective = {
+        o: config.replace(compensation=dataclasses.replace(config.compensation, objective=o))
+        for o in ("decay", "horizon")
+    }
+    tick_decay = bench_tick(objective["decay"], rec, "fast")
+    tick_tracking = bench_tick(objective["horizon"], rec, "fast")
 
     lockstep: dict[str, Any] = {}
     replay_k: dict[str, Any] = {}
@@ -1163,8 +1169,9 @@ def main(argv: list[str] | None = None) -> int:
         **s2t,
         "tick": tick,
         "tick_fast": tick_fast,
+        "tick_decay_fast": tick_decay,
         "tick_tracking_horizon": tick_tracking,
-        "tick_tracking_over_decay_p50": tick_tracking["p50_ms"] / tick_fast["p50_ms"],
+        "tick_tracking_over_decay_p50": tick_tracking["p50_ms"] / tick_decay["p50_ms"],
         "stage1_s": stage1_s,
         "lockstep": lockstep,
         "realtime": realtime,
