@@ -9,9 +9,10 @@
 
 #include <math.h>
 
-#if defined(__GNUC__) || defined(__clang__)
-#define FCB_INLINE static inline __attribute__((always_inline))
-#else
+/* A solver may define FCB_INLINE before inclusion: fcb_stage2.c forces inlining (its body instantiated for
+ * the fixed-wing sizes unrolls, ≈ 5 % faster); the region solvers' larger bodies leave it to the compiler
+ * (forced, their code was 2.6× larger and ≈ 10 % slower with the caches cold, as between two ticks). */
+#ifndef FCB_INLINE
 #define FCB_INLINE static inline
 #endif
 

@@ -38,6 +38,9 @@
 #include <math.h>
 #include <stddef.h>
 
+#if defined(__GNUC__) || defined(__clang__)
+#define FCB_INLINE static inline __attribute__((always_inline))
+#endif
 #include "fcb_linalg.h"
 
 #define FCB_STAGE2_ABI 2

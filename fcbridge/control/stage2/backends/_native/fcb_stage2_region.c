@@ -104,7 +104,7 @@ long FCB_FN(data_size)(const int *dims)
         ;
 }
 
-/* The sizes, passed by value so that the instance for the fixed-wing sizes sees constants. */
+/* The sizes, passed by value. */
 typedef struct {
     int nv, nk, p, ns, d, nb0, nb1;
 } dims_t;
@@ -686,11 +686,6 @@ int fcb_region_solve(const int *dims, const double *data, const double *opts, do
     const long size = fcb_region_data_size(dims);
     if (size < 0) return FCB_R_INVALID;
     const dims_t D = {dims[D_NV], dims[D_NK], dims[D_P], dims[D_NS], dims[D_D], dims[D_NB0], dims[D_NB1]};
-    /* the fixed-wing stage 2 (m = 2, N = 4): constant sizes let the compiler unroll the small loops */
-    if (D.nv == 13 && D.nk == 8 && D.p == 29 && D.ns == 2 && D.d == 5 && D.nb0 == 4 && D.nb1 == 6) {
-        const dims_t C = {13, 8, 29, 2, 5, 4, 6};
-        return solve_impl(C, size, data, opts, x, info);
-    }
     return solve_impl(D, size, data, opts, x, info);
 }
 #endif

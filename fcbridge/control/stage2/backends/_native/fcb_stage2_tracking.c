@@ -81,11 +81,6 @@ int fcb_tracking_solve(const int *dims, const double *data, const double *opts, 
     const long size = fcb_tracking_data_size(dims);
     if (size < 0 || size > MAXDATA) return FCB_R_INVALID;
     const dims_t D = {dims[D_NV], dims[D_NK], dims[D_P], dims[D_NS], dims[D_D], dims[D_NB0], dims[D_NB1]};
-    /* the fixed-wing stage 2 (m = 2, N = 4, the region rows and the floor): constant sizes unroll the loops */
-    if (D.nv == 13 && D.nk == 8 && D.p == 30 && D.ns == 2 && D.d == 5 && D.nb0 == 4 && D.nb1 == 6) {
-        const dims_t C = {13, 8, 30, 2, 5, 4, 6};
-        return solve_two_phase(C, size, data, opts, x, info);
-    }
     return solve_two_phase(D, size, data, opts, x, info);
 }
 
