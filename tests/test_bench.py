@@ -72,6 +72,9 @@ def test_quick_bench_emits_json_with_every_key(tmp_path: Path) -> None:
     replay = doc["lockstep"]["kinematic_daemon_replay"]
     assert replay["targets_identical"] is True and replay["daemon_replay_targets"] > 100
     assert replay["daemon_cpu_ms_per_tick"] > 0
+    flown = doc["lockstep"]["kinematic_flown"]  # the run's own percentiles, as summary.json has them
+    assert 0.0 < flown["tick_ms"]["p50"] <= flown["tick_ms"]["p99"]
+    assert 0.0 < flown["solve_ms"]["p50"] <= flown["solve_ms"]["p99"]
     for rate in ("100", "200"):
         assert set(doc["realtime"][rate]) >= {"achieved_hz", "miss_fraction", "latency_p50_ms", "latency_p99_ms"}
 

@@ -33,7 +33,8 @@ ratios are comparable on a noisy machine (this one varies about 2× between pass
 * stage1_s: the sound stage-1 design (bisection) of the config.
 * lockstep: ``fcbridge --sim kinematic|jsbsim`` as a subprocess, real_time_factor from summary.json; then
   the run's received frames replayed into a fresh DaemonCore (``*_daemon_replay``): the daemon's own CPU
-  per tick, best of 5, and whether the replay sends byte-identical targets (a lockstep run is deterministic).
+  per tick, best of 5, and whether the replay sends byte-identical targets (a lockstep run is deterministic);
+  ``kinematic_flown``: that run's own tick_ms and solve_ms (p50, p99), the tick as the daemon flew it.
 * realtime.<rate>: the vehicle (``python -m sim.serve --realtime``) and the daemon
   (``fcbridge daemon --engage``) as subprocesses with a UDP relay between them in this process.
   Latency = target received from the daemon − last message of its telemetry set (ATTITUDE,
@@ -469,9 +470,12 @@ def bench_lockstep(
     cfg_args: list[str],
     timeout_s: float,
     replay: dict[str, Any] | None = None,
+    latency: dict[str, Any] | None = None,
 ) -> tuple[float | None, str]:
     """real_time_factor of `fcbridge --sim PLANT` over UDP in lockstep, or (None, why). With ``replay`` (a
-    dict), the run's daemon.tlog is also replayed into a fresh DaemonCore (bench_daemon_replay) into it."""
+    dict), the run's daemon.tlog is also replayed into a fresh DaemonCore (bench_daemon_replay) into it; with
+    ``latency`` (a dict), the run's own tick_ms and solve_ms percentiles (summary.json) go into it: the tick as
+    the daemon flew it, the vehicle's process running between two ticks."""
     with tempfile.TemporaryDirectory(prefix=f"bench-{plant}-") as d:
         cmd = _py() + [
             "-m",
@@ -497,7 +501,10 @@ def bench_lockstep(
         if proc.returncode != 0 or not summary.is_file():
             tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
             return None, f"fcbridge --sim {plant} failed (exit {proc.returncode}): {tail[0][:200]}"
-        rtf = json.loads(summary.read_text()).get("real_time_factor")
+        doc = json.loads(summary.read_text())
+        rtf = doc.get("real_time_factor")
+        if latency is not None:
+            latency.update({k: doc.get(k) for k in ("tick_ms", "solve_ms")})
         if replay is not None:
             replay.update(bench_daemon_replay(Path(d), plant, cfg_args))
         return (float(rtf) if rtf is not None else None), ""
@@ -908,6 +915,13 @@ def table(doc: dict[str, Any]) -> str:
                 f"  {plant} daemon replay: {r['daemon_cpu_ms_per_tick']:.3f} ms CPU per tick over "
                 f"{r['daemon_replay_targets']} ticks, targets identical to the run's: {r['targets_identical']}"
             )
+    flown = ls.get("kinematic_flown") or {}
+    if flown.get("tick_ms") and flown.get("solve_ms"):
+        tk, sv = flown["tick_ms"], flown["solve_ms"]
+        lines.append(
+            f"  kinematic run as flown: tick p50 {_fmt(tk.get('p50'))} / p99 {_fmt(tk.get('p99'))} ms, "
+            f"solve p50 {_fmt(sv.get('p50'))} / p99 {_fmt(sv.get('p99'))} ms"
+        )
     for note in doc.get("notes", []):
         lines.append(f"  note: {note}")
     lines.append("")
@@ -1133,8 +1147,12 @@ def main(argv: list[str] | None = None) -> int:
 
     lockstep: dict[str, Any] = {}
     replay_k: dict[str, Any] = {}
-    lockstep["kinematic_rtf"], why = bench_lockstep("kinematic", lock_s, cfg_args, 300, replay=replay_k)
+    flown_k: dict[str, Any] = {}
+    lockstep["kinematic_rtf"], why = bench_lockstep(
+        "kinematic", lock_s, cfg_args, 300, replay=replay_k, latency=flown_k
+    )
     lockstep["kinematic_daemon_replay"] = replay_k
+    lockstep["kinematic_flown"] = flown_k
     if why:
         notes.append(why)
     lockstep["kinematic_fast_rtf"], why = bench_lockstep(
