@@ -53,6 +53,15 @@ def _since(t: float | None) -> str:
     return "the last tick not certified" if t is None else f"all from {t:.2f} s on"
 
 
+def _iss_outside(summary: dict[str, Any]) -> str:
+    """Why the disturbance-proof flag can hardly hold, when the region says so: μ‖d̄‖² above its level c (the
+    bound is the design's d̄, not this run's disturbance; `fcbridge design` reports both ISS tests)."""
+    iss, c = summary.get("iss_level"), summary.get("region_level")
+    if summary.get("iss_inside") is not False or not isinstance(iss, float) or not isinstance(c, float):
+        return ""
+    return f"; μ‖d̄‖² = {iss:.3g} > c = {c:.3g}: the design's d̄ can push the loop out of E"
+
+
 def _not_covered(cert: dict[str, Any]) -> str:
     """What stands between the command and the airframe that the kinematic certificate does not model."""
     plant, path = str(cert.get("plant_flown", "")), cert.get("command_path", "direct")
@@ -92,7 +101,7 @@ def print_summary(summary: dict[str, Any]) -> str:
     rows.append(
         (
             "certified (with d)",
-            f"{100 * summary['certified_fraction']:.1f} % ({_since(fc)})",
+            f"{100 * summary['certified_fraction']:.1f} % ({_since(fc)}{_iss_outside(summary)})",
         )
     )
     rows.append(

@@ -112,6 +112,24 @@ def test_the_printed_table_says_from_when_the_flags_hold_to_the_end():
         assert "the last tick not certified" in next(r for r in lost if r.startswith(line))
 
 
+def test_the_disturbance_flag_line_says_when_the_regions_iss_level_lies_outside_it():
+    from fcbridge.summary_report import print_summary
+
+    rec = TickRecorder()
+    for k in range(3):
+        rec.append(_row(k, False))
+    summary = summarise(rec.arrays(), plant="kinematic", mode="m", seed=0, wall_s=1.0)
+
+    def line(**region):
+        return next(r for r in print_summary({**summary, **region}).splitlines() if r.startswith("certified (with d)"))
+
+    assert "μ‖d̄‖²" not in line()  # no region: nothing to say
+    outside = line(iss_inside=False, iss_level=39.0, region_level=0.00116)
+    assert "μ‖d̄‖² = 39 > c = 0.00116" in outside and "the last tick not certified" in outside
+    assert "μ‖d̄‖²" not in line(iss_inside=True, iss_level=1e-4, region_level=0.00116)
+    assert "μ‖d̄‖²" not in line(iss_inside=False, iss_level=None, region_level=0.00116)  # no μ: no claim
+
+
 def test_the_printed_table_says_how_many_ticks_the_stall_guard_flew_only_when_it_flew():
     from fcbridge.summary_report import print_summary
 
