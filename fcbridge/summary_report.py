@@ -54,8 +54,8 @@ def _since(t: float | None) -> str:
 
 
 def _iss_outside(summary: dict[str, Any]) -> str:
-    """Why the disturbance-proof flag can hardly hold, when the region says so: μ‖d̄‖² above its level c (the
-    bound is the design's d̄, not this run's disturbance; `fcbridge design` reports both ISS tests)."""
+    """The text "; μ‖d̄‖² = … > c = …" when summary.json's region says the design's disturbance bound d̄ (not this run's
+    disturbance) can push the loop out of E, else "" (`fcbridge design` reports both ISS tests)."""
     iss, c = summary.get("iss_level"), summary.get("region_level")
     if summary.get("iss_inside") is not False or not isinstance(iss, float) or not isinstance(c, float):
         return ""
