@@ -48,7 +48,8 @@ class ControlTick:
     saturated_channels : (m,) a rate or value limit was active per input; status/source from stage 2;
     u_held : (m,) u_k, the command held while the estimate was taken (the u of ξ̂ and of J);
     k_applied : (m, 2n) K + ΔK, the gain of this tick's rate command and flags; x_hat : (n,) the estimate the
-    tick acted on."""
+    tick acted on; stage2_time_s: the whole stage-2 step of an online tick (objective, solve, verification,
+    fallback; solve_time_s is the solver's share of it), 0 without online ΔK."""
 
     ok: bool
     u: np.ndarray
@@ -69,6 +70,7 @@ class ControlTick:
     u_held: np.ndarray | None = None
     k_applied: np.ndarray | None = None
     x_hat: np.ndarray | None = None
+    stage2_time_s: float = 0.0
 
 
 def limits_from_config(config: Config) -> CommandLimits:
@@ -236,10 +238,9 @@ class Controller:
         xi = np.concatenate([-np.asarray(self.plant.f(x, u), dtype=float), e])
         if not all_finite(xi):
             return self._hold("invalid_state", t0)
-        # d̂ = ẋ̂ − f(x̂, u) = ẋ̂ + ξ̂[:n], the estimate's disturbance
-        d_hat = x_dot + xi[:n]
+        d_hat = x_dot + xi[:n]  # d̂ = ẋ̂ − f(x̂, u) = ẋ̂ + ξ̂[:n], the estimate's disturbance
         e_dot = self._error_rate(x_dot, xi[:n], d_hat)
-        dK, tau, verified, status, source, solve_time = self._compensate(J, L2, xi, n, m)
+        dK, tau, verified, status, source, solve_time, stage2_time = self._compensate(J, L2, xi, n, m)
         Ka = K + dK
         flags = self._flags(L1, L2, Ka, xi, d_hat, tau, dt_s) if log is None else None
         step = pid_step(u, e, e_dot, Ka, self.limits, dt_s)
@@ -268,6 +269,7 @@ class Controller:
             u.copy(),
             Ka,
             x.copy(),
+            stage2_time,
         )
 
     def _error_rate(self, x_dot: np.ndarray, minus_f: np.ndarray, d_hat: np.ndarray) -> np.ndarray:
@@ -294,18 +296,20 @@ class Controller:
 
     def _compensate(
         self, J: np.ndarray, L2: np.ndarray, xi: np.ndarray, n: int, m: int
-    ) -> tuple[np.ndarray, float, bool, str, str, float]:
-        """This tick's ΔK and its stage-2 rate: (ΔK, τ, verified, status, source, solve time).
+    ) -> tuple[np.ndarray, float, bool, str, str, float, float]:
+        """This tick's ΔK and its stage-2 rate: (ΔK, τ, verified, status, source, solve time, stage-2 step time).
 
         Online: the policy's answer (an error-dependent objective's policy also gets ξ̂ : (2n,)). Fixed or off: the constant (or zero) ΔK with its frozen rate for V = ẽᵀPẽ,
         τ = −λ_max(L⁻¹(J_dᵀP + PJ_d)L⁻ᵀ), J_d = J + L2ΔK, P = LLᵀ (−inf when P has no factor).
         """
         if self.compensation == "online":
+            t0 = time.perf_counter()
             res = self._policy.step(J, L2, xi) if self._tracking else self._policy.step(J, L2)
-            return res.delta_k, res.tau, res.verified, res.status, res.source, res.solve_time_s
+            step_s = time.perf_counter() - t0
+            return res.delta_k, res.tau, res.verified, res.status, res.source, res.solve_time_s, step_s
         dK = self._fixed if self.compensation == "fixed" else np.zeros((m, 2 * n))
         if self._flag_log is not None:  # the FlagLog computes the frozen rate
-            return dK, math.nan, False, "fixed", self.compensation, 0.0
+            return dK, math.nan, False, "fixed", self.compensation, 0.0, 0.0
         P = self.gains.P
         Jd = J + L2 @ dK
         tau = (
@@ -313,7 +317,7 @@ class Controller:
             if self._P_factor is not None
             else float("-inf")
         )
-        return dK, tau, tau >= self._tau_min, "fixed", self.compensation, 0.0
+        return dK, tau, tau >= self._tau_min, "fixed", self.compensation, 0.0, 0.0
 
 
 def build_controller(

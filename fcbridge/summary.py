@@ -44,7 +44,8 @@ KA_COLUMNS = tuple(f"ka_k{i}{j}" for i in range(2) for j in range(4))
 # and in_region); dhat_*: the estimate's disturbance d̂_k = ẋ̂_k − f(x̂_k, u_k), which certified needs ≤ d̄; sector_tau: the continuous sector rate of K + ΔK at (x̂_k, u_k); sampled_rate: the rate of the
 # sampled-data (zero-order-hold) sector LMI at dt; tau: stage 2's frozen, unsaturated rate (not a certificate);
 # v_lyap = ξ̂ᵀPξ̂ (inf without a region); sat_roll / sat_load_factor: a rate or value limit was active on that
-# channel. Floats are written with repr (exact round trip).
+# channel; solve_ms: stage 2's solver call, stage2_ms: its whole step (objective, solve, verification, fallback;
+# 0 where nothing was timed), tick_ms: the whole tick. Floats are written with repr (exact round trip).
 RECORD_COLUMNS = (
     "t_s",
     "course_rad",
@@ -59,6 +60,7 @@ RECORD_COLUMNS = (
     "saturated",
     "fallback",
     "solve_ms",
+    "stage2_ms",
     "tick_ms",
     "xi0",
     "xi1",
@@ -96,7 +98,6 @@ BOOL_COLUMNS = (
     "sampled_ok",
     "iss_ok",
 )
-_BOOL_COLUMNS = BOOL_COLUMNS
 
 # what the flags prove, for summaries and plots (docs/certificate.md says it at length)
 CERTIFICATE_SCOPE = (
@@ -137,6 +138,7 @@ def record_row(
         bool(tk.saturated),
         bool(fallback),
         1e3 * tk.solve_time_s,
+        1e3 * tk.stage2_time_s,
         1e3 * tk.tick_time_s,
         float(xi[0]),
         float(xi[1]),
@@ -216,7 +218,7 @@ class TickRecorder:
                 "record to a file to summarise the whole run"
             )
         cols = list(zip(*rows)) if rows else [()] * len(RECORD_COLUMNS)
-        return {c: np.array(v, dtype=bool if c in _BOOL_COLUMNS else float) for c, v in zip(RECORD_COLUMNS, cols)}
+        return {c: np.array(v, dtype=bool if c in BOOL_COLUMNS else float) for c, v in zip(RECORD_COLUMNS, cols)}
 
 
 #: rows of record.csv converted to arrays at a time (the strings of one chunk: ≈ 35 MB)
@@ -268,7 +270,7 @@ def _record_columns(path: Path, header: list[str], rows: list[list[str]]) -> dic
     out: dict[str, np.ndarray] = {}
     for c, v in zip(header, cols):
         try:
-            out[c] = _flag_column(v) if c in _BOOL_COLUMNS else np.array(v, dtype=float)
+            out[c] = _flag_column(v) if c in BOOL_COLUMNS else np.array(v, dtype=float)
         except ValueError as exc:
             raise ValueError(f"{path.name} column {c}: {exc}") from None
     return out
@@ -295,10 +297,11 @@ def _pct(a: np.ndarray, q: float) -> float | None:
 
 
 def tick_statistics(rec: Mapping[str, np.ndarray]) -> dict[str, Any]:
-    """Per-run shares and latencies of a record with the certified, saturated, fallback, solve_ms and
-    tick_ms columns: certified and saturated fractions, fallback ticks, solve (when solved) and tick p50/p99
-    (None where there is nothing to measure: no solve with stage 2 off, no tick in a run shorter than one period)."""
+    """Per-run shares and latencies of a record with the certified, saturated, fallback, solve_ms and tick_ms
+    columns: certified and saturated fractions, fallback ticks, solve (when solved), stage-2 step (if recorded)
+    and tick p50/p99 (None where nothing was measured: no solve with stage 2 off, no tick in a run this short)."""
     solve = rec["solve_ms"][rec["solve_ms"] > 0]
+    stage2 = rec["stage2_ms"][rec["stage2_ms"] > 0] if "stage2_ms" in rec else None
     return {
         "certified_fraction": float(np.mean(rec["certified"])) if rec["certified"].size else 0.0,
         # with d = 0 (absent from a record without the column)
@@ -310,6 +313,7 @@ def tick_statistics(rec: Mapping[str, np.ndarray]) -> dict[str, Any]:
         "saturated_fraction": float(np.mean(rec["saturated"])) if rec["saturated"].size else 0.0,
         "fallback_ticks": int(np.sum(rec["fallback"])),
         "solve_ms": {"p50": _pct(solve, 50), "p99": _pct(solve, 99)},
+        **({} if stage2 is None else {"stage2_ms": {"p50": _pct(stage2, 50), "p99": _pct(stage2, 99)}}),
         "tick_ms": {"p50": _pct(rec["tick_ms"], 50), "p99": _pct(rec["tick_ms"], 99)},
     }
 
@@ -359,15 +363,12 @@ def summarise(
         "wall_s": wall_s,
         "real_time_factor": duration / wall_s if wall_s > 0 else None,
     }
+    metrics = (
+        response_metrics(rec["t_s"], {"chi": rec["e_chi_rad"], "gamma": rec["e_gamma_rad"]}) if t.size >= 2 else {}
+    )
     for key in ("itae", "overshoot_pct", "peak_time_s", "final_abs_error_rad"):
-        out[key] = {}
-    if t.size >= 2:
-        metrics = response_metrics(rec["t_s"], {"chi": rec["e_chi_rad"], "gamma": rec["e_gamma_rad"]})
-        for name, m in metrics.items():
-            out["itae"][name] = m["itae"]
-            out["overshoot_pct"][name] = m["overshoot_pct"]
-            out["peak_time_s"][name] = m["peak_time_s"]
-            out["final_abs_error_rad"][name] = m["final_abs"]
+        field = "final_abs" if key == "final_abs_error_rad" else key  # response_metrics' name for it
+        out[key] = {name: m[field] for name, m in metrics.items()}
     out.update(tick_statistics(rec))
     for key in ("certified_nominal", "sampled_ok", "iss_ok", "lmi_ok", "in_region"):
         col = rec.get(key, np.zeros(0, dtype=bool))

@@ -123,6 +123,8 @@ def print_summary(summary: dict[str, Any]) -> str:
     if guard:  # the daemon's stall guard flew these, not the controller: none of them is certified
         rows.append(("stall guard ticks", f"{guard} (wings level, not K + ΔK: uncertified)"))
     rows.append(("solve p50 / p99", _latency(summary["solve_ms"], "no stage-2 solve in this run")))
+    if "stage2_ms" in summary:  # objective, solve, verification and fallback: the online step as flown
+        rows.append(("stage 2 p50 / p99", _latency(summary["stage2_ms"], "no online stage-2 step in this run")))
     rows.append(("tick p50 / p99", _latency(summary["tick_ms"], "no tick in this run")))
     rows.append(("dropped packets", str(summary["dropped_packets"])))
     w = max(len(r[0]) for r in rows)

@@ -39,7 +39,7 @@ __all__ = [
 @dataclass(frozen=True, slots=True)
 class ClosedLoopRecord:
     """Per-tick arrays of a run (N ticks): t, airspeed_m_s : (N+1,), x, e, e_dot : (N+1, n), u : (N+1, m);
-    tau, dk_norm, solve_ms, tick_ms : (N,), delta_k : (N, m, 2n), certified, saturated, fallback : (N,) bool;
+    tau, dk_norm, solve_ms, stage2_ms, tick_ms : (N,), delta_k : (N, m, 2n), certified, saturated, fallback : (N,) bool;
     the certificate at each tick: xi : (N, 2n) ξ̂ = (−f(x̂, u), ê), v_lyap : (N,), lmi_ok, in_region : (N,) bool,
     saturated_channels : (N, m) bool (rate or value limit per input); certified_nominal, sampled_ok, iss_ok : (N,)
     bool, sector_tau, sampled_rate : (N,), u_held : (N, m) the u_k of each tick's ξ̂, k_applied : (N, m, 2n)
@@ -75,6 +75,7 @@ class ClosedLoopRecord:
     k_applied: np.ndarray | None = None
     d_hat: np.ndarray | None = None
     x_hat: np.ndarray | None = None
+    stage2_ms: np.ndarray | None = None
 
 
 def _measure(state: AircraftState):
@@ -99,6 +100,7 @@ class _TickLog:
         self.saturated = np.zeros(n_ticks, dtype=bool)
         self.fallback = np.zeros(n_ticks, dtype=bool)
         self.solve_ms = np.zeros(n_ticks)
+        self.stage2_ms = np.zeros(n_ticks)
         self.tick_ms = np.zeros(n_ticks)
         self.hold_ticks = 0
         self.xi = np.full((n_ticks, 4), np.nan)
@@ -130,6 +132,7 @@ class _TickLog:
         self.delta_k[k] = tk.delta_k
         self.dk_norm[k] = float(np.linalg.norm(tk.delta_k))
         self.solve_ms[k], self.tick_ms[k] = 1e3 * tk.solve_time_s, 1e3 * tk.tick_time_s
+        self.stage2_ms[k] = 1e3 * tk.stage2_time_s
         if tk.flags is not None:
             self.xi[k], self.v_lyap[k] = tk.flags.xi, tk.flags.v_lyap
             self.lmi_ok[k], self.in_region[k] = tk.flags.lmi_ok, tk.flags.in_region
@@ -191,6 +194,7 @@ class _TickLog:
             k_applied=self.k_applied,
             d_hat=self.d_hat,
             x_hat=self.x_hat,
+            stage2_ms=self.stage2_ms,
         )
 
 

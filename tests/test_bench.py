@@ -75,6 +75,8 @@ def test_quick_bench_emits_json_with_every_key(tmp_path: Path) -> None:
     flown = doc["lockstep"]["kinematic_flown"]  # the run's own percentiles, as summary.json has them
     assert 0.0 < flown["tick_ms"]["p50"] <= flown["tick_ms"]["p99"]
     assert 0.0 < flown["solve_ms"]["p50"] <= flown["solve_ms"]["p99"]
+    # the stage-2 step holds the solve: objective and verification come on top
+    assert flown["solve_ms"]["p50"] < flown["stage2_ms"]["p50"] <= flown["stage2_ms"]["p99"] < flown["tick_ms"]["p99"]
     for rate in ("100", "200"):
         assert set(doc["realtime"][rate]) >= {"achieved_hz", "miss_fraction", "latency_p50_ms", "latency_p99_ms"}
 

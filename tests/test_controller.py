@@ -66,6 +66,21 @@ def test_online_tick_stays_within_limits_over_random_states(setup):
         assert cfg.limits.load_factor_min <= tk.u[1] <= cfg.limits.load_factor_max
 
 
+@pytest.mark.parametrize("comp", ["online", "off", "paper_fixed"])
+def test_an_online_tick_times_its_whole_stage_2_step_and_the_solve_within_it(setup, comp):
+    cfg, plant, gains = setup
+    c = build_controller(cfg, gains, plant, comp)
+    rng = np.random.default_rng(5)
+    c.reset(np.array([0.0, 1.0]))
+    for _ in range(30):
+        tk = c.tick(rng.uniform([-1.0, -0.3], [1.0, 0.3]), rng.uniform(-0.2, 0.2, 2), 0.01)
+        assert tk.ok
+        if comp == "online":  # objective and verification come on top of the solver's call
+            assert 0.0 < tk.solve_time_s < tk.stage2_time_s < tk.tick_time_s
+        else:
+            assert tk.solve_time_s == tk.stage2_time_s == 0.0 < tk.tick_time_s
+
+
 def _independent_flags(region, K_applied, x, u, e, tau_min, plant):
     """The strict flag recomputed from the region's arrays and the plant alone (brute-force 6×6 LMI)."""
     A, B = plant.A(x, u), plant.B(x, u)

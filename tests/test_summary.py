@@ -210,7 +210,7 @@ def test_a_latency_nothing_measured_is_null_and_printed_as_none_not_zero():
         rec = TickRecorder()
         for k, ms in enumerate(solve_ms):
             row = dict(zip(RECORD_COLUMNS, _row(k)))
-            row.update(solve_ms=ms, tick_ms=0.25)
+            row.update(solve_ms=ms, stage2_ms=2 * ms, tick_ms=0.25)
             rec.append(tuple(row[c] for c in RECORD_COLUMNS))
         return summarise(rec.arrays(), plant="kinematic", mode="m", seed=0, wall_s=1.0)
 
@@ -219,8 +219,10 @@ def test_a_latency_nothing_measured_is_null_and_printed_as_none_not_zero():
 
     solved = summary([0.1, 0.3, 0.2])  # stage 2 solved every tick
     assert solved["solve_ms"]["p50"] == pytest.approx(0.2) and "0.200 /" in line(solved, "solve p50")
+    assert solved["stage2_ms"]["p50"] == pytest.approx(0.4) and "0.400 /" in line(solved, "stage 2 p50")
     off = summary([0.0, 0.0, 0.0])  # stage 2 off: no solve was timed
-    assert off["solve_ms"] == {"p50": None, "p99": None}
+    assert off["solve_ms"] == off["stage2_ms"] == {"p50": None, "p99": None}
+    assert "none (no online stage-2 step" in line(off, "stage 2 p50")
     assert "none (no stage-2 solve" in line(off, "solve p50") and "0.250 / 0.250 ms" in line(off, "tick p50")
     empty = summary([])  # a run shorter than one control period
     assert empty["tick_ms"] == {"p50": None, "p99": None} and "none (no tick" in line(empty, "tick p50")

@@ -34,7 +34,8 @@ ratios are comparable on a noisy machine (this one varies about 2× between pass
 * lockstep: ``fcbridge --sim kinematic|jsbsim`` as a subprocess, real_time_factor from summary.json; then
   the run's received frames replayed into a fresh DaemonCore (``*_daemon_replay``): the daemon's own CPU
   per tick, best of 5, and whether the replay sends byte-identical targets (a lockstep run is deterministic);
-  ``kinematic_flown``: that run's own tick_ms and solve_ms (p50, p99), the tick as the daemon flew it.
+  ``kinematic_flown``: that run's own tick_ms, stage2_ms (the stage-2 step: objective, solve, verification) and
+  solve_ms (p50, p99), as the daemon flew them.
 * realtime.<rate>: the vehicle (``python -m sim.serve --realtime``) and the daemon
   (``fcbridge daemon --engage``) as subprocesses with a UDP relay between them in this process.
   Latency = target received from the daemon − last message of its telemetry set (ATTITUDE,
@@ -474,8 +475,8 @@ def bench_lockstep(
 ) -> tuple[float | None, str]:
     """real_time_factor of `fcbridge --sim PLANT` over UDP in lockstep, or (None, why). With ``replay`` (a
     dict), the run's daemon.tlog is also replayed into a fresh DaemonCore (bench_daemon_replay) into it; with
-    ``latency`` (a dict), the run's own tick_ms and solve_ms percentiles (summary.json) go into it: the tick as
-    the daemon flew it, the vehicle's process running between two ticks."""
+    ``latency`` (a dict), the run's own tick_ms, stage2_ms and solve_ms percentiles (summary.json) go into it: the
+    tick and its stage-2 step as the daemon flew them, the vehicle's process running between two ticks."""
     with tempfile.TemporaryDirectory(prefix=f"bench-{plant}-") as d:
         cmd = _py() + [
             "-m",
@@ -504,7 +505,7 @@ def bench_lockstep(
         doc = json.loads(summary.read_text())
         rtf = doc.get("real_time_factor")
         if latency is not None:
-            latency.update({k: doc.get(k) for k in ("tick_ms", "solve_ms")})
+            latency.update({k: doc.get(k) for k in ("tick_ms", "stage2_ms", "solve_ms")})
         if replay is not None:
             replay.update(bench_daemon_replay(Path(d), plant, cfg_args))
         return (float(rtf) if rtf is not None else None), ""
@@ -917,9 +918,10 @@ def table(doc: dict[str, Any]) -> str:
             )
     flown = ls.get("kinematic_flown") or {}
     if flown.get("tick_ms") and flown.get("solve_ms"):
-        tk, sv = flown["tick_ms"], flown["solve_ms"]
+        tk, s2, sv = flown["tick_ms"], flown.get("stage2_ms") or {}, flown["solve_ms"]
         lines.append(
             f"  kinematic run as flown: tick p50 {_fmt(tk.get('p50'))} / p99 {_fmt(tk.get('p99'))} ms, "
+            f"stage 2 p50 {_fmt(s2.get('p50'))} / p99 {_fmt(s2.get('p99'))} ms, "
             f"solve p50 {_fmt(sv.get('p50'))} / p99 {_fmt(sv.get('p99'))} ms"
         )
     for note in doc.get("notes", []):
