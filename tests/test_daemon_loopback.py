@@ -80,6 +80,9 @@ def test_mavproxy_reads_and_sets_controller_parameters_on_component_191(procs, t
     kp = named_values(tlog, "KP11")
     assert kp and kp[0] == pytest.approx(old, abs=1e-3), d.text[-3000:]
     assert kp[-1] == pytest.approx(3.0, abs=1e-6), "the daemon did not fly the gain the ground station set"
+    # each report's stage-2 step holds its solve (both 0 on a tick that held)
+    steps = list(zip(named_values(tlog, "STAGE2_MS"), named_values(tlog, "SOLVE_MS")))
+    assert steps and all(s2 >= sv >= 0.0 for s2, sv in steps) and any(s2 > sv > 0.0 for s2, sv in steps)
 
 
 @pytest.mark.timeout(120)

@@ -136,7 +136,7 @@ def test_the_closed_loops_deferred_record_equals_the_tick_by_tick_record():
         recs.append(closed_loop._run(cfg, controller, None, None, "kinematic", deferred=deferred))
     a, b = recs
     for field in dataclasses.fields(a):
-        if field.name not in ("tick_ms", "solve_ms", "wall_s"):
+        if field.name not in ("tick_ms", "solve_ms", "stage2_ms", "wall_s"):
             assert _same(getattr(a, field.name), getattr(b, field.name)), field.name
     # the first 2.5 s: outside E, with the sector and sampled-data rates met
     assert a.lmi_ok.all() and a.sampled_ok.all() and not a.in_region.any() and np.isfinite(a.tau).all()
@@ -158,5 +158,5 @@ def test_a_run_longer_than_the_deferred_limit_checks_its_flags_tick_by_tick(monk
     monkeypatch.setattr(Controller, "defer_flags", refuse)
     long = closed_loop.run_closed_loop(cfg, build_controller(cfg, gains, plant, "off"))
     for field in dataclasses.fields(short):
-        if field.name not in ("tick_ms", "solve_ms", "wall_s"):
+        if field.name not in ("tick_ms", "solve_ms", "stage2_ms", "wall_s"):
             assert _same(getattr(short, field.name), getattr(long, field.name)), field.name

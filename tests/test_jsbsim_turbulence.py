@@ -267,7 +267,7 @@ def _mavlink_record(out: Path, *overrides: str) -> list[list[str]]:
     assert r.returncode == 0, r.stdout + r.stderr
     with (out / "record.csv").open(newline="", encoding="utf-8") as fh:
         rows = list(csv.reader(fh))
-    keep = [i for i, name in enumerate(rows[0]) if name not in ("solve_ms", "tick_ms")]
+    keep = [i for i, name in enumerate(rows[0]) if name not in ("solve_ms", "stage2_ms", "tick_ms")]
     return [[row[i] for i in keep] for row in rows]
 
 

@@ -128,6 +128,7 @@ def test_paper_scenario_converges_over_mavlink(two_runs):
         "certified_nominal_fraction",
         "fallback_ticks",
         "solve_ms",
+        "stage2_ms",
         "tick_ms",
         "dropped_packets",
         "seed",

@@ -38,7 +38,7 @@ class TickReports:
             self.outbox.status(*certificate_statustext(cert), key="certificate")
 
     def values(self, tk: ControlTick, controller: Controller, boot_ms: int) -> None:
-        """τ, ‖ΔK‖, the solve time and Kp₁₁ as NAMED_VALUE_FLOAT, when a report is due."""
+        """τ, ‖ΔK‖, the solve time, the whole stage-2 step's time and Kp₁₁ as NAMED_VALUE_FLOAT, when a report is due."""
         now = self.outbox.now
         if now - self._last_report < 1.0 / self.report_hz:
             return
@@ -47,6 +47,7 @@ class TickReports:
             ("TAU", tk.tau),
             ("DK_NORM", float(np.linalg.norm(tk.delta_k))),
             ("SOLVE_MS", 1e3 * tk.solve_time_s),
+            ("STAGE2_MS", 1e3 * tk.stage2_time_s),  # objective, solve and verification: the online step's cost
             ("KP11", float(controller.gains.K[0, 0])),
         ):
             if math.isfinite(val):
