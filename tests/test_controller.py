@@ -149,8 +149,11 @@ def test_without_a_region_nothing_is_ever_certified(setup):
     cfg, plant, gains = setup
     c = build_controller(cfg, dataclasses.replace(gains, region=None, region_vertices=None), plant, "off")
     c.reset(np.array([0.0, 1.0]))
-    tk = c.tick(np.array([1e-5, 0.0]), np.zeros(2), 0.01)
+    x, x_dot = np.array([1e-5, 0.0]), np.array([0.01, -0.02])
+    tk = c.tick(x, x_dot, 0.01)
     assert tk.ok and not tk.certified and not tk.flags.lmi_ok and not tk.flags.in_region
+    # the estimate's disturbance d̂ = ẋ̂ − f(x̂, u) is the tick's all the same, for record.csv's dhat_*
+    np.testing.assert_array_equal(tk.flags.d_hat, x_dot - plant.f(x, np.array([0.0, 1.0])))
 
 
 def test_a_region_designed_for_looser_limits_is_dropped(setup):

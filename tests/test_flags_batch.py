@@ -120,7 +120,8 @@ def test_without_a_region_nothing_is_certified_and_no_rate_is_made(setup):
     _, _, gains = setup
     got = certificate_flags_batch(None, None, np.zeros((3, 2, 4)), np.zeros((3, 4, 4)), np.zeros((3, 4, 2)),
                                   np.zeros((3, 4)), np.zeros((3, 2)), 0.1, 0.01)  # fmt: skip
-    assert not got.certified_nominal.any() and np.all(got.v_lyap == math.inf) and not got.has_d_hat.any()
+    # nothing is certified; each tick still carries the estimate's d̂, as its own flags do (for the record)
+    assert not got.certified_nominal.any() and np.all(got.v_lyap == math.inf) and got.has_d_hat.all()
     assert np.all(fixed_gain_rates(np.zeros((3, 4, 4)), np.zeros((3, 4, 2)), gains.K, gains.P, None) == -math.inf)
 
 

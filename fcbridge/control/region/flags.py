@@ -127,8 +127,8 @@ def certificate_flags(
     The sector rate is region.sector_decay_rate's Schur form, τ = −λ_max(L⁻¹(JᵀP + PJ + C(2T)⁻¹Cᵀ)L⁻ᵀ), with the
     factors of P computed once (`factors`) instead of every tick.
     """
-    if region is None:
-        return CertificateFlags(xi, math.inf, float("-inf"), False, False)
+    if region is None:  # nothing is certified; the estimate's d̂ is still the tick's to record
+        return CertificateFlags(xi, math.inf, float("-inf"), False, False, d_hat=d_hat)
     if factors is None or factors.region is not region:
         factors = RegionFactors(region)
     P = region.P

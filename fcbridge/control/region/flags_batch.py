@@ -49,7 +49,7 @@ _KIN_ZEROS = tuple(i for i in range(16) if i not in (5, 8, 13))
 @dataclass(frozen=True, slots=True)
 class FlagArrays:
     """CertificateFlags of N ticks as arrays: v_lyap, sector_tau, sampled_rate : (N,) float; lmi_ok, in_region,
-    sampled_ok, iss_ok : (N,) bool; has_d_hat : (N,) bool, whether the tick's flags carry d̂ (not without a region)."""
+    sampled_ok, iss_ok : (N,) bool; has_d_hat : (N,) bool, whether the tick's flags carry d̂."""
 
     v_lyap: np.ndarray
     sector_tau: np.ndarray
@@ -70,10 +70,10 @@ class FlagArrays:
 
 
 def _none_flags(N: int) -> FlagArrays:
-    """The flags without a region: v = inf, τ = −inf, nothing holds."""
+    """The flags without a region: v = inf, τ = −inf, nothing holds; each tick carries its d̂."""
     f = np.zeros(N, dtype=bool)
     return FlagArrays(np.full(N, math.inf), np.full(N, -math.inf), f, f.copy(), np.full(N, -math.inf), f.copy(),
-                      f.copy(), f.copy())  # fmt: skip
+                      f.copy(), np.ones(N, dtype=bool))  # fmt: skip
 
 
 def _max_eig(S: np.ndarray) -> np.ndarray:
