@@ -57,6 +57,7 @@ class ClosedLoopRecord:
     saturated: np.ndarray
     fallback: np.ndarray
     solve_ms: np.ndarray
+    stage2_ms: np.ndarray
     tick_ms: np.ndarray
     hold_ticks: int
     wall_s: float
@@ -75,7 +76,6 @@ class ClosedLoopRecord:
     k_applied: np.ndarray | None = None
     d_hat: np.ndarray | None = None
     x_hat: np.ndarray | None = None
-    stage2_ms: np.ndarray | None = None
 
 
 def _measure(state: AircraftState):
@@ -176,6 +176,7 @@ class _TickLog:
             saturated=self.saturated,
             fallback=self.fallback,
             solve_ms=self.solve_ms,
+            stage2_ms=self.stage2_ms,
             tick_ms=self.tick_ms,
             hold_ticks=self.hold_ticks,
             wall_s=wall_s,
@@ -194,7 +195,6 @@ class _TickLog:
             k_applied=self.k_applied,
             d_hat=self.d_hat,
             x_hat=self.x_hat,
-            stage2_ms=self.stage2_ms,
         )
 
 

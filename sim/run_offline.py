@@ -60,7 +60,7 @@ def record_arrays(rec: ClosedLoopRecord) -> dict[str, np.ndarray]:
         "saturated": rec.saturated,
         "fallback": rec.fallback,
         "solve_ms": rec.solve_ms,
-        "stage2_ms": rec.stage2_ms if rec.stage2_ms is not None else np.zeros(n),
+        "stage2_ms": rec.stage2_ms,
         "tick_ms": rec.tick_ms,
         "xi0": rec.xi[:, 0],
         "xi1": rec.xi[:, 1],
