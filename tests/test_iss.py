@@ -1,6 +1,7 @@
 """The ISS gains of a region: the stacked grid evaluation against the one-point-at-a-time definition."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -59,3 +60,14 @@ def test_the_split_gain_at_its_rate_is_the_worst_vertex_of_iss_mu_split(region):
     mu, b = iss_gain_split(_blocks(), K, region.P, region.T, region.G, region.beta)
     per_vertex = [iss_mu_split(L1, L2, K, region.P, region.T, region.G, b) for L1, L2 in _blocks()]
     assert math.isfinite(mu) and mu == max(per_vertex)
+
+
+@pytest.mark.parametrize("beta", [0.0, -0.1])
+def test_a_rate_of_zero_or_below_gives_an_infinite_gain_without_a_division(region, beta):
+    # a region designed at β* = 0 proves no decay, so no ISS bound; the gain says so without numpy warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert iss_gain(_blocks(), K, region.P, region.T, region.G, beta) == (math.inf, beta)
+        assert iss_gain_split(_blocks(), K, region.P, region.T, region.G, beta) == (math.inf, beta)
+        L1, L2 = _blocks()[0]
+        assert iss_mu_split(L1, L2, K, region.P, region.T, region.G, beta) == math.inf

@@ -97,7 +97,9 @@ def _grid_mu(vertices: list[_Vertex], P: np.ndarray, betas: np.ndarray) -> list[
 
 
 def _mu_of(negQ: np.ndarray, R: np.ndarray, beta: float) -> float:
-    """_Vertex.mu from −Q : (M, M) and R (inf when −Q is not positive definite)."""
+    """_Vertex.mu from −Q : (M, M) and R (inf when −Q is not positive definite, or β' ≤ 0: no decay, no bound)."""
+    if not beta > 0:
+        return math.inf
     try:
         Lc = np.linalg.cholesky(negQ)
     except np.linalg.LinAlgError:
@@ -107,9 +109,12 @@ def _mu_of(negQ: np.ndarray, R: np.ndarray, beta: float) -> float:
 
 
 def _least(vertices: list[_Vertex], P: np.ndarray, beta: float) -> tuple[float, float]:
-    """(μ, β'): the least grid value of max_v μ_v(β'), the first β' of the grid on ties (inf, β if none)."""
-    betas = _ISS_GRID * beta
+    """(μ, β'): the least grid value of max_v μ_v(β'), the first β' of the grid on ties (inf, β if none:
+    also for β ≤ 0, where the grid has no β' > 0)."""
     best = (math.inf, beta)
+    if not beta > 0:
+        return best
+    betas = _ISS_GRID * beta
     for b, mu in zip(betas, _grid_mu(vertices, P, betas)):
         if mu < best[0]:
             best = (mu, b)
