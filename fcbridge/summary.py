@@ -23,6 +23,7 @@ __all__ = [
     "TickRecorder",
     "RECORD_COLUMNS",
     "BOOL_COLUMNS",
+    "TIMING_COLUMNS",
     "read_record_csv",
     "record_row",
     "first_certified_s",
@@ -98,6 +99,7 @@ BOOL_COLUMNS = (
     "sampled_ok",
     "iss_ok",
 )
+TIMING_COLUMNS = ("solve_ms", "stage2_ms", "tick_ms")  # wall clock: they vary with load, the rest follows the seed
 
 # what the flags prove, for summaries and plots (docs/certificate.md says it at length)
 CERTIFICATE_SCOPE = (
@@ -390,8 +392,7 @@ def write_record_csv(path: Path, rec: dict[str, np.ndarray]) -> None:
     with open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(RECORD_COLUMNS)
-        n = rec["t_s"].size
-        for i in range(n):
+        for i in range(rec["t_s"].size):
             w.writerow([repr(float(rec[c][i])) if rec[c].dtype.kind == "f" else int(rec[c][i]) for c in RECORD_COLUMNS])
 
 

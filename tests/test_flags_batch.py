@@ -14,6 +14,7 @@ from fcbridge.control.region.flags import RegionFactors, certificate_flags
 from fcbridge.control.region.flags_batch import certificate_flags_batch, fixed_gain_rates
 from fcbridge.controller import build_controller
 from fcbridge.gains import plant_from_config, resolve_gains
+from fcbridge.summary import TIMING_COLUMNS
 
 # the ISS envelope of tests/test_closed_loop.py: the two-channel ISS test is evaluated on the ticks with |d̂| ≤ d̄
 _INSIDE = ["scenario.disturbance_level=0.001", "certificate.d_bar_rad_s=[0.0009, 0.0009]"]
@@ -137,7 +138,7 @@ def test_the_closed_loops_deferred_record_equals_the_tick_by_tick_record():
         recs.append(closed_loop._run(cfg, controller, None, None, "kinematic", deferred=deferred))
     a, b = recs
     for field in dataclasses.fields(a):
-        if field.name not in ("tick_ms", "solve_ms", "stage2_ms", "wall_s"):
+        if field.name not in (*TIMING_COLUMNS, "wall_s"):
             assert _same(getattr(a, field.name), getattr(b, field.name)), field.name
     # the first 2.5 s: outside E, with the sector and sampled-data rates met
     assert a.lmi_ok.all() and a.sampled_ok.all() and not a.in_region.any() and np.isfinite(a.tau).all()
@@ -159,5 +160,5 @@ def test_a_run_longer_than_the_deferred_limit_checks_its_flags_tick_by_tick(monk
     monkeypatch.setattr(Controller, "defer_flags", refuse)
     long = closed_loop.run_closed_loop(cfg, build_controller(cfg, gains, plant, "off"))
     for field in dataclasses.fields(short):
-        if field.name not in ("tick_ms", "solve_ms", "stage2_ms", "wall_s"):
+        if field.name not in (*TIMING_COLUMNS, "wall_s"):
             assert _same(getattr(short, field.name), getattr(long, field.name)), field.name

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from fcbridge.config import AtmosphereConfig, ConfigError, load_config
+from fcbridge.summary import TIMING_COLUMNS
 from sim import sweep
 from sim.closed_loop import VARIANTS, fly
 from sim.plants.jsbsim_aircraft import JsbsimAircraft
@@ -267,7 +268,7 @@ def _mavlink_record(out: Path, *overrides: str) -> list[list[str]]:
     assert r.returncode == 0, r.stdout + r.stderr
     with (out / "record.csv").open(newline="", encoding="utf-8") as fh:
         rows = list(csv.reader(fh))
-    keep = [i for i, name in enumerate(rows[0]) if name not in ("solve_ms", "stage2_ms", "tick_ms")]
+    keep = [i for i, name in enumerate(rows[0]) if name not in TIMING_COLUMNS]
     return [[row[i] for i in keep] for row in rows]
 
 
