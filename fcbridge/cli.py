@@ -20,7 +20,7 @@ from fcbridge.cli_parser import build_parser
 from fcbridge.config import ConfigError, config_to_toml, load_config
 from fcbridge.orchestrate.options import RunOptions
 from fcbridge.orchestrate.sim_entry import SWEEP, call_module, default_scenario
-from fcbridge.output_paths import OutputPathError, check_output_file
+from fcbridge.output_paths import OutputPathError, check_output_file, prepare_output_dir
 
 __all__ = ["main"]
 
@@ -133,12 +133,36 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return exc.code
 
 
+def _daemon_options(args: argparse.Namespace, folder: Any) -> Any:
+    """DaemonOptions from the daemon's flags; ``folder``: the FlightFolder of --out, or None. Raises
+    OSError or ValueError (an unreadable passphrase file, an unwritable --tlog)."""
+    from fcbridge.daemon.options import DaemonOptions
+    from fcbridge.link.signing import SigningConfig
+
+    signing = SigningConfig.from_passphrase_file(args.signing_passphrase_file) if args.signing_passphrase_file else None
+    if args.tlog:
+        check_output_file(Path(args.tlog), "--tlog")  # an OutputPathError is a ValueError
+    return DaemonOptions(
+        connect_url=args.connect,
+        auto_engage=args.engage,
+        duration_s=args.duration,
+        tlog_path=str(folder.tlog_path) if folder is not None else args.tlog,
+        record_path=str(folder.record_path) if folder is not None else None,
+        heartbeat_wait_s=args.heartbeat_wait,
+        signing=signing,
+        autopilot=args.autopilot,
+        system_id=args.target_system,
+        background_designs=True,
+    )
+
+
 def _cmd_daemon(args: argparse.Namespace) -> int:
     import signal
 
     from fcbridge.daemon.loop import ControllerDaemon
-    from fcbridge.daemon.options import DaemonOptions
     from fcbridge.daemon.phase import ExitReason
+    from fcbridge.flight_folder import FlightFolder
+    from fcbridge.summary_report import print_summary
 
     holder: list = []
     stop_early: list[bool] = []
@@ -152,25 +176,12 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, on_signal)
     config = load_config(args.config, args.set)
+    folder = None
     try:
-        from fcbridge.link.signing import SigningConfig
-
-        signing = (
-            SigningConfig.from_passphrase_file(args.signing_passphrase_file) if args.signing_passphrase_file else None
-        )
-        if args.tlog:
-            check_output_file(Path(args.tlog), "--tlog")  # an OutputPathError is a ValueError: exit 2 below
-        opts = DaemonOptions(
-            connect_url=args.connect,
-            auto_engage=args.engage,
-            duration_s=args.duration,
-            tlog_path=args.tlog,
-            heartbeat_wait_s=args.heartbeat_wait,
-            signing=signing,
-            autopilot=args.autopilot,
-            system_id=args.target_system,
-            background_designs=True,
-        )
+        if args.out:
+            prepare_output_dir(Path(args.out), "the run folder")
+            folder = FlightFolder(Path(args.out), Path(args.tlog) if args.tlog else None)
+        opts = _daemon_options(args, folder)
         daemon = ControllerDaemon(config, opts)
     except (OSError, ValueError) as exc:
         print(f"fcbridge daemon: {exc}", file=sys.stderr)
@@ -183,7 +194,15 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
     why = _daemon_failure(reason, args, opts.link_timeout_s)
     if why is not None:
         print(f"fcbridge daemon: {why}", file=sys.stderr)
-    return EXIT_OK if reason in (ExitReason.COMPLETED, ExitReason.STOPPED) else EXIT_FAIL
+    code = EXIT_OK if reason in (ExitReason.COMPLETED, ExitReason.STOPPED) else EXIT_FAIL
+    if folder is not None:
+        try:  # stopped early: by a signal before its --duration (without one, a signal is how a flight ends)
+            summary = folder.finish(daemon, code, stopped=reason is ExitReason.STOPPED and args.duration > 0)
+        except OSError as exc:  # the folder was checked at the start, but a disk can still fill
+            print(f"fcbridge daemon: cannot write the run folder {args.out}: {exc.strerror or exc}", file=sys.stderr)
+            return EXIT_FAIL
+        print(print_summary(summary) + f"\nrun folder: {args.out}")
+    return code
 
 
 def _daemon_failure(reason: Any, args: argparse.Namespace, link_timeout_s: float) -> str | None:

@@ -103,6 +103,13 @@ def _add_daemon_command(sub: argparse._SubParsersAction) -> None:
     dmn.add_argument("--duration", type=float, default=0.0, help="stop after this many engaged seconds (0 = never)")
     dmn.add_argument("--tlog", default=None, help="write a tlog of the daemon's link here")
     dmn.add_argument(
+        "--out",
+        default=None,
+        metavar="DIR",
+        help="a run folder for the flight: record.csv, design.json, summary.json (and daemon.tlog unless --tlog): "
+        "what `fcbridge verify DIR` rechecks",
+    )
+    dmn.add_argument(
         "--signing-passphrase-file",
         default=None,
         metavar="PATH",

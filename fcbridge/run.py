@@ -20,7 +20,7 @@ from fcbridge.orchestrate.options import RunOptions
 from fcbridge.orchestrate.sim_entry import RUN_OFFLINE, module_argv
 from fcbridge.orchestrate.vehicle_process import VehicleArgs, VehicleProcess, VehicleStartError
 from fcbridge.output_paths import OutputPathError, check_output_file, prepare_output_dir
-from fcbridge.run_folder import design_document, write_design_json
+from fcbridge.run_folder import FlownDesign, write_design_files
 from fcbridge.summary import summarise, write_record_csv, write_summary
 from fcbridge.summary_report import plot_record, print_summary
 
@@ -298,7 +298,7 @@ def _finish(
         },
     )
     write_summary(out / "summary.json", summary)
-    write_design_json(out / "design.json", design_document(config, daemon.controller))
+    write_design_files(out, daemon.core.flown.designs or [FlownDesign.of(config, daemon.controller)], rec["design"])
     copy_error = _write_summary_copy(Path(opts.summary_json), summary) if opts.summary_json else None
     if daemon.record.path is None:
         write_record_csv(out / "record.csv", rec)

@@ -12,17 +12,22 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from fcbridge.config import Config, ConfigError
+from fcbridge.control.pid import CommandLimits
+from fcbridge.control.region.certificate import SaturationRegion
 from fcbridge.control.region.json_form import region_to_json
 from fcbridge.controller import Controller
-from fcbridge.gains import design_region_from_config, envelope_from_config
+from fcbridge.gains import GainSet, design_region_from_config, envelope_from_config
+from fcbridge.verify_design import design_file_name
 
-__all__ = ["DESIGN_FORMAT", "design_document", "write_design_json"]
+__all__ = ["DESIGN_FORMAT", "FlownDesign", "design_document", "write_design_files"]
 
 DESIGN_FORMAT = "fcbridge-design-1"
 
@@ -63,11 +68,30 @@ def _largest_d_bar(config: Config, K: np.ndarray) -> dict[str, Any] | None:
     }
 
 
-def design_document(config: Config, controller: Controller) -> dict[str, Any]:
-    """design.json for a run flown by `controller` under `config` (the gain set and region it checks against)."""
-    gains, region = controller.gains, controller.region
-    plant = controller.plant
-    lim = controller.limits
+@dataclass(frozen=True, eq=False)
+class FlownDesign:
+    """What a run's certificate flags are checked against while one design flies: the config, the gain set, the
+    region the controller checks with (None where the gains' region does not fit the limits flown), the plant
+    model, the command limits, the references and τ_min (taken from a Controller)."""
+
+    config: Config
+    gains: GainSet
+    region: SaturationRegion | None
+    plant: Any
+    limits: CommandLimits
+    reference: tuple[float, ...]
+    tau_min: float
+
+    @classmethod
+    def of(cls, config: Config, controller: Controller) -> FlownDesign:
+        c = controller
+        ref = tuple(float(v) for v in c.reference)
+        return cls(config, c.gains, c.region, c.plant, c.limits, ref, c.certificate_tau_min)
+
+
+def design_document(design: FlownDesign) -> dict[str, Any]:
+    """design.json for the ticks flown with `design` (the gain set and region their flags are checked against)."""
+    config, gains, region, plant, lim = design.config, design.gains, design.region, design.plant, design.limits
     doc: dict[str, Any] = {
         "format": DESIGN_FORMAT,
         "plant": {
@@ -77,10 +101,10 @@ def design_document(config: Config, controller: Controller) -> dict[str, Any]:
             "gravity_m_s2": float(getattr(plant, "gravity_m_s2", math.nan)),
         },
         "dt_s": float(config.scenario.dt_s),
-        "reference": [float(v) for v in controller.reference],
+        "reference": list(design.reference),
         "angle_states": [True, False],
         "K": np.asarray(gains.K, dtype=float).tolist(),
-        "tau_min": float(controller.certificate_tau_min) if region is not None else None,
+        "tau_min": float(design.tau_min) if region is not None else None,
         "limits": {
             "u_min": lim.u_min.tolist(),
             "u_max": lim.u_max.tolist(),
@@ -98,6 +122,9 @@ def design_document(config: Config, controller: Controller) -> dict[str, Any]:
     return doc
 
 
-def write_design_json(path: Path, doc: dict[str, Any]) -> None:
-    """Write design.json (json's repr floats: exact round trip; inf as Infinity, which json reads back)."""
-    Path(path).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+def write_design_files(folder: Path, designs: Sequence[FlownDesign], flown: Iterable[int]) -> None:
+    """design.json (design 0) and design-n.json for each later design n in `flown` (the numbers record.csv holds),
+    written with json's repr floats (exact round trip; inf as Infinity, which json reads back)."""
+    for n in sorted({0, *(int(v) for v in flown if v >= 0)}):  # −1: a design not kept (MAX_KEPT_DESIGNS)
+        doc = design_document(designs[n])
+        (Path(folder) / design_file_name(n)).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")

@@ -1,4 +1,7 @@
-"""Run summaries and per-tick records on disk: summary.json fields, the CSV record and the PNG."""
+"""Run summaries and per-tick records on disk: summary.json fields, the CSV record and the PNG.
+
+Module length: the record's columns, its row builder, its streaming writer and its bounded reader are one format
+and stay together, beside the summary computed from it."""
 
 from __future__ import annotations
 
@@ -46,7 +49,9 @@ KA_COLUMNS = tuple(f"ka_k{i}{j}" for i in range(2) for j in range(4))
 # sampled-data (zero-order-hold) sector LMI at dt; tau: stage 2's frozen, unsaturated rate (not a certificate);
 # v_lyap = ξ̂ᵀPξ̂ (inf without a region); sat_roll / sat_load_factor: a rate or value limit was active on that
 # channel; solve_ms: stage 2's solver call, stage2_ms: its whole step (objective, solve, verification, fallback;
-# 0 where nothing was timed), tick_ms: the whole tick. Floats are written with repr (exact round trip).
+# 0 where nothing was timed), tick_ms: the whole tick; design: which of the run folder's designs the flags were
+# checked against (0: design.json, n: design-n.json; a ground station's change flies a new one). Floats are
+# written with repr (exact round trip).
 RECORD_COLUMNS = (
     "t_s",
     "course_rad",
@@ -85,6 +90,7 @@ RECORD_COLUMNS = (
     *KA_COLUMNS,
     "dhat_chi_rad_s",
     "dhat_gamma_rad_s",
+    "design",
 )
 
 BOOL_COLUMNS = (
@@ -118,8 +124,9 @@ def record_row(
     e_gamma_rad: float,
     tk: Any,
     fallback: bool,
+    design: int,
 ) -> tuple:
-    """One RECORD_COLUMNS row from a ControlTick `tk` (the daemon and the offline loop share it)."""
+    """One RECORD_COLUMNS row from a ControlTick `tk`, its flags checked against the run's design number `design`."""
     flags = tk.flags
     xi = flags.xi if flags is not None else np.full(4, math.nan)
     sat = tk.saturated_channels if tk.saturated_channels is not None else np.zeros(2, dtype=bool)
@@ -163,6 +170,7 @@ def record_row(
         float(u_k[1]),
         *(float(v) for v in np.asarray(ka, dtype=float).reshape(-1)),
         *(float(v) for v in d_hat),
+        float(design),
     )
 
 

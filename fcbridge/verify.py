@@ -22,7 +22,7 @@ import numpy as np
 from fcbridge import verify_math as vm
 from fcbridge.summary import first_certified_s, read_record_csv
 from fcbridge.text_input import read_json_bounded
-from fcbridge.verify_design import DesignData, design_data, design_failures
+from fcbridge.verify_design import DesignData, design_data, design_failures, design_file_name
 
 __all__ = ["FLAGS", "VerifyReport", "report_lines", "summary_failures", "verify_run"]
 
@@ -102,7 +102,10 @@ def _row(rec: dict[str, np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray, np
     return xhat, u, Ka, d_hat
 
 
-def _check_ticks(d: DesignData | None, rec: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, list[str]]:
+def _check_ticks(
+    designs: dict[int, DesignData | None], rec: dict[str, np.ndarray]
+) -> tuple[dict, dict, dict, dict, list[str]]:
+    """Every tick against the design its ``design`` column names (``designs``: number → its region's data)."""
     n = rec["t_s"].size
     recorded = {f: int(np.sum(rec[f])) for f in FLAGS}
     recomputed = dict.fromkeys(FLAGS, 0)
@@ -111,6 +114,7 @@ def _check_ticks(d: DesignData | None, rec: dict[str, np.ndarray]) -> tuple[dict
     xi_bad = v_bad = 0
     for k in range(n):
         xhat, u, Ka, d_hat = _row(rec, k)
+        d = designs[int(rec["design"][k])]
         if d is None or not (np.all(np.isfinite(xhat)) and np.all(np.isfinite(u)) and np.all(np.isfinite(Ka))):
             got = dict.fromkeys(FLAGS, False)  # no region, or a held tick: nothing may be flagged
             close = dict.fromkeys(FLAGS, math.inf)
@@ -131,7 +135,7 @@ def _check_ticks(d: DesignData | None, rec: dict[str, np.ndarray]) -> tuple[dict
     if xi_bad:
         failures.append(f"xi: {xi_bad} ticks' ξ̂ in record.csv differ from (−f(x̂, u_k), ê) rebuilt from x̂ and u_k")
     if v_bad:
-        failures.append(f"v_lyap: {v_bad} ticks' V in record.csv differ from ξ̂ᵀPξ̂ with design.json's P")
+        failures.append(f"v_lyap: {v_bad} ticks' V in record.csv differ from ξ̂ᵀPξ̂ with their design's P")
     return recorded, recomputed, dis, border, failures
 
 
@@ -145,17 +149,19 @@ def verify_run(folder: Path) -> VerifyReport:
     """Recheck a run folder (design.json, record.csv, and summary.json's claims when it is there); raises OSError or
     ValueError when they cannot be read."""
     folder = Path(folder)
-    doc = _read_json_object(folder / "design.json")
     rec = read_record_csv(folder / "record.csv")
-    missing = [c for c in ("xhat_chi_rad", "u_k_roll_rad", "ka_k00", "dhat_chi_rad_s", *FLAGS) if c not in rec]
+    needed = ("xhat_chi_rad", "u_k_roll_rad", "ka_k00", "dhat_chi_rad_s", "design", *FLAGS)
+    missing = [c for c in needed if c not in rec]
     if missing:
         raise ValueError(f"record.csv lacks the columns {missing}: written by an fcbridge without them")
-    try:
-        d = design_data(doc)
-        failures = design_failures(doc, d) if d is not None else []
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise ValueError(f"design.json malformed: {type(exc).__name__}: {exc}") from exc
-    recorded, recomputed, dis, border, tick_failures = _check_ticks(d, rec)
+    numbers = rec["design"]
+    if not np.all((numbers == np.round(numbers)) & (numbers >= -1) & (numbers < 1e6)):
+        raise ValueError("record.csv's design column holds something other than design numbers")
+    designs, failures = _designs(folder, {0, *(int(v) for v in np.unique(numbers))})
+    kept = numbers >= 0
+    if not np.all(kept):
+        failures.append(f"design: {int(np.sum(~kept))} ticks flown with a design the run did not keep: not rechecked")
+    recorded, recomputed, dis, border, tick_failures = _check_ticks(designs, {c: v[kept] for c, v in rec.items()})
     failures += tick_failures
     failures += [f"{f}: {dis[f]} ticks disagree with the recheck" for f in FLAGS if dis[f]]
     summary = _read_json_object(folder / "summary.json") if (folder / "summary.json").is_file() else None
@@ -163,6 +169,23 @@ def verify_run(folder: Path) -> VerifyReport:
         failures += summary_failures(summary, rec)
     ticks = int(rec["t_s"].size)
     return VerifyReport(ticks, recorded, recomputed, dis, border, tuple(failures), summary is not None)
+
+
+def _designs(folder: Path, numbers: set[int]) -> tuple[dict[int, DesignData | None], list[str]]:
+    """Each design number's region data from its file (design_file_name), and what in those files fails its
+    own recheck; raises OSError or ValueError when a file is missing or malformed."""
+    designs: dict[int, DesignData | None] = {}
+    failures: list[str] = []
+    for n in sorted(v for v in numbers if v >= 0):
+        name = design_file_name(n)
+        doc = _read_json_object(folder / name)
+        try:
+            d = designs[n] = design_data(doc)
+            own = design_failures(doc, d) if d is not None else []
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise ValueError(f"{name} malformed: {type(exc).__name__}: {exc}") from exc
+        failures += own if n == 0 else [f"{name}: {m}" for m in own]
+    return designs, failures
 
 
 def _read_json_object(path: Path) -> dict:

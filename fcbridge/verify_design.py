@@ -16,7 +16,7 @@ import numpy as np
 
 from fcbridge import verify_math as vm
 
-__all__ = ["DesignData", "design_data", "design_failures"]
+__all__ = ["DesignData", "design_data", "design_failures", "design_file_name"]
 
 _VERTEX_KEYS = ("sin_gamma", "sec2_phi", "nz_sin_phi", "cos_phi", "airspeed_m_s")
 # tolerances: an LMI holds if λ_max ≤ _EIG_TOL; a row or a bound holds within a relative _REL_TOL
@@ -46,6 +46,11 @@ class DesignData:
     g: float
     reference: np.ndarray
     corners: np.ndarray
+
+
+def design_file_name(number: int) -> str:
+    """The run folder's file of design `number` (record.csv's ``design`` column): design.json for the first."""
+    return "design.json" if number == 0 else f"design-{number}.json"
 
 
 def design_data(doc: dict) -> DesignData | None:

@@ -12,7 +12,7 @@ import numpy as np
 from fcbridge.config import ConfigError, load_config
 from fcbridge.controller import build_controller
 from fcbridge.gains import plant_from_config
-from fcbridge.run_folder import design_document, write_design_json
+from fcbridge.run_folder import FlownDesign, write_design_files
 from fcbridge.summary import summarise, write_record_csv, write_summary
 from fcbridge.summary_report import plot_record, print_summary
 from sim.closed_loop import ClosedLoopRecord, fly, tick_count
@@ -96,6 +96,7 @@ def _certificate_arrays(rec: ClosedLoopRecord, n: int) -> dict[str, np.ndarray]:
         **{f"ka_k{i}{j}": ka[:, i, j] for i in range(2) for j in range(4)},
         "dhat_chi_rad_s": rec.d_hat[:, 0] if rec.d_hat is not None else none_f,
         "dhat_gamma_rad_s": rec.d_hat[:, 1] if rec.d_hat is not None else none_f,
+        "design": np.zeros(n),  # one design flies the whole offline run: design.json
     }
 
 
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     write_record_csv(out / "record.csv", arrays)
     # the controller the loop was built with, rebuilt for its design document (same config, same gains)
     controller = build_controller(config, flown.gains, plant_from_config(config))
-    write_design_json(out / "design.json", design_document(config, controller))
+    write_design_files(out, [FlownDesign.of(config, controller)], [0])
     if not args.no_plot:
         plot_record(out / "run.png", arrays, f"offline closed loop, seed {config.scenario.seed}")
     print(print_summary(summary))

@@ -298,6 +298,7 @@ def test_design_writes_no_file_unless_asked(tmp_path):
         lambda d: ["design", "--gains-out", str(d / "a-file" / "gains.json")],
         lambda d: ["sweep", "--config", "config/sweep.toml", "--out", str(d / "a-file")],
         lambda d: ["daemon", "--heartbeat-wait", "1", "--tlog", str(d)],
+        lambda d: ["daemon", "--heartbeat-wait", "1", "--out", str(d / "a-file")],
         lambda d: ["sim", "--listen", "udpin:127.0.0.1:0", "--gcs", "none", "--tlog", str(d / "a-file" / "t.tlog")],
     ],
     ids=[
@@ -309,6 +310,7 @@ def test_design_writes_no_file_unless_asked(tmp_path):
         "gains-out-under-file",
         "sweep-out-file",
         "daemon-tlog-folder",
+        "daemon-out-file",
         "sim-tlog-under-file",
     ],
 )

@@ -9,7 +9,7 @@ import pytest
 from fcbridge.config import load_config
 from fcbridge.controller import build_controller
 from fcbridge.gains import plant_from_config, resolve_gains
-from fcbridge.run_folder import design_document, write_design_json
+from fcbridge.run_folder import FlownDesign, write_design_files
 from sim.closed_loop import Variant, fly, response_metrics, run_closed_loop
 
 # Sound K on the paper scenario (docs/design.md §4): ITAE χ 6.93, γ 3.08; the paper's K 14.07 / 14.47 and the paper's
@@ -323,8 +323,8 @@ def test_inside_the_iss_envelope_v_decays_at_tau_min_on_certified_ticks_where_th
     )
     g = resolve_gains(cfg)
     ctrl = build_controller(cfg, g, plant_from_config(cfg), "off")
+    write_design_files(tmp_path, [FlownDesign.of(cfg, ctrl)], [0])
     path = tmp_path / "design.json"
-    write_design_json(path, design_document(cfg, ctrl))
     doc = json.loads(path.read_text(encoding="utf-8"))
     reg, K = doc["region"], np.array(doc["K"])
     P, c, r = np.array(reg["P"]), float(reg["level"]), np.array(reg["rate_limits"])

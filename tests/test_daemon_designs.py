@@ -217,3 +217,17 @@ def test_a_redesign_in_the_paper_mode_waits_for_the_sound_mode():
     gcs_param_set(d, "FCB_MODE", 0)
     K = d.controller.gains.K
     assert d.controller.gains.source.startswith("design") and np.linalg.norm(K, 2) <= 4.5 * (1 + 1e-6)
+
+
+def test_each_design_flown_is_numbered_once_and_a_setting_set_back_flies_its_old_number(monkeypatch):
+    d = captured_daemon()
+    flown = d.core.flown
+    assert flown.design_number == 0 and flown.design_number == 0  # asked again: the same design
+    gcs_param_set(d, "FCB_RHO", 0.5)  # a new config, the same gains and region: a new design
+    assert flown.design_number == 1 and flown.designs[1].config.compensation.rho == pytest.approx(0.5)
+    gcs_param_set(d, "FCB_RHO", float(flown.designs[0].config.compensation.rho))
+    assert flown.design_number == 0 and len(flown.designs) == 2
+    # a ground station changing settings without end: the designs kept stop at the bound, later ticks say -1
+    monkeypatch.setattr("fcbridge.daemon.flown_controller.MAX_KEPT_DESIGNS", 2)
+    gcs_param_set(d, "FCB_RHO", 0.25)
+    assert flown.design_number == -1 and len(flown.designs) == 2

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import signal
 import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -52,11 +53,12 @@ def sitl(tmp_path: Path, mavutil: Any, request: pytest.FixtureRequest) -> Iterat
 
 
 def start_daemon(
-    sitl: ArduPlaneSitl, duration_s: float, tmp_path: Path, url: str | None = None, *sets: str
+    sitl: ArduPlaneSitl, duration_s: float, tmp_path: Path, url: str | None = None, *sets: str, out: Path | None = None
 ) -> subprocess.Popen:
     log = (tmp_path / "daemon.log").open("w")
+    folder = ["--out", str(out)] if out is not None else []
     return subprocess.Popen(
-        daemon_argv(url or sitl.daemon_url, duration_s, *DAEMON_SETS, *sets),
+        daemon_argv(url or sitl.daemon_url, duration_s, *DAEMON_SETS, *sets) + folder,
         stdout=log,
         stderr=subprocess.STDOUT,
         stdin=subprocess.DEVNULL,
@@ -86,9 +88,10 @@ def amplitude(values: list[float]) -> float:
 
 
 def test_course_change_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) -> None:
-    """90° course change from the climb-out: χ and γ converge, no γ oscillation, rudder centred, airspeed kept."""
+    """90° course change from the climb-out: χ and γ converge, no γ oscillation, rudder centred, airspeed kept; the
+    flight's run folder (--out) rechecks with `fcbridge verify`."""
     duration = 30.0
-    d = start_daemon(sitl, duration, tmp_path)
+    d = start_daemon(sitl, duration, tmp_path, out=tmp_path / "flight")
     try:
         t_engaged = wait_mode(sitl, GUIDED, 20.0)
         assert stop(d, duration + 20.0) == 0, (tmp_path / "daemon.log").read_text()[-3000:]
@@ -117,6 +120,13 @@ def test_course_change_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) ->
     )
     assert min(airspeed) >= AIRSPEED_MIN_M_S + 3.0, f"airspeed down to {min(airspeed):.1f} m/s"
     assert sitl.mode() not in MANUAL_MODES, f"left in mode {sitl.mode()}"
+    check = subprocess.run(
+        [sys.executable, "-m", "fcbridge.cli", "verify", str(tmp_path / "flight")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert check.returncode == 0 and "summary.json: its ticks" in check.stdout, check.stdout + check.stderr
 
 
 def test_a_telemetry_gap_on_arduplane_sitl_is_held_and_flown_through(sitl: ArduPlaneSitl, tmp_path: Path) -> None:

@@ -219,3 +219,52 @@ def _edit_summary(folder, **claims):
     assert all(k in doc for k in claims) and all(doc[k] != v for k, v in claims.items())
     doc.update(claims)
     (folder / "summary.json").write_text(json.dumps(doc), encoding="utf-8")
+
+
+def _label_rows(path, first, number):
+    """record.csv's design column set to `number` from data row `first` on."""
+    lines = path.read_text(encoding="utf-8").splitlines()
+    col = lines[0].split(",").index("design")
+    for i in range(1 + first, len(lines)):
+        row = lines[i].split(",")
+        row[col] = repr(float(number))
+        lines[i] = ",".join(row)
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def test_each_tick_rechecks_against_the_design_its_record_row_names(near_trim, tmp_path):
+    # a run whose settings changed in flight: the ticks from row 200 on flew design 1 (here the same region,
+    # then the same region with P × 1.01); each tick is rechecked against its own design's file
+    folder = tmp_path / "run"
+    shutil.copytree(near_trim, folder)
+    _label_rows(folder / "record.csv", 200, 1)
+    shutil.copy(folder / "design.json", folder / "design-1.json")
+    rep = verify_run(folder)
+    assert rep.ok and rep.ticks == 400, rep.failures
+    doc = json.loads((folder / "design-1.json").read_text())
+    _scale_p(doc)
+    (folder / "design-1.json").write_text(json.dumps(doc))
+    rep = verify_run(folder)
+    assert not rep.ok and any(m.startswith("design-1.json: ") for m in rep.failures), rep.failures
+    assert any(m.startswith("v_lyap: ") for m in rep.failures), rep.failures  # the ticks of design 1 only
+    assert verify_run(near_trim).ok  # design.json itself is untouched
+
+
+def test_ticks_flown_with_a_design_the_run_did_not_keep_are_named_not_passed(near_trim, tmp_path):
+    folder = tmp_path / "run"
+    shutil.copytree(near_trim, folder)
+    _label_rows(folder / "record.csv", 390, -1)
+    rep = verify_run(folder)
+    assert not rep.ok and any("10 ticks flown with a design the run did not keep" in m for m in rep.failures)
+    assert len(rep.failures) == 1, rep.failures  # the summary's claims still match the whole record
+
+
+@pytest.mark.parametrize(
+    "number, named", [(1, "design-1.json"), (0.5, "design column"), (float("nan"), "design column")]
+)
+def test_a_design_number_without_its_file_exits_2_naming_it(near_trim, tmp_path, number, named, capsys):
+    folder = tmp_path / "run"
+    shutil.copytree(near_trim, folder)
+    _label_rows(folder / "record.csv", 399, number)
+    assert cli_main(["verify", str(folder)]) == 2
+    assert named in capsys.readouterr().err

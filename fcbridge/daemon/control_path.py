@@ -256,7 +256,15 @@ class ControlPath:
             )
         self.finish_tick()  # a row still pending (the driver did not call finish_tick) keeps its order
         pos = tick.position
-        self._pending_row = (t, est.state, tk, controller.reference.copy(), pos.course_rad, pos.flight_path_rad)
+        self._pending_row = (
+            t,
+            est.state,
+            tk,
+            controller.reference.copy(),
+            pos.course_rad,
+            pos.flight_path_rad,
+            self.flown.design_number,
+        )
         self.reports.values(tk, controller, tick.boot_ms)
 
     def _guarded(self, tick: Tick, u: np.ndarray) -> np.ndarray:

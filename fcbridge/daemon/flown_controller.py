@@ -11,6 +11,7 @@ designed for them; ``poll_designs`` adopts a design once it is done, unless a la
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import numpy as np
 
@@ -20,8 +21,14 @@ from fcbridge.daemon.designs import BackgroundDesigns, DesignOutcome, DesignRequ
 from fcbridge.daemon.gcs_params import MODE_COMPENSATION, MODE_INDEX_OF, MODE_NAMES, ControlSettings
 from fcbridge.daemon.options import DaemonOptions
 from fcbridge.gains import GainSet, _gainset, plant_from_config, resolve_gains
+from fcbridge.run_folder import FlownDesign
 
-__all__ = ["FlownController"]
+__all__ = ["MAX_KEPT_DESIGNS", "FlownController"]
+
+_log = logging.getLogger(__name__)
+
+#: designs kept for the run folder per session; ticks flown with later ones are recorded as design −1
+MAX_KEPT_DESIGNS = 64
 
 
 def _pick(stored: float, current: float) -> float:
@@ -53,11 +60,32 @@ class FlownController:
             "deadline_overruns": 0,
             "verification_rejects": 0,
         }
+        # the designs ticks were flown with, for the run folder (record.csv's design column numbers them)
+        self.designs: list[FlownDesign] = []
+        self._numbered: tuple[Controller, GainSet, int] | None = None  # the controller and gains last numbered
 
     @property
     def gain_matrix(self) -> np.ndarray:
         """K = [Kp Ki] : (2, 4) of the gains flown."""
         return self.gains.K
+
+    @property
+    def design_number(self) -> int:
+        """The number in ``designs`` of the design flown now, kept on first use; −1 once MAX_KEPT_DESIGNS are
+        kept (a ground station changing settings without end must not grow the daemon's memory without end)."""
+        ctl = self.controller
+        if self._numbered is not None and self._numbered[0] is ctl and self._numbered[1] is ctl.gains:
+            return self._numbered[2]
+        number = next((i for i, d in enumerate(self.designs) if d.gains is ctl.gains and d.config == self.config), None)
+        if number is None and len(self.designs) < MAX_KEPT_DESIGNS:
+            number = len(self.designs)
+            self.designs.append(FlownDesign.of(self.config, ctl))
+        elif number is None:
+            number = -1
+            if self._numbered is None or self._numbered[2] != -1:
+                _log.warning("more than %d designs flown: later ones are not kept for the run folder", MAX_KEPT_DESIGNS)
+        self._numbered = (ctl, ctl.gains, number)
+        return number
 
     def try_gains(self, K: np.ndarray) -> str | None:
         """Certify K at trim and fly it; returns None when applied, else why not (the gains stay)."""

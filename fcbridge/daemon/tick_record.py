@@ -25,9 +25,15 @@ def course_error_rad(reference_rad: float, course_rad: float) -> float:
 
 
 def record_row(
-    t_s: float, state: np.ndarray, tick: ControlTick, reference: np.ndarray, course_rad: float, flight_path_rad: float
+    t_s: float,
+    state: np.ndarray,
+    tick: ControlTick,
+    reference: np.ndarray,
+    course_rad: float,
+    flight_path_rad: float,
+    design: int,
 ) -> tuple:
-    """One row of RECORD_COLUMNS (summary.record_row, which the offline loop shares).
+    """One row of RECORD_COLUMNS (summary.record_row); design: the number of the design flown (FlownController).
 
     t_s: time since engagement; state x̂_k = (χ̂, γ̂) : (2,) (course_rad, flight_path_rad and xhat_*);
     reference (χ_ref, γ_ref) : (2,); the errors are taken against the measured course and flight path (what
@@ -42,6 +48,7 @@ def record_row(
         float(reference[1] - flight_path_rad),
         tick,
         is_fallback(tick.source),
+        design,
     )
 
 
