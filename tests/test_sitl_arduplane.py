@@ -83,6 +83,12 @@ def wait_mode(sitl: ArduPlaneSitl, mode: int, timeout: float) -> float:
     return time.monotonic()
 
 
+def released_at(sitl: ArduPlaneSitl, t_engaged: float, t_exit: float) -> float:
+    """When the SITL first reported a mode other than GUIDED after the engagement (t_exit if it never did)."""
+    left = [t for t, hb in sitl.record.since("HEARTBEAT", t_engaged) if t <= t_exit and hb.custom_mode != GUIDED]
+    return min(left, default=t_exit)
+
+
 def amplitude(values: list[float]) -> float:
     return (max(values) - min(values)) / 2.0 if values else math.inf
 
@@ -98,7 +104,8 @@ def test_course_change_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) ->
     finally:
         if d.poll() is None:
             d.kill()
-    t_end = time.monotonic()
+    # the flight ends where the daemon hands the mode back, before it writes its run folder and exits
+    t_end = released_at(sitl, t_engaged, time.monotonic())
     time.sleep(1.0)
     log = (tmp_path / "daemon.log").read_text()
     gpi = [(t, m) for t, m in sitl.record.since("GLOBAL_POSITION_INT", t_engaged) if t <= t_end - 0.5]
