@@ -7,6 +7,7 @@ Each test takes off by script on SERIAL0 at 5× speed, returns the SITL to real 
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import subprocess
@@ -16,8 +17,10 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
+from fcbridge.summary import read_record_csv
 from support.sitl import (
     MANUAL_MODES,
     PLANE_MODES,
@@ -36,6 +39,8 @@ AIRSPEED_MIN_M_S = 10.0  # ARSPD_FBW_MIN of the stock SITL plane.parm
 # east, at TRIM_ARSPD_CM; the ardupilot profile's own outer loop (its defaults, designed on the SITL's
 # identified pitch response)
 DAEMON_SETS = ("scenario.course_ref_deg=90", "scenario.airspeed_m_s=22")
+FCB_PARAMETERS = 16  # the daemon's table: 8 gains, mode, k_max, δ, ρ, rate, roll and load-factor limits
+RHO_SET = 2e-4  # a new stage-2 regulariser: a new design with the same gains and region, the flight as before
 
 
 @pytest.fixture
@@ -83,6 +88,26 @@ def wait_mode(sitl: ArduPlaneSitl, mode: int, timeout: float) -> float:
     return time.monotonic()
 
 
+def ground_station_session(sitl: ArduPlaneSitl, name: str, value: float, timeout: float = 15.0) -> dict[str, float]:
+    """From SERIAL0, as MAVProxy would: the daemon's parameter list (component 191, routed by ArduPilot from
+    SERIAL1), then a PARAM_SET of ``name`` until the daemon echoes ``value``; returns the values read before it."""
+    t0 = time.monotonic()
+    sitl.request_daemon_params()
+    params: dict[str, float] = {}
+    while len(params) < FCB_PARAMETERS:
+        assert time.monotonic() < t0 + timeout, f"{len(params)} of the daemon's parameters within {timeout} s"
+        time.sleep(0.1)
+        params = {m.param_id: m.param_value for _, m in sitl.record.since("PARAM_VALUE", t0)}
+    t_set = time.monotonic()
+    sitl.set_daemon_param(name, value)
+    while not any(m.param_id == name for _, m in sitl.record.since("PARAM_VALUE", t_set)):
+        assert time.monotonic() < t_set + timeout, f"no echo of {name} within {timeout} s"
+        time.sleep(0.1)
+    echo = [m.param_value for _, m in sitl.record.since("PARAM_VALUE", t_set) if m.param_id == name]
+    assert echo[-1] == pytest.approx(value, rel=1e-6), echo
+    return params
+
+
 def released_at(sitl: ArduPlaneSitl, t_engaged: float, t_exit: float) -> float:
     """When the SITL first reported a mode other than GUIDED after the engagement (t_exit if it never did)."""
     left = [t for t, hb in sitl.record.since("HEARTBEAT", t_engaged) if t <= t_exit and hb.custom_mode != GUIDED]
@@ -94,12 +119,15 @@ def amplitude(values: list[float]) -> float:
 
 
 def test_course_change_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) -> None:
-    """90° course change from the climb-out: χ and γ converge, no γ oscillation, rudder centred, airspeed kept; the
-    flight's run folder (--out) rechecks with `fcbridge verify`."""
+    """90° course change from the climb-out: χ and γ converge, no γ oscillation, rudder centred, airspeed kept.
+
+    Meanwhile the ground station on SERIAL0 reads the daemon's parameters and sets one through ArduPilot's routing,
+    and the flight's run folder (--out) rechecks with `fcbridge verify` across the design that change flies."""
     duration = 30.0
     d = start_daemon(sitl, duration, tmp_path, out=tmp_path / "flight")
     try:
         t_engaged = wait_mode(sitl, GUIDED, 20.0)
+        params = ground_station_session(sitl, "FCB_RHO", RHO_SET)
         assert stop(d, duration + 20.0) == 0, (tmp_path / "daemon.log").read_text()[-3000:]
     finally:
         if d.poll() is None:
@@ -127,6 +155,11 @@ def test_course_change_on_arduplane_sitl(sitl: ArduPlaneSitl, tmp_path: Path) ->
     )
     assert min(airspeed) >= AIRSPEED_MIN_M_S + 3.0, f"airspeed down to {min(airspeed):.1f} m/s"
     assert sitl.mode() not in MANUAL_MODES, f"left in mode {sitl.mode()}"
+    assert len(params) == FCB_PARAMETERS, sorted(params)
+    designs = np.unique(read_record_csv(tmp_path / "flight" / "record.csv")["design"])
+    assert designs.size == 2, designs  # the one engaged, and the one FCB_RHO flies
+    rho = json.loads((tmp_path / "flight" / f"design-{int(designs[1])}.json").read_text())["config"]["compensation"]
+    assert rho["rho"] == pytest.approx(RHO_SET)
     check = subprocess.run(
         [sys.executable, "-m", "fcbridge.cli", "verify", str(tmp_path / "flight")],
         capture_output=True,

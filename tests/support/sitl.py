@@ -54,6 +54,9 @@ BASE_PARAMS = {
 PLANE_MODES = {"MANUAL": 0, "CIRCLE": 1, "FBWA": 5, "RTL": 11, "LOITER": 12, "TAKEOFF": 13, "GUIDED": 15}
 MANUAL_MODES = (0, 2, 3, 4)  # MANUAL, STABILIZE, TRAINING, ACRO
 RECORDED = ("HEARTBEAT", "ATTITUDE", "GLOBAL_POSITION_INT", "VFR_HUD", "SERVO_OUTPUT_RAW", "STATUSTEXT")
+DAEMON_COMPONENT = 191
+# the daemon's messages ArduPilot routes from SERIAL1 to the ground station on SERIAL0, recorded under their type
+DAEMON_RECORDED = ("PARAM_VALUE",)
 
 
 def sitl_binary() -> Path:
@@ -120,7 +123,9 @@ def pick_instance() -> int:
 class Record:
     """Telemetry heard on SERIAL0: (wall time, message) per type, appended by the reader thread."""
 
-    rows: dict[str, list[tuple[float, Any]]] = field(default_factory=lambda: {t: [] for t in RECORDED})
+    rows: dict[str, list[tuple[float, Any]]] = field(
+        default_factory=lambda: {t: [] for t in (*RECORDED, *DAEMON_RECORDED)}
+    )
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def since(self, kind: str, t0: float) -> list[tuple[float, Any]]:
@@ -214,6 +219,15 @@ class ArduPlaneSitl:
 
         self.gcs.mav.param_set_send(1, 1, name.encode(), float(value), mavlink.MAV_PARAM_TYPE_REAL32)
 
+    def request_daemon_params(self) -> None:
+        """PARAM_REQUEST_LIST to the daemon (component 191 on SERIAL1), through ArduPilot's routing."""
+        self.gcs.mav.param_request_list_send(1, DAEMON_COMPONENT)
+
+    def set_daemon_param(self, name: str, value: float) -> None:
+        from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+        self.gcs.mav.param_set_send(1, DAEMON_COMPONENT, name.encode(), float(value), mavlink.MAV_PARAM_TYPE_REAL32)
+
     def set_speedup(self, speedup: float) -> None:
         self.set_param("SIM_SPEEDUP", speedup)
 
@@ -228,7 +242,12 @@ class ArduPlaneSitl:
                 m = self.gcs.recv_match(blocking=True, timeout=0.2)
             except (OSError, ValueError):
                 return
-            if m is None or m.get_type() not in RECORDED or m.get_srcComponent() != 1:
+            if m is None:
+                continue
+            kind, component = m.get_type(), m.get_srcComponent()
+            if not (
+                (kind in RECORDED and component == 1) or (kind in DAEMON_RECORDED and component == DAEMON_COMPONENT)
+            ):
                 continue
             with self.record.lock:
                 self.record.rows[m.get_type()].append((time.monotonic(), m))
