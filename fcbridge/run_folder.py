@@ -5,6 +5,11 @@ The document holds the plant model's constants (the equations are stated, not co
 rows, the envelope vertices, the ISS data with one and two channels, the sampled-data rate), the envelope the
 vertices must cover, the command limits and the configuration that produced them. Floats are written by
 `json` with repr, so they read back bit for bit.
+
+``largest_d_bar`` (the largest d̄ for which the ISS level stays ≤ c) takes a region design of its own, about a
+second each: a folder computes it for design.json always and for the later designs only while
+LARGEST_D_BAR_BUDGET_S lasts (null after, as without a region), so a flight with many ground-station changes
+does not hold the daemon's exit for minutes. Nothing rechecked depends on it.
 """
 
 from __future__ import annotations
@@ -12,7 +17,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Iterable, Sequence
+import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,9 +33,11 @@ from fcbridge.controller import Controller
 from fcbridge.gains import GainSet, design_region_from_config, envelope_from_config
 from fcbridge.verify_design import design_file_name
 
-__all__ = ["DESIGN_FORMAT", "FlownDesign", "design_document", "write_design_files"]
+__all__ = ["DESIGN_FORMAT", "LARGEST_D_BAR_BUDGET_S", "FlownDesign", "design_document", "write_design_files"]
 
 DESIGN_FORMAT = "fcbridge-design-1"
+#: seconds a folder spends on the later designs' largest_d_bar (see the module docstring)
+LARGEST_D_BAR_BUDGET_S = 10.0
 
 
 def _jsonable(value: Any) -> Any:
@@ -89,8 +97,9 @@ class FlownDesign:
         return cls(config, c.gains, c.region, c.plant, c.limits, ref, c.certificate_tau_min)
 
 
-def design_document(design: FlownDesign) -> dict[str, Any]:
-    """design.json for the ticks flown with `design` (the gain set and region their flags are checked against)."""
+def design_document(design: FlownDesign, *, with_largest_d_bar: bool = True) -> dict[str, Any]:
+    """design.json for the ticks flown with `design` (the gain set and region their flags are checked against);
+    ``largest_d_bar`` left null unless ``with_largest_d_bar``."""
     config, gains, region, plant, lim = design.config, design.gains, design.region, design.plant, design.limits
     doc: dict[str, Any] = {
         "format": DESIGN_FORMAT,
@@ -118,13 +127,22 @@ def design_document(design: FlownDesign) -> dict[str, Any]:
     }
     if region is not None and gains.region_vertices is not None:
         doc["region"] = region_to_json(region, gains.region_vertices)
-        doc["largest_d_bar"] = _largest_d_bar(config, gains.K)
+        doc["largest_d_bar"] = _largest_d_bar(config, gains.K) if with_largest_d_bar else None
     return doc
 
 
-def write_design_files(folder: Path, designs: Sequence[FlownDesign], flown: Iterable[int]) -> None:
+def write_design_files(
+    folder: Path,
+    designs: Sequence[FlownDesign],
+    flown: Iterable[int],
+    *,
+    budget_s: float = LARGEST_D_BAR_BUDGET_S,
+    clock: Callable[[], float] = time.monotonic,
+) -> None:
     """design.json (design 0) and design-n.json for each later design n in `flown` (the numbers record.csv holds),
-    written with json's repr floats (exact round trip; inf as Infinity, which json reads back)."""
+    written with json's repr floats (exact round trip; inf as Infinity, which json reads back); the later ones get
+    ``largest_d_bar`` while ``budget_s`` of ``clock`` lasts."""
+    t0 = clock()
     for n in sorted({0, *(int(v) for v in flown if v >= 0)}):  # −1: a design not kept (MAX_KEPT_DESIGNS)
-        doc = design_document(designs[n])
+        doc = design_document(designs[n], with_largest_d_bar=n == 0 or clock() - t0 < budget_s)
         (Path(folder) / design_file_name(n)).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")

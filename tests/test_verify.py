@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fcbridge.cli import main as cli_main
-from fcbridge.config import ConfigError
+from fcbridge.config import ConfigError, load_config
 from fcbridge.control.region.json_form import region_from_json
 from fcbridge.verify import FLAGS, verify_run
 from sim.run_offline import main as offline_main
@@ -268,3 +268,20 @@ def test_a_design_number_without_its_file_exits_2_naming_it(near_trim, tmp_path,
     _label_rows(folder / "record.csv", 399, number)
     assert cli_main(["verify", str(folder)]) == 2
     assert named in capsys.readouterr().err
+
+
+def test_a_folder_of_many_designs_spends_a_bounded_time_on_their_largest_d_bar(tmp_path):
+    # largest_d_bar is a region design of its own per document: design.json always gets it, later designs only
+    # while the budget lasts (a clock that says 4 s per call: the third document is past a 10 s budget)
+    from fcbridge.controller import build_controller
+    from fcbridge.gains import plant_from_config, resolve_gains
+    from fcbridge.run_folder import FlownDesign, write_design_files
+
+    cfg = load_config(None, _NEAR_TRIM)
+    design = FlownDesign.of(cfg, build_controller(cfg, resolve_gains(cfg), plant_from_config(cfg), "off"))
+    ticks = iter(range(0, 100, 4))
+    write_design_files(tmp_path, [design] * 4, [0, 1, 2, 3], budget_s=10.0, clock=lambda: float(next(ticks)))
+    docs = [json.loads((tmp_path / name).read_text()) for name in ("design.json", "design-1.json", "design-2.json")]
+    assert [d["largest_d_bar"] is not None for d in docs] == [True, True, True]
+    assert json.loads((tmp_path / "design-3.json").read_text())["largest_d_bar"] is None
+    assert all(d["region"] == docs[0]["region"] for d in docs)  # the rest of each document as always
