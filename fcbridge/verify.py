@@ -41,6 +41,7 @@ class VerifyReport:
     borderline: dict[str, int]
     failures: tuple[str, ...] = field(default_factory=tuple)
     summary_compared: bool = False  # summary.json was there and its claims were compared with record.csv
+    design_files: tuple[str, ...] = ("design.json",)  # the designs the ticks were rechecked against
 
     @property
     def ok(self) -> bool:
@@ -168,7 +169,8 @@ def verify_run(folder: Path) -> VerifyReport:
     if summary is not None:
         failures += summary_failures(summary, rec)
     ticks = int(rec["t_s"].size)
-    return VerifyReport(ticks, recorded, recomputed, dis, border, tuple(failures), summary is not None)
+    files = tuple(design_file_name(n) for n in sorted(designs))
+    return VerifyReport(ticks, recorded, recomputed, dis, border, tuple(failures), summary is not None, files)
 
 
 def _designs(folder: Path, numbers: set[int]) -> tuple[dict[int, DesignData | None], list[str]]:
@@ -224,7 +226,10 @@ def summary_failures(summary: dict, rec: dict[str, np.ndarray]) -> list[str]:
 
 def report_lines(rep: VerifyReport) -> list[str]:
     """The human report: per flag, recorded / recomputed / disagreements; then what failed."""
-    lines = [f"ticks: {rep.ticks}", f"{'flag':<18} {'recorded':>9} {'recheck':>9} {'disagree':>9} {'border':>7}"]
+    lines = [
+        f"ticks: {rep.ticks}, against {', '.join(rep.design_files)}",
+        f"{'flag':<18} {'recorded':>9} {'recheck':>9} {'disagree':>9} {'border':>7}",
+    ]
     for f in FLAGS:
         lines.append(
             f"{f:<18} {rep.recorded[f]:>9} {rep.recomputed[f]:>9} {rep.disagreements[f]:>9} {rep.borderline[f]:>7}"

@@ -241,6 +241,7 @@ def test_each_tick_rechecks_against_the_design_its_record_row_names(near_trim, t
     shutil.copy(folder / "design.json", folder / "design-1.json")
     rep = verify_run(folder)
     assert rep.ok and rep.ticks == 400, rep.failures
+    assert rep.design_files == ("design.json", "design-1.json")
     doc = json.loads((folder / "design-1.json").read_text())
     _scale_p(doc)
     (folder / "design-1.json").write_text(json.dumps(doc))
