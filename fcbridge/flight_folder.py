@@ -3,9 +3,8 @@
 While the daemon flies, record.csv is streamed into the folder (one row per control tick, the columns of
 ``fcbridge.summary.RECORD_COLUMNS``) and daemon.tlog with it unless --tlog names another file. When the daemon
 ends, the designs the ticks flew (design.json, and design-N.json for each later one: record.csv's ``design``
-column) and summary.json are written beside them, so
-`fcbridge verify DIR` rechecks every tick's certificate flags of a flight on ArduPlane, PX4 or a real flight
-controller from the folder alone. The plant is the vehicle itself: summary.json says the certificate, which is
+column) and summary.json are written beside them, so `fcbridge verify DIR` rechecks every tick's certificate
+flags of a flight on ArduPlane, PX4 or a real flight controller from the folder alone. The plant is the vehicle itself: summary.json says the certificate, which is
 the kinematic model's, does not cover its airframe nor the autopilot's loops.
 """
 

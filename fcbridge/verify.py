@@ -1,7 +1,9 @@
 """`fcbridge verify RUN_DIR`: recheck a run's design and every tick's certificate flags from the folder alone.
 
-Reads design.json and record.csv, rechecks the design (fcbridge.verify_design) and, per tick k, rebuilds from
-x̂_k, u_k, K + ΔK and the references (fcbridge.verify_math, the plant equations, numpy and scipy only):
+Reads design.json and record.csv (and design-N.json for the ticks whose ``design`` column says N: the designs a
+ground station's changes flew), rechecks each design (fcbridge.verify_design) and, per tick k, against its own
+design, rebuilds from x̂_k, u_k, K + ΔK and the references (fcbridge.verify_math, the plant equations, numpy and
+scipy only):
 ξ̂_k = (−f(x̂_k, u_k), ê_k), V = ξ̂ᵀPξ̂, the continuous sector rate, the inclusion rows and ‖K + ΔK‖₂ (lmi_ok),
 the sampled-data rate (sampled_ok), ξ̂ ∈ E (in_region), the two-channel ISS test with |d̂_k| ≤ d̄ (iss_ok, d̂_k
 as recorded), and the flags

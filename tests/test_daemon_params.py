@@ -95,10 +95,12 @@ def _sent(daemon: ControllerDaemon, kind: str) -> list:
         ("FCB_MODE", 2.5, "not an integer"),
         ("FCB_KMAX", -3, "not in [0.5, 50]"),
         ("FCB_KP11", 1e9, "not in [-50, 50]"),
+        ("FCB_RATE_HZ", 50.0, "read-only: set by dt_s"),
     ],
 )
 def test_a_value_outside_a_parameter_is_refused_naming_its_range_and_nothing_changes(name, value, why):
-    # clamped, FCB_MODE 7 would fly the paper's fixed ΔK and FCB_KMAX −3 would redesign the gains for 0.5
+    # clamped, FCB_MODE 7 would fly the paper's fixed ΔK and FCB_KMAX −3 would redesign the gains for 0.5; a stored
+    # FCB_RATE_HZ 50 would show a rate the daemon does not fly (it keeps its start-up rate)
     d = captured_daemon()
     before, config = dict(d.params.values()), d.config
     compensation, K = d.controller.compensation, d.controller.gains.K.copy()

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -132,7 +132,7 @@ def _param_defs(config: Config, gains: GainSet) -> list[ParamDef]:
             ParamType.REAL32,
             1.0 / config.scenario.dt_s,
             *RATE_HZ.closed(),
-            "nominal control rate",
+            "control rate flown (read-only: scenario.dt_s at start)",
             RATE_HZ.unit,
         ),
         bounded("FCB_ROLL_MAX", "limits.roll_max_deg", lim.roll_max_deg, "roll target limit"),
@@ -140,6 +140,12 @@ def _param_defs(config: Config, gains: GainSet) -> list[ParamDef]:
         bounded("FCB_NZ_MAX", "limits.load_factor_max", lim.load_factor_max, "load-factor target maximum"),
     ]
     return defs
+
+
+def _read_only(stored: float, values: Mapping[str, float]) -> str | None:
+    """The validator of FCB_RATE_HZ: any value but the one held is refused (short: it follows the name in a
+    50-character STATUSTEXT)."""
+    return None if stored == values["FCB_RATE_HZ"] else "read-only: set by dt_s"
 
 
 class GcsParams:
@@ -170,7 +176,11 @@ class GcsParams:
         self.list_repeats = 0
         # gain changes are certified as a whole matrix in _apply_params (a per-value validator cannot)
         # FCB_MODE from MAVProxy comes by C cast even on a PX4, from MAVSDK bytewise (fcbridge.link.params)
-        self.params = ParamTable(_param_defs(config, gains), either_int32_encoding=True)
+        # FCB_RATE_HZ reports the control rate flown; the rate is fixed at start (the region's sampled-data check
+        # and the discretisation are designed for it), so a table that stored a new value would show a rate not flown
+        self.params = ParamTable(
+            _param_defs(config, gains), validators={"FCB_RATE_HZ": _read_only}, either_int32_encoding=True
+        )
         # where the profile clips the roll target (deg; the daemon core points this at its control path)
         self.roll_ceiling_deg: Callable[[], float] = lambda: math.inf
 
