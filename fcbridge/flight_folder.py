@@ -4,8 +4,9 @@ While the daemon flies, record.csv is streamed into the folder (one row per cont
 ``fcbridge.summary.RECORD_COLUMNS``) and daemon.tlog with it unless --tlog names another file. When the daemon
 ends, the designs the ticks flew (design.json, and design-N.json for each later one: record.csv's ``design``
 column) and summary.json are written beside them, so `fcbridge verify DIR` rechecks every tick's certificate
-flags of a flight on ArduPlane, PX4 or a real flight controller from the folder alone. The plant is the vehicle itself: summary.json says the certificate, which is
-the kinematic model's, does not cover its airframe nor the autopilot's loops.
+flags of a flight on ArduPlane, PX4 or a real flight controller from the folder alone. The plant is the vehicle
+itself: summary.json says the certificate, which is the kinematic model's, does not cover its airframe nor the
+autopilot's loops.
 """
 
 from __future__ import annotations
@@ -13,8 +14,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from fcbridge.daemon.faults import frames_dropped
 from fcbridge.daemon.loop import ControllerDaemon
-from fcbridge.run_folder import FlownDesign, write_design_files
+from fcbridge.run_folder import write_design_files
 from fcbridge.summary import summarise, write_summary
 
 __all__ = ["FLIGHT_PLANT", "FlightFolder"]
@@ -49,7 +51,7 @@ class FlightFolder:
             mode=f"{config.controller.gains}+{config.controller.compensation}",
             seed=config.scenario.seed,
             wall_s=daemon.clock() - started if started is not None else 0.0,
-            dropped_packets=int(faults["malformed"]) + int(faults["rejected_unsigned"]) + int(faults["dropped"]),
+            dropped_packets=frames_dropped(faults),
             region=daemon.controller.region,
             command_path="direct" if profile is None or profile.name == "fcbridge" else f"{profile.name} pitch loop",
             extra={
@@ -62,6 +64,5 @@ class FlightFolder:
             },
         )
         write_summary(self.out / "summary.json", summary)
-        flown = daemon.core.flown
-        write_design_files(self.out, flown.designs or [FlownDesign.of(config, daemon.controller)], rec["design"])
+        write_design_files(self.out, daemon.core.flown.folder_designs(), rec["design"])
         return summary

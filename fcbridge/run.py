@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fcbridge.config import Config
+from fcbridge.daemon.faults import frames_dropped
 from fcbridge.daemon.loop import ControllerDaemon, open_link
 from fcbridge.daemon.options import DaemonOptions
 from fcbridge.daemon.phase import ExitReason
@@ -20,7 +21,7 @@ from fcbridge.orchestrate.options import RunOptions
 from fcbridge.orchestrate.sim_entry import RUN_OFFLINE, module_argv
 from fcbridge.orchestrate.vehicle_process import VehicleArgs, VehicleProcess, VehicleStartError
 from fcbridge.output_paths import OutputPathError, check_output_file, prepare_output_dir
-from fcbridge.run_folder import FlownDesign, write_design_files
+from fcbridge.run_folder import write_design_files
 from fcbridge.summary import summarise, write_record_csv, write_summary
 from fcbridge.summary_report import plot_record, print_summary
 
@@ -240,9 +241,8 @@ def _dropped(faults: dict, vrep: dict) -> int:
     """Everything dropped at either end, each frame once: the daemon's fault counters partition its codec's
     drops (malformed, unsigned, invalid or non-finite values) and add what its transport refused; the
     vehicle reports its codec drops and the datagrams from foreign addresses."""
-    daemon_side = int(faults["malformed"]) + int(faults["rejected_unsigned"]) + int(faults["dropped"])
     return (
-        daemon_side
+        frames_dropped(faults)
         + int(sum(vrep.get("codec_dropped", {}).values()))
         + int(sum(vrep.get("foreign_dropped", {}).values()))
     )
@@ -298,7 +298,7 @@ def _finish(
         },
     )
     write_summary(out / "summary.json", summary)
-    write_design_files(out, daemon.core.flown.designs or [FlownDesign.of(config, daemon.controller)], rec["design"])
+    write_design_files(out, daemon.core.flown.folder_designs(), rec["design"])
     copy_error = _write_summary_copy(Path(opts.summary_json), summary) if opts.summary_json else None
     if daemon.record.path is None:
         write_record_csv(out / "record.csv", rec)

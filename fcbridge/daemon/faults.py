@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 from fcbridge.link.framing import MavCodec
 
-__all__ = ["fault_counters"]
+__all__ = ["fault_counters", "frames_dropped"]
 
 
 def fault_counters(
@@ -23,3 +25,9 @@ def fault_counters(
     out.update(counts)
     out.update(solver_faults)
     return out
+
+
+def frames_dropped(faults: Mapping[str, int]) -> int:
+    """The frames a ``fault_counters`` dict says were dropped, each once: the codec's drops (malformed, unsigned,
+    invalid or non-finite values) and what the transport refused."""
+    return int(faults["malformed"]) + int(faults["rejected_unsigned"]) + int(faults["dropped"])

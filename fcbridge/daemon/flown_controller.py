@@ -87,6 +87,10 @@ class FlownController:
         self._numbered = (ctl, ctl.gains, number)
         return number
 
+    def folder_designs(self) -> list[FlownDesign]:
+        """The run folder's designs: ``designs``, or the design flown now when no tick was recorded."""
+        return self.designs or [FlownDesign.of(self.config, self.controller)]
+
     def try_gains(self, K: np.ndarray) -> str | None:
         """Certify K at trim and fly it; returns None when applied, else why not (the gains stay)."""
         try:
